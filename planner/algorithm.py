@@ -21,7 +21,10 @@ collision-free where the LP alone is not (issue 2, item 11):
   safety pass below rarely has to act in the common, feasible case;
 - the post-LP safety pass of `planner.safety` then scales down the velocities of vehicles whose
   straight-line step would bring two discs (true radius plus `SwarmParams.safety_margin_m`)
-  into contact, to a fixed point. It needs every vehicle's LP result, so a planner that plans
+  closer than the clearance floor (`AvoidanceParams.min_clearance_m`; default 5 % of the
+  smallest radius of the step's swarms, issue 12 item 3), to a fixed point. ORCA's radii carry
+  half the floor each (beside `safe_margin_m`), so the LP already aims past the floor and a pair
+  found inside it is "overlapping" for ORCA, whose overlap branch separates it. It needs every vehicle's LP result, so a planner that plans
   only its own swarm (`plan_for`) also runs the LP for the other swarms' vehicles as they would
   (assumption 2: same algorithm, same observations), from the gains it assumes for them.
 
@@ -79,6 +82,9 @@ if TYPE_CHECKING:
 OWN_SWARM_RESPONSIBILITY = 0.5
 """Share of avoidance inside one swarm: ORCA's reciprocal half (van den Berg et al. 2011)."""
 
+DEFAULT_CLEARANCE_FLOOR_FRACTION = 0.05
+"""Default clearance floor: this fraction of the smallest vehicle radius (issue 12, item 3)."""
+
 
 @dataclass(frozen=True)
 class SwarmParams:
@@ -130,6 +136,11 @@ class AvoidanceParams:
     """"safe" only: radius added for ORCA (not for the safety pass, nor for the metrics), m."""
     safety_pass: bool = True
     """"safe" only: run the post-LP safety pass (False only to measure what the margin does alone)."""
+    min_clearance_m: float | None = None
+    """"safe" only: the clearance floor, m, the safety pass keeps between discs (radius plus
+    `safety_margin_m`) instead of 0: a pair at least this far apart stays so along the step's
+    straight-line motion, a pair closer may only separate. None: `DEFAULT_CLEARANCE_FLOOR_FRACTION`
+    of the smallest radius among the step's swarms (`clearance_floor_m`); 0: discs may touch."""
 
     def __post_init__(self) -> None:
         for field_name in ("tau_s", "dt_s"):
@@ -156,6 +167,12 @@ class AvoidanceParams:
         if not (np.isfinite(self.safe_margin_m) and self.safe_margin_m >= 0):
             raise PlannerInputError(
                 f"avoidance: safe_margin_m must be >= 0, got {self.safe_margin_m}"
+            )
+        if self.min_clearance_m is not None and not (
+            np.isfinite(self.min_clearance_m) and self.min_clearance_m >= 0
+        ):
+            raise PlannerInputError(
+                f"avoidance: min_clearance_m must be >= 0 or None, got {self.min_clearance_m}"
             )
 
 
@@ -290,8 +307,20 @@ def _view_gains(planner: int, swarms: Sequence[SwarmParams], params: AvoidancePa
     return tuple(own if s == planner else other for s in range(len(swarms)))
 
 
+def clearance_floor_m(swarms: Sequence[SwarmParams], params: AvoidanceParams) -> float:
+    """The clearance floor the safety pass keeps, m: `params.min_clearance_m`, or by default
+    `DEFAULT_CLEARANCE_FLOOR_FRACTION` of the smallest radius in `swarms` (0 in "paper" mode,
+    which has no pass)."""
+    if params.mode != "safe":
+        return 0.0
+    if params.min_clearance_m is not None:
+        return float(params.min_clearance_m)
+    return DEFAULT_CLEARANCE_FLOOR_FRACTION * min(s.radius_m for s in swarms)
+
+
 def _orca_radii(swarms: Sequence[SwarmParams], params: AvoidanceParams) -> NDArray[np.float64]:
-    extra = params.safe_margin_m if params.mode == "safe" else 0.0
+    # "safe": the LP's buffer on top of half the floor per vehicle (the module docstring).
+    extra = params.safe_margin_m + 0.5 * clearance_floor_m(swarms, params) if params.mode == "safe" else 0.0
     return np.array([s.radius_m + s.safety_margin_m + extra for s in swarms])
 
 
@@ -515,6 +544,7 @@ def plan_step(
     else:
         radius_of = _orca_radii(swarms, params)[scene.swarm_of]
         contact_of = _contact_radii(swarms)[scene.swarm_of]
+        floor_m = clearance_floor_m(swarms, params)
         max_speed_of = np.array([s.max_speed_m_s for s in swarms])[scene.swarm_of]
         if fast:
             # The neighbour table depends on positions, radii and speed bounds only, not on
@@ -563,7 +593,7 @@ def plan_step(
                 )
             if _runs_pass(params):
                 safe = safety_pass(
-                    scene.pos_all, lp_v, contact_of, dt_s=params.dt_s,
+                    scene.pos_all, lp_v, contact_of, dt_s=params.dt_s, min_clearance_m=floor_m,
                     pairs="candidates" if fast else "all",
                 )
                 final_v, limited, stopped = safe.velocities_enu_m_s, safe.limited, safe.stopped
@@ -705,7 +735,8 @@ def plan_step_reference(
                 for j in range(n_swarms) for i in range(X[j].shape[0])
             ])
             safe = safety_pass(
-                scene.pos_all, lp_all, contact[scene.swarm_of], dt_s=params.dt_s, pairs="all"
+                scene.pos_all, lp_all, contact[scene.swarm_of], dt_s=params.dt_s,
+                min_clearance_m=clearance_floor_m(swarms, params), pairs="all",
             )
             fallback = fallback or safe.fallback
             sl = slice(scene.offsets[p], scene.offsets[p + 1])

@@ -1,4 +1,4 @@
-"""The deterministic post-LP safety pass: scale velocities down until no step brings two discs into contact.
+"""The deterministic post-LP safety pass: scale velocities down until no step brings two discs closer than the floor.
 
 Why it exists (issue 2, item 11): Algorithm 1 is only as safe as its linear program. When the
 half-planes have no common point, the least-violating fallback (RVO2's linearProgram3) returns a
@@ -7,10 +7,17 @@ touching by rounding take ORCA's overlap branch, which aims to separate them wit
 does not bound what happens between the sampled instants. This pass runs after the LP on every
 vehicle's chosen velocity and checks, exactly, the straight-line motion of the coming step:
 
-- a pair that is not in contact (`|p| >= R`, `R = r_i + r_j`) must stay at `|p(t)| >= R` for every
-  `t in [0, dt]` (closest approach of two linear motions);
-- a pair already in contact (by rounding) may only separate: `p . (v_j - v_i) >= 0`, so its
-  distance, a convex function of `t`, does not decrease during the step.
+- a pair that is not in contact (`|p| >= R`, `R = r_i + r_j + f`) must stay at `|p(t)| >= R` for
+  every `t in [0, dt]` (closest approach of two linear motions);
+- a pair already in contact (closer than `R`: by rounding, from its start, or measured so in
+  flight) may only separate: `p . (v_j - v_i) >= 0`, so its distance, a convex function of `t`,
+  does not decrease during the step.
+
+`f = min_clearance_m >= 0` is the clearance floor (issue 12, item 3): "contact" is a gap of `f`
+between the discs, not 0, so a pair that starts at least `f` apart keeps at least `f` (to the
+exact closest approach; the pass stops it `CONTACT_BUFFER_M` before the floor), and rounding can
+no longer put two discs into the touching (`-1e-15 m`) state that `f = 0` allows. Every rule
+below reads the same with `R` in place of `r_i + r_j`, so the floor costs nothing in the proofs.
 
 A pair that breaks its rule has both velocities scaled by the same factor `alpha`: scaling both
 by `alpha` shortens their relative straight-line path to its first `alpha` fraction, so `alpha` is
@@ -27,14 +34,14 @@ Scaling a velocity down keeps the vehicle on the segment it would have flown, so
 unscaled step stayed inside the (convex) area still does, and the max speed is not exceeded.
 
 Only pairs that can touch within the step can ever conflict: a pair at centre distance
-`d >= r_i + r_j + (|v_i| + |v_j|) dt` stays apart for every `t in [0, dt]`, and scaling velocities
+`d >= r_i + r_j + f + (|v_i| + |v_j|) dt` stays apart for every `t in [0, dt]`, and scaling velocities
 down (the only thing the pass does) never brings a new pair within that bound. So the pass works on
 these *candidate pairs* (`candidate_pairs`, a k-d tree's `query_pairs`), in the all-pairs order
 (`i < j`, lexicographic), and returns exactly what the all-pairs pass returns: each vehicle takes
 the minimum of its conflicts' factors, and a pair left out has factor 1 in every round
 (`pairs="all"` keeps the O(n^2) pass as the reference; `tests/planner/test_safety.py`).
 
-Determinism: the pass is a pure function of positions, velocities and radii, with a fixed order of
+Determinism: the pass is a pure function of positions, velocities, radii and the floor, with a fixed order of
 operations, so every swarm's planner computes the same result from the same observations
 (assumption 2 of the paper), which keeps the independent planners consistent.
 """
@@ -86,14 +93,14 @@ def _pair_factors(
     """Largest common velocity factor in `[0, 1]` that keeps each pair's step safe, `(n_pairs,)`.
 
     `rel_pos_m (n_pairs, 2)` is `x_j - x_i`, `rel_disp_m (n_pairs, 2)` is `(v_j - v_i) dt` and
-    `contact_m (n_pairs,)` is `r_i + r_j`. 1 means the pair is already safe.
+    `contact_m (n_pairs,)` is `r_i + r_j + f` (the floor included). 1 means the pair is already safe.
     """
     dist_sq = np.einsum("pk,pk->p", rel_pos_m, rel_pos_m)
     disp_sq = np.einsum("pk,pk->p", rel_disp_m, rel_disp_m)
     b = np.einsum("pk,pk->p", rel_pos_m, rel_disp_m)
     factors = np.ones(rel_pos_m.shape[0])
 
-    # Case "already in contact" (by rounding): only separating motion (b >= 0) is allowed; the
+    # Case "already in contact" (closer than the floor): only separating motion (b >= 0) is allowed; the
     # common factor cannot change the sign of b, so the only safe choice is to stop both.
     in_contact = dist_sq < contact_m**2
     factors[in_contact & (b < 0.0)] = 0.0
@@ -116,27 +123,37 @@ def _pair_factors(
 
 
 def candidate_pairs(
-    positions_enu_m: ArrayLike, velocities_enu_m_s: ArrayLike, radii_m: ArrayLike, *, dt_s: float
+    positions_enu_m: ArrayLike,
+    velocities_enu_m_s: ArrayLike,
+    radii_m: ArrayLike,
+    *,
+    dt_s: float,
+    min_clearance_m: float = 0.0,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """Pairs `(i, j)`, `i < j` in lexicographic order, that can come into contact within one step.
 
-    `i (p,)`, `j (p,)`: every pair with `|x_j - x_i| < r_i + r_j + (|v_i| + |v_j|) dt` (widened by
-    a hair against rounding); the others cannot conflict, now or after any scaling down. From a
-    k-d tree's `query_pairs` at the largest such bound, then the exact per-pair bound.
+    `i (p,)`, `j (p,)`: every pair with `|x_j - x_i| < r_i + r_j + f + (|v_i| + |v_j|) dt`, `f` the
+    floor `min_clearance_m` (widened by a hair against rounding); the others cannot conflict, now
+    or after any scaling down. From a k-d tree's `query_pairs` at the largest such bound, then the
+    exact per-pair bound.
     """
     pos, vel, radii = _validated(positions_enu_m, velocities_enu_m_s, radii_m, dt_s)
-    return _candidates(pos, vel, radii, dt_s)
+    return _candidates(pos, vel, radii, dt_s, _validated_floor(min_clearance_m))
 
 
 def _candidates(
-    pos: NDArray[np.float64], vel: NDArray[np.float64], radii: NDArray[np.float64], dt_s: float
+    pos: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    dt_s: float,
+    floor_m: float,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     n = pos.shape[0]
     if n < 2:
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty.copy()
     reach = radii + np.hypot(vel[:, 0], vel[:, 1]) * dt_s
-    bound = 2.0 * float(reach.max())
+    bound = 2.0 * float(reach.max()) + floor_m
     bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
     pairs = cKDTree(pos).query_pairs(bound, output_type="ndarray")
     if pairs.size == 0:
@@ -144,7 +161,7 @@ def _candidates(
         return empty, empty.copy()
     i = np.minimum(pairs[:, 0], pairs[:, 1]).astype(np.intp)
     j = np.maximum(pairs[:, 0], pairs[:, 1]).astype(np.intp)
-    pair_bound = reach[i] + reach[j]
+    pair_bound = reach[i] + reach[j] + floor_m
     pair_bound += _CANDIDATE_SLACK_REL * (1.0 + pair_bound)
     d = pos[j] - pos[i]
     keep = d[:, 0] * d[:, 0] + d[:, 1] * d[:, 1] < pair_bound * pair_bound
@@ -154,12 +171,19 @@ def _candidates(
 
 
 def unsafe_pairs(
-    positions_enu_m: ArrayLike, velocities_enu_m_s: ArrayLike, radii_m: ArrayLike, *, dt_s: float
+    positions_enu_m: ArrayLike,
+    velocities_enu_m_s: ArrayLike,
+    radii_m: ArrayLike,
+    *,
+    dt_s: float,
+    min_clearance_m: float = 0.0,
 ) -> list[tuple[int, int]]:
-    """Pairs `(i, j)`, `i < j`, whose coming straight-line step breaks the pass's rules."""
+    """Pairs `(i, j)`, `i < j`, whose coming straight-line step breaks the pass's rules (floor
+    `min_clearance_m`)."""
     pos, vel, radii = _validated(positions_enu_m, velocities_enu_m_s, radii_m, dt_s)
+    floor_m = _validated_floor(min_clearance_m)
     i, j = np.triu_indices(pos.shape[0], k=1)
-    f = _pair_factors(pos[j] - pos[i], (vel[j] - vel[i]) * dt_s, radii[i] + radii[j])
+    f = _pair_factors(pos[j] - pos[i], (vel[j] - vel[i]) * dt_s, radii[i] + radii[j] + floor_m)
     bad = f < 1.0
     return [(int(a), int(b)) for a, b in zip(i[bad], j[bad])]
 
@@ -181,33 +205,43 @@ def _validated(
     return pos, vel, radii
 
 
+def _validated_floor(min_clearance_m: float) -> float:
+    floor_m = float(min_clearance_m)
+    if not (np.isfinite(floor_m) and floor_m >= 0.0):
+        raise PlannerInputError(f"min_clearance_m must be finite and >= 0, got {min_clearance_m!r}")
+    return floor_m
+
+
 def safety_pass(
     positions_enu_m: ArrayLike,
     velocities_enu_m_s: ArrayLike,
     radii_m: ArrayLike,
     *,
     dt_s: float,
+    min_clearance_m: float = 0.0,
     max_rounds: int = DEFAULT_MAX_ROUNDS,
     pairs: Literal["candidates", "all"] = "candidates",
 ) -> SafetyResult:
     """Scale velocities down until no pair's coming step breaks the rules of the module docstring.
 
     `positions_enu_m (n, 2)`, `velocities_enu_m_s (n, 2)` (the LP's choices), `radii_m (n,)` (the
-    contact radii, margins included). `pairs`: "candidates" (default) checks only the pairs that
+    contact radii, margins included). `min_clearance_m` (>= 0, m): the floor `f` kept between
+    discs (0: the discs may touch). `pairs`: "candidates" (default) checks only the pairs that
     can touch within the step (`candidate_pairs`), "all" every pair (the O(n^2) reference); the
     results are the same. Returns the safe velocities and what was changed.
     """
     pos, vel, radii = _validated(positions_enu_m, velocities_enu_m_s, radii_m, dt_s)
+    floor_m = _validated_floor(min_clearance_m)
     n = pos.shape[0]
     scale = np.ones(n)
     if pairs == "candidates":
-        i, j = _candidates(pos, vel, radii, dt_s)
+        i, j = _candidates(pos, vel, radii, dt_s, floor_m)
     elif pairs == "all":
         i, j = np.triu_indices(n, k=1)
     else:
         raise PlannerInputError(f"pairs must be 'candidates' or 'all', got {pairs!r}")
     rel_pos = pos[j] - pos[i]
-    contact = radii[i] + radii[j]
+    contact = radii[i] + radii[j] + floor_m
     rounds = 0
     fallback = False
 

@@ -586,6 +586,16 @@ def _build_density(mission: Mission, area: ConvexArea | None, errs: _Collector) 
     return built
 
 
+def _clearance_floor_m(mission: Mission) -> float:
+    """`control.min_clearance_m`, or 5 % of the smallest radius in the mission (fixed for the
+    whole mission: a planner's floor must not change with the swarms it happens to observe)."""
+    from planner.algorithm import DEFAULT_CLEARANCE_FLOOR_FRACTION
+
+    if mission.control.min_clearance_m is not None:
+        return float(mission.control.min_clearance_m)
+    return DEFAULT_CLEARANCE_FLOOR_FRACTION * min(spec.radius_m for spec in mission.swarms)
+
+
 def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionPlan:
     """Check a mission and resolve it into a `MissionPlan` (ENU metres, planner parameters).
 
@@ -621,6 +631,7 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
         estimated_gain=ctrl.estimated_gain,
         boundary=ctrl.boundary,
         mode=ctrl.planner,
+        min_clearance_m=_clearance_floor_m(mission),
     )
     swarms = []
     g = 0

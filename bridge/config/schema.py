@@ -220,6 +220,9 @@ class ControlSpec(_Spec):
     """Keep vehicle centres inside the area with static boundary half-planes."""
     rate_hz: RateHz = 10.0
     """Setpoint rate when flying, Hz (PX4 needs more than 2 Hz in OFFBOARD)."""
+    min_clearance_m: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=1000.0)] | None = None
+    """Clearance floor the safety pass keeps between discs (radius plus safety margin), m;
+    null: 5 % of the smallest radius in the mission; 0: discs may touch (`planner: safe` only)."""
     max_steps: Annotated[int, Strict(), Field(ge=1, le=10_000_000)] = 3000
     """Step limit of `simulate` and of each Monte Carlo run."""
 
