@@ -447,6 +447,14 @@ def pair_responsibility(
     return np.where(nb >= 0, np.where(same, own, foreign), 0.0)
 
 
+def _kernel_array(array: np.ndarray) -> np.ndarray:
+    """`array`, C-contiguous and writable (a copy only when it is not). numba types read-only
+    arrays apart from writable ones, so a read-only input (the area's edges, a neighbour table)
+    would compile a second `_orca_batch`, possibly in the middle of a flight
+    (`planner.warmup`); with this every call has the one signature."""
+    return array if array.flags.c_contiguous and array.flags.writeable else np.array(array, order="C")
+
+
 def orca_velocities_fast(
     pos_enu_m: object,
     vel_ref_enu_m_s: object,
@@ -532,6 +540,9 @@ def orca_velocities_fast(
     out_vel = np.empty((n, 2))
     out_feasible = np.empty(n, dtype=np.bool_)
     out_violation = np.empty(n)
+    pos, vel, pref, radius, max_speed, nb, share_table, normals, offsets = (
+        _kernel_array(a) for a in (pos, vel, pref, radius, max_speed, nb, share_table, normals, offsets)
+    )
     status = _orca_batch(
         pos, vel, pref, radius, max_speed, nb, share_table, share_scalar, use_table,
         1.0 / tau, 1.0 / dt, dt, normals, offsets, margin, fraction,
