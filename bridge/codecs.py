@@ -13,6 +13,7 @@ below, never with a bare `/ 1e7`.
 from __future__ import annotations
 
 import math
+import struct
 from dataclasses import dataclass
 from enum import IntEnum, IntFlag
 from typing import Any
@@ -551,3 +552,42 @@ def decode_traffic_report(msg: Any) -> TrafficReport:
         tslc_s=int(msg.tslc),
         flags=int(msg.flags),
     )
+
+
+# --- parameters ---------------------------------------------------------------------------
+class MavParamType(IntEnum):
+    """MAV_PARAM_TYPE of the parameters the bridge sets."""
+
+    INT32 = 6
+    REAL32 = 9
+
+
+@dataclass(frozen=True)
+class ParamValue:
+    """A PARAM_VALUE: one parameter as the autopilot holds it."""
+
+    name: str
+    value: float
+    """The value (an int32 parameter decoded to its integer value)."""
+    param_type: int
+
+
+def encode_param_value(value: float, param_type: MavParamType) -> float:
+    """The float that carries `value` in PARAM_SET.
+
+    PX4 sends and takes integer parameters byte-wise: the int32's four bytes reinterpreted as
+    a float32 (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), not converted.
+    """
+    if param_type == MavParamType.INT32:
+        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+    return float(value)
+
+
+def decode_param_value(msg: Any) -> ParamValue:
+    """PARAM_VALUE -> ParamValue (byte-wise int32 decoded, as `encode_param_value`)."""
+    name = msg.param_id.decode("ascii", "replace") if isinstance(msg.param_id, bytes) else str(msg.param_id)
+    name = name.rstrip("\x00")
+    value = float(msg.param_value)
+    if int(msg.param_type) == MavParamType.INT32:
+        value = float(struct.unpack("<i", struct.pack("<f", msg.param_value))[0])
+    return ParamValue(name=name, value=value, param_type=int(msg.param_type))

@@ -342,6 +342,143 @@ def check_tlog(path: Path) -> int:
 
 
 # --- the demo --------------------------------------------------------------------------------
+#: The backends `demo`, `sitl` and `faults` fly on.
+AUTOPILOTS = ("builtin", "px4", "ardupilot")
+
+
+class Backend:
+    """The vehicles a demo flies: the built-in simulator or real PX4 instances (started, stopped)."""
+
+    def __init__(self, plan: Any, autopilot: str, out: Path, *, px4_path: str | None = None,
+                 gcs_port: int | None = None) -> None:
+        if autopilot not in AUTOPILOTS:
+            raise ConfigError("--autopilot", f"unknown autopilot {autopilot!r}; choose one of {', '.join(AUTOPILOTS)}")
+        if autopilot == "ardupilot":
+            raise ConfigError("--autopilot", "ArduPilot is not supported yet (its own issue); use builtin or px4")
+        self.plan = plan
+        self.autopilot = autopilot
+        self.out = out
+        self.truth_csv = out / "truth.csv"
+        self._sim: Any = None
+        self._fleet: Any = None
+        self._relays: list[Any] = []
+        if autopilot == "builtin":
+            from bridge.sitl_launch import build_manifest, write_manifest
+
+            manifest = build_manifest(plan, ground_truth_csv=self.truth_csv, gcs_port=gcs_port)
+            self._manifest_path = write_manifest(manifest, out / "sitl_manifest.json")
+            ports = [v["port"] for v in manifest["vehicles"]]
+            self.description = f"the built-in simulator on UDP 127.0.0.1:{min(ports)}-{max(ports)}"
+            self.label = "the built-in simulator"
+        else:
+            from bridge.px4_sitl import find_px4, fleet_from_plan
+
+            install = find_px4(px4_path)  # ConfigError (exit 2) naming --px4 when there is none
+            self._fleet, self._relays = fleet_from_plan(plan, install, truth_csv=self.truth_csv,
+                                                        log_dir=out / "px4", gcs_port=gcs_port or 14550)
+            self.description = (f"{len(plan.vehicles)} real PX4 SITL instances (SIH physics) from {install.root}, "
+                                f"offboard links to UDP 127.0.0.1:{min(v.port for v in plan.vehicles)}-"
+                                f"{max(v.port for v in plan.vehicles)}")
+            self.label = "real PX4 v1.17 SITL (SIH)"
+
+    def start(self) -> Backend:
+        """Start the vehicles and wait until every one is ready (stopping them all on failure)."""
+        if self._fleet is None:
+            from bridge.sitl_launch import SimulatorProcess
+
+            self._sim = SimulatorProcess(self._manifest_path, log_path=self.out / "sitl.log").start()
+            return self
+        try:
+            for relay in self._relays:
+                relay.start()
+            self._fleet.start()
+        except BaseException:
+            self.stop()
+            raise
+        return self
+
+    def stop(self) -> None:
+        """Stop every vehicle process (and relay)."""
+        if self._sim is not None:
+            self._sim.stop()
+        if self._fleet is not None:
+            self._fleet.stop()
+        for relay in self._relays:
+            relay.stop()
+
+    def pids(self) -> dict[str, int]:
+        """Process ids of the vehicle processes, by name."""
+        if self._sim is not None and self._sim.process is not None:
+            return {"sitl": self._sim.process.pid}
+        return {f"px4 {k}": v for k, v in self._fleet.pids().items()} if self._fleet is not None else {}
+
+
+class CpuSampler:
+    """CPU use of this process and every descendant over a run (psutil; a thread)."""
+
+    def __init__(self, period_s: float = 1.0) -> None:
+        import psutil
+
+        self._psutil = psutil
+        self.period_s = period_s
+        self._first: dict[int, tuple[float, float, str]] = {}
+        self._last: dict[int, tuple[float, float]] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True, name="cpu")
+
+    def start(self) -> CpuSampler:
+        self._thread.start()
+        return self
+
+    def stop(self) -> dict[str, dict[str, float]]:
+        """Stop; returns per process ``{"cpu_percent_of_one_core", "seconds"}`` by its label."""
+        self._stop.set()
+        self._thread.join(timeout=2.0)
+        out: dict[str, dict[str, float]] = {}
+        for pid, (t0, c0, label) in self._first.items():
+            t1, c1 = self._last.get(pid, (t0, c0))
+            if t1 - t0 < 1.0:
+                continue
+            key = label if label not in out else f"{label} ({pid})"
+            out[key] = {"cpu_percent_of_one_core": round(100.0 * (c1 - c0) / (t1 - t0), 1),
+                        "seconds": round(t1 - t0, 1)}
+        return out
+
+    def _run(self) -> None:
+        me = self._psutil.Process()
+        while True:
+            try:
+                procs = [me, *me.children(recursive=True)]
+            except self._psutil.Error:
+                procs = [me]
+            now_s = time.monotonic()
+            for proc in procs:
+                try:
+                    times = proc.cpu_times()
+                    used = times.user + times.system
+                    if proc.pid not in self._first:
+                        self._first[proc.pid] = (now_s, used, _process_label(proc))
+                    self._last[proc.pid] = (now_s, used)
+                except self._psutil.Error:
+                    continue
+            if self._stop.wait(self.period_s):
+                return
+
+
+def _process_label(proc: Any) -> str:
+    try:
+        cmd = proc.cmdline()
+    except Exception:  # noqa: BLE001 - a process that just ended
+        return str(proc.pid)
+    if "--swarm" in cmd:
+        return f"planner {cmd[cmd.index('--swarm') + 1]}"
+    if cmd and cmd[0].endswith("/px4") and "-i" in cmd:
+        return f"px4 instance {cmd[cmd.index('-i') + 1]}"
+    if "sitl" in cmd:
+        return "built-in simulator"
+    return "supervisor" if proc.pid == os.getpid() else " ".join(Path(c).name for c in cmd[:3])
+
+
 def run_demo(
     mission_path: Path,
     out: Path,
@@ -350,12 +487,13 @@ def run_demo(
     timeout_s: float = 600.0,
     log_level: str = "INFO",
     live: bool = True,
+    autopilot: str = "builtin",
+    px4_path: str | None = None,
 ) -> dict[str, Any]:
-    """Fly `mission_path` in the built-in simulator end to end; returns the summary (also written)."""
+    """Fly `mission_path` end to end on `autopilot`'s vehicles; returns the summary (also written)."""
     from bridge.config import load_and_resolve
     from bridge.outputs import write_json, write_trajectory_csv
     from bridge.plots import plot_trajectories
-    from bridge.sitl_launch import SimulatorProcess, build_manifest, write_manifest
 
     t0 = time.monotonic()
     mission_path = Path(mission_path)
@@ -363,16 +501,15 @@ def run_demo(
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", f"{out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
-    truth_csv = out / "truth.csv"
-    manifest = build_manifest(plan, ground_truth_csv=truth_csv)
-    manifest_path = write_manifest(manifest, out / "sitl_manifest.json")
-    ports = [v["port"] for v in manifest["vehicles"]]
+    backend = Backend(plan, autopilot, out, px4_path=px4_path)  # config errors before anything starts
+    truth_csv = backend.truth_csv
     _say(f"demo: {plan.name}: {len(plan.vehicles)} vehicles in {len(plan.swarms)} swarms "
-         f"({', '.join(s.name for s in plan.swarms)}), simulator on UDP 127.0.0.1:{min(ports)}-{max(ports)}")
-    sim = SimulatorProcess(manifest_path, log_path=out / "sitl.log").start()
+         f"({', '.join(s.name for s in plan.swarms)}) on {backend.description}")
+    cpu = CpuSampler().start()
+    backend.start()
     failure: SwarmcoverError | None = None
     try:
-        _say("demo: simulator ready; starting one planner process per swarm")
+        _say(f"demo: {backend.label} ready; starting one planner process per swarm")
         try:
             reports = supervise_swarms(
                 mission_path, [s.name for s in plan.swarms], duration_s=duration_s, land_at_end=True,
@@ -383,7 +520,8 @@ def run_demo(
             failure = exc
             reports = getattr(exc, "reports", {})
     finally:
-        sim.stop()
+        backend.stop()
+        cpu_use = cpu.stop()
     _say(f"demo: flights ended after {time.monotonic() - t0:.0f} s; writing the report to {out}")
 
     truth = read_ground_truth(truth_csv, plan)
@@ -395,7 +533,7 @@ def run_demo(
         flown = truth_result(plan, truth, window, converged=converged)
         summary.update(flown.summary())
         write_trajectory_csv(out / "flight.csv", flown)
-        subtitle = (f"flown in the built-in simulator, {flown.steps * flown.dt_s:.0f} s in OFFBOARD, "
+        subtitle = (f"flown on {backend.label}, {flown.steps * flown.dt_s:.0f} s in OFFBOARD, "
                     f"min clearance {summary['min_clearance_m']:.2f} m, collisions {summary['collisions']}, "
                     f"{'converged' if converged else 'not converged'}")
         plot_trajectories(flown, out / "flight.png", title=f"{plan.name} (ground truth, metres in the mission frame)",
@@ -424,6 +562,8 @@ def run_demo(
     summary["links"] = links
     summary["tlogs"] = tlogs
     summary["swarm_reports"] = {k: {kk: vv for kk, vv in r.items() if kk != "links"} for k, r in reports.items()}
+    summary["autopilot"] = autopilot
+    summary["cpu"] = cpu_use
     summary["wall_time_s"] = time.monotonic() - t0
     summary["files"] = {"flight_csv": "flight.csv", "flight_png": "flight.png", "geojson": "flight.geojson",
                         "truth_csv": "truth.csv", "tlogs": "tlogs/", "logs": "logs/"}

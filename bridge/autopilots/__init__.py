@@ -56,6 +56,10 @@ class Autopilot(Protocol):
         """The command that switches to position hold."""
         ...
 
+    def failsafe_params(self, *, offboard_loss_action: str, offboard_loss_timeout_s: float) -> tuple:
+        """`ParamRequest`s that make the mission's failsafe policy the vehicle's own."""
+        ...
+
     def land(self) -> CommandLong:
         """The command that lands in place."""
         ...

@@ -5,9 +5,12 @@ PX4 packs its mode into HEARTBEAT.custom_mode as ``main_mode << 16 | sub_mode <<
 with MAV_MODE_FLAG_CUSTOM_MODE_ENABLED set in base_mode. MAV_CMD_DO_SET_MODE takes the same
 numbers unpacked: param1 base mode flags, param2 main mode, param3 sub mode.
 
-Offboard rules (PX4 1.14+): the switch to OFFBOARD is refused unless setpoints have been
-arriving faster than 2 Hz, for about a second; once in OFFBOARD, a gap longer than
-COM_OF_LOSS_T (default 1.0 s) drops the vehicle to its failsafe (hold by default).
+Offboard rules, as measured on PX4 v1.17 (../shared/px4-sitl/README.md) and read in its
+`offboardCheck.cpp`: OFFBOARD is available once one setpoint arrived within COM_OF_LOSS_T
+(1.0 s), a recency check, not a stream length; once in OFFBOARD, a gap longer than
+COM_OF_LOSS_T triggers the offboard-loss failsafe COM_OBL_RC_ACT, whose default (position
+mode) falls back to a return without RC. `fly` therefore sets COM_OBL_RC_ACT and
+COM_OF_LOSS_T from the mission's failsafe section and reads them back before arming.
 """
 
 from __future__ import annotations
@@ -15,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-from bridge.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag
+from bridge.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag, MavParamType
 
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4 and ArduPilot).
 FORCE_DISARM_MAGIC = 21196.0
@@ -98,6 +101,39 @@ def set_mode_command(mode: Px4Mode) -> CommandLong:
     )
 
 
+class Px4OffboardLossAction(IntEnum):
+    """COM_OBL_RC_ACT values (PX4's `offboard_loss_failsafe_mode`, commander/failsafe)."""
+
+    POSITION = 0
+    ALTITUDE = 1
+    STABILIZED = 2
+    RETURN = 3
+    LAND = 4
+    HOLD = 5
+    TERMINATE = 6
+    DISARM = 7
+
+
+#: The mission's `failsafe.offboard_loss_action` -> COM_OBL_RC_ACT. PX4's default (0, position
+#: mode) needs RC sticks; without RC, PX4's fallback is a return (see ../shared/px4-sitl/README.md).
+OFFBOARD_LOSS_ACTIONS = {
+    "hold": Px4OffboardLossAction.HOLD,
+    "land": Px4OffboardLossAction.LAND,
+    "return": Px4OffboardLossAction.RETURN,
+}
+
+
+@dataclass(frozen=True)
+class ParamRequest:
+    """A parameter the bridge sets before arming and reads back."""
+
+    name: str
+    value: float
+    param_type: MavParamType
+    tolerance: float = 0.0
+    """Largest difference between asked and read-back value that counts as set."""
+
+
 class Px4Autopilot:
     """The PX4 strategy (see `bridge.autopilots.Autopilot`)."""
 
@@ -155,6 +191,13 @@ class Px4Autopilot:
     def set_hold(self) -> CommandLong:
         """DO_SET_MODE AUTO.LOITER."""
         return set_mode_command(HOLD)
+
+    def failsafe_params(self, *, offboard_loss_action: str, offboard_loss_timeout_s: float) -> tuple[ParamRequest, ...]:
+        """The parameters that make the mission's failsafe policy the vehicle's own."""
+        return (
+            ParamRequest("COM_OBL_RC_ACT", float(OFFBOARD_LOSS_ACTIONS[offboard_loss_action]), MavParamType.INT32),
+            ParamRequest("COM_OF_LOSS_T", float(offboard_loss_timeout_s), MavParamType.REAL32, tolerance=1e-4),
+        )
 
     def land(self) -> CommandLong:
         """MAV_CMD_NAV_LAND at the current position (NaN lat/lon/yaw)."""

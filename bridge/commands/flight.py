@@ -248,10 +248,14 @@ def register(app: typer.Typer) -> None:
         timeout: float = typer.Option(600.0, "--timeout", help="Give up after this many seconds in all."),
         log_level: str = typer.Option("INFO", "--log-level", help="DEBUG, INFO, WARNING or ERROR."),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
+        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator) or px4 "
+                                      "(one real PX4 SITL instance per vehicle)."),
+        px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
+                                          "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
     ) -> None:
-        """Fly a mission in the built-in simulator end to end and write the report."""
+        """Fly a mission end to end (built-in simulator or real PX4) and write the report."""
         from bridge.demo import DEFAULT_DEMO_MISSION, run_demo
 
         setup_logging(log_level, None)
         run_demo(mission or DEFAULT_DEMO_MISSION, out, duration_s=duration, timeout_s=timeout,
-                 log_level=log_level, live=not no_live)
+                 log_level=log_level, live=not no_live, autopilot=autopilot, px4_path=px4)

@@ -41,6 +41,9 @@ __all__ = [
 
 #: PX4 multi-vehicle SITL: vehicle i sends to UDP 14540+i, where the offboard client listens.
 PX4_SITL_BASE_PORT = 14540
+#: Default ICAO addresses: ``SITL_ICAO_BASE + system_id`` (the built-in simulator's convention,
+#: `sitl/adsb.py`; 32-bit, so never a real aircraft's 24-bit address).
+SITL_ICAO_BASE = 0xC0FFEE00
 
 
 def _frozen(a: Any) -> NDArray[np.float64]:
@@ -69,6 +72,8 @@ class VehiclePlan:
     """UDP/TCP port of `url` (None for a serial link)."""
     faults: dict[str, Any]
     """Simulator fault knobs set for this vehicle (the mission's defaults, then its own)."""
+    icao_address: int = 0
+    """ICAO address of its traffic reports (default ``SITL_ICAO_BASE + system_id``)."""
 
     @property
     def label(self) -> str:
@@ -449,6 +454,7 @@ def _connections(mission: Mission, errs: _Collector) -> list[list[tuple[str, int
     seen_listen: dict[int, str] = {}
     seen_connect: dict[tuple[str, int], str] = {}
     seen_sysid: dict[int, str] = {}
+    seen_icao: dict[int, str] = {}
     i = 0
     for s, swarm in enumerate(mission.swarms):
         row = []
@@ -480,6 +486,12 @@ def _connections(mission: Mission, errs: _Collector) -> list[list[tuple[str, int
                         if key in seen_connect:
                             errs.add(url_field, f"duplicate host and port {endpoint.host}:{port} (also {seen_connect[key]})")
                         seen_connect.setdefault(key, url_field)
+            icao = vehicle.icao_address if vehicle.icao_address is not None else SITL_ICAO_BASE + sysid
+            if icao in seen_icao:
+                errs.add(f"{base}.icao_address", f"duplicate ICAO address 0x{icao:X} (also {seen_icao[icao]}): "
+                                                 f"the other swarms could not tell the two apart")
+            else:
+                seen_icao[icao] = f"{base}.icao_address"
             sid_field = f"{base}.system_id"
             if sysid in seen_sysid:
                 errs.add(sid_field, f"duplicate system id {sysid} (also {seen_sysid[sysid]})")
@@ -645,6 +657,7 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
                 VehiclePlan(
                     swarm=spec.name, index=v, global_index=g, start_enu_m=_frozen(start),
                     url=url, system_id=sysid, port=port, faults=_faults(mission.sitl, vehicle.faults),
+                    icao_address=vehicle.icao_address if vehicle.icao_address is not None else SITL_ICAO_BASE + sysid,
                 )
             )
             g += 1

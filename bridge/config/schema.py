@@ -259,6 +259,10 @@ class VehicleSpec(_Spec):
     """pymavlink connection string; default ``udpin:127.0.0.1:(14540+i)`` for global index i."""
     system_id: SystemId | None = None
     """MAVLink system id; default i+1 (PX4 multi-vehicle SITL)."""
+    icao_address: Annotated[int, Strict(), Field(ge=1, le=0xFFFFFFFF)] | None = None
+    """The ICAO address its ADS-B transponder (or Remote ID) reports carry, how the other swarms
+    recognise it; default ``0xC0FFEE00 + system_id`` (the built-in simulator's and the px4
+    backend's convention; 32-bit, so it can never name a real aircraft)."""
     faults: FaultSpec | None = None
 
     @model_validator(mode="after")
@@ -337,6 +341,12 @@ class FailsafeSpec(_Spec):
 
     on_vehicle_lost: Literal["hold", "continue"] = "hold"
     on_command_refused: Literal["hold_all", "continue"] = "hold_all"
+    offboard_loss_action: Literal["hold", "land", "return"] = "hold"
+    """What the autopilot itself does when the setpoints stop (PX4: COM_OBL_RC_ACT), set and
+    read back on every vehicle before arming. "return" climbs to the autopilot's return altitude
+    and flies home across the area, through whatever is in the way."""
+    offboard_loss_timeout_s: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.1, le=60.0)] = 1.0
+    """Seconds without setpoints before that action (PX4: COM_OF_LOSS_T)."""
 
 
 class Mission(_Spec):

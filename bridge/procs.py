@@ -1,0 +1,59 @@
+"""Child processes that end with their parent.
+
+Every process the project starts (simulators, PX4 instances, planner processes) is started
+through `popen_child`: on Linux the kernel sends the child SIGTERM when the thread that
+started it dies (``prctl(PR_SET_PDEATHSIG)``), so a parent killed with SIGKILL leaves no
+orphan behind; the parent's own SIGTERM/SIGINT handling then stops its children in order.
+Children are started from the main thread where it matters (PDEATHSIG follows the starting
+*thread*, not the process), which is what every caller here does.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+import os
+import signal
+import subprocess
+import sys
+from collections.abc import Sequence
+from typing import Any
+
+LOG = logging.getLogger(__name__)
+
+#: prctl option number of PR_SET_PDEATHSIG (linux/prctl.h).
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent(sig: int) -> None:
+    """Runs in the child between fork and exec: ask for `sig` when the parent dies."""
+    if not sys.platform.startswith("linux"):
+        return
+    libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+    libc.prctl(_PR_SET_PDEATHSIG, sig, 0, 0, 0)
+    # The parent may have died between fork and prctl: then we were re-parented already.
+    if os.getppid() == 1:
+        os.kill(os.getpid(), sig)
+
+
+def popen_child(cmd: Sequence[str], *, death_signal: int = signal.SIGTERM, **kwargs: Any) -> subprocess.Popen[bytes]:
+    """`subprocess.Popen(cmd, **kwargs)` whose child gets `death_signal` when this process dies."""
+    return subprocess.Popen(list(cmd), preexec_fn=lambda: _die_with_parent(death_signal), **kwargs)
+
+
+def stop_child(proc: subprocess.Popen[bytes], *, name: str, timeout_s: float = 5.0,
+               signals: Sequence[int] = (signal.SIGTERM, signal.SIGKILL)) -> int | None:
+    """Send each of `signals` in turn until `proc` exits (bounded waits); returns its status."""
+    for sig in signals:
+        if proc.poll() is not None:
+            break
+        try:
+            proc.send_signal(sig)
+        except ProcessLookupError:
+            break
+        try:
+            proc.wait(timeout=timeout_s)
+        except subprocess.TimeoutExpired:
+            LOG.warning("%s did not stop on %s", name, signal.Signals(sig).name)
+    return proc.poll()
