@@ -13,6 +13,13 @@
    from its HOME_POSITION) -> `plan_step(..., plan_for=[own swarm])` -> one velocity-only
    SET_POSITION_TARGET_LOCAL_NED per vehicle, streamed at `rate_hz` by the link module.
 
+Between 3 and 4 the planner is warmed up (`planner.warmup`: numba kernels compiled or loaded
+from their disk cache) and a few steps of the mission's size are timed; when they do not fit in
+the control period nothing is armed (`PreflightError`). Every velocity setpoint of step 6
+expires `setpoint_life_s` after the step's time (min(tau_s, 2 control periods), at least 1.5
+periods); past it the streamer sends a hold (zero horizontal velocity, a fresh altitude-hold
+correction), so a stalled planner step never has its old velocity replayed (issue 12, item 1).
+
 Altitude is held by a vertical velocity correction (`codecs.altitude_hold_vz_ned_m_s`), so
 every setpoint is velocity-only with one type_mask.
 
@@ -44,6 +51,7 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
+from functools import partial
 from enum import Enum
 from pathlib import Path
 from typing import Any
@@ -59,6 +67,7 @@ from bridge.geo import MissionFrame, VehicleFrame
 from bridge.mavlink_link import SetpointStreamer, Stamped, VehicleLink
 from bridge.tracking import MarginModel, TrackingParams, TrackReport, TrackTable, TrackView
 from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
+from planner.warmup import timing_scene, warm_up
 
 LOG = logging.getLogger(__name__)
 
@@ -73,6 +82,14 @@ STATUS_LOG_PERIOD_S = 5.0
 #: follow the saw-tooth of report ages step by step (a radius that jitters every period slows
 #: convergence; a steady upper bound is just as safe).
 MARGIN_AGE_WINDOW_S = 3.0
+#: Life of a streamed hover setpoint (before OFFBOARD, while rejoining, after a failed step). A
+#: hover has zero horizontal velocity already, so its expiry only bounds how long its altitude
+#: correction is replayed before the streamer's fresh altitude hold (the same thing) takes over;
+#: long, so `setpoints_expired` counts stalled planner steps and not warm-ups.
+HOVER_SETPOINT_LIFE_S = 60.0
+#: A velocity setpoint lives at least this many control periods: the next step's setpoint comes
+#: one period later plus its planning time, and a shorter life would hold a healthy flight.
+MIN_SETPOINT_LIFE_PERIODS = 1.5
 
 
 # --- what a swarm process is told ------------------------------------------------------------
@@ -182,6 +199,15 @@ class FlightSettings:
     """Refuse to arm anything when a vehicle's own pre-arm checks fail (SYS_STATUS bit)."""
     message_rates_hz: tuple[tuple[int, float], ...] = ()
     """Extra (message id, rate) requests; the position messages follow `rate_hz`."""
+    planner_check_steps: int = 5
+    """Steps of the mission's size timed after the planner's warm-up, before arming: when their
+    median does not fit in the control period, nothing is armed (PreflightError)."""
+    stall_step_at_s: float | None = None
+    """Test hook, never set in a mission: the first planner step at least this long after
+    OFFBOARD hangs for `stall_for_s` (as a compiling or swapped-out planner would) before it
+    plans; the streamed setpoints must expire meanwhile. None: off."""
+    stall_for_s: float = 0.0
+    """Test hook: how long that step hangs, s (see `stall_step_at_s`)."""
 
 
 class VehicleState(str, Enum):
@@ -263,6 +289,14 @@ class FlightReport:
     flight_s: float = 0.0
     plan_time_mean_ms: float | None = None
     plan_time_max_ms: float | None = None
+    warmup_s: float | None = None
+    """Time to warm the planner before arming (numba compiling, or loading its disk cache), s."""
+    warmup_step_ms: list[float] = field(default_factory=list)
+    """Steps of the mission's size timed after the warm-up, ms (their median fits the period)."""
+    setpoint_life_s: float | None = None
+    """How long each velocity setpoint lived before the streamer held instead, s."""
+    setpoints_expired: int = 0
+    """Streamer periods, over the own vehicles, in which a setpoint had expired and a hold was sent."""
     setpoint_rate_hz: dict[str, float] = field(default_factory=dict)
     links: dict[str, dict[str, Any]] = field(default_factory=dict)
     events: list[dict[str, Any]] = field(default_factory=list)
@@ -317,6 +351,13 @@ class SwarmFlight:
         # The safety pass checks one control period ahead: in flight that is 1 / rate_hz (the
         # mission's dt_s is the offline simulator's step; they agree at the default 10 Hz).
         self.params = replace(mission.avoidance, dt_s=self.period_s)
+        # A velocity setpoint is good for about one ORCA horizon or two control periods, whichever
+        # is shorter (issue 12, item 1), and at least until the next step's setpoint can arrive.
+        self.setpoint_life_s = max(min(self.params.tau_s, 2.0 * self.period_s),
+                                   MIN_SETPOINT_LIFE_PERIODS * self.period_s)
+        self.report.setpoint_life_s = self.setpoint_life_s
+        self._stalled = False
+        """The `stall_step_at_s` test hook has fired."""
         self.tracks = TrackTable(
             TrackingParams(
                 stale_after_s=self.settings.track_stale_after_s,
@@ -357,6 +398,7 @@ class SwarmFlight:
             self._connect()
             self._configure_telemetry()
             self._preflight()
+            self._warm_up_planner()
             if self.stop_event.is_set():
                 self.report.outcome = "stopped before arming"
                 return self.report
@@ -504,6 +546,38 @@ class SwarmFlight:
             self._leave_out(own, "arm (pre-arm checks failing)")
         self._log("preflight passed for %d vehicles", len(self._own) - len(left_out))
 
+    def _warm_up_planner(self) -> None:
+        """Compile (or load) the planner's kernels, then time steps of this mission's size;
+        PreflightError, before anything is armed, when they do not fit in the control period."""
+        self._phase = "planner warm-up"
+        mission = self.mission
+        t0 = time.perf_counter()
+        warm_up(mission.area, density=mission.density, swarms=mission.swarms, params=self.params)
+        self.report.warmup_s = time.perf_counter() - t0
+        # Every planner runs every vehicle's LP ("safe" mode): the size is the whole mission's.
+        counts = [sum(1 for v in mission.vehicles if v.swarm == s.name) for s in mission.swarms]
+        scene = timing_scene(mission.area, counts)
+        still = [np.zeros_like(p) for p in scene]
+        own = [s.name for s in mission.swarms].index(mission.own)
+        times_s = []
+        for _ in range(max(1, self.settings.planner_check_steps)):
+            t1 = time.perf_counter()
+            plan_step(scene, still, mission.swarms, mission.area, density=mission.density, params=self.params,
+                      plan_for=[own])
+            times_s.append(time.perf_counter() - t1)
+        self.report.warmup_step_ms = [round(t * 1000.0, 3) for t in times_s]
+        typical_s = float(np.median(times_s))
+        self._log("planner warmed up in %.2f s; a step of %d vehicles takes %.1f ms (median of %d, worst %.1f ms), "
+                  "the control period is %.1f ms", self.report.warmup_s, sum(counts), typical_s * 1e3,
+                  len(times_s), max(times_s) * 1e3, self.period_s * 1e3)
+        if typical_s > self.period_s:
+            raise PreflightError(
+                f"preflight failed, nothing armed: the planner cannot keep up on this machine: a step of this "
+                f"mission's size ({sum(counts)} vehicles) takes {typical_s * 1e3:.1f} ms (median of {len(times_s)} "
+                f"timed steps after warm-up, worst {max(times_s) * 1e3:.1f} ms), longer than the control period of "
+                f"{self.period_s * 1e3:.1f} ms (control.rate_hz {mission.rate_hz:g}); lower control.rate_hz or "
+                f"free the CPU")
+
     # --- 4. arm and take off ----------------------------------------------------------------
     def _arm_and_take_off(self) -> None:
         self._phase = "arming"
@@ -537,7 +611,7 @@ class SwarmFlight:
         now_s = self.clock()
         flying = [o for o in self._own if o.state != VehicleState.FAILED]
         for own in flying:
-            own.link.set_stream_setpoint(self._hover_setpoint(own))
+            self._stream_hover(own)
             own.streaming_since_s = now_s
             own.state = VehicleState.WARMING
         # PX4 needs setpoints at > 2 Hz for about a second before it accepts OFFBOARD.
@@ -594,7 +668,7 @@ class SwarmFlight:
         self.report.planner_errors += 1
         LOG.exception("[%s] planner step failed (%d in a row)", self.mission.own, self._planner_failures)
         for own in active:
-            own.link.set_stream_setpoint(self._hover_setpoint(own))
+            self._stream_hover(own)
         if self._planner_failures >= self.settings.max_planner_failures:
             raise SwarmcoverError(f"swarm {self.mission.own}: the planner failed {self._planner_failures} "
                                   f"steps in a row ({type(exc).__name__}: {exc}); vehicles held") from exc
@@ -643,7 +717,7 @@ class SwarmFlight:
         if hb is None or not hb.value.armed:
             return  # rebooted or landed: not taken back automatically
         own.state = VehicleState.REJOINING
-        own.link.set_stream_setpoint(self._hover_setpoint(own))
+        self._stream_hover(own)
         own.streaming_since_s = now_s
         self._event("info", f"{own.target.name} fresh again: streaming before OFFBOARD")
 
@@ -694,6 +768,14 @@ class SwarmFlight:
             positions.append(pos)
             velocities.append(vel)
         t0 = time.perf_counter()
+        stall_at_s = self.settings.stall_step_at_s
+        if (stall_at_s is not None and not self._stalled and self._flight_start_s is not None
+                and now_s - self._flight_start_s >= stall_at_s):
+            # Test hook (FlightSettings.stall_step_at_s): this step hangs like a compiling or
+            # swapped-out planner; the setpoints streamed meanwhile must expire into holds.
+            self._stalled = True
+            self._event("warning", f"test hook: planner step stalled for {self.settings.stall_for_s:.1f} s")
+            self.stop_event.wait(self.settings.stall_for_s)
         step = plan_step(positions, velocities, swarms, self.mission.area, density=self.mission.density,
                          params=self.params, plan_for=[0])
         self._plan_times_s.append(time.perf_counter() - t0)
@@ -706,6 +788,9 @@ class SwarmFlight:
 
         area = self.mission.area
         inside = np.asarray(area.contains(positions[0], tol_m=self.settings.area_tol_m)).reshape(-1)
+        # Good from the step's telemetry snapshot (`now_s`, not each report's receive time, which is
+        # up to a telemetry period older and would expire healthy steps) for `setpoint_life_s`.
+        expires_s = now_s + self.setpoint_life_s
         for k, own in enumerate(active):
             vel = vel_cmd[k]
             if not inside[k]:
@@ -717,7 +802,8 @@ class SwarmFlight:
                 if own.target.name not in getattr(self, "_outside_warned", set()):
                     self._outside_warned = getattr(self, "_outside_warned", set()) | {own.target.name}
                     self._event("warning", f"{own.target.name} outside the area: flying it back")
-            own.link.set_stream_setpoint(self._velocity_setpoint(own, vel))
+            own.link.set_stream_setpoint(self._velocity_setpoint(own, vel), expires_s=expires_s,
+                                         hold=partial(self._hover_setpoint, own))
 
         radii = np.concatenate([np.full(p.shape[0], s.radius_m) for s, p in zip(swarms, positions)])
         clearance = _min_clearance(np.concatenate(positions), radii)
@@ -938,6 +1024,7 @@ class SwarmFlight:
 
     def _record_link(self, own: _Own) -> None:
         s = own.link.stats
+        self.report.setpoints_expired += s.setpoints_expired
         rate = None
         if s.first_setpoint_s is not None and s.last_setpoint_s is not None and s.setpoints_sent > 1:
             span = s.last_setpoint_s - s.first_setpoint_s
@@ -951,6 +1038,7 @@ class SwarmFlight:
             "received_by_type": dict(s.received_by_type or {}),
             "sent": s.sent,
             "setpoints_sent": s.setpoints_sent,
+            "setpoints_expired": s.setpoints_expired,
             "setpoint_rate_hz": rate,
             "commands_sent": s.commands_sent,
             "command_retries": s.command_retries,
@@ -968,7 +1056,14 @@ class SwarmFlight:
 
     # --- helpers -------------------------------------------------------------------------
     def _hover_setpoint(self, own: _Own) -> codecs.PositionTargetLocalNed:
+        """Zero horizontal velocity, altitude held from the latest telemetry (also the streamer's
+        hold past a setpoint's expiry: it runs on the streamer's thread then)."""
         return self._velocity_setpoint(own, np.zeros(2))
+
+    def _stream_hover(self, own: _Own) -> None:
+        """Stream a hover for `HOVER_SETPOINT_LIFE_S`, a fresh altitude hold after it."""
+        own.link.set_stream_setpoint(self._hover_setpoint(own), expires_s=self.clock() + HOVER_SETPOINT_LIFE_S,
+                                     hold=partial(self._hover_setpoint, own))
 
     def _velocity_setpoint(self, own: _Own, vel_enu_m_s: np.ndarray) -> codecs.PositionTargetLocalNed:
         gp = own.link.latest("global")

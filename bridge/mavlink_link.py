@@ -24,6 +24,15 @@ current setpoint and, once a second, our own HEARTBEAT, independently of how lon
 or a command wait takes, so a vehicle in OFFBOARD never starves while another is being
 commanded.
 
+Streamed setpoints expire (issue 12, item 1): `set_stream_setpoint(setpoint, expires_s=...)`
+gives each one a monotonic deadline on the link's clock. Past it the streamer sends a hold in
+its place: zero horizontal velocity, and as vertical velocity either the caller's own hold
+(`hold=`, a function the streamer calls every expired period, e.g. a fresh altitude-hold
+correction) or, without one, the setpoint's own `vz` (the altitude-hold correction it carries).
+A slow, hung or crashed planner therefore never has an old velocity replayed: PX4 keeps seeing
+setpoints (so its offboard-loss failsafe does not fire) that hold the vehicle where it is.
+`LinkStats.setpoints_expired` counts the periods in which a hold was sent instead.
+
 Every wait uses the injected monotonic clock for deadlines. `.tlog` timestamps are wall-clock
 microseconds, because that is the format (and the only use of wall time here).
 """
@@ -31,6 +40,7 @@ microseconds, because that is the format (and the only use of wall time here).
 from __future__ import annotations
 
 import logging
+import math
 import select
 import socket
 import struct
@@ -95,6 +105,8 @@ class LinkStats:
     handler_errors: int = 0
     sent: int = 0
     setpoints_sent: int = 0
+    setpoints_expired: int = 0
+    """Streamer periods in which the setpoint had expired and a hold was sent in its place."""
     commands_sent: int = 0
     command_retries: int = 0
     commands_rejected: int = 0
@@ -154,7 +166,8 @@ class VehicleLink:
         self._unknown_types: set[str] = set()
         self._last_seq: dict[int, int] = {}
         self._traffic_listeners: list[Callable[[VehicleLink, Stamped[codecs.TrafficReport]], None]] = []
-        self._setpoint: PositionTargetLocalNed | None = None
+        self._stream: StreamSetpoint | None = None
+        self._hold_failed = False
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "GLOBAL_POSITION_INT": self._store("global", codecs.decode_global_position),
@@ -482,14 +495,64 @@ class VehicleLink:
             self.stats.first_setpoint_s = now_s
         self.stats.last_setpoint_s = now_s
 
-    def set_stream_setpoint(self, setpoint: PositionTargetLocalNed | None) -> None:
-        """The setpoint the `SetpointStreamer` sends on every period (None: stop streaming)."""
-        self._setpoint = setpoint
+    def set_stream_setpoint(
+        self,
+        setpoint: PositionTargetLocalNed | None,
+        *,
+        expires_s: float | None = None,
+        hold: Callable[[], PositionTargetLocalNed] | None = None,
+    ) -> None:
+        """The setpoint the `SetpointStreamer` sends on every period (None: stop streaming).
+
+        `expires_s`: monotonic time on this link's clock after which a hold is sent instead
+        (the module docstring); None: never, only for a setpoint that is a hold already (zero
+        horizontal velocity) and for tests; the flight controller gives every setpoint one.
+        `hold`: builds the hold, called on the streamer's thread every expired period (fast,
+        thread-safe, no I/O); its horizontal velocity is zeroed whatever it returns. None: the
+        setpoint with its horizontal velocity zeroed, its `vz` kept.
+        """
+        if setpoint is None:
+            self._stream = None
+            return
+        expiry = math.inf if expires_s is None else float(expires_s)
+        if math.isnan(expiry):
+            raise ValueError("expires_s must be a time or None, got NaN")
+        # One assignment of a frozen value: the streamer thread sees the old entry or the new one.
+        self._stream = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold)
 
     @property
     def stream_setpoint(self) -> PositionTargetLocalNed | None:
-        """The setpoint currently streamed, if any."""
-        return self._setpoint
+        """The setpoint currently streamed (before its expiry), if any."""
+        entry = self._stream
+        return None if entry is None else entry.setpoint
+
+    @property
+    def stream_expires_s(self) -> float | None:
+        """The current setpoint's expiry (monotonic, this link's clock), None when not streaming."""
+        entry = self._stream
+        return None if entry is None else entry.expires_s
+
+    def setpoint_for_period(self, now_s: float) -> PositionTargetLocalNed | None:
+        """What the streamer sends this period at `now_s`: the setpoint until its expiry, then a
+        hold (counted in `LinkStats.setpoints_expired`); None when not streaming.
+
+        Called once per period by `SetpointStreamer.tick`, so every call past the expiry counts.
+        """
+        entry = self._stream
+        if entry is None:
+            return None
+        if now_s <= entry.expires_s:
+            return entry.setpoint
+        self.stats.setpoints_expired += 1
+        held = None
+        if entry.hold is not None:
+            try:
+                held = entry.hold()
+            except Exception:  # noqa: BLE001 - a failing hold must not stop the stream
+                if not self._hold_failed:
+                    self._hold_failed = True
+                    self.log.exception("hold setpoint builder failed (noted once): the setpoint's own vz is used")
+        return hold_setpoint(held if held is not None else entry.setpoint)
 
     def send_command_long(self, cmd: CommandLong, *, confirmation: int = 0) -> None:
         """Send one COMMAND_LONG to the vehicle's autopilot, without waiting."""
@@ -594,6 +657,24 @@ def _ignore(msg: Any, now_s: float) -> None:
     """Handler for messages we receive on purpose but do not use."""
 
 
+@dataclass(frozen=True)
+class StreamSetpoint:
+    """A link's streamed setpoint, its expiry and how to hold past it (the module docstring)."""
+
+    setpoint: PositionTargetLocalNed
+    expires_s: float
+    """Monotonic time (the link's clock) after which the hold is sent instead; inf: never."""
+    hold: Callable[[], PositionTargetLocalNed] | None = None
+    """Builds the hold each expired period (its horizontal velocity is zeroed); None: `hold_setpoint(setpoint)`."""
+
+
+def hold_setpoint(setpoint: PositionTargetLocalNed) -> PositionTargetLocalNed:
+    """`setpoint` with zero horizontal velocity (north, east); its `vz` and everything else kept."""
+    from dataclasses import replace
+
+    return replace(setpoint, vx=0.0, vy=0.0)
+
+
 class SetpointStreamer:
     """Send every link's current setpoint at `rate_hz`, and our HEARTBEAT at 1 Hz, on one thread."""
 
@@ -605,6 +686,7 @@ class SetpointStreamer:
         self.clock = clock
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
+        self._next_heartbeat_s = -math.inf
         self.ticks = 0
         self.late_ticks = 0
 
@@ -620,21 +702,24 @@ class SetpointStreamer:
         if self._thread is not None:
             self._thread.join(timeout=2.0)
 
+    def tick(self, now_s: float) -> None:
+        """One period at `now_s`: our HEARTBEAT when due, then each link's setpoint (or its hold,
+        past the setpoint's expiry). `_run` calls it at the rate; tests may call it directly."""
+        if now_s >= self._next_heartbeat_s:
+            for link in self.links:
+                link.send_heartbeat()
+            self._next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
+        for link in self.links:
+            setpoint = link.setpoint_for_period(now_s)
+            if setpoint is not None:
+                boot_ms = int(now_s * 1000.0) & 0xFFFFFFFF
+                link.send_setpoint(_with_time(setpoint, boot_ms))
+        self.ticks += 1
+
     def _run(self) -> None:
         next_tick_s = self.clock()
-        next_heartbeat_s = next_tick_s
         while not self._stop.is_set():
-            now_s = self.clock()
-            if now_s >= next_heartbeat_s:
-                for link in self.links:
-                    link.send_heartbeat()
-                next_heartbeat_s = now_s + HEARTBEAT_PERIOD_S
-            for link in self.links:
-                setpoint = link.stream_setpoint
-                if setpoint is not None:
-                    boot_ms = int(now_s * 1000.0) & 0xFFFFFFFF
-                    link.send_setpoint(_with_time(setpoint, boot_ms))
-            self.ticks += 1
+            self.tick(self.clock())
             next_tick_s += self.period_s
             delay_s = next_tick_s - self.clock()
             if delay_s < -self.period_s:

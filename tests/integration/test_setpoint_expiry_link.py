@@ -1,0 +1,42 @@
+"""Setpoint expiry on real UDP (127.0.0.1) with a scripted peer: what the vehicle receives.
+
+The streamer runs at 20 Hz on the real clock; a setpoint given a 0.5 s life reaches the peer
+with its velocity until then and as a hold (zero horizontal velocity, its vertical velocity
+kept) afterwards, never as the old velocity, and the stream itself never stops.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from bridge import codecs
+from bridge.mavlink_link import SetpointStreamer
+from tests.integration.test_fly_link import link_and_vehicle  # noqa: F401 - the fixture
+
+
+def test_peer_receives_the_velocity_until_expiry_then_a_hold_at_the_stream_rate(link_and_vehicle) -> None:  # noqa: F811
+    link, vehicle = link_and_vehicle
+    streamer = SetpointStreamer([link], rate_hz=20.0)
+    set_s = time.monotonic()
+    link.set_stream_setpoint(codecs.velocity_setpoint(np.array([1.0, -1.0, 0.25]), target_system=1),
+                             expires_s=set_s + 0.5)
+    streamer.start()
+    try:
+        time.sleep(1.5)
+    finally:
+        streamer.stop()
+    time.sleep(0.3)  # the last datagrams reach the peer's reader
+    setpoints = [m for m in vehicle.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+    moving = [m for m in setpoints if (m.vx, m.vy) == (1.0, -1.0)]
+    held = [m for m in setpoints if (m.vx, m.vy) == (0.0, 0.0)]
+    assert len(moving) + len(held) == len(setpoints)  # nothing else was ever sent
+    assert 20 <= len(setpoints) <= 32  # the stream went on at ~20 Hz through the expiry
+    assert 6 <= len(moving) <= 12  # ~0.5 s of the velocity
+    assert len(held) >= 14 and all(abs(m.vz - 0.25) < 1e-6 for m in held)
+    first_hold = setpoints.index(held[0])
+    assert all(m in held for m in setpoints[first_hold:])  # once expired, never the old velocity again
+    assert link.stats.setpoints_expired == len(held)
+    # The hold's time stamps carry on: PX4 sees a live stream, not a replayed frame.
+    assert held[-1].time_boot_ms > moving[-1].time_boot_ms
