@@ -51,8 +51,8 @@ from collections import deque
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field, replace
-from functools import partial
 from enum import Enum
+from functools import partial
 from pathlib import Path
 from typing import Any
 
