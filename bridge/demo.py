@@ -350,7 +350,8 @@ class Backend:
     """The vehicles a demo flies: the built-in simulator or real PX4 instances (started, stopped)."""
 
     def __init__(self, plan: Any, autopilot: str, out: Path, *, px4_path: str | None = None,
-                 gcs_port: int | None = None) -> None:
+                 gcs_port: int | None = None, truth_csv: Path | None = None,
+                 relayed: frozenset[str] = frozenset()) -> None:
         if autopilot not in AUTOPILOTS:
             raise ConfigError("--autopilot", f"unknown autopilot {autopilot!r}; choose one of {', '.join(AUTOPILOTS)}")
         if autopilot == "ardupilot":
@@ -358,7 +359,7 @@ class Backend:
         self.plan = plan
         self.autopilot = autopilot
         self.out = out
-        self.truth_csv = out / "truth.csv"
+        self.truth_csv = truth_csv or out / "truth.csv"
         self._sim: Any = None
         self._fleet: Any = None
         self._relays: list[Any] = []
@@ -375,7 +376,8 @@ class Backend:
 
             install = find_px4(px4_path)  # ConfigError (exit 2) naming --px4 when there is none
             self._fleet, self._relays = fleet_from_plan(plan, install, truth_csv=self.truth_csv,
-                                                        log_dir=out / "px4", gcs_port=gcs_port or 14550)
+                                                        log_dir=out / "px4", gcs_port=gcs_port or 14550,
+                                                        relayed=relayed)
             self.description = (f"{len(plan.vehicles)} real PX4 SITL instances (SIH physics) from {install.root}, "
                                 f"offboard links to UDP 127.0.0.1:{min(v.port for v in plan.vehicles)}-"
                                 f"{max(v.port for v in plan.vehicles)}")
@@ -405,6 +407,23 @@ class Backend:
             self._fleet.stop()
         for relay in self._relays:
             relay.stop()
+
+    @property
+    def truth_t0_s(self) -> float | None:
+        """The monotonic time the ground truth's ``time_s`` counts from (real PX4 only)."""
+        if self._fleet is None or self._fleet.monitor is None:
+            return None
+        return self._fleet.monitor.t0_s
+
+    def relay(self, name: str) -> Any:
+        """The link relay of vehicle `name` (``S1-0``); KeyError when it has none."""
+        return next(r for r in self._relays if r.name == name)
+
+    def running(self) -> bool:
+        """True while every vehicle process lives."""
+        if self._fleet is not None:
+            return self._fleet.running()
+        return self._sim is not None and self._sim.running()
 
     def pids(self) -> dict[str, int]:
         """Process ids of the vehicle processes, by name."""

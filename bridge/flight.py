@@ -76,6 +76,10 @@ Clock = Callable[[], float]
 #: Planner stand-in parameters of an obstacle (a stale vehicle or an unidentified track): its
 #: own Lloyd motion is capped at this speed, i.e. the planner assumes it stays put.
 OBSTACLE_SPEED_M_S = 1e-4
+#: The speed margin follows the largest observed speed over this window, s.
+SPEED_MARGIN_WINDOW_S = 1.0
+#: Unsigned datagrams rejected (with signing required) that prove the autopilot does not sign.
+UNSIGNED_EVIDENCE = 5
 #: Period of the status record in the log (the live view refreshes faster).
 STATUS_LOG_PERIOD_S = 5.0
 #: The automatic margin uses the largest telemetry age seen over this window, so it does not
@@ -136,6 +140,12 @@ class SwarmMission:
     """"hold_all": a refusal stops the mission (every vehicle held, or disarmed on the ground);
     "continue": the refusing vehicle is left out (held in the air, disarmed on the ground, avoided
     where it is) and the others go on."""
+    offboard_loss_action: str = "hold"
+    """The autopilot's own action when setpoints stop ("hold", "land", "return"), set before arming."""
+    offboard_loss_timeout_s: float = 1.0
+    """Seconds without setpoints before it (PX4's COM_OF_LOSS_T)."""
+    tracking_time_s: float = 0.7
+    """Velocity response time of the autopilot: every swarm's margin grows by speed x this (0: off)."""
     margins: tuple[MarginModel, ...] = ()
     """Avoidance margin model per swarm, in `swarms` order (empty: each swarm's `safety_margin_m`)."""
 
@@ -187,7 +197,14 @@ class FlightSettings:
     """A vehicle this far outside the area is flown back."""
     return_speed_fraction: float = 0.5
     converge_speed_m_s: float = 0.05
-    converge_hold_s: float = 3.0
+    """Unused by the position criterion; kept for callers that set it."""
+    converge_hold_s: float = 5.0
+    """Converged: every vehicle stayed within `converge_radius_fraction` x the smallest radius of
+    its mean position for this long."""
+    converge_radius_fraction: float = 0.5
+    """A GNSS multirotor wanders by tens of cm in its own position hold (PX4 SIH: 5 s spreads
+    of 0.3-1 m); half a radius tells settled from moving. Lloyd approaches its centroid
+    exponentially (gain 1/s), so a vehicle still converging moves well beyond this in 5 s."""
     land_timeout_s: float = 60.0
     track_stale_after_s: float = 1.5
     track_drop_after_s: float = 60.0
@@ -268,6 +285,8 @@ class _Own:
     frame: VehicleFrame | None = None
     last_pos_enu_m: np.ndarray | None = None
     last_vel_enu_m_s: np.ndarray | None = None
+    last_cmd_enu_m_s: np.ndarray | None = None
+    """The horizontal velocity last commanded by the planner (mission ENU, m/s)."""
     last_fresh_s: float | None = None
     stale_since_s: float | None = None
     fresh_since_s: float | None = None
@@ -312,6 +331,10 @@ class FlightReport:
     """The process's monotonic clock when events' ``t_s`` was 0 (CLOCK_MONOTONIC is system-wide)."""
     margin_max_m: float | None = None
     """Largest avoidance margin the own swarm was planned with (fixed plus automatic), metres."""
+    tracking_margin_max_m: float | None = None
+    """Largest speed margin (speed x response time) added to a swarm's radius, metres."""
+    tracking_error_m_s: dict[str, float] = field(default_factory=dict)
+    """|achieved - commanded| horizontal velocity of the own vehicles in OFFBOARD: median, p95, max."""
     refused: list[str] = field(default_factory=list)
     """Vehicles left out after a refused command (``on_command_refused: continue``)."""
 
@@ -385,6 +408,10 @@ class SwarmFlight:
         self._rejoin_refusal: CommandRejectedError | None = None
         """A rejoin's refused OFFBOARD under ``on_command_refused: hold_all`` (set by the job thread)."""
         self._recent_age: dict[str, _RecentMax] = {}
+        self._settle_history: dict[str, deque[tuple[float, np.ndarray]]] = {}
+        self._recent_speed: dict[str, _RecentMax] = {}
+        self._tracking_samples: list[float] = []
+        """Largest |achieved - commanded| horizontal velocity of the own vehicles, recent window."""
         self._names_by_icao = {v.icao_address: v for v in mission.vehicles if v.icao_address is not None}
         self._own_names = {v.name for v in mission.own_vehicles}
         if not mission.own_vehicles:
@@ -446,12 +473,31 @@ class SwarmFlight:
                                           clock=self.clock).start()
         missing = []
         deadline_s = self.clock() + self.settings.heartbeat_timeout_s
+        require_signed = self.mission.signing is not None and self.mission.signing.require
         for own in self._own:
             remaining = max(0.1, deadline_s - self.clock())
+
+            def answered(link: VehicleLink = own.link) -> bool:
+                # An autopilot that cannot sign shows within a few of its heartbeats: stop
+                # waiting then, and say so below, rather than time out on silence.
+                return link.latest("heartbeat") is not None or (
+                    require_signed and link.stats.signing_rejected >= UNSIGNED_EVIDENCE
+                    and link.stats.unsigned_in >= UNSIGNED_EVIDENCE)
             try:
-                own.link.wait_for("heartbeat", timeout_s=remaining)
+                own.link.wait_until(answered, what="heartbeat", timeout_s=remaining)
             except LinkTimeoutError:
+                pass
+            if own.link.latest("heartbeat") is None and not answered():
                 missing.append(f"{own.target.name} ({own.target.url}, system id {own.target.system_id})")
+        unsigned = [own for own in self._own if own.link.latest("heartbeat") is None and require_signed
+                    and own.link.stats.signing_rejected > 0 and own.link.stats.unsigned_in > 0]
+        if unsigned:
+            names = ", ".join(o.target.name for o in unsigned)
+            raise PreflightError(
+                f"preflight failed, nothing armed: {names} answer only unsigned MAVLink "
+                f"({sum(o.link.stats.unsigned_in for o in unsigned)} unsigned datagrams rejected). The autopilot "
+                f"does not sign (PX4 v1.17 has no MAVLink 2 signing), so signing.require: true cannot be honoured "
+                f"on it; fly it with signing.require: false (signed out, unsigned in accepted) or without signing")
         if missing:
             raise LinkTimeoutError("heartbeat of " + ", ".join(missing), self.settings.heartbeat_timeout_s)
         # The firmware is known from the first heartbeat: refuse others before asking anything.
@@ -538,6 +584,8 @@ class SwarmFlight:
                 self._event("info", f"{name} already airborne: taken over without arming")
             elif hb.armed:
                 problems.append(f"{name}: already armed on the ground")
+        if not problems:
+            problems += self._set_failsafe_params()
         if problems:
             raise PreflightError("preflight failed, nothing armed:\n  " + "\n  ".join(problems))
         for own in self._own:
@@ -545,6 +593,32 @@ class SwarmFlight:
         for own in left_out:
             self._leave_out(own, "arm (pre-arm checks failing)")
         self._log("preflight passed for %d vehicles", len(self._own) - len(left_out))
+
+    def _set_failsafe_params(self) -> list[str]:
+        """Set the autopilot's own failsafe parameters from the mission and read them back."""
+        requests = self.autopilot.failsafe_params(offboard_loss_action=self.mission.offboard_loss_action,
+                                                  offboard_loss_timeout_s=self.mission.offboard_loss_timeout_s)
+        problems: list[str] = []
+
+        def configure(own: _Own) -> None:
+            for req in requests:
+                try:
+                    got = own.link.param_set(req.name, req.value, param_type=req.param_type,
+                                             timeout_s=self.settings.command_timeout_s,
+                                             retries=self.settings.command_retries)
+                except LinkTimeoutError as exc:
+                    problems.append(f"{own.target.name}: {req.name} could not be set ({exc})")
+                    continue
+                if abs(got - req.value) > req.tolerance:
+                    problems.append(f"{own.target.name}: {req.name} reads back {got:g} after setting {req.value:g}")
+                else:
+                    own.events.append(f"{req.name} = {got:g}")
+
+        self._for_each(configure)
+        if not problems:
+            self._log("failsafe parameters set and read back: %s",
+                      ", ".join(f"{r.name}={r.value:g}" for r in requests))
+        return problems
 
     def _warm_up_planner(self) -> None:
         """Compile (or load) the planner's kernels, then time steps of this mission's size;
@@ -684,6 +758,9 @@ class SwarmFlight:
                 own.last_vel_enu_m_s = own.frame.local_ned_vel_to_mission_enu(
                     np.array(local.value.vel_ned_m_s))[:2]
                 own.last_fresh_s = local.received_s
+                if own.state == VehicleState.ACTIVE and own.last_cmd_enu_m_s is not None:
+                    error = float(np.linalg.norm(own.last_vel_enu_m_s - own.last_cmd_enu_m_s))
+                    self._tracking_samples.append(error)  # reported: how well the autopilot follows
             if own.state == VehicleState.ACTIVE and not fresh:
                 own.state = VehicleState.STALE
                 own.stale_since_s = now_s
@@ -755,7 +832,10 @@ class SwarmFlight:
     def _plan_and_command(self, active: list[_Own], now_s: float) -> bool:
         # Uncertainty-aware radius (issue 6, item 1): the oldest own telemetry sets the margin.
         age_s = max(now_s - (o.last_fresh_s if o.last_fresh_s is not None else now_s) for o in active)
-        own_params = replace(self.mission.own_params, safety_margin_m=self._margin_m(self.mission.own, now_s, age_s))
+        own_speed_m_s = max((float(np.linalg.norm(o.last_vel_enu_m_s)) for o in active
+                             if o.last_vel_enu_m_s is not None), default=0.0)
+        own_params = replace(self.mission.own_params, safety_margin_m=self._margin_m(
+            self.mission.own, now_s, age_s, speed_m_s=own_speed_m_s))
         prev_margin = self.report.margin_max_m
         self.report.margin_max_m = max(prev_margin or 0.0, own_params.safety_margin_m)
         positions = [np.array([o.last_pos_enu_m for o in active])]
@@ -802,6 +882,7 @@ class SwarmFlight:
                 if own.target.name not in getattr(self, "_outside_warned", set()):
                     self._outside_warned = getattr(self, "_outside_warned", set()) | {own.target.name}
                     self._event("warning", f"{own.target.name} outside the area: flying it back")
+            own.last_cmd_enu_m_s = np.array(vel, dtype=float)
             own.link.set_stream_setpoint(self._velocity_setpoint(own, vel), expires_s=expires_s,
                                          hold=partial(self._hover_setpoint, own))
 
@@ -813,18 +894,63 @@ class SwarmFlight:
         self._note_step(now_s, step=step, positions=positions[0], clearance=clearance)
         return self._converged(now_s, vel_cmd, obstacles)
 
-    def _margin_m(self, swarm: str, now_s: float, age_s: float) -> float:
-        """Swarm `swarm`'s margin for telemetry `age_s` old, from the recent largest age."""
+    def _margin_m(self, swarm: str, now_s: float, age_s: float, *, speed_m_s: float = 0.0) -> float:
+        """Swarm `swarm`'s margin for telemetry `age_s` old (from the recent largest age), plus its
+        speed margin for vehicles flying at `speed_m_s` (see `_speed_margin_m`)."""
         window = self._recent_age.setdefault(swarm, _RecentMax(MARGIN_AGE_WINDOW_S))
-        return self.mission.margin_model(swarm).margin_m(window.update(now_s, age_s))
+        return (self.mission.margin_model(swarm).margin_m(window.update(now_s, age_s))
+                + self._speed_margin_m(swarm, now_s, speed_m_s))
+
+    def _speed_margin_m(self, swarm: str, now_s: float, speed_m_s: float) -> float:
+        """The room a vehicle needs to change its velocity (issue 12, item 2): speed x response time.
+
+        The safety pass assumes each vehicle flies its commanded velocity from the next period on;
+        a real autopilot's velocity loop follows a command with a lag (PX4 SIH: ~0.7 s time
+        constant, ../shared/px4-sitl/README.md), so a vehicle told to stop still covers about
+        ``speed x tracking_time_s``. Each swarm's vehicles are grown by that, from the fastest of
+        them as observed (own telemetry, or the traffic reports every planner receives alike, so
+        independent planners compute the same margins). It vanishes as the swarms settle, so
+        stand-offs at rest stay as tight as the fixed margins allow. The speed is the largest over
+        the last SPEED_MARGIN_WINDOW_S (the margin grows at once and shrinks smoothly).
+        """
+        t_s = self.mission.tracking_time_s
+        if t_s <= 0.0:
+            return 0.0
+        window = self._recent_speed.setdefault(swarm, _RecentMax(SPEED_MARGIN_WINDOW_S))
+        margin = t_s * window.update(now_s, float(speed_m_s))
+        self.report.tracking_margin_max_m = max(self.report.tracking_margin_max_m or 0.0, margin)
+        return margin
 
     def _converged(self, now_s: float, vel_cmd: np.ndarray, obstacles: list) -> bool:
-        own_calm = bool(np.all(np.linalg.norm(vel_cmd, axis=1) < self.settings.converge_speed_m_s))
+        """Every own vehicle and every fresh foreign track has stayed put for `converge_hold_s`.
+
+        "Put" is a position criterion: over the window, each vehicle's positions stay within
+        `converge_radius_fraction` x the smallest radius of their mean. A hovering multirotor
+        is never still (PX4's SIH vehicles wobble at ~0.2 m/s in their own position hold, and
+        the planner's commands follow that wobble), so instantaneous speeds never fall below a
+        fixed threshold; their window mean does, and that is what settling means.
+        """
+        window_s = self.settings.converge_hold_s
+        radius_m = self.settings.converge_radius_fraction * min(s.radius_m for s in self.mission.swarms)
         with self._tracks_lock:
             views = self.tracks.views(now_s)
-        foreign_calm = all(
-            math.hypot(*v.vel_enu_m_s) < self.settings.converge_speed_m_s for v in views if not v.stale
-        )
+        samples = {f"own:{o.target.name}": o.last_pos_enu_m for o in self._own
+                   if o.state == VehicleState.ACTIVE and o.last_pos_enu_m is not None}
+        samples.update({f"track:{v.key}": np.asarray(v.pos_enu_m, dtype=float) for v in views if not v.stale})
+        calm = True
+        for key, pos in samples.items():
+            history = self._settle_history.setdefault(key, deque())
+            history.append((now_s, np.array(pos, dtype=float)))
+            while history and history[0][0] < now_s - window_s:
+                history.popleft()
+            points = np.array([p for _, p in history])
+            spread = float(np.linalg.norm(points - points.mean(axis=0), axis=1).max())
+            if spread > radius_m:
+                calm = False
+        for key in [k for k in self._settle_history if k not in samples]:
+            del self._settle_history[key]  # stale or gone: holding, it does not delay convergence
+        own_calm = calm
+        foreign_calm = True
         # Vehicles we no longer control (stale) are holding: they do not delay convergence.
         settling = any(o.state in (VehicleState.REJOINING, VehicleState.WARMING) for o in self._own)
         if own_calm and foreign_calm and not settling:
@@ -868,7 +994,8 @@ class SwarmFlight:
         for name in [s.name for s in self.mission.swarms if s.name in by_swarm]:
             group = by_swarm[name]
             # Their margin from the oldest report of the group (positions are dead-reckoned).
-            margin = self._margin_m(name, now_s, max(v.age_s for v in group))
+            margin = self._margin_m(name, now_s, max(v.age_s for v in group),
+                                    speed_m_s=max(math.hypot(*v.vel_enu_m_s) for v in group))
             out.append((replace(params_by_name[name], safety_margin_m=margin), np.array([v.pos_enu_m for v in group]),
                         np.array([v.vel_enu_m_s for v in group])))
         foreign_radius = max((s.radius_m for s in self.mission.swarms if s.name != self.mission.own),
@@ -1012,6 +1139,10 @@ class SwarmFlight:
             own.link.close()
         for observer in self._observers:
             observer.close()
+        if self._tracking_samples:
+            errs = np.array(self._tracking_samples)
+            self.report.tracking_error_m_s = {"median": float(np.median(errs)), "p95": float(np.percentile(errs, 95)),
+                                              "max": float(errs.max()), "samples": int(errs.size)}
         if self._plan_times_s:
             times = np.array(self._plan_times_s) * 1000.0
             self.report.plan_time_mean_ms = float(times.mean())
@@ -1301,7 +1432,7 @@ def swarm_mission_from_plan(plan: Any, swarm: str) -> SwarmMission:
     failsafe = plan.mission.failsafe
     vehicles = tuple(
         VehicleTarget(name=vehicle_name(v.swarm, v.index), swarm=v.swarm, url=v.url, system_id=v.system_id,
-                      icao_address=SITL_ICAO_BASE + v.system_id)
+                      icao_address=v.icao_address)
         for v in plan.vehicles
     )
     return SwarmMission(
@@ -1318,6 +1449,9 @@ def swarm_mission_from_plan(plan: Any, swarm: str) -> SwarmMission:
         observe=own.observe,
         on_vehicle_lost=failsafe.on_vehicle_lost,
         on_command_refused=failsafe.on_command_refused,
+        offboard_loss_action=failsafe.offboard_loss_action,
+        offboard_loss_timeout_s=failsafe.offboard_loss_timeout_s,
+        tracking_time_s=plan.mission.control.tracking_margin_time_s,
         margins=tuple(margin_model_from_spec(spec, params)
                       for spec, params in zip(plan.mission.swarms, plan.swarm_params)),
         signing=link_signing_from_plan(plan),

@@ -46,7 +46,7 @@ import socket
 import struct
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -67,6 +67,8 @@ SOURCE_SYSTEM_ID = 255
 SOURCE_COMPONENT_ID = 190
 #: How long the reader waits on the socket before checking whether it should stop.
 READ_POLL_S = 0.05
+#: How many of the vehicle's recent STATUSTEXT lines a link keeps (prearm reasons, warnings).
+STATUSTEXT_KEPT = 32
 #: Wait before asking again after MAV_RESULT_TEMPORARILY_REJECTED.
 TEMPORARY_REJECTION_WAIT_S = 0.3
 #: Heartbeat period of our own HEARTBEAT (the MAVLink microservice says 1 Hz).
@@ -77,6 +79,8 @@ ADDRESS_HOLD_S = 2.0
 UDP_MAX_DATAGRAM_BYTES = 65535
 #: What pymavlink's robust parser says of a message it rejected for its signature.
 _SIGNATURE_REJECT_REASON = "Invalid signature"
+#: MAVLink 2 incompat_flags bit of a signed frame.
+MAVLINK2_SIGNED_FLAG = 0x01
 
 
 @dataclass(frozen=True)
@@ -102,6 +106,8 @@ class LinkStats:
     """Messages with the vehicle's system id from a second UDP address while it was live."""
     signing_rejected: int = 0
     """Inbound messages rejected by MAVLink 2 signing (unsigned, wrong key, or replayed)."""
+    unsigned_in: int = 0
+    """Datagrams whose first frame is MAVLink 2 without a signature (from anyone)."""
     handler_errors: int = 0
     sent: int = 0
     setpoints_sent: int = 0
@@ -168,6 +174,8 @@ class VehicleLink:
         self._traffic_listeners: list[Callable[[VehicleLink, Stamped[codecs.TrafficReport]], None]] = []
         self._stream: StreamSetpoint | None = None
         self._hold_failed = False
+        self._params: dict[str, Stamped[codecs.ParamValue]] = {}
+        self._statustexts: deque[Stamped[str]] = deque(maxlen=STATUSTEXT_KEPT)
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "GLOBAL_POSITION_INT": self._store("global", codecs.decode_global_position),
@@ -182,7 +190,7 @@ class VehicleLink:
             "ATTITUDE": _ignore,
             "BATTERY_STATUS": _ignore,
             "AUTOPILOT_VERSION": _ignore,
-            "PARAM_VALUE": _ignore,
+            "PARAM_VALUE": self._on_param_value,
             "STATUSTEXT": self._on_statustext,
             "TIMESYNC": _ignore,
             "ALTITUDE": _ignore,
@@ -288,6 +296,8 @@ class VehicleLink:
                 self.log.debug("receive failed: %s", exc)
                 continue
             self.stats.datagrams_in += 1
+            if datagram[:1] == b"\xfd" and len(datagram) > 2 and not datagram[2] & MAVLINK2_SIGNED_FLAG:
+                self.stats.unsigned_in += 1  # an autopilot that cannot sign shows here (PX4 v1.17)
             accepted = [self._handle(msg, addr) for msg in self._parse_datagram(datagram)]  # every one
             if any(accepted):
                 self._learn_peer(addr)
@@ -414,7 +424,65 @@ class VehicleLink:
 
     def _on_statustext(self, msg: Any, now_s: float) -> None:
         text = msg.text.decode("ascii", "replace") if isinstance(msg.text, bytes) else str(msg.text)
-        self.log.info("vehicle says: %s", text.rstrip("\x00"))
+        text = text.rstrip("\x00")
+        with self._cond:
+            self._statustexts.append(Stamped(text, now_s))
+        self.log.info("vehicle says: %s", text)
+
+    def _on_param_value(self, msg: Any, now_s: float) -> None:
+        value = codecs.decode_param_value(msg)
+        with self._cond:
+            self._params[value.name] = Stamped(value, now_s)
+            self._cond.notify_all()
+
+    def statustexts(self, *, since_s: float | None = None) -> list[str]:
+        """The vehicle's recent STATUSTEXT lines (the last STATUSTEXT_KEPT), oldest first."""
+        with self._cond:
+            return [s.value for s in self._statustexts if since_s is None or s.received_s >= since_s]
+
+    def param_set(self, name: str, value: float, *, param_type: codecs.MavParamType, timeout_s: float = 1.0,
+                  retries: int = 3) -> float:
+        """PARAM_SET `name` and return the value the vehicle then reports (its PARAM_VALUE).
+
+        Resends on silence up to `retries` times; raises LinkTimeoutError when no PARAM_VALUE of
+        `name` came back. The caller compares the returned value with what it asked for.
+        """
+        encoded = codecs.encode_param_value(value, param_type)
+        for attempt in range(retries + 1):
+            sent_s = self.clock()
+            if attempt:
+                self.stats.command_retries += 1
+            self._send(lambda mav: mav.param_set_encode(self.system_id, self.component_id, name.encode("ascii"),
+                                                        encoded, int(param_type)))
+            got = self._wait_param(name, sent_s=sent_s, timeout_s=timeout_s)
+            if got is not None:
+                return got.value
+        raise LinkTimeoutError(f"PARAM_VALUE of {name} from {self.name}", timeout_s * (retries + 1))
+
+    def param_get(self, name: str, *, timeout_s: float = 1.0, retries: int = 3) -> float:
+        """PARAM_REQUEST_READ `name`; returns its value. Raises LinkTimeoutError on silence."""
+        for attempt in range(retries + 1):
+            sent_s = self.clock()
+            if attempt:
+                self.stats.command_retries += 1
+            self._send(lambda mav: mav.param_request_read_encode(self.system_id, self.component_id,
+                                                                 name.encode("ascii"), -1))
+            got = self._wait_param(name, sent_s=sent_s, timeout_s=timeout_s)
+            if got is not None:
+                return got.value
+        raise LinkTimeoutError(f"PARAM_VALUE of {name} from {self.name}", timeout_s * (retries + 1))
+
+    def _wait_param(self, name: str, *, sent_s: float, timeout_s: float) -> codecs.ParamValue | None:
+        deadline = sent_s + timeout_s
+        with self._cond:
+            while True:
+                got = self._params.get(name)
+                if got is not None and got.received_s >= sent_s:
+                    return got.value
+                remaining = deadline - self.clock()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(min(remaining, READ_POLL_S * 2))
 
     def latest(self, key: str) -> Stamped[Any] | None:
         """The latest value of `key` ("heartbeat", "global", "local", "home", "gps", "sys_status", "ext_state")."""

@@ -25,8 +25,9 @@ Beside the instances run two helpers that stand in for hardware a real vehicle c
   the built-in simulator's columns, so every report is computed from true positions. It also
   decides readiness: heartbeat, a 3-D GPS fix and a home position, asked for on that link.
 - `TrafficSource` is each aircraft's ADS-B receiver: it sends every instance an
-  ``ADSB_VEHICLE`` of every other vehicle within range, from the true positions, each with its
-  own ICAO address, to the instance's payload link (UDP 14280+I). PX4 takes it as a
+  ``ADSB_VEHICLE`` of every other vehicle within range, each with its own ICAO address and the
+  position its own autopilot estimates (GLOBAL_POSITION_INT read on the display link: what a
+  transponder broadcasts is the aircraft's navigation solution, not the truth), to the instance's payload link (UDP 14280+I). PX4 takes it as a
   transponder report and relays it on every link under its own system id, which is how the
   planners hear the other swarms. Nothing is ever sent to an instance's offboard port: PX4
   answers whoever spoke to that port last, so a second sender would steal the planner's link.
@@ -92,6 +93,8 @@ SIH_MODEL = "sihsim_quadx"
 DEFAULT_ADSB_RATE_HZ = 10.0
 DEFAULT_ADSB_RANGE_M = 2000.0
 GROUND_TRUTH_RATE_HZ = 10.0
+#: Rate at which each instance's own navigation solution is read for its transponder, Hz.
+ESTIMATE_RATE_HZ = 10.0
 #: A truth sample older than this is not written (a dead instance leaves a gap, not a ghost).
 TRUTH_MAX_AGE_S = 0.5
 #: The ground-truth CSV's columns: the built-in simulator's (`sitl/simulator.py`), so one reader
@@ -430,6 +433,8 @@ class _Watched:
     sock: socket.socket
     parser: mavlink2.MAVLink
     truth: TruthSample | None = None
+    estimate: TruthSample | None = None
+    """The vehicle's own navigation solution (GLOBAL_POSITION_INT), what its transponder sends."""
     heartbeat: object | None = None
     gps_fix: int = 0
     home: bool = False
@@ -449,7 +454,8 @@ class TruthMonitor:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._watched: list[_Watched] = []
-        self._t0_s = time.monotonic()
+        self.t0_s = time.monotonic()
+        """The monotonic time the CSV's ``time_s`` counts from."""
 
     def start(self) -> TruthMonitor:
         """Bind every display port and start reading."""
@@ -496,6 +502,13 @@ class TruthMonitor:
         with self._lock:
             return {w.spec.name: w.truth for w in self._watched
                     if w.truth is not None and now_s - w.truth.received_s <= TRUTH_MAX_AGE_S}
+
+    def latest_estimates(self) -> dict[str, TruthSample]:
+        """Each vehicle's latest own navigation solution (GLOBAL_POSITION_INT), by name, if fresh."""
+        now_s = time.monotonic()
+        with self._lock:
+            return {w.spec.name: w.estimate for w in self._watched
+                    if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S}
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
@@ -549,6 +562,10 @@ class TruthMonitor:
                         w.truth = TruthSample(received_s=now_s, lat_deg=msg.lat / _E7, lon_deg=msg.lon / _E7,
                                               alt_amsl_m=msg.alt / 1000.0,
                                               vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+                    elif kind == "GLOBAL_POSITION_INT":
+                        w.estimate = TruthSample(received_s=now_s, lat_deg=msg.lat / _E7, lon_deg=msg.lon / _E7,
+                                                 alt_amsl_m=msg.alt / 1000.0,
+                                                 vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
                     elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                         w.heartbeat = msg
                     elif kind == "GPS_RAW_INT":
@@ -559,11 +576,15 @@ class TruthMonitor:
     def _request_missing(self, now_s: float) -> None:
         """Ask each instance for GPS and home on its display link until both arrived."""
         for w in self._watched:
-            if (w.gps_fix >= 3 and w.home) or now_s - w.last_request_s < 1.0 or w.heartbeat is None:
+            estimate_fresh = w.estimate is not None and now_s - w.estimate.received_s < 1.0
+            if (w.gps_fix >= 3 and w.home and estimate_fresh) or now_s - w.last_request_s < 1.0 or w.heartbeat is None:
                 continue
             w.last_request_s = now_s
             sid = w.spec.system_id
             for msg in (
+                mavlink2.MAVLink_command_long_message(sid, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
+                                                      mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                                                      1e6 / ESTIMATE_RATE_HZ, 0, 0, 0, 0, 0),
                 mavlink2.MAVLink_command_long_message(sid, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
                                                       mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 1e6, 0, 0, 0, 0, 0),
                 mavlink2.MAVLink_command_long_message(sid, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
@@ -575,7 +596,7 @@ class TruthMonitor:
                     pass
 
     def _write_rows(self, writer: csv.writer, now_s: float) -> None:
-        t_s = f"{now_s - self._t0_s:.3f}"
+        t_s = f"{now_s - self.t0_s:.3f}"
         with self._lock:
             for w in self._watched:
                 tr = w.truth
@@ -666,13 +687,15 @@ class TrafficSource:
                 next_s = time.monotonic()
             try:
                 self._drain()
-                truths = self.monitor.latest()
+                # A transponder broadcasts its aircraft's own navigation solution (GNSS/EKF), not
+                # the truth: the planners see each other as each sees itself.
+                reported = self.monitor.latest_estimates()
                 for receiver in self.vehicles:
-                    here = truths.get(receiver.name)
+                    here = reported.get(receiver.name)
                     if here is None:
                         continue  # its autopilot is silent: nobody relays for it
                     for other in self.vehicles:
-                        there = truths.get(other.name)
+                        there = reported.get(other.name)
                         if other is receiver or there is None or _dist_sq_m2(here, there) > range_sq:
                             continue
                         packet = adsb_message(other, there).pack(self._packer)
@@ -712,6 +735,7 @@ class LinkCutRelay:
         self.cut_at_s = cut_at_s
         self.cut_for_s = cut_for_s
         self.dropped = 0
+        self.name = f"instance-{instance}"
         self._px4_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._px4_side.bind(("127.0.0.1", 0))
         self._planner_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -735,6 +759,11 @@ class LinkCutRelay:
             self._thread.join(timeout=2.0)
         self._px4_side.close()
         self._planner_side.close()
+
+    def cut_now(self, *, for_s: float | None = None) -> None:
+        """Cut the link from now on (for `for_s` seconds, or for good)."""
+        self.cut_at_s = time.monotonic() - self._t0_s
+        self.cut_for_s = for_s
 
     def cut(self, now_s: float) -> bool:
         """True while the link is down."""
@@ -775,8 +804,12 @@ PX4_FAULTS = {
 
 
 def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None, log_dir: Path | None,
-                    gcs_port: int | None = 14550) -> tuple[Px4Fleet, list[LinkCutRelay]]:
+                    gcs_port: int | None = 14550,
+                    relayed: frozenset[str] = frozenset()) -> tuple[Px4Fleet, list[LinkCutRelay]]:
     """The `Px4Fleet` of every vehicle of a resolved mission, and the link relays its faults need.
+
+    Vehicles named in `relayed` (``S1-0``) get a relay too, without a schedule, for a caller to
+    cut (`LinkCutRelay.cut_now`).
 
     Raises ConfigError naming the field when the mission asks what PX4 SITL cannot be: a system
     id other than instance + 1, a non-``udpin:127.0.0.1`` url, a built-in-only fault knob.
@@ -807,13 +840,17 @@ def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None
             params["COM_ARM_ODID"] = 2
         lat, lon, _ = (float(x) for x in frame.enu_to_geodetic([float(v.start_enu_m[0]), float(v.start_enu_m[1]), 0.0]))
         remote_port = int(v.port)
-        if v.faults.get("link_cut_at_s") is not None:
-            relay = LinkCutRelay(instance=instance, planner_port=int(v.port), cut_at_s=float(v.faults["link_cut_at_s"]),
+        name = f"{v.swarm}-{v.index}"
+        if v.faults.get("link_cut_at_s") is not None or name in relayed:
+            cut_at_s = v.faults.get("link_cut_at_s")
+            relay = LinkCutRelay(instance=instance, planner_port=int(v.port),
+                                 cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
                                  cut_for_s=v.faults.get("link_cut_for_s"))
+            relay.name = name
             relays.append(relay)
             remote_port = relay.relay_port
         specs.append(Px4VehicleSpec(
-            name=f"{v.swarm}-{v.index}", instance=instance, home_lat_deg=lat, home_lon_deg=lon,
+            name=name, instance=instance, home_lat_deg=lat, home_lon_deg=lon,
             home_alt_amsl_m=float(frame.origin.alt_amsl_m), offboard_remote_port=remote_port,
             icao_address=int(v.icao_address), params=params,
         ))

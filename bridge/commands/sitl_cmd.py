@@ -40,12 +40,19 @@ def register(app: typer.Typer) -> None:
         manifest_out: Optional[Path] = typer.Option(None, "--manifest-out", help="Where to write the "
                                                     "manifest (default: a temporary file)."),
         ground_truth: Optional[Path] = typer.Option(None, "--ground-truth", help="Write ground truth CSV here."),
+        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator) or px4 "
+                                      "(one real PX4 SITL instance per mission vehicle)."),
+        px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
+                                          "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
     ) -> None:
         """Simulate every vehicle of a mission (or --count N --home LAT,LON,ALT) until Ctrl-C."""
         extra = list(ctx.args)
         if mission is not None and str(mission).startswith("-"):
             extra.insert(0, str(mission))
             mission = None
+        if autopilot != "builtin":
+            _run_px4(mission, autopilot=autopilot, px4_path=px4, ground_truth=ground_truth, extra=extra)
+            return
         cmd = [sys.executable, "-m", "sitl"]
         if mission is None:
             if ground_truth is not None:
@@ -72,3 +79,36 @@ def register(app: typer.Typer) -> None:
             code = proc.wait()
         if code:
             raise typer.Exit(code)
+
+
+def _run_px4(mission: Path | None, *, autopilot: str, px4_path: str | None, ground_truth: Path | None,
+             extra: list[str]) -> None:
+    """`sitl --autopilot px4 MISSION`: real PX4 instances for every vehicle until Ctrl-C/SIGTERM."""
+    import threading
+
+    from bridge.config import load_and_resolve
+    from bridge.demo import Backend
+
+    if mission is None:
+        raise ConfigError("MISSION", f"--autopilot {autopilot} needs a mission file (its vehicles are the instances)")
+    if extra:
+        raise ConfigError(extra[0], f"not an option of sitl --autopilot {autopilot}")
+    plan = load_and_resolve(mission)
+    out = Path(tempfile.mkdtemp(prefix="swarmcover-px4-"))
+    backend = Backend(plan, autopilot, out, px4_path=px4_path, gcs_port=DEFAULT_GCS_PORT, truth_csv=ground_truth)
+    stop = threading.Event()
+    old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        typer.echo(f"sitl: starting {backend.description}", err=True)
+        backend.start()
+        typer.echo(f"sitl: ready ({len(plan.vehicles)} PX4 instances; logs in {out / 'px4'}); Ctrl-C stops them",
+                   err=True)
+        while not stop.wait(0.5):
+            if not backend.running():
+                typer.echo("sitl: a PX4 instance exited; stopping the others", err=True)
+                raise typer.Exit(1)
+    finally:
+        backend.stop()
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        typer.echo("sitl: every PX4 instance stopped", err=True)

@@ -223,6 +223,10 @@ class ControlSpec(_Spec):
     min_clearance_m: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=1000.0)] | None = None
     """Clearance floor the safety pass keeps between discs (radius plus safety margin), m;
     null: 5 % of the smallest radius in the mission; 0: discs may touch (`planner: safe` only)."""
+    tracking_margin_time_s: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=10.0)] = 0.7
+    """In flight, each swarm's avoidance radius grows by its fastest vehicle's observed speed times
+    this velocity response time, seconds (0: off): the distance a vehicle still covers while its
+    autopilot follows a command to stop (PX4 SIH: a ~0.7 s time constant)."""
     max_steps: Annotated[int, Strict(), Field(ge=1, le=10_000_000)] = 3000
     """Step limit of `simulate` and of each Monte Carlo run."""
 

@@ -1,0 +1,125 @@
+"""The bridge flying real PX4 v1.17 (SITL, SIH physics) end to end, over UDP on 127.0.0.1.
+
+The shipped geographic Example 2 demo on eight PX4 instances, a fault case (a cut radio link:
+PX4's own offboard-loss action as `fly` configured it, and the others avoiding the vehicle), a
+real PX4 prearm failure, signing refused on an autopilot that cannot sign, and the instances
+ending with their parent.
+"""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import pytest
+
+from tests.px4.conftest import _px4_pids
+
+REPO = Path(__file__).resolve().parents[2]
+SWARMCOVER = [sys.executable, "-m", "bridge.cli"]
+
+
+def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
+    out = tmp_path / "demo"
+    proc = subprocess.run([*SWARMCOVER, "demo", "--autopilot", "px4", "--out", str(out), "--no-live",
+                           "--timeout", "420"], cwd=REPO, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["autopilot"] == "px4"
+    assert summary["converged"], summary["swarm_reports"]
+    assert summary["collisions"] == 0
+    assert summary["boundary_violations"] == 0
+    whole = summary["whole_recording"]
+    assert whole["min_clearance_m"] > 0.0, whole
+    assert whole["all_disarmed_at_end"], whole["final_modes"]
+    for name, rep in summary["swarm_reports"].items():
+        assert min(rep["setpoint_rate_hz"].values()) > 9.0, (name, rep["setpoint_rate_hz"])
+    # Every PX4 instance and both planners were measured, and the PNG and tlogs exist.
+    assert sum(1 for k in summary["cpu"] if k.startswith("px4 instance")) == 8
+    assert (out / "flight.png").stat().st_size > 10_000
+    assert all(t["messages_read_back"] > 0 for t in summary["tlogs"].values())
+
+
+def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -> None:
+    from bridge.px4_faults import run_px4_case
+
+    result = run_px4_case("link_cut", tmp_path / "link_cut")
+    assert result.ok, (result.problems, result.figures, result.modes)
+    # PX4 left OFFBOARD for hold within COM_OF_LOSS_T (1 s) plus its failsafe's reaction.
+    assert result.figures["S1-0 mode after"] == "AUTO.LOITER"
+    assert 0.5 <= result.figures["S1-0 left OFFBOARD after_s"] <= 2.5
+    assert result.contacts == 0 and result.min_clearance_m is not None and result.min_clearance_m > 0.0
+
+
+def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path) -> None:
+    from bridge.px4_faults import run_px4_case
+
+    result = run_px4_case("refused_arm", tmp_path / "refused_arm")
+    assert result.ok, (result.problems, result.figures, result.modes)
+    assert result.exit_codes["S1"] == 1
+
+
+def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path) -> None:
+    from bridge.config import load_and_resolve
+    from bridge.demo import Backend, read_ground_truth
+    from bridge.px4_faults import write_case_mission
+
+    key = tmp_path / "key.hex"
+    key.write_text("ab" * 32 + "\n")
+    key.chmod(0o600)
+    mission = write_case_mission("signed", tmp_path)
+    text = mission.read_text().replace("swarms:", f"signing: {{key_file: {key}, require: true}}\nswarms:", 1)
+    mission.write_text(text)
+    plan = load_and_resolve(mission)
+    backend = Backend(plan, "px4", tmp_path).start()
+    try:
+        t0 = time.monotonic()
+        proc = subprocess.run([*SWARMCOVER, "fly", str(mission), "--swarm", "S1", "--no-live"], cwd=REPO,
+                              capture_output=True, text=True, timeout=120)
+        took_s = time.monotonic() - t0
+    finally:
+        backend.stop()
+    assert proc.returncode == 1, proc.stdout[-2000:] + proc.stderr[-2000:]
+    text = proc.stdout + proc.stderr
+    assert "does not sign" in text and "nothing armed" in text, text[-2000:]
+    assert took_s < 15.0  # it says so at once, it does not wait for a heartbeat timeout
+    truth = read_ground_truth(tmp_path / "truth.csv", plan)
+    assert not truth["armed"].any()
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
+def test_px4_instances_end_with_their_parent(tmp_path: Path, how: signal.Signals) -> None:
+    from bridge.px4_faults import write_case_mission
+
+    mission = write_case_mission("orphans", tmp_path)
+    proc = subprocess.Popen([*SWARMCOVER, "sitl", str(mission), "--autopilot", "px4"], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 90.0
+        lines = []
+        for line in proc.stdout:
+            lines.append(line)
+            if "sitl: ready" in line or time.monotonic() > deadline:
+                break
+        assert any("sitl: ready" in line for line in lines), "".join(lines)
+        assert len(_px4_pids()) == 4
+        proc.send_signal(how)
+        proc.wait(timeout=30)
+        deadline = time.monotonic() + 10.0
+        while _px4_pids() and time.monotonic() < deadline:
+            time.sleep(0.1)
+        assert _px4_pids() == []
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    if how == signal.SIGKILL:
+        # A parent killed outright cannot remove PX4's daemon sockets; the instances are gone
+        # (checked above), and the next start removes the stale sockets (`Px4Fleet._check_ports`).
+        for i in range(4):
+            (Path(tempfile.gettempdir()) / f"px4-sock-{i}").unlink(missing_ok=True)
