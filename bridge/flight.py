@@ -78,6 +78,12 @@ Clock = Callable[[], float]
 OBSTACLE_SPEED_M_S = 1e-4
 #: The speed margin follows the largest observed speed over this window, s.
 SPEED_MARGIN_WINDOW_S = 1.0
+#: The response-time fit uses the telemetry of the last LAG_WINDOW_S, s.
+LAG_WINDOW_S = 30.0
+#: Sum of squared accelerations ((m/s^2)^2) the fit needs before it replaces the prior.
+LAG_MIN_EVIDENCE = 20.0
+#: Largest response time the fit may report, s.
+LAG_MAX_S = 3.0
 #: Unsigned datagrams rejected (with signing required) that prove the autopilot does not sign.
 UNSIGNED_EVIDENCE = 5
 #: Period of the status record in the log (the live view refreshes faster).
@@ -144,6 +150,9 @@ class SwarmMission:
     """The autopilot's own action when setpoints stop ("hold", "land", "return"), set before arming."""
     offboard_loss_timeout_s: float = 1.0
     """Seconds without setpoints before it (PX4's COM_OF_LOSS_T)."""
+    takeoff: str = "offboard"
+    """"offboard": arm in OFFBOARD and climb under the planner; "autopilot": the autopilot's own
+    takeoff (MAV_CMD_NAV_TAKEOFF) to the altitude, then OFFBOARD."""
     tracking_time_s: float = 0.7
     """Velocity response time of the autopilot: every swarm's margin grows by speed x this (0: off)."""
     margins: tuple[MarginModel, ...] = ()
@@ -333,6 +342,8 @@ class FlightReport:
     """Largest avoidance margin the own swarm was planned with (fixed plus automatic), metres."""
     tracking_margin_max_m: float | None = None
     """Largest speed margin (speed x response time) added to a swarm's radius, metres."""
+    response_time_s: float | None = None
+    """The own vehicles' velocity response time the speed margin last used (fitted, or the prior), s."""
     tracking_error_m_s: dict[str, float] = field(default_factory=dict)
     """|achieved - commanded| horizontal velocity of the own vehicles in OFFBOARD: median, p95, max."""
     refused: list[str] = field(default_factory=list)
@@ -410,6 +421,7 @@ class SwarmFlight:
         self._recent_age: dict[str, _RecentMax] = {}
         self._settle_history: dict[str, deque[tuple[float, np.ndarray]]] = {}
         self._recent_speed: dict[str, _RecentMax] = {}
+        self._lag = _LagEstimate()
         self._tracking_samples: list[float] = []
         """Largest |achieved - commanded| horizontal velocity of the own vehicles, recent window."""
         self._names_by_icao = {v.icao_address: v for v in mission.vehicles if v.icao_address is not None}
@@ -429,12 +441,16 @@ class SwarmFlight:
             if self.stop_event.is_set():
                 self.report.outcome = "stopped before arming"
                 return self.report
-            self._arm_and_take_off()
-            if self.stop_event.is_set():
-                self.report.outcome = "stopped by operator during takeoff"
-            else:
-                self._start_offboard()
+            if self.mission.takeoff == "offboard":
+                self._offboard_takeoff()
                 self._control_loop()
+            else:
+                self._arm_and_take_off()
+                if self.stop_event.is_set():
+                    self.report.outcome = "stopped by operator during takeoff"
+                else:
+                    self._start_offboard()
+                    self._control_loop()
             self._finish(land=self.land_at_end)
         except (CommandRejectedError, LinkTimeoutError) as exc:
             self._event("error", str(exc))
@@ -679,6 +695,41 @@ class SwarmFlight:
         if not self.stop_event.is_set():
             self._log("all vehicles at %.1f m above the origin", self.mission.altitude_m)
 
+    # --- 4'. take off in OFFBOARD ------------------------------------------------------------
+    def _offboard_takeoff(self) -> None:
+        """Stream setpoints, switch to OFFBOARD, arm: the climb is flown by the planner.
+
+        The horizontal velocity comes from the planner from the first period on, so avoidance
+        acts during the climb too (an autopilot's own takeoff drifts half a metre and more on
+        GNSS, ../shared/px4-sitl/README.md, which is contact for vehicles parked a metre apart);
+        the vertical velocity is the altitude hold's, climbing at `max_climb_m_s`. Vehicles
+        already airborne (a restarted planner) only go back to OFFBOARD.
+        """
+        self._phase = "offboard"
+        now_s = self.clock()
+        flying = [o for o in self._own if o.state != VehicleState.FAILED]
+        for own in flying:
+            self._stream_hover(own)
+            own.streaming_since_s = now_s
+            own.state = VehicleState.WARMING
+        self._sleep(self.autopilot.offboard_warmup_s + 3 * self.period_s)
+        if self.stop_event.is_set():
+            self.report.outcome = "stopped before arming"
+            return
+        for own in flying:
+            if not self._checked(own, self.autopilot.set_offboard(), "OFFBOARD", by_policy=True):
+                continue
+            if not own.airborne_at_start:
+                self._phase = "arming"
+                if not self._checked(own, self.autopilot.arm(), "arm", by_policy=True):
+                    continue
+                self._event("info", f"{own.target.name} armed in OFFBOARD: climbing to "
+                                    f"{self.mission.altitude_m:.1f} m under the planner")
+            own.state = VehicleState.ACTIVE
+            own.last_fresh_s = self.clock()
+        self._flight_start_s = self.clock()
+        self._event("info", "all vehicles in OFFBOARD")
+
     # --- 5. offboard ---------------------------------------------------------------------
     def _start_offboard(self) -> None:
         self._phase = "offboard"
@@ -761,6 +812,7 @@ class SwarmFlight:
                 if own.state == VehicleState.ACTIVE and own.last_cmd_enu_m_s is not None:
                     error = float(np.linalg.norm(own.last_vel_enu_m_s - own.last_cmd_enu_m_s))
                     self._tracking_samples.append(error)  # reported: how well the autopilot follows
+                    self._lag.update(own.target.name, local.received_s, own.last_vel_enu_m_s, own.last_cmd_enu_m_s)
             if own.state == VehicleState.ACTIVE and not fresh:
                 own.state = VehicleState.STALE
                 own.stale_since_s = now_s
@@ -907,15 +959,18 @@ class SwarmFlight:
         The safety pass assumes each vehicle flies its commanded velocity from the next period on;
         a real autopilot's velocity loop follows a command with a lag (PX4 SIH: ~0.7 s time
         constant, ../shared/px4-sitl/README.md), so a vehicle told to stop still covers about
-        ``speed x tracking_time_s``. Each swarm's vehicles are grown by that, from the fastest of
+        ``speed x response time``. The response time is measured on the own vehicles
+        (`_LagEstimate`, a least-squares fit of a first-order follower to telemetry), with the
+        mission's `tracking_margin_time_s` as the prior until enough manoeuvres were seen. Each swarm's vehicles are grown by that, from the fastest of
         them as observed (own telemetry, or the traffic reports every planner receives alike, so
         independent planners compute the same margins). It vanishes as the swarms settle, so
         stand-offs at rest stay as tight as the fixed margins allow. The speed is the largest over
         the last SPEED_MARGIN_WINDOW_S (the margin grows at once and shrinks smoothly).
         """
-        t_s = self.mission.tracking_time_s
-        if t_s <= 0.0:
+        if self.mission.tracking_time_s <= 0.0:
             return 0.0
+        t_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
+        self.report.response_time_s = t_s
         window = self._recent_speed.setdefault(swarm, _RecentMax(SPEED_MARGIN_WINDOW_S))
         margin = t_s * window.update(now_s, float(speed_m_s))
         self.report.tracking_margin_max_m = max(self.report.tracking_margin_max_m or 0.0, margin)
@@ -951,9 +1006,11 @@ class SwarmFlight:
             del self._settle_history[key]  # stale or gone: holding, it does not delay convergence
         own_calm = calm
         foreign_calm = True
-        # Vehicles we no longer control (stale) are holding: they do not delay convergence.
+        # Vehicles we no longer control (stale) are holding: they do not delay convergence; own
+        # vehicles still climbing (an OFFBOARD takeoff) do.
         settling = any(o.state in (VehicleState.REJOINING, VehicleState.WARMING) for o in self._own)
-        if own_calm and foreign_calm and not settling:
+        climbing = any(o.state == VehicleState.ACTIVE and not self._at_altitude(o) for o in self._own)
+        if own_calm and foreign_calm and not settling and not climbing:
             self._calm_since_s = self._calm_since_s or now_s
             if now_s - self._calm_since_s >= self.settings.converge_hold_s:
                 if not self.report.converged:
@@ -965,6 +1022,10 @@ class SwarmFlight:
         else:
             self._calm_since_s = None
         return False
+
+    def _at_altitude(self, own: _Own) -> bool:
+        gp = own.link.latest("global")
+        return gp is not None and abs(gp.value.alt_amsl_m - self.mission.target_alt_amsl_m) <= 2 * self.settings.altitude_tol_m
 
     def _obstacles(self, now_s: float, active: list[_Own]) -> list[tuple[SwarmParams, np.ndarray, np.ndarray]]:
         """Foreign swarms (grouped by mission swarm) and stand-alone obstacles for the planner."""
@@ -1359,6 +1420,45 @@ class SwarmFlight:
             LOG.exception("status callback failed")
 
 
+class _LagEstimate:
+    """The own vehicles' velocity response time, fitted to telemetry (mutable; control thread).
+
+    A first-order velocity loop follows ``dv/dt = (v_cmd - v) / T``, so T is the least-squares
+    ratio of ``(v_cmd - v) . dv/dt`` to ``|dv/dt|^2`` over the recent samples (every own
+    vehicle, the last LAG_WINDOW_S). Until the accelerations seen carry LAG_MIN_EVIDENCE of
+    them, the caller's prior stands. Clamped to [0, LAG_MAX_S].
+    """
+
+    def __init__(self) -> None:
+        self._prev: dict[str, tuple[float, np.ndarray]] = {}
+        self._terms: deque[tuple[float, float, float]] = deque()
+        self._num = 0.0
+        self._den = 0.0
+
+    def update(self, key: str, t_s: float, vel_m_s: np.ndarray, cmd_m_s: np.ndarray) -> None:
+        """One telemetry sample of vehicle `key`: its velocity at `t_s` and the command it follows."""
+        prev = self._prev.get(key)
+        self._prev[key] = (t_s, np.array(vel_m_s, dtype=float))
+        if prev is None or not (0.0 < t_s - prev[0] <= 0.5):
+            return
+        accel = (np.asarray(vel_m_s, dtype=float) - prev[1]) / (t_s - prev[0])
+        num = float(np.dot(np.asarray(cmd_m_s, dtype=float) - vel_m_s, accel))
+        den = float(np.dot(accel, accel))
+        self._terms.append((t_s, num, den))
+        self._num += num
+        self._den += den
+        while self._terms and self._terms[0][0] < t_s - LAG_WINDOW_S:
+            _, n, d = self._terms.popleft()
+            self._num -= n
+            self._den -= d
+
+    def time_constant_s(self, *, prior_s: float) -> float:
+        """The fitted response time, or `prior_s` while the evidence is thin."""
+        if self._den < LAG_MIN_EVIDENCE:
+            return prior_s
+        return float(min(LAG_MAX_S, max(0.0, self._num / self._den)))
+
+
 class _RecentMax:
     """Largest value seen over the last `window_s` seconds (a monotone deque; mutable)."""
 
@@ -1452,6 +1552,7 @@ def swarm_mission_from_plan(plan: Any, swarm: str) -> SwarmMission:
         offboard_loss_action=failsafe.offboard_loss_action,
         offboard_loss_timeout_s=failsafe.offboard_loss_timeout_s,
         tracking_time_s=plan.mission.control.tracking_margin_time_s,
+        takeoff=plan.mission.control.takeoff,
         margins=tuple(margin_model_from_spec(spec, params)
                       for spec, params in zip(plan.mission.swarms, plan.swarm_params)),
         signing=link_signing_from_plan(plan),

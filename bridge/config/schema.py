@@ -223,6 +223,10 @@ class ControlSpec(_Spec):
     min_clearance_m: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=1000.0)] | None = None
     """Clearance floor the safety pass keeps between discs (radius plus safety margin), m;
     null: 5 % of the smallest radius in the mission; 0: discs may touch (`planner: safe` only)."""
+    takeoff: Literal["offboard", "autopilot"] = "offboard"
+    """How `fly` takes off: "offboard" arms in OFFBOARD and climbs under the planner (avoidance
+    from the ground up); "autopilot" uses the autopilot's own takeoff (MAV_CMD_NAV_TAKEOFF) to the
+    swarm's altitude, then switches to OFFBOARD."""
     tracking_margin_time_s: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=10.0)] = 0.7
     """In flight, each swarm's avoidance radius grows by its fastest vehicle's observed speed times
     this velocity response time, seconds (0: off): the distance a vehicle still covers while its
