@@ -580,12 +580,19 @@ class SwarmFlight:
             if not self.settings.check_prearm:
                 required &= ~int(codecs.SysStatusSensor.PREARM_CHECK)
             bad = status.unhealthy_sensors(required)
+            if self.settings.check_prearm and self.autopilot.prearm_in_health_only and not self._prearm_healthy(own):
+                # PX4 v1.17 reports the pre-arm bit in SYS_STATUS health only (never in present),
+                # and clears it while any arming check fails: absent means failing.
+                bad = [b for b in bad if "PREARM" not in b] + ["PREARM_CHECK"]
             prearm_only = bad and all("PREARM" in b for b in bad)
+            reasons = _arming_reasons(own.link.statustexts()) if any("PREARM" in b for b in bad) else []
+            why = f" ({'; '.join(reasons)})" if reasons else ""
             if prearm_only and self.mission.on_command_refused == "continue":
                 # It would refuse to arm: leave it out now (on the ground, never armed).
                 left_out.append(own)
+                self._event("warning", f"{name}: pre-arm checks failing{why}")
             elif bad:
-                problems.append(f"{name}: failing checks: {', '.join(bad)}")
+                problems.append(f"{name}: failing checks: {', '.join(bad)}{why}")
             own.frame = VehicleFrame.from_home(home.lat_deg, home.lon_deg, home.alt_amsl_m, self.mission.frame)
             pos = own.frame.local_ned_to_mission_enu(np.array(local.pos_ned_m))
             own.last_pos_enu_m = pos[:2]
@@ -609,6 +616,17 @@ class SwarmFlight:
         for own in left_out:
             self._leave_out(own, "arm (pre-arm checks failing)")
         self._log("preflight passed for %d vehicles", len(self._own) - len(left_out))
+
+    def _prearm_healthy(self, own: _Own) -> bool:
+        """Wait (up to `telemetry_timeout_s`) for SYS_STATUS to report the pre-arm checks passing."""
+        def healthy() -> bool:
+            st = own.link.latest("sys_status")
+            return st is not None and bool(st.value.sensors_health & codecs.SysStatusSensor.PREARM_CHECK)
+        try:
+            own.link.wait_until(healthy, what="pre-arm checks", timeout_s=self.settings.telemetry_timeout_s)
+        except LinkTimeoutError:
+            return False
+        return True
 
     def _set_failsafe_params(self) -> list[str]:
         """Set the autopilot's own failsafe parameters from the mission and read them back."""
@@ -1474,6 +1492,16 @@ class _RecentMax:
         while self._items[0][0] < now_s - self.window_s:
             self._items.popleft()
         return self._items[0][1]
+
+
+def _arming_reasons(texts: list[str]) -> list[str]:
+    """The vehicle's own words for a failing pre-arm check (PX4: "Preflight Fail: ...")."""
+    keys = ("preflight fail", "arming denied", "prearm", "pre-arm")
+    out: list[str] = []
+    for text in texts:
+        if any(k in text.lower() for k in keys) and text not in out:
+            out.append(text)
+    return out[-3:]
 
 
 def _fmt_opt(value: float | None) -> str:

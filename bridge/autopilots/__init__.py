@@ -19,6 +19,8 @@ class Autopilot(Protocol):
     min_setpoint_rate_hz: float
     #: How long setpoints must have streamed before an offboard request is accepted.
     offboard_warmup_s: float
+    #: The pre-arm bit of SYS_STATUS is reported in health only (absent: checks failing).
+    prearm_in_health_only: bool
 
     def detects(self, heartbeat: Heartbeat) -> bool:
         """True when the heartbeat comes from this firmware."""

@@ -140,6 +140,8 @@ class Px4Autopilot:
     name = "PX4"
     min_setpoint_rate_hz = 2.0
     offboard_warmup_s = 1.0
+    #: PX4 v1.17 sets MAV_SYS_STATUS_PREARM_CHECK in SYS_STATUS health only, never in present.
+    prearm_in_health_only = True
     #: PX4's COM_OF_LOSS_T default: how long OFFBOARD survives without setpoints.
     offboard_loss_timeout_s = 1.0
 
