@@ -108,6 +108,7 @@ def test_mavsdk_offboard_example_flow_flies_a_px4_instance(px4_pair) -> None:
         _wait(lambda: not tel.armed(), 10.0, "auto-disarm")
     finally:
         drone.destroy()
+    time.sleep(1.5)  # the monitor flushes its CSV once a second
     truth = read_ground_truth(backend.truth_csv, plan)
     north = truth["pos_enu_m"][:, 0, 1]
     # 1 m/s north for 4 s on PX4's velocity loop: clearly north, short of a perfect 4 m.
