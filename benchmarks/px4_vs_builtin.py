@@ -1,0 +1,98 @@
+"""The same missions flown on the built-in simulator and on real PX4 SITL, side by side.
+
+    python benchmarks/px4_vs_builtin.py --out out/px4_vs_builtin [MISSION ...]
+
+Runs ``swarmcover demo MISSION --autopilot builtin`` and ``--autopilot px4`` one after the other
+(default missions: the shipped Example 2 and the three-swarm .plan area) and prints a markdown
+table from each run's summary.json: ground-truth minimum clearance (planner part and whole
+flight), contacts, seconds and planner steps to convergence, final positions against the other
+backend and against offline simulate, velocity tracking error (commanded vs achieved, from the
+planners' telemetry), and CPU of each kind of process. Every figure comes from the runs it
+starts; nothing is cached.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+DEFAULT_MISSIONS = ("configs/paper_example2_geo.yaml", "configs/plan_abraham_3swarms.yaml")
+
+
+def fly(mission: str, autopilot: str, out: Path) -> dict:
+    """One demo run; returns its summary."""
+    cmd = [sys.executable, "-m", "bridge.cli", "demo", mission, "--autopilot", autopilot, "--out", str(out),
+           "--no-live", "--timeout", "600"]
+    proc = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    (out / "stdout.txt").write_text(proc.stdout + proc.stderr)
+    summary = json.loads((out / "summary.json").read_text())
+    summary["exit_code"] = proc.returncode
+    return summary
+
+
+def row(mission: str, autopilot: str, s: dict, other: dict | None) -> str:
+    reps = s.get("swarm_reports", {})
+    conv_s = [r.get("converged_after_s") for r in reps.values()]
+    steps = [r.get("steps", 0) for r in reps.values()]
+    track = [r.get("tracking_error_m_s") or {} for r in reps.values()]
+    med = max((t.get("median", 0.0) for t in track), default=float("nan"))
+    p95 = max((t.get("p95", 0.0) for t in track), default=float("nan"))
+    cpu = s.get("cpu", {})
+    px4 = [v["cpu_percent_of_one_core"] for k, v in cpu.items() if k.startswith("px4")]
+    sim = [v["cpu_percent_of_one_core"] for k, v in cpu.items() if k.startswith("built-in")]
+    planners = [v["cpu_percent_of_one_core"] for k, v in cpu.items() if k.startswith("planner")]
+    vehicles = f"{np.mean(px4):.1f} % each x {len(px4)}" if px4 else (f"{sim[0]:.1f} % (one process)" if sim else "-")
+    diff = "-"
+    if other is not None:
+        a = _finals(s)
+        b = _finals(other)
+        common = sorted(set(a) & set(b))
+        if common:
+            d = [float(np.linalg.norm(np.array(a[k]) - np.array(b[k]))) for k in common]
+            diff = f"{max(d):.2f} (mean {np.mean(d):.2f})"
+    agree = s.get("agreement_with_simulate", {}).get("final_position_error_m", {})
+    conv = "no" if not all(c is not None for c in conv_s) else f"{max(conv_s):.1f} s / {max(steps)} steps"
+    whole = s.get("whole_recording", {})
+    return (f"| {Path(mission).stem} | {autopilot} | {s.get('min_clearance_m', float('nan')):.3f} | "
+            f"{whole.get('min_clearance_m', float('nan')):.3f} | {s.get('collisions', '-')} | "
+            f"{s.get('boundary_violations', '-')} | {conv} | {diff} | "
+            f"{agree.get('max', float('nan')):.2f} | {med:.2f} / {p95:.2f} | {vehicles} | "
+            f"{np.mean(planners):.1f} % | {s.get('wall_time_s', 0):.0f} s |")
+
+
+def _finals(summary: dict) -> dict[str, list[float]]:
+    out: dict[str, list[float]] = {}
+    for rep in summary.get("swarm_reports", {}).values():
+        out.update(rep.get("final_positions_enu_m", {}))
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("missions", nargs="*", default=list(DEFAULT_MISSIONS))
+    parser.add_argument("--out", type=Path, default=Path("out/px4_vs_builtin"))
+    args = parser.parse_args()
+    lines = ["| mission | autopilot | min clearance, OFFBOARD (m) | min clearance, whole flight (m) | contacts | "
+             "boundary violations | converged after | final positions vs other backend (m) | "
+             "vs offline simulate (m) | tracking error median / p95 (m/s) | CPU per vehicle process | "
+             "CPU per planner | wall |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for mission in args.missions:
+        runs = {ap: fly(mission, ap, args.out / Path(mission).stem / ap) for ap in ("builtin", "px4")}
+        lines.append(row(mission, "builtin", runs["builtin"], runs["px4"]))
+        lines.append(row(mission, "px4", runs["px4"], runs["builtin"]))
+        print("\n".join(lines[-2:]), flush=True)
+    table = "\n".join(lines)
+    args.out.mkdir(parents=True, exist_ok=True)
+    (args.out / "table.md").write_text(table + "\n")
+    print(table)
+
+
+if __name__ == "__main__":
+    main()
