@@ -209,7 +209,10 @@ def _judge(result: Px4CaseResult, plan: Any, out: Path, *, truth_t0_s: float) ->
 
 def _judge_refused(result: Px4CaseResult, truth: dict[str, Any], names: list[str], out: Path) -> None:
     text = (out / "fly-S1.out").read_text(errors="replace")
-    result.figures["S1 message"] = next((line for line in text.splitlines() if "error" in line.lower()), "")
+    lines = text.splitlines()
+    first = next((k for k, line in enumerate(lines) if line.startswith("error:")), None)
+    if first is not None:
+        result.figures["S1 message"] = " ".join(line.strip() for line in lines[first:first + 3])
     if result.exit_codes.get("S1") != 1:
         result.problems.append(f"S1 exited with {result.exit_codes.get('S1')}, not 1")
     if "S1-1" not in text or "PREARM" not in text:
@@ -248,9 +251,11 @@ def _judge_fault(result: Px4CaseResult, truth: dict[str, Any], names: list[str],
             result.problems.append("the restarted planner never took S1 back into OFFBOARD")
         else:
             result.figures["S1 back in OFFBOARD after_s"] = round(float(t[back[0]] - fault_t), 2)
-        armed = truth["armed"][:, [names.index("S1-0"), names.index("S1-1")]]
-        if not armed[after].all():
-            result.problems.append("an S1 vehicle was disarmed before the restart took it over")
+            # Taken over in the air: armed and airborne from the kill until back in OFFBOARD.
+            gap = after & (t <= t[back[0]])
+            s1 = [names.index("S1-0"), names.index("S1-1")]
+            if not truth["armed"][gap][:, s1].all() or (truth["pos_enu_m"][gap][:, s1, 2] < 2.0).any():
+                result.problems.append("an S1 vehicle was disarmed or came down before the restart took it over")
 
 
 def run_px4_campaign(out: Path, *, cases: tuple[str, ...] = (), px4_path: str | None = None) -> list[Px4CaseResult]:
