@@ -241,6 +241,7 @@ class VehicleState(str, Enum):
 
     CONNECTING = "connecting"
     READY = "ready"
+    ARMING = "arming"
     ARMED = "armed"
     TAKING_OFF = "taking off"
     WARMING = "warming"
@@ -302,6 +303,8 @@ class _Own:
     hold_sent_s: float | None = None
     streaming_since_s: float | None = None
     airborne_at_start: bool = False
+    offboard_on_ground: bool = False
+    """Switched to OFFBOARD on the ground (the OFFBOARD takeoff): secured by disarm, then HOLD."""
     events: list[str] = field(default_factory=list)
 
 
@@ -727,22 +730,36 @@ class SwarmFlight:
         now_s = self.clock()
         flying = [o for o in self._own if o.state != VehicleState.FAILED]
         for own in flying:
-            self._stream_hover(own)
+            if own.airborne_at_start:
+                self._stream_hover(own)
+            else:
+                # On the ground: zero velocity, no climb, until every vehicle of the swarm is
+                # armed; a refusal then finds the others still on the ground (and disarms them).
+                own.link.set_stream_setpoint(self._ground_setpoint(own), expires_s=now_s + HOVER_SETPOINT_LIFE_S,
+                                             hold=partial(self._ground_setpoint, own))
             own.streaming_since_s = now_s
             own.state = VehicleState.WARMING
         self._sleep(self.autopilot.offboard_warmup_s + 3 * self.period_s)
         if self.stop_event.is_set():
             self.report.outcome = "stopped before arming"
             return
+        ready: list[_Own] = []
         for own in flying:
             if not self._checked(own, self.autopilot.set_offboard(), "OFFBOARD", by_policy=True):
                 continue
+            own.offboard_on_ground = not own.airborne_at_start
             if not own.airborne_at_start:
                 self._phase = "arming"
+                own.state = VehicleState.ARMING
                 if not self._checked(own, self.autopilot.arm(), "arm", by_policy=True):
                     continue
+                own.state = VehicleState.ARMED
+            ready.append(own)
+        for own in ready:
+            if not own.airborne_at_start:
                 self._event("info", f"{own.target.name} armed in OFFBOARD: climbing to "
                                     f"{self.mission.altitude_m:.1f} m under the planner")
+            self._stream_hover(own)
             own.state = VehicleState.ACTIVE
             own.last_fresh_s = self.clock()
         self._flight_start_s = self.clock()
@@ -1194,9 +1211,13 @@ class SwarmFlight:
         """After an error: airborne vehicles HOLD, armed vehicles on the ground disarm."""
         def secure(own: _Own) -> None:
             try:
-                if own.state in (VehicleState.ARMED,):
+                if own.state in (VehicleState.ARMED, VehicleState.ARMING):
                     own.link.command(self.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
                                      retries=1, what="disarm")
+                    if own.offboard_on_ground:
+                        # Not left in OFFBOARD once its setpoints stop (disarmed on the ground).
+                        own.link.command(self.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
+                                         retries=1, what="HOLD")
                 elif own.state not in (VehicleState.CONNECTING, VehicleState.READY, VehicleState.LANDED,
                                        VehicleState.HOLD, VehicleState.FAILED):
                     own.link.command(self.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
@@ -1275,6 +1296,11 @@ class SwarmFlight:
         own.link.set_stream_setpoint(self._hover_setpoint(own), expires_s=self.clock() + HOVER_SETPOINT_LIFE_S,
                                      hold=partial(self._hover_setpoint, own))
 
+    def _ground_setpoint(self, own: _Own) -> codecs.PositionTargetLocalNed:
+        """Zero velocity in every axis: an armed vehicle in OFFBOARD on the ground stays there."""
+        return codecs.velocity_setpoint(np.zeros(3), target_system=own.target.system_id,
+                                        target_component=own.link.component_id)
+
     def _velocity_setpoint(self, own: _Own, vel_enu_m_s: np.ndarray) -> codecs.PositionTargetLocalNed:
         gp = own.link.latest("global")
         vz = 0.0
@@ -1321,6 +1347,9 @@ class SwarmFlight:
             elif hb is not None and hb.value.armed:
                 own.link.command(self.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
                                  retries=self.settings.command_retries, what="disarm")
+            if not in_air and own.offboard_on_ground:
+                own.link.command(self.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
+                                 retries=self.settings.command_retries, what="HOLD")
         except LinkTimeoutError as exc:
             self._event("error", f"{own.target.name}: could not be secured: {exc}")
         own.state = VehicleState.FAILED

@@ -90,8 +90,10 @@ def test_sigint_during_flight_leaves_every_vehicle_in_hold(tmp_path: Path, free_
         fly = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fly", str(mission), "--no-live"],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
-            wait_for_truth(truth, lambda rows: len(rows) == 8 and all(r["mode"] == "OFFBOARD" for r in rows.values()),
-                           timeout_s=60, what="every vehicle in OFFBOARD")
+            # In OFFBOARD and up (the OFFBOARD takeoff climbs under the planner).
+            wait_for_truth(truth, lambda rows: len(rows) == 8 and all(
+                r["mode"] == "OFFBOARD" and float(r["down_m"]) < -4.0 for r in rows.values()),
+                timeout_s=60, what="every vehicle in OFFBOARD above 4 m")
             fly.send_signal(signal.SIGINT)
             output, _ = fly.communicate(timeout=60)
         finally:
@@ -120,8 +122,9 @@ def test_supervisor_killed_then_restarted_planners_take_over_airborne_vehicles(t
         fly = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fly", str(mission), "--no-live"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            wait_for_truth(truth, lambda rows: len(rows) == 8 and all(r["mode"] == "OFFBOARD" for r in rows.values()),
-                           timeout_s=60, what="every vehicle in OFFBOARD")
+            wait_for_truth(truth, lambda rows: len(rows) == 8 and all(
+                r["mode"] == "OFFBOARD" and float(r["down_m"]) < -4.0 for r in rows.values()),
+                timeout_s=60, what="every vehicle in OFFBOARD above 4 m")
             fly.kill()  # SIGKILL: no chance to forward anything
             fly.wait(timeout=10)
             latest = wait_for_truth(truth, lambda rows: all(r["mode"] == "AUTO.LOITER" for r in rows.values()),
