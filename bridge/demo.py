@@ -38,6 +38,7 @@ from typing import Any
 import numpy as np
 
 from bridge.errors import ConfigError, SwarmcoverError
+from bridge.procs import popen_child
 
 LOG = logging.getLogger(__name__)
 
@@ -118,8 +119,9 @@ def supervise_swarms(
             env["SWARMCOVER_SUPERVISOR_PID"] = str(os.getpid())  # the child holds if we die
             # Own process group: a terminal's Ctrl-C reaches only us, and we decide how the
             # swarms stop (SIGTERM -> hold), so no swarm is interrupted halfway through a command.
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                                    stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+            # PR_SET_PDEATHSIG as well: SIGTERM (hold, then stop) reaches it if we are killed.
+            proc = popen_child(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                               stdin=subprocess.DEVNULL, env=env, start_new_session=True)
             child = _Child(name, proc, work / f"status-{name}.json", report_dir / f"report-{name}.json", [])
             child.pump = threading.Thread(target=_pump_output, args=(child, view if use_live else None),
                                           daemon=True, name=f"out-{name}")

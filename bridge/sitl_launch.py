@@ -126,7 +126,9 @@ class SimulatorProcess:
         """
         env = dict(os.environ)
         env["PYTHONUNBUFFERED"] = "1"
-        self.process = subprocess.Popen(
+        from bridge.procs import popen_child
+
+        self.process = popen_child(  # ends with us, even when we are killed outright
             [sys.executable, "-m", "sitl", "--manifest", str(self.manifest_path)],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
         )

@@ -70,13 +70,20 @@ def register(app: typer.Typer) -> None:
             write_manifest(manifest, path)
             typer.echo(f"sitl: manifest for {len(manifest['vehicles'])} vehicles of {plan.name} in {path}", err=True)
             cmd += ["--manifest", str(path), *extra]
-        proc = subprocess.Popen(cmd)
+        from bridge.procs import popen_child
+
+        # The child gets SIGTERM from the kernel if we die; our own SIGTERM is passed on as the
+        # SIGINT it stops cleanly on (issue 12, item 6: no simulator left sending heartbeats).
+        proc = popen_child(cmd)
+        old_term = signal.signal(signal.SIGTERM, lambda *_: proc.send_signal(signal.SIGINT))
         try:
             code = proc.wait()
         except KeyboardInterrupt:
             # Ctrl-C reached the simulator too (same process group); let it finish cleanly.
             proc.send_signal(signal.SIGINT)
             code = proc.wait()
+        finally:
+            signal.signal(signal.SIGTERM, old_term)
         if code:
             raise typer.Exit(code)
 

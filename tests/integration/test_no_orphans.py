@@ -1,0 +1,43 @@
+"""Processes end with their parent (issue 12, item 6): `swarmcover sitl MISSION` stopped with
+SIGTERM, SIGINT or SIGKILL leaves no `python -m sitl` child sending heartbeats."""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import psutil
+import pytest
+
+from tests.integration.test_fly_mission_files import mission_variant
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
+def test_sitl_command_leaves_no_simulator_behind(tmp_path: Path, free_udp_base_port, how: signal.Signals) -> None:
+    mission = mission_variant(tmp_path, free_udp_base_port(8))
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "sitl", str(mission)], cwd=REPO,
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    children: list[psutil.Process] = []
+    try:
+        assert proc.stdout is not None
+        deadline = time.monotonic() + 30.0
+        for line in proc.stdout:
+            if "sitl: ready" in line or time.monotonic() > deadline:
+                break
+        children = psutil.Process(proc.pid).children(recursive=True)
+        assert any("sitl" in " ".join(c.cmdline()) for c in children), [c.cmdline() for c in children]
+        proc.send_signal(how)
+        proc.wait(timeout=20)
+        gone, alive = psutil.wait_procs(children, timeout=10)
+        assert not alive, [c.cmdline() for c in alive]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for child in children:
+            if child.is_running():
+                child.kill()
