@@ -176,7 +176,15 @@ def _single_tarball(folder: Path) -> Path | None:
 
 def _default_cache() -> Path:
     base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
-    return Path(base) / "swarmcover" / "px4-sitl"
+    cache = Path(base) / "swarmcover" / "px4-sitl"
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+        if os.access(cache, os.W_OK):
+            return cache
+    except OSError:
+        pass
+    # A read-only home (some CI runners): unpack under the temp directory instead.
+    return Path(tempfile.gettempdir()) / f"swarmcover-px4-sitl-{os.getuid()}"
 
 
 def _unpacked(tarball: Path, cache_dir: Path) -> Path:
