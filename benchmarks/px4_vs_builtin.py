@@ -60,7 +60,8 @@ def row(mission: str, autopilot: str, s: dict, other: dict | None) -> str:
     conv = "no" if not all(c is not None for c in conv_s) else f"{max(conv_s):.1f} s / {max(steps)} steps"
     whole = s.get("whole_recording", {})
     return (f"| {Path(mission).stem} | {autopilot} | {s.get('min_clearance_m', float('nan')):.3f} | "
-            f"{whole.get('min_clearance_m', float('nan')):.3f} | {s.get('collisions', '-')} | "
+            f"{whole.get('min_clearance_m', float('nan')):.3f} | {s.get('collisions', '-')} "
+            f"({whole.get('contacts_3d', '-')} within {whole.get('vertical_separation_m', '-')} m vertically) | "
             f"{s.get('boundary_violations', '-')} | {conv} | {diff} | "
             f"{agree.get('max', float('nan')):.2f} | {med:.2f} / {p95:.2f} | {vehicles} | "
             f"{np.mean(planners):.1f} % | {s.get('wall_time_s', 0):.0f} s |")

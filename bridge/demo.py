@@ -571,6 +571,7 @@ def run_demo(
         "boundary_violations": boundary_violations(whole, plan.area),
         "all_disarmed_at_end": bool(not truth["armed"][-1].any()),
         "final_modes": {f"{v.swarm}-{v.index}": str(truth["mode"][-1][i]) for i, v in enumerate(plan.vehicles)},
+        **_contacts_3d(truth["pos_enu_m"], radii),
     }
     links = {}
     for r in reports.values():
@@ -595,6 +596,28 @@ def run_demo(
     return summary
 
 
+#: Two vehicles this far apart vertically cannot touch, whatever their discs do (a multirotor of a
+#: few metres' span is well under a metre tall; the margin covers rotor wash and altitude error).
+VERTICAL_SEPARATION_M = 3.0
+
+
+def _contacts_3d(pos_enu_m: np.ndarray, radii_m: np.ndarray) -> dict[str, Any]:
+    """Ground-truth contacts counting height: discs overlapping with less than VERTICAL_SEPARATION_M
+    between the vehicles (the 2-D figures count a vehicle flying over a landed one, or swarms at
+    different altitudes, as contacts). `pos_enu_m` is `(k, n, 3)`."""
+    n = pos_enu_m.shape[1]
+    if n < 2:
+        return {"contacts_3d": 0, "min_clearance_3d_m": None}
+    i, j = np.triu_indices(n, k=1)
+    gap = np.linalg.norm(pos_enu_m[:, i, :2] - pos_enu_m[:, j, :2], axis=2) - radii_m[i] - radii_m[j]
+    close = np.abs(pos_enu_m[:, i, 2] - pos_enu_m[:, j, 2]) < VERTICAL_SEPARATION_M
+    near_gaps = np.where(close, gap, np.inf)
+    least = float(near_gaps.min())
+    return {"contacts_3d": int(np.count_nonzero(near_gaps < 0.0)),
+            "min_clearance_3d_m": None if not np.isfinite(least) else least,
+            "vertical_separation_m": VERTICAL_SEPARATION_M}
+
+
 def _say(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
@@ -610,6 +633,9 @@ def _print_report(summary: dict[str, Any], out: Path) -> None:
     lines.append(f"whole recording ({whole['duration_s']:.0f} s incl. takeoff and landing): min clearance "
                  f"{whole['min_clearance_m']:.3f} m, boundary violations {whole['boundary_violations']}, "
                  f"all disarmed at the end: {'yes' if whole['all_disarmed_at_end'] else 'no'}")
+    if whole.get("min_clearance_3d_m") is not None:
+        lines.append(f"counting height (vehicles within {whole['vertical_separation_m']:g} m vertically): min clearance "
+                     f"{whole['min_clearance_3d_m']:.3f} m, contact samples {whole['contacts_3d']}")
     agree = summary.get("agreement_with_simulate")
     if agree:
         err = agree["final_position_error_m"]

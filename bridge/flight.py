@@ -84,6 +84,8 @@ LAG_WINDOW_S = 30.0
 LAG_MIN_EVIDENCE = 20.0
 #: Largest response time the fit may report, s.
 LAG_MAX_S = 3.0
+#: Heartbeats (1 Hz) newer than this after a vehicle became active must show it armed in OFFBOARD.
+AUTOPILOT_MODE_GRACE_S = 2.5
 #: Unsigned datagrams rejected (with signing required) that prove the autopilot does not sign.
 UNSIGNED_EVIDENCE = 5
 #: Period of the status record in the log (the live view refreshes faster).
@@ -303,6 +305,8 @@ class _Own:
     hold_sent_s: float | None = None
     streaming_since_s: float | None = None
     airborne_at_start: bool = False
+    active_since_s: float | None = None
+    """When it last became ACTIVE (planned and commanded in OFFBOARD)."""
     offboard_on_ground: bool = False
     """Switched to OFFBOARD on the ground (the OFFBOARD takeoff): secured by disarm, then HOLD."""
     events: list[str] = field(default_factory=list)
@@ -761,6 +765,7 @@ class SwarmFlight:
                                     f"{self.mission.altitude_m:.1f} m under the planner")
             self._stream_hover(own)
             own.state = VehicleState.ACTIVE
+            own.active_since_s = self.clock()
             own.last_fresh_s = self.clock()
         self._flight_start_s = self.clock()
         self._event("info", "all vehicles in OFFBOARD")
@@ -779,6 +784,7 @@ class SwarmFlight:
         for own in flying:
             if self._checked(own, self.autopilot.set_offboard(), "OFFBOARD", by_policy=True):
                 own.state = VehicleState.ACTIVE
+                own.active_since_s = self.clock()
                 own.last_fresh_s = self.clock()
         self._flight_start_s = self.clock()
         self._event("info", "all vehicles in OFFBOARD")
@@ -836,6 +842,8 @@ class SwarmFlight:
     def _update_own(self, now_s: float) -> None:
         """Freshness of every own vehicle: stale ones are held, recovered ones rejoin."""
         for own in self._own:
+            if own.state == VehicleState.ACTIVE and self._autopilot_took_over(own, now_s):
+                continue
             local = own.link.latest("local")
             fresh = local is not None and now_s - local.received_s <= self.settings.stale_after_s
             if fresh:
@@ -876,6 +884,26 @@ class SwarmFlight:
                 if now_s - own.streaming_since_s >= self.autopilot.offboard_warmup_s + 0.3:
                     self._submit(own, self._finish_rejoin)
 
+    def _autopilot_took_over(self, own: _Own, now_s: float) -> bool:
+        """An active vehicle whose autopilot left OFFBOARD or disarmed on its own (a failsafe,
+        a pilot, a crash): stop commanding it, keep avoiding it, say so. True when it did."""
+        hb = own.link.latest("heartbeat")
+        since_s = own.active_since_s
+        if hb is None or since_s is None or hb.received_s < since_s + AUTOPILOT_MODE_GRACE_S:
+            return False  # heartbeats come at 1 Hz: give the switch to OFFBOARD time to show
+        armed, offboard = bool(hb.value.armed), self.autopilot.is_offboard(hb.value)
+        if armed and offboard:
+            return False
+        own.link.set_stream_setpoint(None)
+        own.state = VehicleState.FAILED
+        what = "disarmed" if not armed else f"left OFFBOARD for {self.autopilot.mode_name(hb.value)}"
+        self._event("warning", f"{own.target.name}: the autopilot {what} on its own; no longer commanded, "
+                               f"avoided where it is")
+        if all(o.state == VehicleState.FAILED for o in self._own):
+            raise CommandRejectedError(own.target.name, "OFFBOARD", f"every vehicle of swarm {self.mission.own} "
+                                                                    f"was taken over by its autopilot")
+        return True
+
     def _rejoin(self, own: _Own, now_s: float) -> None:
         hb = own.link.latest("heartbeat")
         if hb is None or not hb.value.armed:
@@ -914,6 +942,7 @@ class SwarmFlight:
             self._event("warning", f"{own.target.name} could not rejoin: {exc}")
             return
         own.state = VehicleState.ACTIVE
+        own.active_since_s = self.clock()
         self._event("info", f"{own.target.name} back in the mission")
 
     def _plan_and_command(self, active: list[_Own], now_s: float) -> bool:
