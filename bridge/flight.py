@@ -80,10 +80,14 @@ OBSTACLE_SPEED_M_S = 1e-4
 SPEED_MARGIN_WINDOW_S = 1.0
 #: The response-time fit uses the telemetry of the last LAG_WINDOW_S, s.
 LAG_WINDOW_S = 30.0
+#: Span of the central difference that estimates the acceleration, s.
+LAG_SPAN_S = 0.4
 #: Sum of squared accelerations ((m/s^2)^2) the fit needs before it replaces the prior.
 LAG_MIN_EVIDENCE = 20.0
 #: Largest response time the fit may report, s.
 LAG_MAX_S = 3.0
+#: A foreign track reported below this altitude above the origin is on the ground, m.
+LANDED_TRACK_ALT_M = 1.0
 #: Heartbeats (1 Hz) newer than this after a vehicle became active must show it armed in OFFBOARD.
 AUTOPILOT_MODE_GRACE_S = 2.5
 #: Unsigned datagrams rejected (with signing required) that prove the autopilot does not sign.
@@ -1110,7 +1114,9 @@ class SwarmFlight:
                 if d.size and float(d.min()) < match_m:
                     continue
                 loners.append(view)
-            elif view.stale:
+            elif view.stale or (view.alt_m is not None and view.alt_m < LANDED_TRACK_ALT_M):
+                # Stale, or on the ground (landed, perhaps disarmed): it will not do its share of
+                # the avoidance its swarm's planner would, so it is a static obstacle avoided in full.
                 loners.append(view)
             else:
                 by_swarm.setdefault(swarm, []).append(view)
@@ -1501,24 +1507,30 @@ class _LagEstimate:
 
     A first-order velocity loop follows ``dv/dt = (v_cmd - v) / T``, so T is the least-squares
     ratio of ``(v_cmd - v) . dv/dt`` to ``|dv/dt|^2`` over the recent samples (every own
-    vehicle, the last LAG_WINDOW_S). Until the accelerations seen carry LAG_MIN_EVIDENCE of
-    them, the caller's prior stands. Clamped to [0, LAG_MAX_S].
+    vehicle, the last LAG_WINDOW_S). dv/dt is a central difference over LAG_SPAN_S, not one
+    telemetry period: the estimate's velocity noise, differenced over 0.1 s, would dominate
+    |dv/dt|^2 and bias T low. Until the accelerations seen carry LAG_MIN_EVIDENCE, the caller's
+    prior stands. Clamped to [0, LAG_MAX_S].
     """
 
     def __init__(self) -> None:
-        self._prev: dict[str, tuple[float, np.ndarray]] = {}
+        self._history: dict[str, deque[tuple[float, np.ndarray, np.ndarray]]] = {}
         self._terms: deque[tuple[float, float, float]] = deque()
         self._num = 0.0
         self._den = 0.0
 
     def update(self, key: str, t_s: float, vel_m_s: np.ndarray, cmd_m_s: np.ndarray) -> None:
         """One telemetry sample of vehicle `key`: its velocity at `t_s` and the command it follows."""
-        prev = self._prev.get(key)
-        self._prev[key] = (t_s, np.array(vel_m_s, dtype=float))
-        if prev is None or not (0.0 < t_s - prev[0] <= 0.5):
+        history = self._history.setdefault(key, deque())
+        if history and not (0.0 < t_s - history[-1][0] <= 0.5):
+            history.clear()  # a gap or a repeat: start the difference again
+        history.append((t_s, np.array(vel_m_s, dtype=float), np.array(cmd_m_s, dtype=float)))
+        if t_s - history[0][0] < LAG_SPAN_S:
             return
-        accel = (np.asarray(vel_m_s, dtype=float) - prev[1]) / (t_s - prev[0])
-        num = float(np.dot(np.asarray(cmd_m_s, dtype=float) - vel_m_s, accel))
+        t0, v0, _ = history.popleft()
+        _, v_mid, cmd_mid = history[len(history) // 2]
+        accel = (history[-1][1] - v0) / (t_s - t0)
+        num = float(np.dot(cmd_mid - v_mid, accel))
         den = float(np.dot(accel, accel))
         self._terms.append((t_s, num, den))
         self._num += num

@@ -68,6 +68,8 @@ class TrackView:
     stale: bool
     inflation_m: float
     """Extra radius to add: 0 when fresh, ``max_speed_m_s * age_s`` (capped) when stale."""
+    alt_m: float | None = None
+    """Last reported altitude above the mission origin, metres (None when unknown)."""
 
 
 @dataclass
@@ -116,6 +118,7 @@ class TrackTable:
                 age_s=age_s,
                 stale=False,
                 inflation_m=0.0,
+                alt_m=report.alt_m,
             )
         inflation = min(self.params.max_speed_m_s * age_s, self.params.max_inflation_m)
         return TrackView(
@@ -125,6 +128,7 @@ class TrackTable:
             age_s=age_s,
             stale=True,
             inflation_m=float(inflation),
+            alt_m=report.alt_m,
         )
 
     @property
