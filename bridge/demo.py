@@ -442,8 +442,9 @@ class CpuSampler:
 
         self._psutil = psutil
         self.period_s = period_s
-        self._first: dict[int, tuple[float, float, str]] = {}
+        self._first: dict[int, tuple[float, float]] = {}
         self._last: dict[int, tuple[float, float]] = {}
+        self._labels: dict[int, str] = {}
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True, name="cpu")
 
@@ -456,8 +457,9 @@ class CpuSampler:
         self._stop.set()
         self._thread.join(timeout=2.0)
         out: dict[str, dict[str, float]] = {}
-        for pid, (t0, c0, label) in self._first.items():
+        for pid, (t0, c0) in self._first.items():
             t1, c1 = self._last.get(pid, (t0, c0))
+            label = self._labels.get(pid, str(pid))
             if t1 - t0 < 1.0:
                 continue
             key = label if label not in out else f"{label} ({pid})"
@@ -478,8 +480,11 @@ class CpuSampler:
                     times = proc.cpu_times()
                     used = times.user + times.system
                     if proc.pid not in self._first:
-                        self._first[proc.pid] = (now_s, used, _process_label(proc))
+                        self._first[proc.pid] = (now_s, used)
                     self._last[proc.pid] = (now_s, used)
+                    # Named from its latest command line: a child seen between fork and exec
+                    # still carries its parent's.
+                    self._labels[proc.pid] = _process_label(proc)
                 except self._psutil.Error:
                     continue
             if self._stop.wait(self.period_s):
