@@ -260,8 +260,11 @@ def _start_fly(mission: Path, swarm: str, out: Path, *, tag: str = "") -> subpro
     env["PYTHONUNBUFFERED"] = "1"
     env.pop("SWARMCOVER_SUPERVISOR_PID", None)
     sink = (out / f"fly-{swarm}{tag}.out").open("wb")
-    return subprocess.Popen(_fly_command(mission, swarm, out), stdout=sink, stderr=subprocess.STDOUT,
-                            stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+    from bridge.procs import popen_child
+
+    # Ends with the campaign (PR_SET_PDEATHSIG), started from the campaign's own thread.
+    return popen_child(_fly_command(mission, swarm, out), stdout=sink, stderr=subprocess.STDOUT,
+                       stdin=subprocess.DEVNULL, env=env, start_new_session=True)
 
 
 def _schedule_fault(sim: Any, system_id: int, knobs: tuple[tuple[str, float], ...], at_s: float) -> None:

@@ -38,7 +38,11 @@ def _die_with_parent(sig: int) -> None:
 
 
 def popen_child(cmd: Sequence[str], *, death_signal: int = signal.SIGTERM, **kwargs: Any) -> subprocess.Popen[bytes]:
-    """`subprocess.Popen(cmd, **kwargs)` whose child gets `death_signal` when this process dies."""
+    """`subprocess.Popen(cmd, **kwargs)` whose child gets `death_signal` when this process dies.
+
+    Strictly: when the *thread* that calls this ends (Linux's PR_SET_PDEATHSIG). Call it from
+    a thread that lives as long as the child should (the main thread, or the campaign's own).
+    """
     return subprocess.Popen(list(cmd), preexec_fn=lambda: _die_with_parent(death_signal), **kwargs)
 
 
