@@ -434,7 +434,7 @@ class SwarmFlight:
         self._recent_speed: dict[str, _RecentMax] = {}
         self._lag = _LagEstimate()
         self._tracking_samples: list[float] = []
-        """Largest |achieved - commanded| horizontal velocity of the own vehicles, recent window."""
+        """Every |achieved - commanded| horizontal velocity sample of the own vehicles (reported)."""
         self._names_by_icao = {v.icao_address: v for v in mission.vehicles if v.icao_address is not None}
         self._own_names = {v.name for v in mission.own_vehicles}
         if not mission.own_vehicles:
@@ -454,6 +454,12 @@ class SwarmFlight:
                 return self.report
             if self.mission.takeoff == "offboard":
                 self._offboard_takeoff()
+                if self._flight_start_s is None:  # stopped before anything was armed
+                    for own in self._own:
+                        own.link.set_stream_setpoint(None)
+                        if own.state == VehicleState.WARMING:
+                            own.state = VehicleState.READY
+                    return self.report
                 self._control_loop()
             else:
                 self._arm_and_take_off()
