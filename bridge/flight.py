@@ -211,8 +211,6 @@ class FlightSettings:
     area_tol_m: float = 0.5
     """A vehicle this far outside the area is flown back."""
     return_speed_fraction: float = 0.5
-    converge_speed_m_s: float = 0.05
-    """Unused by the position criterion; kept for callers that set it."""
     converge_hold_s: float = 5.0
     """Converged: every vehicle stayed within `converge_radius_fraction` x the smallest radius of
     its mean position for this long."""
@@ -1018,7 +1016,7 @@ class SwarmFlight:
             prev = self.report.min_clearance_telemetry_m
             self.report.min_clearance_telemetry_m = clearance if prev is None else min(prev, clearance)
         self._note_step(now_s, step=step, positions=positions[0], clearance=clearance)
-        return self._converged(now_s, vel_cmd, obstacles)
+        return self._converged(now_s)
 
     def _margin_m(self, swarm: str, now_s: float, age_s: float, *, speed_m_s: float = 0.0) -> float:
         """Swarm `swarm`'s margin for telemetry `age_s` old (from the recent largest age), plus its
@@ -1050,7 +1048,7 @@ class SwarmFlight:
         self.report.tracking_margin_max_m = max(self.report.tracking_margin_max_m or 0.0, margin)
         return margin
 
-    def _converged(self, now_s: float, vel_cmd: np.ndarray, obstacles: list) -> bool:
+    def _converged(self, now_s: float) -> bool:
         """Every own vehicle and every fresh foreign track has stayed put for `converge_hold_s`.
 
         "Put" is a position criterion: over the window, each vehicle's positions stay within
@@ -1078,13 +1076,11 @@ class SwarmFlight:
                 calm = False
         for key in [k for k in self._settle_history if k not in samples]:
             del self._settle_history[key]  # stale or gone: holding, it does not delay convergence
-        own_calm = calm
-        foreign_calm = True
         # Vehicles we no longer control (stale) are holding: they do not delay convergence; own
         # vehicles still climbing (an OFFBOARD takeoff) do.
         settling = any(o.state in (VehicleState.REJOINING, VehicleState.WARMING) for o in self._own)
         climbing = any(o.state == VehicleState.ACTIVE and not self._at_altitude(o) for o in self._own)
-        if own_calm and foreign_calm and not settling and not climbing:
+        if calm and not settling and not climbing:
             self._calm_since_s = self._calm_since_s or now_s
             if now_s - self._calm_since_s >= self.settings.converge_hold_s:
                 if not self.report.converged:

@@ -626,10 +626,16 @@ class TruthMonitor:
 _EARTH_RADIUS_M = 6378137.0
 
 
+def _north_east_m(lat0_deg: float, lon0_deg: float, lat_deg: float, lon_deg: float) -> tuple[float, float]:
+    """North/east of (lat, lon) from (lat0, lon0), equirectangular (metres; < 1 mm at 1 km)."""
+    north_m = math.radians(lat_deg - lat0_deg) * _EARTH_RADIUS_M
+    east_m = math.radians(lon_deg - lon0_deg) * _EARTH_RADIUS_M * math.cos(math.radians(lat0_deg))
+    return north_m, east_m
+
+
 def _ned_from_home(tr: TruthSample, spec: Px4VehicleSpec) -> tuple[float, float, float]:
-    """Local north/east/down from the instance's home, equirectangular (metres; < 1 mm at 1 km)."""
-    north_m = math.radians(tr.lat_deg - spec.home_lat_deg) * _EARTH_RADIUS_M
-    east_m = math.radians(tr.lon_deg - spec.home_lon_deg) * _EARTH_RADIUS_M * math.cos(math.radians(spec.home_lat_deg))
+    """Local north/east/down from the instance's home."""
+    north_m, east_m = _north_east_m(spec.home_lat_deg, spec.home_lon_deg, tr.lat_deg, tr.lon_deg)
     return north_m, east_m, spec.home_alt_amsl_m - tr.alt_amsl_m
 
 
@@ -722,8 +728,7 @@ class TrafficSource:
 
 
 def _dist_sq_m2(a: TruthSample, b: TruthSample) -> float:
-    north_m = math.radians(b.lat_deg - a.lat_deg) * _EARTH_RADIUS_M
-    east_m = math.radians(b.lon_deg - a.lon_deg) * _EARTH_RADIUS_M * math.cos(math.radians(a.lat_deg))
+    north_m, east_m = _north_east_m(a.lat_deg, a.lon_deg, b.lat_deg, b.lon_deg)
     up_m = b.alt_amsl_m - a.alt_amsl_m
     return north_m * north_m + east_m * east_m + up_m * up_m
 
