@@ -47,7 +47,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -65,11 +65,15 @@ from bridge.sitl_common import (
     GROUND_TRUTH_RATE_HZ,
     TRUTH_MAX_AGE_S,
     BuildKind,
+    LinkCutRelay,
+    TrafficPeers,
     TrafficSettings,
     TruthCsv,
+    TruthRow,
     TruthSample,
     adsb_message,
     dist_sq_m2,
+    heard_vehicles,
     heartbeats_disarmed,
     locate_build,
     port_free,
@@ -174,6 +178,23 @@ class ArduPilotVehicleSpec:
     """The ICAO address the other vehicles' receivers hear it under."""
     extra_parm: tuple[Path, ...] = ()
     """Parameter files loaded after copter.parm (``--defaults a,b``)."""
+    refuse_arm: bool = False
+    """A real pre-arm check fails (REFUSE_ARM_PARAMS); readiness does not wait for the pre-arm bit."""
+    planner_link_port: int | None = None
+    """The planner's own port when a link relay sits between (`planner_port` is then the relay's)."""
+
+
+#: What makes ArduCopter refuse to arm for `faults.refuse_arm`: an arming voltage above the
+#: simulated battery's 12.6 V, so `AP_Arming::battery_checks` fails its pre-arm check (the
+#: SYS_STATUS pre-arm bit stays clear and ArduCopter says why in a "PreArm: Battery 1 below
+#: minimum arming voltage" STATUSTEXT), as a depleted pack in the field.
+REFUSE_ARM_PARAMS = {"BATT_ARM_VOLT": 20.0}
+#: Fault knobs the ardupilot backend can honour, and how (the rest are the built-in simulator's own).
+ARDUPILOT_FAULTS = {
+    "refuse_arm": "a real ArduCopter pre-arm check fails (BATT_ARM_VOLT 20 V, above the battery's 12.6 V)",
+    "link_cut_at_s": "the planner link's radio (a relay) goes dead at that time after start",
+    "link_cut_for_s": "and stays dead this long",
+}
 
 
 def instance_ports(instance: int) -> tuple[tuple[int, int], ...]:
@@ -211,6 +232,8 @@ class ArduPilotFleet:
         self.gcs_port = gcs_port
         self.truth_csv = truth_csv
         self.traffic_settings = traffic
+        self.traffic_peers: list[TrafficPeers] = []
+        """Other fleets' vehicles its receivers hear too (a mixed mission; set before `start`)."""
         self.log_dir = log_dir
         self.ready_timeout_s = ready_timeout_s
         self.processes: list[subprocess.Popen[bytes]] = []
@@ -226,7 +249,8 @@ class ArduPilotFleet:
         self._started_s = time.monotonic()
         try:
             self.monitor = ArduPilotMonitor(self.vehicles, truth_csv=self.truth_csv, gcs_port=self.gcs_port,
-                                            traffic=self.traffic_settings, signing=self.signing).start()
+                                            traffic=self.traffic_settings, signing=self.signing,
+                                            peers=self.traffic_peers).start()
             self.instances = free_instances(len(self.vehicles))
             for spec, instance in zip(self.vehicles, self.instances):
                 self._start_instance(spec, instance, self.monitor.port_of(spec.name))
@@ -262,13 +286,19 @@ class ArduPilotFleet:
 
     def _check_ports(self) -> None:
         for spec in self.vehicles:
-            if not port_free(spec.planner_port):
-                raise ConfigError(f"vehicles ({spec.name})", f"its planner port UDP {spec.planner_port} is taken")
+            port = spec.planner_link_port or spec.planner_port
+            if not port_free(port):
+                raise ConfigError(f"vehicles ({spec.name})", f"its planner port UDP {port} is taken")
 
     def _start_instance(self, spec: ArduPilotVehicleSpec, instance: int, monitor_port: int) -> None:
         work = self._work / spec.name
         work.mkdir(parents=True, exist_ok=True)
-        defaults = ",".join(str(p) for p in (self.install.defaults_parm, *spec.extra_parm))
+        extra = list(spec.extra_parm)
+        if spec.refuse_arm:
+            refuse = work / "refuse-arm.parm"
+            refuse.write_text("".join(f"{k} {v}\n" for k, v in REFUSE_ARM_PARAMS.items()), encoding="utf-8")
+            extra.append(refuse)
+        defaults = ",".join(str(p) for p in (self.install.defaults_parm, *extra))
         log_path = (self.log_dir or self._work) / f"arducopter-{spec.name}.log"
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._logs.append(log_path)
@@ -332,12 +362,15 @@ class ArduPilotMonitor:
 
     def __init__(self, vehicles: Sequence[ArduPilotVehicleSpec], *, truth_csv: Path | None,
                  gcs_port: int | None = None, traffic: TrafficSettings | None = TrafficSettings(),
-                 signing: LinkSigning | None = None) -> None:
+                 signing: LinkSigning | None = None, peers: Sequence[TrafficPeers] = ()) -> None:
         self.vehicles = tuple(vehicles)
         self.signing = signing
         self.truth_csv = truth_csv
         self.gcs_port = gcs_port
-        self.traffic = traffic if traffic is not None and traffic.range_m > 0 and len(vehicles) > 1 else None
+        self.peers = tuple(peers)
+        """Other fleets' vehicles the receivers hear too (a mixed mission)."""
+        heard = len(vehicles) + sum(len(p.vehicles) for p in self.peers)
+        self.traffic = traffic if traffic is not None and traffic.range_m > 0 and heard > 1 else None
         self.traffic_sent = 0
         self._lock = threading.Lock()
         self._stop = threading.Event()
@@ -554,10 +587,15 @@ class ArduPilotMonitor:
 
     @staticmethod
     def _not_ready_one(w: _Watched) -> bool:
-        return not (w.home and w.gps_fix >= 3 and w.prearm_ok and w.ekf_flags & EKF_POS_HORIZ_ABS)
+        prearm_ok = w.prearm_ok or w.spec.refuse_arm  # that one's pre-arm fails on purpose
+        return not (w.home and w.gps_fix >= 3 and prearm_ok and w.ekf_flags & EKF_POS_HORIZ_ABS)
 
     def _write_rows(self, csv_out: TruthCsv, now_s: float) -> None:
-        t_s = now_s - self.t0_s
+        csv_out.rows(now_s - self.t0_s, self.truth_rows(now_s))
+
+    def truth_rows(self, now_s: float) -> list[TruthRow]:
+        """Every instance's ground-truth row now (instances without a fresh sample left out)."""
+        rows = []
         with self._lock:
             for w in self._watched:
                 tr = w.truth
@@ -567,8 +605,9 @@ class ArduPilotMonitor:
                 if w.heartbeat is not None:
                     mode = truth_mode_name(int(w.heartbeat.custom_mode))  # type: ignore[attr-defined]
                     armed = bool(w.heartbeat.base_mode & ARMED_FLAG)  # type: ignore[attr-defined]
-                csv_out.row(t_s, w.spec.system_id, tr, mode=mode, armed=armed,
-                            home=(w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m))
+                rows.append(TruthRow(w.spec.system_id, tr, mode, armed,
+                                     (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m)))
+        return rows
 
     def _send_traffic(self) -> None:
         """One round of every receiver hearing every other vehicle within range."""
@@ -579,13 +618,13 @@ class ArduPilotMonitor:
             reported = {w.spec.name: w.estimate for w in self._watched
                         if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S}
             targets = [(w, w.address) for w in self._watched if w.address is not None]
+        heard = heard_vehicles(self.vehicles, reported, self.peers)
         for receiver, address in targets:
             here = reported.get(receiver.spec.name)
             if here is None:
                 continue  # its autopilot is silent: nobody relays for it
-            for other in self.vehicles:
-                there = reported.get(other.name)
-                if other.name == receiver.spec.name or there is None or dist_sq_m2(here, there) > range_sq:
+            for other, there in heard:
+                if other.name == receiver.spec.name or dist_sq_m2(here, there) > range_sq:
                     continue
                 try:
                     packer = self._packers[receiver.spec.system_id]
@@ -610,11 +649,16 @@ def truth_mode_name(custom_mode: int) -> str:
 
 # --- a mission's fleet --------------------------------------------------------------------------
 def fleet_from_plan(plan: object, install: ArduPilotInstall, *, truth_csv: Path | None, log_dir: Path | None,
-                    gcs_port: int | None = None) -> ArduPilotFleet:
-    """The `ArduPilotFleet` of every vehicle of a resolved mission.
+                    gcs_port: int | None = None, relayed: frozenset[str] = frozenset(),
+                    names: Collection[str] | None = None) -> tuple[ArduPilotFleet, list[LinkCutRelay]]:
+    """The `ArduPilotFleet` of every vehicle of a resolved mission, and the link relays its
+    faults need (vehicles named in `relayed`, ``S1-0``, get one without a schedule, for a caller
+    to cut with `LinkCutRelay.cut_now`).
+
+    With `names` (``S1-0``), only those vehicles (the ArduCopter part of a mixed mission).
 
     Raises ConfigError naming the field when the mission asks what ArduCopter SITL cannot be: a
-    non-``udpin:127.0.0.1`` url, a fault knob of the built-in simulator.
+    non-``udpin:127.0.0.1`` url, a fault knob of the built-in simulator only.
     """
     frame = getattr(plan, "frame", None)
     if frame is None:
@@ -622,22 +666,34 @@ def fleet_from_plan(plan: object, install: ArduPilotInstall, *, truth_csv: Path 
                                     "or a file")
     swarm_names = [s.name for s in plan.swarms]  # type: ignore[attr-defined]
     knobs = dict(plan.sitl)  # type: ignore[attr-defined]
-    specs = []
+    specs: list[ArduPilotVehicleSpec] = []
+    relays: list[LinkCutRelay] = []
     for v in plan.vehicles:  # type: ignore[attr-defined]
+        if names is not None and f"{v.swarm}-{v.index}" not in names:
+            continue  # another autopilot's vehicle (a mixed mission)
         base = f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]"
         host = v.url.split(":")[1] if v.url.count(":") >= 2 else ""
         if not v.url.startswith("udpin:") or v.port is None or host not in ("127.0.0.1", "localhost", "0.0.0.0"):
             raise ConfigError(f"{base}.url", f"ArduCopter SITL sends to 127.0.0.1: give udpin:127.0.0.1:PORT, "
                                              f"got {v.url!r}")
         for knob, value in v.faults.items():
-            if value is not None:
-                raise ConfigError(f"{base}.faults.{knob}", "a knob of the built-in simulator (or the px4 backend); "
-                                                          "the ardupilot backend offers none yet")
+            if value is not None and knob not in ARDUPILOT_FAULTS:
+                raise ConfigError(f"{base}.faults.{knob}", "a knob of the built-in simulator only; on real ArduCopter "
+                                                          f"the backend offers {', '.join(sorted(ARDUPILOT_FAULTS))}")
         lat, lon, _ = (float(x) for x in frame.enu_to_geodetic([float(v.start_enu_m[0]), float(v.start_enu_m[1]), 0.0]))
+        name = f"{v.swarm}-{v.index}"
+        planner_port, link_port = int(v.port), None
+        if v.faults.get("link_cut_at_s") is not None or name in relayed:
+            cut_at_s = v.faults.get("link_cut_at_s")
+            relay = LinkCutRelay(planner_port=int(v.port), cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
+                                 cut_for_s=v.faults.get("link_cut_for_s"), name=name)
+            relays.append(relay)
+            planner_port, link_port = relay.relay_port, int(v.port)
         specs.append(ArduPilotVehicleSpec(
-            name=f"{v.swarm}-{v.index}", system_id=int(v.system_id), home_lat_deg=lat, home_lon_deg=lon,
-            home_alt_amsl_m=float(frame.origin.alt_amsl_m), planner_port=int(v.port),
-            icao_address=int(v.icao_address),
+            name=name, system_id=int(v.system_id), home_lat_deg=lat, home_lon_deg=lon,
+            home_alt_amsl_m=float(frame.origin.alt_amsl_m), planner_port=planner_port,
+            icao_address=int(v.icao_address), refuse_arm=bool(v.faults.get("refuse_arm")),
+            planner_link_port=link_port,
         ))
     for knob in ("adsb_pos_noise_m", "adsb_loss", "physics_rate_hz", "telemetry_rate_hz", "seed"):
         if knob in knobs:
@@ -647,5 +703,6 @@ def fleet_from_plan(plan: object, install: ArduPilotInstall, *, truth_csv: Path 
                               rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)))
     from bridge.signing import link_signing_from_plan
 
-    return ArduPilotFleet(install, specs, gcs_port=knobs.get("gcs_port", gcs_port), truth_csv=truth_csv,
-                          traffic=traffic, log_dir=log_dir, signing=link_signing_from_plan(plan))
+    fleet = ArduPilotFleet(install, specs, gcs_port=knobs.get("gcs_port", gcs_port), truth_csv=truth_csv,
+                           traffic=traffic, log_dir=log_dir, signing=link_signing_from_plan(plan))
+    return fleet, relays

@@ -383,26 +383,76 @@ def check_tlog(path: Path) -> int:
 # --- the demo --------------------------------------------------------------------------------
 #: The backends `demo`, `sitl` and `faults` fly on.
 AUTOPILOTS = ("builtin", "px4", "ardupilot")
+#: The real autopilots a mission may mix (``--autopilot S1=px4,S2=ardupilot``).
+REAL_AUTOPILOTS = ("px4", "ardupilot")
+#: What each real backend is called in messages and in the process table.
+_LABELS = {"px4": "real PX4 v1.17 SITL (SIH)", "ardupilot": "real ArduCopter 4.6 SITL"}
+_PROCESS_PREFIX = {"px4": "px4", "ardupilot": "arducopter"}
+
+
+def autopilots_of_vehicles(plan: Any, autopilot: str) -> dict[str, str]:
+    """Which backend flies each vehicle (``S1-0`` -> ``px4``), from ``--autopilot``.
+
+    `autopilot` is one backend for every vehicle (``builtin``, ``px4``, ``ardupilot``), or a
+    mix of the real ones by swarm or by vehicle: ``S1=px4,S2=ardupilot`` or
+    ``S1=px4,S1-1=ardupilot,S2=ardupilot`` (a vehicle's entry wins over its swarm's). Every
+    vehicle must be given one; a ConfigError naming ``--autopilot`` otherwise.
+    """
+    names = [f"{v.swarm}-{v.index}" for v in plan.vehicles]
+    if "=" not in autopilot:
+        if autopilot not in AUTOPILOTS:
+            raise ConfigError("--autopilot", f"unknown autopilot {autopilot!r}; choose one of {', '.join(AUTOPILOTS)}, "
+                                             "or mix the real ones by swarm: S1=px4,S2=ardupilot")
+        return dict.fromkeys(names, autopilot)
+    swarms = {s.name for s in plan.swarms}
+    by_swarm: dict[str, str] = {}
+    by_vehicle: dict[str, str] = {}
+    for item in autopilot.split(","):
+        key, sep, kind = (part.strip() for part in item.partition("="))
+        if not sep or not key or not kind:
+            raise ConfigError("--autopilot", f"{item!r} is not NAME=AUTOPILOT (e.g. S1=px4,S2=ardupilot)")
+        if kind not in REAL_AUTOPILOTS:
+            raise ConfigError("--autopilot", f"{key}={kind}: a mix takes {' or '.join(REAL_AUTOPILOTS)} (the built-in "
+                                             "simulator cannot hear real autopilots' traffic, nor they its)")
+        table = by_swarm if key in swarms else by_vehicle if key in names else None
+        if table is None:
+            raise ConfigError("--autopilot", f"{key!r} is neither a swarm ({', '.join(sorted(swarms))}) nor a vehicle "
+                                             "of the mission (e.g. S1-0)")
+        if key in table:
+            raise ConfigError("--autopilot", f"{key} is given twice")
+        table[key] = kind
+    out = {}
+    for v, name in zip(plan.vehicles, names):
+        kind = by_vehicle.get(name) or by_swarm.get(v.swarm)
+        if kind is None:
+            raise ConfigError("--autopilot", f"vehicle {name} has no autopilot: name its swarm {v.swarm} or the vehicle")
+        out[name] = kind
+    return out
 
 
 class Backend:
-    """The vehicles a demo flies: the built-in simulator or real PX4 instances (started, stopped)."""
+    """The vehicles a demo flies: the built-in simulator, or real PX4 and/or ArduCopter instances
+    (a mixed mission runs both kinds, each hearing the other's traffic, into one ground truth)."""
 
     def __init__(self, plan: Any, autopilot: str, out: Path, *, px4_path: str | None = None,
                  gcs_port: int | None = None, truth_csv: Path | None = None,
                  relayed: frozenset[str] = frozenset(), ardupilot_path: str | None = None) -> None:
-        if autopilot not in AUTOPILOTS:
-            raise ConfigError("--autopilot", f"unknown autopilot {autopilot!r}; choose one of {', '.join(AUTOPILOTS)}")
-        if autopilot == "ardupilot" and relayed:
-            raise ConfigError("--autopilot", "link relays (cut radio links) are offered on px4 only")
+        kinds = autopilots_of_vehicles(plan, autopilot)
+        used = [k for k in AUTOPILOTS if k in kinds.values()]
         self.plan = plan
         self.autopilot = autopilot
+        self.kinds = kinds
+        """The backend of each vehicle, by name (``S1-0`` -> ``px4``)."""
         self.out = out
         self.truth_csv = truth_csv or out / "truth.csv"
         self._sim: Any = None
-        self._fleet: Any = None
+        self._fleets: dict[str, Any] = {}
         self._relays: list[Any] = []
-        if autopilot == "builtin":
+        self._recorder: Any = None
+        mixed = len(used) > 1
+        own_truth = None if mixed else self.truth_csv  # a mix writes one CSV from both (TruthRecorder)
+        descriptions = []
+        if used == ["builtin"]:
             from bridge.sitl_launch import build_manifest, write_manifest
 
             manifest = build_manifest(plan, ground_truth_csv=self.truth_csv, gcs_port=gcs_port)
@@ -410,32 +460,65 @@ class Backend:
             ports = [v["port"] for v in manifest["vehicles"]]
             self.description = f"the built-in simulator on UDP 127.0.0.1:{min(ports)}-{max(ports)}"
             self.label = "the built-in simulator"
-        elif autopilot == "ardupilot":
+            return
+        if "ardupilot" in used:
             from bridge.ardupilot_sitl import find_ardupilot
             from bridge.ardupilot_sitl import fleet_from_plan as ardupilot_fleet
 
             ap_install = find_ardupilot(ardupilot_path)  # ConfigError (exit 2) naming --ardupilot
-            self._fleet = ardupilot_fleet(plan, ap_install, truth_csv=self.truth_csv, log_dir=out / "ardupilot",
-                                          gcs_port=gcs_port)
-            self.description = (f"{len(plan.vehicles)} real ArduCopter SITL instances (ArduPilot's physics) from "
+            names = {n for n, k in kinds.items() if k == "ardupilot"}
+            self._fleets["ardupilot"], ap_relays = ardupilot_fleet(
+                plan, ap_install, truth_csv=own_truth, log_dir=out / "ardupilot", gcs_port=gcs_port,
+                relayed=relayed & names, names=names)
+            self._relays += ap_relays
+            descriptions.append(f"{len(names)} real ArduCopter SITL instances (ArduPilot's physics) from "
                                 f"{ap_install.root}, planner links (SERIAL1) to UDP 127.0.0.1:"
-                                f"{min(v.port for v in plan.vehicles)}-{max(v.port for v in plan.vehicles)}")
-            self.label = "real ArduCopter 4.6 SITL"
-        else:
+                                f"{self._port_range(names)}")
+        if "px4" in used:
             from bridge.px4_sitl import find_px4, fleet_from_plan
 
             install = find_px4(px4_path)  # ConfigError (exit 2) naming --px4 when there is none
-            self._fleet, self._relays = fleet_from_plan(plan, install, truth_csv=self.truth_csv,
-                                                        log_dir=out / "px4", gcs_port=gcs_port or 14550,
-                                                        relayed=relayed)
-            self.description = (f"{len(plan.vehicles)} real PX4 SITL instances (SIH physics) from {install.root}, "
-                                f"offboard links to UDP 127.0.0.1:{min(v.port for v in plan.vehicles)}-"
-                                f"{max(v.port for v in plan.vehicles)}")
-            self.label = "real PX4 v1.17 SITL (SIH)"
+            names = {n for n, k in kinds.items() if k == "px4"}
+            self._fleets["px4"], px4_relays = fleet_from_plan(plan, install, truth_csv=own_truth,
+                                                              log_dir=out / "px4", gcs_port=gcs_port or 14550,
+                                                              relayed=relayed & names, names=names)
+            self._relays += px4_relays
+            descriptions.append(f"{len(names)} real PX4 SITL instances (SIH physics) from {install.root}, "
+                                f"offboard links to UDP 127.0.0.1:{self._port_range(names)}")
+        self.description = " and ".join(descriptions)
+        self.label = " + ".join(_LABELS[k] for k in used)
+        if mixed:
+            self._cross_feed()
+
+    def _port_range(self, names: set[str]) -> str:
+        ports = [int(v.port) for v in self.plan.vehicles if f"{v.swarm}-{v.index}" in names]
+        return f"{min(ports)}-{max(ports)}"
+
+    def _cross_feed(self) -> None:
+        """Each fleet's ADS-B receivers hear the other fleet's vehicles too, and one recorder
+        writes every vehicle's ground truth under one clock."""
+        from bridge.sitl_common import TrafficPeers, TruthRecorder
+
+        fleets = list(self._fleets.values())
+        for fleet in fleets:
+            for other in fleets:
+                if other is not fleet:
+                    fleet.traffic_peers.append(TrafficPeers(
+                        vehicles=other.vehicles,
+                        estimates=lambda other=other: other.monitor.latest_estimates() if other.monitor else {}))
+
+        def rows_of(fleet: Any) -> Any:
+            return lambda now_s: fleet.monitor.truth_rows(now_s) if fleet.monitor is not None else []
+
+        self._recorder = TruthRecorder(self.truth_csv, [rows_of(f) for f in fleets])
 
     def start(self) -> Backend:
-        """Start the vehicles and wait until every one is ready (stopping them all on failure)."""
-        if self._fleet is None:
+        """Start the vehicles and wait until every one is ready (stopping them all on failure).
+
+        The fleets of a mix start one after the other, ArduCopter's first (it takes 40 s to be
+        ready, PX4 a few): from this thread, since every instance is started with
+        PR_SET_PDEATHSIG, which fires when the *thread* that started it ends."""
+        if not self._fleets:
             from bridge.sitl_launch import SimulatorProcess
 
             self._sim = SimulatorProcess(self._manifest_path, log_path=self.out / "sitl.log").start()
@@ -443,21 +526,27 @@ class Backend:
         try:
             for relay in self._relays:
                 relay.start()
-            self._fleet.start()
+            if self._recorder is not None:
+                self._recorder.start()
+            for fleet in self._fleets.values():
+                fleet.start()
         except BaseException:
             self.stop()
             raise
         return self
 
+    def _monitors(self) -> list[Any]:
+        return [f.monitor for f in self._fleets.values() if f.monitor is not None]
+
     def wait_disarmed(self, *, timeout_s: float = 5.0) -> bool:
         """Keep recording until every vehicle's heartbeat (1 Hz) shows it disarmed, at most
         `timeout_s` (ArduCopter disarms a moment after its landing is detected; PX4's disarm shows
         in the ground truth only with its next heartbeat); True when all are."""
-        monitor = getattr(self._fleet, "monitor", None)
-        if monitor is None or not hasattr(monitor, "all_disarmed"):
+        monitors = self._monitors()
+        if not monitors:
             return True
         deadline_s = time.monotonic() + timeout_s
-        while not monitor.all_disarmed():
+        while not all(m.all_disarmed() for m in monitors):
             if time.monotonic() > deadline_s:
                 return False
             time.sleep(0.1)
@@ -465,20 +554,23 @@ class Backend:
         return True
 
     def stop(self) -> None:
-        """Stop every vehicle process (and relay)."""
+        """Stop every vehicle process (and relay, and the mix's recorder)."""
         if self._sim is not None:
             self._sim.stop()
-        if self._fleet is not None:
-            self._fleet.stop()
+        for fleet in self._fleets.values():
+            fleet.stop()
         for relay in self._relays:
             relay.stop()
+        if self._recorder is not None:
+            self._recorder.stop()
 
     @property
     def truth_t0_s(self) -> float | None:
-        """The monotonic time the ground truth's ``time_s`` counts from (real PX4 only)."""
-        if self._fleet is None or self._fleet.monitor is None:
-            return None
-        return self._fleet.monitor.t0_s
+        """The monotonic time the ground truth's ``time_s`` counts from (real autopilots only)."""
+        if self._recorder is not None:
+            return float(self._recorder.t0_s)
+        monitors = self._monitors()
+        return float(monitors[0].t0_s) if monitors else None
 
     def relay(self, name: str) -> Any:
         """The link relay of vehicle `name` (``S1-0``); KeyError when it has none."""
@@ -486,16 +578,15 @@ class Backend:
 
     def running(self) -> bool:
         """True while every vehicle process lives."""
-        if self._fleet is not None:
-            return self._fleet.running()
+        if self._fleets:
+            return all(f.running() for f in self._fleets.values())
         return self._sim is not None and self._sim.running()
 
     def pids(self) -> dict[str, int]:
         """Process ids of the vehicle processes, by name."""
         if self._sim is not None and self._sim.process is not None:
             return {"sitl": self._sim.process.pid}
-        prefix = "arducopter" if self.autopilot == "ardupilot" else "px4"
-        return {f"{prefix} {k}": v for k, v in self._fleet.pids().items()} if self._fleet is not None else {}
+        return {f"{_PROCESS_PREFIX[kind]} {k}": v for kind, fleet in self._fleets.items() for k, v in fleet.pids().items()}
 
 
 class CpuSampler:

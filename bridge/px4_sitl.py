@@ -49,7 +49,7 @@ import subprocess
 import tempfile
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,11 +68,15 @@ from bridge.sitl_common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_message,
     TRUTH_CSV_HEADER,
     TRUTH_MAX_AGE_S,
     BuildKind,
+    LinkCutRelay,
+    TrafficPeers,
     TrafficSettings,
     TruthCsv,
+    TruthRow,
     TruthSample,
     adsb_message,
     dist_sq_m2,
+    heard_vehicles,
     heartbeats_disarmed,
     locate_build,
     north_east_m,
@@ -210,6 +214,8 @@ class Px4Fleet:
         self.gcs_port = gcs_port
         self.truth_csv = truth_csv
         self.traffic_settings = traffic
+        self.traffic_peers: list[TrafficPeers] = []
+        """Other fleets' vehicles its receivers hear too (a mixed mission; set before `start`)."""
         self.log_dir = log_dir
         self.ready_timeout_s = ready_timeout_s
         self.processes: list[subprocess.Popen[bytes]] = []
@@ -229,8 +235,10 @@ class Px4Fleet:
             for spec in self.vehicles:
                 self._start_instance(spec)
             self._wait_ready()
-            if self.traffic_settings is not None and self.traffic_settings.range_m > 0 and len(self.vehicles) > 1:
-                self.traffic = TrafficSource(self.vehicles, self.monitor, self.traffic_settings).start()
+            heard = len(self.vehicles) + sum(len(p.vehicles) for p in self.traffic_peers)
+            if self.traffic_settings is not None and self.traffic_settings.range_m > 0 and heard > 1:
+                self.traffic = TrafficSource(self.vehicles, self.monitor, self.traffic_settings,
+                                             peers=self.traffic_peers).start()
         except BaseException:
             self.stop()
             raise
@@ -547,18 +555,23 @@ class TruthMonitor:
                 pass
 
     def _write_rows(self, csv_out: TruthCsv, now_s: float) -> None:
-        t_s = now_s - self.t0_s
+        csv_out.rows(now_s - self.t0_s, self.truth_rows(now_s))
+
+    def truth_rows(self, now_s: float) -> list[TruthRow]:
+        """Every instance's ground-truth row now (instances without a fresh sample left out)."""
+        rows = []
         with self._lock:
             for w in self._watched:
                 tr = w.truth
                 if tr is None or now_s - tr.received_s > TRUTH_MAX_AGE_S:
                     continue
-                mode, armed = "UNKNOWN", 0
+                mode, armed = "UNKNOWN", False
                 if w.heartbeat is not None:
                     mode = decode_custom_mode(int(w.heartbeat.custom_mode)).name
-                    armed = int(bool(w.heartbeat.base_mode & ARMED_FLAG))
-                csv_out.row(t_s, w.spec.system_id, tr, mode=mode, armed=bool(armed),
-                            home=(w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m))
+                    armed = bool(w.heartbeat.base_mode & ARMED_FLAG)
+                rows.append(TruthRow(w.spec.system_id, tr, mode, armed,
+                                     (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m)))
+        return rows
 
 
 # --- traffic ----------------------------------------------------------------------------------
@@ -566,11 +579,13 @@ class TrafficSource:
     """Each aircraft's ADS-B receiver: reports of the others, sent to its payload link (a thread)."""
 
     def __init__(self, vehicles: Sequence[Px4VehicleSpec], monitor: TruthMonitor, settings: TrafficSettings,
-                 *, system_id: int | None = None) -> None:
+                 *, system_id: int | None = None, peers: Sequence[TrafficPeers] = ()) -> None:
         self.vehicles = tuple(vehicles)
         self.monitor = monitor
         self.settings = settings
-        used = {v.system_id for v in vehicles}
+        self.peers = tuple(peers)
+        """Other fleets' vehicles the receivers hear too (a mixed mission)."""
+        used = {v.system_id for v in vehicles} | {v.system_id for p in self.peers for v in p.vehicles}
         # The receivers' own id: never one of the vehicles' (PX4 forwards what its payload link hears).
         self.system_id = system_id or next(i for i in range(254, 0, -1) if i not in used and i != TruthMonitor.SYSTEM_ID)
         self.sent = 0
@@ -607,13 +622,13 @@ class TrafficSource:
                 # A transponder broadcasts its aircraft's own navigation solution (GNSS/EKF), not
                 # the truth: the planners see each other as each sees itself.
                 reported = self.monitor.latest_estimates()
+                heard = heard_vehicles(self.vehicles, reported, self.peers)
                 for receiver in self.vehicles:
                     here = reported.get(receiver.name)
                     if here is None:
                         continue  # its autopilot is silent: nobody relays for it
-                    for other in self.vehicles:
-                        there = reported.get(other.name)
-                        if other is receiver or there is None or dist_sq_m2(here, there) > range_sq:
+                    for other, there in heard:
+                        if other is receiver or dist_sq_m2(here, there) > range_sq:
                             continue
                         packet = adsb_message(other, there).pack(self._packer)
                         self._sock.sendto(packet, ("127.0.0.1", PAYLOAD_LOCAL_BASE + receiver.instance))
@@ -630,80 +645,6 @@ class TrafficSource:
                 return
 
 
-# --- a radio link that can be cut -------------------------------------------------------------
-class LinkCutRelay:
-    """A UDP relay between one PX4 instance's offboard link and its planner, cut on schedule.
-
-    Stands in for the radio of a real vehicle: PX4 sends to `relay_port`; datagrams go on to
-    the planner's port and back to PX4's offboard port, except during ``[cut_at_s, cut_at_s +
-    cut_for_s)`` after `start()` (both ways dropped: a dead radio, PX4's own failsafes act).
-    """
-
-    def __init__(self, *, instance: int, planner_port: int, cut_at_s: float, cut_for_s: float | None) -> None:
-        self.instance = instance
-        self.planner_port = planner_port
-        self.cut_at_s = cut_at_s
-        self.cut_for_s = cut_for_s
-        self.dropped = 0
-        self.name = f"instance-{instance}"
-        self._px4_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._px4_side.bind(("127.0.0.1", 0))
-        self._planner_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._planner_side.bind(("127.0.0.1", 0))
-        self.relay_port = self._px4_side.getsockname()[1]
-        self._stop = threading.Event()
-        self._t0_s = time.monotonic()
-        self._thread: threading.Thread | None = None
-
-    def start(self) -> LinkCutRelay:
-        """Start relaying; the cut schedule counts from now."""
-        self._t0_s = time.monotonic()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"relay-{self.instance}")
-        self._thread.start()
-        return self
-
-    def stop(self) -> None:
-        """Stop and close both sockets."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
-        self._px4_side.close()
-        self._planner_side.close()
-
-    def cut_now(self, *, for_s: float | None = None) -> None:
-        """Cut the link from now on (for `for_s` seconds, or for good)."""
-        self.cut_at_s = time.monotonic() - self._t0_s
-        self.cut_for_s = for_s
-
-    def cut(self, now_s: float) -> bool:
-        """True while the link is down."""
-        t_s = now_s - self._t0_s
-        return t_s >= self.cut_at_s and (self.cut_for_s is None or t_s < self.cut_at_s + self.cut_for_s)
-
-    def _run(self) -> None:
-        sel = selectors.DefaultSelector()
-        sel.register(self._px4_side, selectors.EVENT_READ, ("127.0.0.1", self.planner_port))
-        sel.register(self._planner_side, selectors.EVENT_READ,
-                     ("127.0.0.1", OFFBOARD_LOCAL_BASE + self.instance))
-        out = {self._px4_side: self._planner_side, self._planner_side: self._px4_side}
-        try:
-            while not self._stop.is_set():
-                for key, _ in sel.select(timeout=0.05):
-                    try:
-                        data = key.fileobj.recv(65535)  # type: ignore[union-attr]
-                    except OSError:
-                        continue
-                    if self.cut(time.monotonic()):
-                        self.dropped += 1
-                        continue
-                    try:
-                        out[key.fileobj].sendto(data, key.data)  # type: ignore[index]
-                    except OSError:
-                        pass
-        finally:
-            sel.close()
-
-
 # --- a mission's fleet --------------------------------------------------------------------------
 #: Fault knobs the px4 backend can honour, and how (the rest are the built-in simulator's own).
 PX4_FAULTS = {
@@ -715,11 +656,13 @@ PX4_FAULTS = {
 
 def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None, log_dir: Path | None,
                     gcs_port: int | None = 14550,
-                    relayed: frozenset[str] = frozenset()) -> tuple[Px4Fleet, list[LinkCutRelay]]:
+                    relayed: frozenset[str] = frozenset(),
+                    names: Collection[str] | None = None) -> tuple[Px4Fleet, list[LinkCutRelay]]:
     """The `Px4Fleet` of every vehicle of a resolved mission, and the link relays its faults need.
 
     Vehicles named in `relayed` (``S1-0``) get a relay too, without a schedule, for a caller to
-    cut (`LinkCutRelay.cut_now`).
+    cut (`LinkCutRelay.cut_now`). With `names` (``S1-0``), only those vehicles (the PX4 part of
+    a mixed mission).
 
     Raises ConfigError naming the field when the mission asks what PX4 SITL cannot be: a system
     id other than instance + 1, a non-``udpin:127.0.0.1`` url, a built-in-only fault knob.
@@ -731,6 +674,8 @@ def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None
     knobs = dict(plan.sitl)  # type: ignore[attr-defined]
     specs, relays = [], []
     for v in plan.vehicles:  # type: ignore[attr-defined]
+        if names is not None and f"{v.swarm}-{v.index}" not in names:
+            continue  # another autopilot's vehicle (a mixed mission)
         base = f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]"
         instance = int(v.global_index)
         if v.system_id != instance + 1:
@@ -753,10 +698,9 @@ def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None
         name = f"{v.swarm}-{v.index}"
         if v.faults.get("link_cut_at_s") is not None or name in relayed:
             cut_at_s = v.faults.get("link_cut_at_s")
-            relay = LinkCutRelay(instance=instance, planner_port=int(v.port),
+            relay = LinkCutRelay(planner_port=int(v.port), autopilot_address=("127.0.0.1", OFFBOARD_LOCAL_BASE + instance),
                                  cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
-                                 cut_for_s=v.faults.get("link_cut_for_s"))
-            relay.name = name
+                                 cut_for_s=v.faults.get("link_cut_for_s"), name=name)
             relays.append(relay)
             remote_port = relay.relay_port
         specs.append(Px4VehicleSpec(

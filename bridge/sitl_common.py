@@ -11,11 +11,14 @@ import csv
 import hashlib
 import math
 import os
+import selectors
 import shutil
 import socket
 import tarfile
 import tempfile
-from collections.abc import Callable, Iterable, Mapping
+import threading
+import time
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import IO, Any, Protocol
@@ -52,6 +55,18 @@ class TruthSample:
     lon_deg: float
     alt_amsl_m: float
     vel_ned_m_s: tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class TruthRow:
+    """One vehicle's row of the ground-truth CSV at one instant."""
+
+    system_id: int
+    sample: TruthSample
+    mode: str
+    armed: bool
+    home: tuple[float, float, float]
+    """(lat_deg, lon_deg, alt_amsl_m) its north/east/down columns count from."""
 
 
 class VehicleLike(Protocol):
@@ -110,6 +125,11 @@ class TruthCsv:
     def enabled(self) -> bool:
         return self._writer is not None
 
+    def rows(self, t_s: float, rows: Iterable[TruthRow]) -> None:
+        """Every vehicle's sample of one instant (all rows carry the same `t_s`)."""
+        for row in rows:
+            self.row(t_s, row.system_id, row.sample, home=row.home, mode=row.mode, armed=row.armed)
+
     def row(self, t_s: float, system_id: int, tr: TruthSample, *, home: tuple[float, float, float],
             mode: str, armed: bool) -> None:
         """One vehicle's sample; `home` = (lat_deg, lon_deg, alt_amsl_m) its north/east/down count from."""
@@ -134,7 +154,68 @@ class TruthCsv:
             self._writer = None
 
 
+class TruthRecorder:
+    """One ground-truth CSV for the fleets of a mixed mission (PX4 and ArduCopter instances): a
+    thread asks every monitor for its rows (`truth_rows(now_s)`) at GROUND_TRUTH_RATE_HZ and writes
+    them under one time, so that every instant holds every vehicle (the CSV reader keeps complete
+    instants only; two monitors writing their own rows would never share one)."""
+
+    def __init__(self, path: Path, sources: Sequence[Callable[[float], list[TruthRow]]]) -> None:
+        self.path = path
+        self.sources = tuple(sources)
+        self.t0_s = time.monotonic()
+        """The monotonic time the CSV's ``time_s`` counts from."""
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> TruthRecorder:
+        self._thread = threading.Thread(target=self._run, daemon=True, name="truth-recorder")
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+
+    def _run(self) -> None:
+        csv_out = TruthCsv(self.path).open()
+        period_s = 1.0 / GROUND_TRUTH_RATE_HZ
+        next_s = time.monotonic()
+        try:
+            while not self._stop.wait(max(0.0, next_s - time.monotonic())):
+                now_s = time.monotonic()
+                next_s += period_s
+                if now_s - next_s > 1.0:
+                    next_s = now_s  # starved: do not write a burst of identical rows
+                rows = [row for source in self.sources for row in source(now_s)]
+                csv_out.rows(now_s - self.t0_s, rows)
+                csv_out.maybe_flush(now_s)
+        finally:
+            csv_out.close()
+
+
 # --- traffic ----------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class TrafficPeers:
+    """The vehicles of another fleet that a fleet's ADS-B receivers hear too (a mission mixing
+    PX4 and ArduCopter instances): their specs and, when called, their latest own navigation
+    solutions by name (the other monitor's `latest_estimates`)."""
+
+    vehicles: tuple[VehicleLike, ...]
+    estimates: Callable[[], dict[str, TruthSample]]
+
+
+def heard_vehicles(own: Sequence[VehicleLike], own_estimates: Mapping[str, TruthSample],
+                   peers: Iterable[TrafficPeers]) -> list[tuple[VehicleLike, TruthSample]]:
+    """Every vehicle a receiver may hear with its fresh report: a fleet's own and its peers'."""
+    heard = [(v, own_estimates[v.name]) for v in own if v.name in own_estimates]
+    for peer in peers:
+        reported = peer.estimates()
+        heard += [(v, reported[v.name]) for v in peer.vehicles if v.name in reported]
+    return heard
+
+
 @dataclass(frozen=True)
 class TrafficSettings:
     """The simulated ADS-B receivers."""
@@ -160,6 +241,88 @@ def adsb_message(spec: VehicleLike, tr: TruthSample) -> mavlink2.MAVLink_adsb_ve
         min(65535, int(round(math.hypot(vn, ve) * 100.0))), max(-32768, min(32767, int(round(-vd * 100.0)))),
         callsign.encode("ascii"), mavlink2.ADSB_EMITTER_TYPE_UAV, 0, ADSB_FLAGS, 0,
     )
+
+
+# --- a radio link that can be cut -------------------------------------------------------------
+class LinkCutRelay:
+    """A UDP relay between one autopilot's planner link and its planner, cut on schedule.
+
+    Stands in for the radio of a real vehicle: the autopilot sends to `relay_port`; datagrams go
+    on to the planner's port and back to the autopilot (at `autopilot_address`, or where its
+    datagrams come from when that is None: ArduCopter's SERIAL1 ``udpclient`` sends from a port
+    of the system's choosing), except during ``[cut_at_s, cut_at_s + cut_for_s)`` after
+    `start()` (both ways dropped: a dead radio, the autopilot's own failsafes act).
+    """
+
+    def __init__(self, *, planner_port: int, autopilot_address: tuple[str, int] | None = None,
+                 cut_at_s: float = math.inf, cut_for_s: float | None = None, name: str = "relay") -> None:
+        self.planner_port = planner_port
+        self.autopilot_address = autopilot_address
+        self.cut_at_s = cut_at_s
+        self.cut_for_s = cut_for_s
+        self.dropped = 0
+        self.name = name
+        self._autopilot_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._autopilot_side.bind(("127.0.0.1", 0))
+        self._planner_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._planner_side.bind(("127.0.0.1", 0))
+        self.relay_port = int(self._autopilot_side.getsockname()[1])
+        self._stop = threading.Event()
+        self._t0_s = time.monotonic()
+        self._thread: threading.Thread | None = None
+
+    def start(self) -> LinkCutRelay:
+        """Start relaying; the cut schedule counts from now."""
+        self._t0_s = time.monotonic()
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"relay-{self.name}")
+        self._thread.start()
+        return self
+
+    def stop(self) -> None:
+        """Stop and close both sockets."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=2.0)
+        self._autopilot_side.close()
+        self._planner_side.close()
+
+    def cut_now(self, *, for_s: float | None = None) -> None:
+        """Cut the link from now on (for `for_s` seconds, or for good)."""
+        self.cut_at_s = time.monotonic() - self._t0_s
+        self.cut_for_s = for_s
+
+    def cut(self, now_s: float) -> bool:
+        """True while the link is down."""
+        t_s = now_s - self._t0_s
+        return t_s >= self.cut_at_s and (self.cut_for_s is None or t_s < self.cut_at_s + self.cut_for_s)
+
+    def _run(self) -> None:
+        sel = selectors.DefaultSelector()
+        sel.register(self._autopilot_side, selectors.EVENT_READ)
+        sel.register(self._planner_side, selectors.EVENT_READ)
+        planner = ("127.0.0.1", self.planner_port)
+        try:
+            while not self._stop.is_set():
+                for key, _ in sel.select(timeout=0.05):
+                    try:
+                        data, sender = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
+                    except OSError:
+                        continue
+                    from_autopilot = key.fileobj is self._autopilot_side
+                    if from_autopilot and self.autopilot_address is None:
+                        self.autopilot_address = sender
+                    if self.cut(time.monotonic()):
+                        self.dropped += 1
+                        continue
+                    try:
+                        if from_autopilot:
+                            self._planner_side.sendto(data, planner)
+                        elif self.autopilot_address is not None:
+                            self._autopilot_side.sendto(data, self.autopilot_address)
+                    except OSError:
+                        pass
+        finally:
+            sel.close()
 
 
 # --- ports ------------------------------------------------------------------------------------

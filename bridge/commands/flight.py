@@ -250,8 +250,9 @@ def register(app: typer.Typer) -> None:
         log_level: str = typer.Option("INFO", "--log-level", help="DEBUG, INFO, WARNING or ERROR."),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
         autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
-                                      "(one real PX4 SITL instance per vehicle) or ardupilot (one real ArduCopter "
-                                      "SITL instance per vehicle)."),
+                                      "(one real PX4 SITL instance per vehicle), ardupilot (one real ArduCopter "
+                                      "SITL instance per vehicle), or a mix of the real ones by swarm or vehicle: "
+                                      "S1=px4,S2=ardupilot."),
         px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
                                           "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
         ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder (arducopter and "

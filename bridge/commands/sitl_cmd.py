@@ -39,8 +39,9 @@ def register(app: typer.Typer) -> None:
         manifest_out: Optional[Path] = typer.Option(None, "--manifest-out", help="Where to write the "
                                                     "manifest (default: a temporary file)."),
         ground_truth: Optional[Path] = typer.Option(None, "--ground-truth", help="Write ground truth CSV here."),
-        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator) or px4 "
-                                      "(one real PX4 SITL instance per mission vehicle)."),
+        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
+                                      "or ardupilot (one real PX4 / ArduCopter SITL instance per mission vehicle), "
+                                      "or a mix of the real ones by swarm or vehicle: S1=px4,S2=ardupilot."),
         px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
                                           "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
         ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder or tarball "
@@ -107,13 +108,13 @@ def _run_px4(mission: Path | None, *, autopilot: str, px4_path: str | None, grou
     out = Path(tempfile.mkdtemp(prefix=f"swarmcover-{autopilot}-"))
     backend = Backend(plan, autopilot, out, px4_path=px4_path, gcs_port=DEFAULT_GCS_PORT, truth_csv=ground_truth,
                       ardupilot_path=ardupilot_path)
-    kind = "ArduCopter" if autopilot == "ardupilot" else "PX4"
+    kind = " and ".join(sorted({"ArduCopter" if k == "ardupilot" else "PX4" for k in backend.kinds.values()}))
     stop = threading.Event()
     old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         typer.echo(f"sitl: starting {backend.description}", err=True)
         backend.start()
-        typer.echo(f"sitl: ready ({len(plan.vehicles)} {kind} instances; logs in {out / autopilot}); Ctrl-C stops them",
+        typer.echo(f"sitl: ready ({len(plan.vehicles)} {kind} instances; logs in {out}); Ctrl-C stops them",
                    err=True)
         while not stop.wait(0.5):
             if not backend.running():

@@ -151,7 +151,9 @@ def test_missing_ardupilot_is_a_usage_error_that_says_how_to_get_it(tmp_path: Pa
 
 def test_fleet_keeps_the_missions_system_ids_homes_and_planner_ports(tmp_path: Path) -> None:
     plan = _plan(tmp_path)
-    fleet = fleet_from_plan(plan, find_ardupilot(_fake_build(tmp_path / "ap"), env={}), truth_csv=None, log_dir=None)
+    fleet, relays = fleet_from_plan(plan, find_ardupilot(_fake_build(tmp_path / "ap"), env={}), truth_csv=None,
+                                    log_dir=None)
+    assert relays == []
     specs = fleet.vehicles
     assert [s.system_id for s in specs] == [1, 7]  # any id: ArduCopter takes --sysid
     assert [s.planner_port for s in specs] == [14540, 14541]
@@ -164,8 +166,25 @@ def test_fleet_refuses_a_remote_url_and_builtin_fault_knobs_naming_the_field(tmp
         fleet_from_plan(_plan(tmp_path, ", url: 'udpout:10.0.0.2:14550'"), install, truth_csv=None, log_dir=None)
     assert err.value.field == "swarms[0].vehicles[0].url"
     with pytest.raises(ConfigError) as err:
-        fleet_from_plan(_plan(tmp_path, ", faults: {packet_loss: 0.1}"), install, truth_csv=None, log_dir=None)
-    assert err.value.field.startswith("swarms[0].vehicles[0].faults.")
+        fleet_from_plan(_plan(tmp_path, ", faults: {loss_in: 0.1}"), install, truth_csv=None, log_dir=None)
+    assert err.value.field == "swarms[0].vehicles[0].faults.loss_in"
+    assert "refuse_arm" in err.value.reason  # what the backend does offer
+
+
+def test_refuse_arm_and_a_link_cut_are_real_ardupilot_faults(tmp_path: Path) -> None:
+    install = find_ardupilot(_fake_build(tmp_path / "ap"), env={})
+    fleet, relays = fleet_from_plan(_plan(tmp_path, ", faults: {refuse_arm: true, link_cut_at_s: 30}"), install,
+                                    truth_csv=None, log_dir=None)
+    try:
+        first, second = fleet.vehicles
+        assert first.refuse_arm and not second.refuse_arm
+        # ArduCopter's SERIAL1 sends to the relay, which forwards to the planner's own port.
+        assert len(relays) == 1 and relays[0].planner_port == 14540 and relays[0].name == "S1-0"
+        assert first.planner_port == relays[0].relay_port and first.planner_link_port == 14540
+        assert second.planner_port == 14541 and second.planner_link_port is None
+    finally:
+        for relay in relays:
+            relay.stop()
 
 
 def test_free_instances_skip_numbers_whose_ports_are_taken() -> None:
