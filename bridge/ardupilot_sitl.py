@@ -463,7 +463,7 @@ class ArduPilotMonitor:
                 ekf_ok = bool(w.ekf_flags & EKF_POS_HORIZ_ABS) and not w.ekf_flags & (EKF_CONST_POS_MODE | EKF_GPS_GLITCH)
                 missing = [what for what, ok in (("heartbeat", w.heartbeat is not None), ("GPS fix", w.gps_fix >= 3),
                                                  ("home", w.home), ("EKF position", ekf_ok),
-                                                 ("pre-arm checks", w.prearm_ok),
+                                                 ("pre-arm checks", w.prearm_ok or w.spec.refuse_arm),
                                                  ("ground truth", w.truth is not None)) if not ok]
                 if missing:
                     out.append(f"{w.spec.name}: no {', '.join(missing)}")

@@ -658,6 +658,26 @@ class SwarmFlight:
         self._for_each(configure)
 
     # --- 3. preflight ----------------------------------------------------------------------
+    def _prearm_reasons(self, own: _Own) -> list[str]:
+        """The vehicle's own words for its failing pre-arm checks: those it said already, else
+        what it says when asked (ArduPilot's MAV_CMD_RUN_PREARM_CHECKS), waiting up to
+        PREARM_REASON_WAIT_S for them. Asking arms nothing."""
+        reasons = _arming_reasons(own.link.statustexts())
+        cmd = own.autopilot.run_prearm_checks()
+        if reasons or cmd is None:
+            return reasons
+        asked_s = self.clock()
+        try:
+            own.link.command(cmd, timeout_s=self.settings.command_timeout_s, retries=1, what="RUN_PREARM_CHECKS")
+        except LinkTimeoutError:
+            return []
+        while self.clock() < asked_s + PREARM_REASON_WAIT_S:
+            reasons = _arming_reasons(own.link.statustexts(since_s=asked_s))
+            if reasons:
+                break
+            time.sleep(0.05)
+        return reasons
+
     def _preflight(self) -> None:
         self._phase = "preflight"
         problems: list[str] = []
@@ -685,7 +705,7 @@ class SwarmFlight:
                 # and clears it while any arming check fails: absent means failing.
                 bad = [b for b in bad if "PREARM" not in b] + ["PREARM_CHECK"]
             prearm_only = bad and all("PREARM" in b for b in bad)
-            reasons = _arming_reasons(own.link.statustexts()) if any("PREARM" in b for b in bad) else []
+            reasons = self._prearm_reasons(own) if any("PREARM" in b for b in bad) else []
             why = f" ({'; '.join(reasons)})" if reasons else ""
             if prearm_only and self.mission.on_command_refused == "continue":
                 # It would refuse to arm: leave it out now (on the ground, never armed).
@@ -1855,6 +1875,10 @@ class _RecentMax:
         while self._items[0][0] < now_s - self.window_s:
             self._items.popleft()
         return self._items[0][1]
+
+
+#: How long the preflight waits for a vehicle's STATUSTEXT after asking why its pre-arm fails, s.
+PREARM_REASON_WAIT_S = 1.5
 
 
 def _arming_reasons(texts: list[str]) -> list[str]:

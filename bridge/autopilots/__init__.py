@@ -27,6 +27,11 @@ class Autopilot(Protocol):
     #: (ArduCopter); the planner takes over once the vehicle is up.
     takeoff_after_arming: bool
 
+    def run_prearm_checks(self) -> CommandLong | None:
+        """A command that makes the autopilot say now, in STATUSTEXT, why its pre-arm checks fail
+        (None: it has none whose answer the bridge reads)."""
+        ...
+
     def detects(self, heartbeat: Heartbeat) -> bool:
         """True when the heartbeat comes from this firmware."""
         ...

@@ -107,6 +107,12 @@ class ArduPilotAutopilot:
     #: Arming does not leave the ground: MAV_CMD_NAV_TAKEOFF must follow in GUIDED.
     takeoff_after_arming = True
 
+    def run_prearm_checks(self) -> CommandLong | None:
+        """MAV_CMD_RUN_PREARM_CHECKS: ArduPilot runs its pre-arm checks with their failures shown
+        ("PreArm: ..." STATUSTEXT), which it otherwise repeats only every 30 s
+        (`AP_Arming_Copter::update`, PREARM_DISPLAY_PERIOD); refused once armed."""
+        return CommandLong.of(MavCmd.RUN_PREARM_CHECKS)
+
     def detects(self, heartbeat: Heartbeat) -> bool:
         """MAV_AUTOPILOT_ARDUPILOTMEGA in the heartbeat's autopilot field."""
         return heartbeat.autopilot == MavAutopilot.ARDUPILOTMEGA

@@ -147,6 +147,11 @@ class Px4Autopilot:
     #: PX4's COM_OF_LOSS_T default: how long OFFBOARD survives without setpoints.
     offboard_loss_timeout_s = 1.0
 
+    def run_prearm_checks(self) -> CommandLong | None:
+        """None: PX4 v1.17 answers MAV_CMD_RUN_PREARM_CHECKS with MAVLink events, which the
+        bridge does not decode (its boot-time "Preflight Fail" STATUSTEXT is all it reads)."""
+        return None
+
     def detects(self, heartbeat: Heartbeat) -> bool:
         """MAV_AUTOPILOT_PX4 in the heartbeat's autopilot field."""
         return heartbeat.autopilot == MavAutopilot.PX4

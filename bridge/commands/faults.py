@@ -25,14 +25,19 @@ def register(app: typer.Typer) -> None:
         runs: int = typer.Option(1, "--runs", min=1, help="Runs per case (seeds 0..runs-1)."),
         case: Optional[list[str]] = typer.Option(None, "--case", help="Fly only this case (repeatable)."),
         base_port: int = typer.Option(15400, "--base-port", help="First UDP port on 127.0.0.1 for the vehicles."),
-        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator) or px4 "
-                                      "(real PX4 SITL: cases link_cut, planner_kill, refused_arm)."),
+        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
+                                      "(real PX4 SITL) or ardupilot (real ArduCopter SITL); on the real ones the "
+                                      "cases are link_cut, planner_kill, refused_arm."),
         px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
                                           "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
+        ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder or tarball "
+                                                "(default: $SWARMCOVER_ARDUPILOT_SITL, else ../shared/ardupilot-sitl).",
+                                                show_default=False),
     ) -> None:
-        """Fly the fault campaign (built-in simulator or real PX4) and print its summary table."""
+        """Fly the fault campaign (built-in simulator, real PX4 or real ArduCopter) and print its summary table."""
         if autopilot != "builtin":
-            _px4_campaign(out, autopilot=autopilot, cases=tuple(case or ()), px4_path=px4)
+            _autopilot_campaign(out, autopilot=autopilot, cases=tuple(case or ()), px4_path=px4,
+                                ardupilot_path=ardupilot)
             return
         from bridge.faults import run_campaign, summary_table
 
@@ -47,21 +52,32 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(1)
 
 
-def _px4_campaign(out: Path, *, autopilot: str, cases: tuple[str, ...], px4_path: str | None) -> None:
+def _autopilot_campaign(out: Path, *, autopilot: str, cases: tuple[str, ...], px4_path: str | None,
+                        ardupilot_path: str | None) -> None:
+    from bridge.autopilot_faults import AUTOPILOTS, CASES, run_campaign_on, summary_table
     from bridge.errors import ConfigError
-    from bridge.px4_faults import px4_summary_table, run_px4_campaign
-    from bridge.px4_sitl import find_px4
 
-    if autopilot != "px4":
-        raise ConfigError("--autopilot", f"faults fly on builtin or px4, not {autopilot!r}")
-    find_px4(px4_path)  # exit 2 naming --px4 before anything starts
-    results = run_px4_campaign(out, cases=cases, px4_path=px4_path)
-    table = px4_summary_table(results)
+    if autopilot not in AUTOPILOTS:
+        raise ConfigError("--autopilot", f"faults fly on builtin, px4 or ardupilot, not {autopilot!r}")
+    for name in cases:
+        if name not in CASES:
+            raise ConfigError("--case", f"unknown case {name!r} on {autopilot}; known: {', '.join(CASES)}")
+    if autopilot == "px4":
+        from bridge.px4_sitl import find_px4
+
+        find_px4(px4_path)  # exit 2 naming --px4 before anything starts
+    else:
+        from bridge.ardupilot_sitl import find_ardupilot
+
+        find_ardupilot(ardupilot_path)  # exit 2 naming --ardupilot before anything starts
+    results = run_campaign_on(out, cases=cases, autopilot=autopilot, px4_path=px4_path, ardupilot_path=ardupilot_path)
+    table = summary_table(results)
     out.mkdir(parents=True, exist_ok=True)
     (out / "campaign.md").write_text(table + "\n", encoding="utf-8")
     print(table)
     bad = [r for r in results if not r.ok]
-    print(f"faults on PX4: {len(results) - len(bad)}/{len(results)} cases within every bound; see {out}",
+    label = "PX4" if autopilot == "px4" else "ArduCopter"
+    print(f"faults on {label}: {len(results) - len(bad)}/{len(results)} cases within every bound; see {out}",
           file=sys.stderr)
     if bad:
         raise typer.Exit(1)

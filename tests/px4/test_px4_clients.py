@@ -15,7 +15,7 @@ import pytest
 
 from bridge.config import load_and_resolve
 from bridge.demo import Backend, read_ground_truth
-from bridge.px4_faults import write_case_mission
+from bridge.autopilot_faults import write_case_mission
 
 mavsdk = pytest.importorskip("mavsdk")
 

@@ -47,9 +47,9 @@ def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
 
 
 def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -> None:
-    from bridge.px4_faults import run_px4_case
+    from bridge.autopilot_faults import run_case
 
-    result = run_px4_case("link_cut", tmp_path / "link_cut")
+    result = run_case("link_cut", tmp_path / "link_cut")
     assert result.ok, (result.problems, result.figures, result.modes)
     # PX4 left OFFBOARD for hold within COM_OF_LOSS_T (1 s) plus its failsafe's reaction.
     assert result.figures["S1-0 mode after"] == "AUTO.LOITER"
@@ -58,9 +58,9 @@ def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -
 
 
 def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path) -> None:
-    from bridge.px4_faults import run_px4_case
+    from bridge.autopilot_faults import run_case
 
-    result = run_px4_case("refused_arm", tmp_path / "refused_arm")
+    result = run_case("refused_arm", tmp_path / "refused_arm")
     assert result.ok, (result.problems, result.figures, result.modes)
     assert result.exit_codes["S1"] == 1
 
@@ -68,7 +68,7 @@ def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path)
 def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path) -> None:
     from bridge.config import load_and_resolve
     from bridge.demo import Backend, read_ground_truth
-    from bridge.px4_faults import write_case_mission
+    from bridge.autopilot_faults import write_case_mission
 
     key = tmp_path / "key.hex"
     key.write_text("ab" * 32 + "\n")
@@ -95,7 +95,7 @@ def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_px4_instances_end_with_their_parent(tmp_path: Path, how: signal.Signals) -> None:
-    from bridge.px4_faults import write_case_mission
+    from bridge.autopilot_faults import write_case_mission
 
     mission = write_case_mission("orphans", tmp_path)
     proc = subprocess.Popen([*SWARMCOVER, "sitl", str(mission), "--autopilot", "px4"], cwd=REPO,
@@ -145,7 +145,7 @@ def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
     from bridge.demo import Backend, read_ground_truth
     from bridge.flight import FlightSettings, SwarmFlight, swarm_mission_from_plan
     from bridge.procs import popen_child
-    from bridge.px4_faults import write_case_mission
+    from bridge.autopilot_faults import write_case_mission
 
     mission = write_case_mission("stall", tmp_path)
     plan = load_and_resolve(mission)
