@@ -72,6 +72,13 @@ With a free space F (`free_space=`; None keeps every result above bit for bit):
 - "safe" mode limits each velocity so the disc's straight step stays in F
   (`planner.freepath.zone_limit`) before the safety pass.
 
+Planners of different views (`planner_groups`: swarms whose planners assume different gains)
+each run the safety pass on their own estimate of the others' velocities, and a swarm's command
+comes from its own planner's view; so the pass also holds every pair of vehicles of different
+views to its estimate-free half-gap rule (`planner.safety`, `groups`): the floor holds for the
+velocities flown, not only for each view's estimate. One view (equal gains, or every planner
+assuming the same): nothing changes.
+
 The two can differ only where the LP's violation tolerance (relative to the largest line
 point, which far lines or edges change) decides a line lying within it of the optimum.
 """
@@ -388,6 +395,24 @@ def _view_gains(planner: int, swarms: Sequence[SwarmParams], params: AvoidancePa
     own = swarms[planner].gain
     other = params.estimated_gain if params.estimated_gain is not None else own
     return tuple(own if s == planner else other for s in range(len(swarms)))
+
+
+def planner_groups(swarms: Sequence[SwarmParams], params: AvoidanceParams) -> NDArray[np.intp] | None:
+    """Which view of the gains each swarm's own planner computes, `(n_swarms,)` labels (first
+    appearance order), or None when every swarm's planner computes the same view.
+
+    Each swarm's commands come from its own planner's view (`_view_gains`), whatever `plan_for`
+    a call takes, so this depends on the swarms and parameters only. Planners of different
+    views estimate each other's velocities differently; the safety pass then holds their pairs to
+    its estimate-free half-gap rule (`planner.safety`, `groups`), or the velocities flown, each
+    from its own planner, could cross the floor between two vehicles of different views.
+    """
+    labels: dict[tuple[float, ...], int] = {}
+    out = np.array(
+        [labels.setdefault(_view_gains(s, swarms, params), len(labels)) for s in range(len(swarms))],
+        dtype=np.intp,
+    )
+    return out if len(labels) > 1 else None
 
 
 def clearance_floor_m(swarms: Sequence[SwarmParams], params: AvoidanceParams) -> float:
@@ -758,6 +783,8 @@ def plan_step(
         radius_of = _orca_radii(swarms, params)[scene.swarm_of]
         contact_of = _contact_radii(swarms)[scene.swarm_of]
         floor_m = clearance_floor_m(swarms, params)
+        view_of = planner_groups(swarms, params)
+        groups = None if view_of is None else view_of[scene.swarm_of]
         max_speed_of = np.array([s.max_speed_m_s for s in swarms])[scene.swarm_of]
         if fast:
             # The neighbour table depends on positions, radii and speed bounds only, not on
@@ -841,7 +868,7 @@ def plan_step(
             if _runs_pass(params):
                 safe = safety_pass(
                     scene.pos_all, pass_v, contact_of, dt_s=params.dt_s, min_clearance_m=floor_m,
-                    pairs="candidates" if fast else "all",
+                    pairs="candidates" if fast else "all", groups=groups,
                 )
                 final_v, limited, stopped = safe.velocities_enu_m_s, safe.limited, safe.stopped
                 fallback = fallback or safe.fallback
@@ -1093,9 +1120,11 @@ def plan_step_reference(
                     scene.pos_all, lp_all, contact[scene.swarm_of], free_space, dt_s=params.dt_s
                 )
                 zoned[p] = zoned_all[sl].copy()
+            view_of = planner_groups(swarms, params)
             safe = safety_pass(
                 scene.pos_all, lp_all, contact[scene.swarm_of], dt_s=params.dt_s,
                 min_clearance_m=clearance_floor_m(swarms, params), pairs="all",
+                groups=None if view_of is None else view_of[scene.swarm_of],
             )
             fallback = fallback or safe.fallback
             v_final, l_mask, s_mask = safe.velocities_enu_m_s[sl], safe.limited[sl], safe.stopped[sl]

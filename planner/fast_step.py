@@ -26,7 +26,8 @@ equal `plan_step`'s, fast or reference path, to 1e-9; `tests/planner/test_fast_s
    (`planner.fast_orca._orca_batch`'s loop, the same compiled helpers);
 4. the deadlock resolution (`planner.deadlock`: blocked, head-on pairs from the neighbour rows,
    which hold every pair close enough, sidestep LPs, holds);
-5. the safety pass over candidate pairs (`planner.safety.safety_pass`, `_pair_factors`).
+5. the safety pass over candidate pairs (`planner.safety.safety_pass`, `_pair_factors`),
+   with the half-gap caps between vehicles of different views (`planner_groups`) first.
 
 Supported: a `UniformDensity` and no free space, any number of swarms, views and modes. A step
 the kernel does not take (coincident generators, whose shared cells `planner.voronoi` defines
@@ -63,6 +64,7 @@ from planner.algorithm import (
     clearance_floor_m,
     lloyd_deadband_m,
     plan_step,
+    planner_groups,
 )
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
@@ -85,7 +87,7 @@ _DEGENERATE = 4
  _F_RETURN, _F_MIN_SPEED, _F_MAX_PROGRESS, _F_COS_HEAD, _F_TURN_COS, _F_TURN_SIN,
  _F_HOLD, _F_PUSHED, _N_F) = range(17)
 # Indices into the kernel's integer parameter array.
-(_I_ENABLED, _I_PREFERRED, _I_RUNS_PASS, _I_DEADLOCK, _I_MAX_ROUNDS, _N_I) = range(6)
+(_I_ENABLED, _I_PREFERRED, _I_RUNS_PASS, _I_DEADLOCK, _I_MAX_ROUNDS, _I_GROUPS, _N_I) = range(7)
 # Columns of the flag output.
 _INFEASIBLE, _LIMITED, _STOPPED, _SIDESTEP, _HELD, _N_FLAGS = range(6)
 
@@ -492,13 +494,58 @@ def _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor):
 
 
 @njit(cache=True)
-def _safety(pos, vel, radii, dt, floor_m, max_rounds, out_vel, limited, stopped):
-    """`planner.safety.safety_pass(..., pairs="candidates")`: the safe velocities into
-    `out_vel`, the limited and stopped masks; returns whether the fallback was needed."""
+def _group_caps(pos, vel, radii, dt, floor_m, group, scale):
+    """`planner.safety._group_caps`: each vehicle's half-gap cap toward the vehicles of other
+    groups (other planners' views) into `scale`."""
+    n = pos.shape[0]
+    for a in range(n):
+        scale[a] = 1.0
+    if n < 2:
+        return
+    r_max = 0.0
+    v_max = 0.0
+    for a in range(n):
+        r_max = max(r_max, radii[a])
+        v_max = max(v_max, math.hypot(vel[a, 0], vel[a, 1]))
+    bound = 2.0 * r_max + floor_m + 4.0 * v_max * dt
+    bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
+    table = _neighbour_rows(pos, bound)
+    for i in range(n):
+        for c in range(table.shape[1]):
+            j = table[i, c]
+            if j < 0:
+                break
+            if j <= i or group[i] == group[j]:
+                continue
+            px = pos[j, 0] - pos[i, 0]
+            py = pos[j, 1] - pos[i, 1]
+            dist = math.hypot(px, py)
+            if not dist > 0.0:
+                continue
+            ux = px / dist
+            uy = py / dist
+            gap = dist - (radii[i] + radii[j] + floor_m)
+            budget = 0.5 * (gap - min(CONTACT_BUFFER_M, 0.5 * gap)) if gap > 0.0 else 0.0
+            closing = 1.0 * (vel[i, 0] * ux + vel[i, 1] * uy) * dt
+            if closing > budget:
+                scale[i] = min(scale[i], budget / closing)
+            closing = -1.0 * (vel[j, 0] * ux + vel[j, 1] * uy) * dt
+            if closing > budget:
+                scale[j] = min(scale[j], budget / closing)
+
+
+@njit(cache=True)
+def _safety(pos, vel, radii, dt, floor_m, max_rounds, group, use_groups, out_vel, limited,
+            stopped):
+    """`planner.safety.safety_pass(..., pairs="candidates", groups=group if use_groups)`: the
+    safe velocities into `out_vel`, the limited and stopped masks; returns whether the fallback
+    was needed."""
     n = pos.shape[0]
     pairs = _candidate_pairs(pos, vel, radii, dt, floor_m)
     p = pairs.shape[0]
     scale = np.ones(n)
+    if use_groups:
+        _group_caps(pos, vel, radii, dt, floor_m, group, scale)
     factor = np.empty(p)
     per_vehicle = np.empty(n)
     fallback = False
@@ -548,9 +595,9 @@ def _max_speed(vel):
 
 @njit(cache=True)
 def _step_kernel(pos, vel, swarm_start, swarm_of, area_vertices, normals, offsets, radius,
-                 contact, max_speed, deadband, own_gain, view_gain, view_target, view_write, fp, ip,
-                 out_vel, out_lp, out_pref, out_centroid, out_mass, out_violation, out_flags,
-                 out_cost, out_max_speed, cell_buf, cell_count, scratch_poly, scratch_n,
+                 contact, max_speed, deadband, own_gain, view_gain, view_target, view_write,
+                 group, fp, ip, out_vel, out_lp, out_pref, out_centroid, out_mass, out_violation,
+                 out_flags, out_cost, out_max_speed, cell_buf, cell_count, scratch_poly, scratch_n,
                  scratch_done, scratch_area):
     """One planner step (module docstring) into the output buffers. Returns (status, fallback)."""
     n = pos.shape[0]
@@ -704,7 +751,7 @@ def _step_kernel(pos, vel, swarm_start, swarm_of, area_vertices, normals, offset
                         lp_v[a, 1] = 0.0
         if ip[_I_RUNS_PASS] == 1:
             fallback = _safety(pos, lp_v, contact, dt, fp[_F_FLOOR], ip[_I_MAX_ROUNDS],
-                               final_v, limited, stopped)
+                               group, ip[_I_GROUPS] == 1, final_v, limited, stopped)
             any_fallback = any_fallback or fallback
         else:
             for a in range(n):
@@ -884,6 +931,10 @@ class StepPlanner:
         ip[_I_RUNS_PASS] = int(runs_pass)
         ip[_I_DEADLOCK] = int(params.enabled and _resolves_deadlocks(params))
         ip[_I_MAX_ROUNDS] = DEFAULT_MAX_ROUNDS
+        view_of = planner_groups(swarms, params)
+        ip[_I_GROUPS] = int(view_of is not None)
+        group = (np.zeros(n, dtype=np.int64) if view_of is None
+                 else np.ascontiguousarray(view_of[self.swarm_of], dtype=np.int64))
         if params.boundary:
             norms = np.hypot(area.edge_normals[:, 0], area.edge_normals[:, 1])
             normals = np.ascontiguousarray(area.edge_normals / norms[:, None])  # as fast_orca
@@ -903,7 +954,7 @@ class StepPlanner:
             np.array([lloyd_deadband_m(params, swarms[s]) for s in self.swarm_of], dtype=float),
             np.array([swarms[s].gain for s in self.swarm_of], dtype=float),
             np.ascontiguousarray(view_gain), np.ascontiguousarray(target),
-            np.ascontiguousarray(write), fp, ip,
+            np.ascontiguousarray(write), group, fp, ip,
         )
         self._cell_buf = np.zeros((n, max_vertices, 2))
         self._cell_count = np.zeros(n, dtype=np.int64)

@@ -41,6 +41,24 @@ these *candidate pairs* (`candidate_pairs`, a k-d tree's `query_pairs`), in the 
 the minimum of its conflicts' factors, and a pair left out has factor 1 in every round
 (`pairs="all"` keeps the O(n^2) pass as the reference; `tests/planner/test_safety.py`).
 
+**Independent planners** (`groups`). A step's velocities may come from several planners that
+each run the pass on their own *estimate* of everyone's velocities (`planner.algorithm`: swarms
+whose planners assume different gains, e.g. `estimated_gain=None` with swarms of different gains,
+compute different views). The pass of one planner then checks its own vehicles against another
+planner's vehicles as *it estimates* them, and the velocities actually flown, each vehicle's from
+its own planner's pass, were checked by nobody: two such vehicles can cross the floor
+(Monte Carlo run 98 of `configs/plan_l_field_zones.yaml`: 0.05 m floor, 0.016 m flown). With
+`groups` (one label per vehicle: which planner commands it), every pair of vehicles of different
+groups is also held to a rule that needs no estimate, only the positions every planner shares
+(the buffered-Voronoi-cell split): each vehicle of the pair may close at most half the pair's
+gap to the floor along their centre line within the step, `(v_i . u) dt <= (|p| - R - k) / 2`
+(`u = p / |p|`, `k = min(CONTACT_BUFFER_M, (|p| - R) / 2)`), and a pair already closer than `R`
+may not close at all (`v_i . u <= 0`). Then, whatever velocity the other planner picks for its
+vehicle under the same rule, `(x_j(t) - x_i(t)) . u >= R` (>= `|p|` in contact) for every `t` of
+the step, so `|x_j(t) - x_i(t)| >= R`: the floor holds for the flown velocities. The rule is a
+per-vehicle cap on the scale, applied before the rounds (which only scale down, keeping it);
+`groups=None` (one planner) leaves every result as it was, bit for bit.
+
 Determinism: the pass is a pure function of positions, velocities, radii and the floor, with a fixed order of
 operations, so every swarm's planner computes the same result from the same observations
 (assumption 2 of the paper), which keeps the independent planners consistent.
@@ -120,6 +138,56 @@ def _pair_factors(
         first_touch = c / (-bb + np.sqrt(disc))
         factors[unsafe_idx] = np.clip(first_touch, 0.0, 1.0)
     return factors
+
+
+def _group_caps(
+    pos: NDArray[np.float64],
+    vel: NDArray[np.float64],
+    radii: NDArray[np.float64],
+    dt_s: float,
+    floor_m: float,
+    groups: NDArray[np.int64],
+    all_pairs: bool,
+) -> NDArray[np.float64]:
+    """Each vehicle's largest scale in `[0, 1]` that keeps the half-gap rule (module docstring)
+    toward every vehicle of another group, `(n,)`.
+
+    A pair can bind only if `|p| < R + 4 |v| dt` for one of its velocities (the budget is at
+    least a quarter of the gap); the pairs come from a k-d tree at that bound (or all pairs with
+    `all_pairs`): the minimum over pairs is the same either way.
+    """
+    n = pos.shape[0]
+    cap = np.ones(n)
+    if n < 2:
+        return cap
+    if all_pairs:
+        i, j = np.triu_indices(n, k=1)
+    else:
+        speed = np.hypot(vel[:, 0], vel[:, 1])
+        bound = 2.0 * float(radii.max()) + floor_m + 4.0 * float(speed.max()) * dt_s
+        bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
+        pairs = cKDTree(pos).query_pairs(bound, output_type="ndarray")
+        if pairs.size == 0:
+            return cap
+        i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
+    cross = groups[i] != groups[j]
+    i, j = i[cross], j[cross]
+    if i.size == 0:
+        return cap
+    p = pos[j] - pos[i]
+    dist = np.hypot(p[:, 0], p[:, 1])
+    ok = dist > 0.0  # coincident centres: no direction to split along
+    i, j, p, dist = i[ok], j[ok], p[ok], dist[ok]
+    u = p / dist[:, None]
+    gap = dist - (radii[i] + radii[j] + floor_m)
+    budget = np.where(gap > 0.0, 0.5 * (gap - np.minimum(CONTACT_BUFFER_M, 0.5 * gap)), 0.0)
+    for who, sign in ((i, 1.0), (j, -1.0)):
+        # How far the vehicle moves toward the other one along the centre line in the step.
+        closing = sign * (vel[who, 0] * u[:, 0] + vel[who, 1] * u[:, 1]) * dt_s
+        over = closing > budget
+        if np.any(over):
+            np.minimum.at(cap, who[over], budget[over] / closing[over])
+    return cap
 
 
 def candidate_pairs(
@@ -221,6 +289,7 @@ def safety_pass(
     min_clearance_m: float = 0.0,
     max_rounds: int = DEFAULT_MAX_ROUNDS,
     pairs: Literal["candidates", "all"] = "candidates",
+    groups: ArrayLike | None = None,
 ) -> SafetyResult:
     """Scale velocities down until no pair's coming step breaks the rules of the module docstring.
 
@@ -228,18 +297,27 @@ def safety_pass(
     contact radii, margins included). `min_clearance_m` (>= 0, m): the floor `f` kept between
     discs (0: the discs may touch). `pairs`: "candidates" (default) checks only the pairs that
     can touch within the step (`candidate_pairs`), "all" every pair (the O(n^2) reference); the
-    results are the same. Returns the safe velocities and what was changed.
+    results are the same. `groups (n,)` (None: one planner commands every vehicle): which
+    planner commands each vehicle; pairs of different groups also keep the half-gap rule of the
+    module docstring, so the floor holds whatever each planner's estimate of the others' velocities.
+    Returns the safe velocities and what was changed.
     """
     pos, vel, radii = _validated(positions_enu_m, velocities_enu_m_s, radii_m, dt_s)
     floor_m = _validated_floor(min_clearance_m)
     n = pos.shape[0]
-    scale = np.ones(n)
+    if pairs not in ("candidates", "all"):
+        raise PlannerInputError(f"pairs must be 'candidates' or 'all', got {pairs!r}")
+    if groups is None:
+        scale = np.ones(n)
+    else:
+        group_of = np.asarray(groups).reshape(-1)
+        if group_of.shape != (n,):
+            raise PlannerInputError(f"groups must have one label per vehicle ({n}), got {group_of.shape}")
+        scale = _group_caps(pos, vel, radii, dt_s, floor_m, group_of, pairs == "all")
     if pairs == "candidates":
         i, j = _candidates(pos, vel, radii, dt_s, floor_m)
-    elif pairs == "all":
-        i, j = np.triu_indices(n, k=1)
     else:
-        raise PlannerInputError(f"pairs must be 'candidates' or 'all', got {pairs!r}")
+        i, j = np.triu_indices(n, k=1)
     rel_pos = pos[j] - pos[i]
     contact = radii[i] + radii[j] + floor_m
     rounds = 0
