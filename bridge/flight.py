@@ -1252,7 +1252,7 @@ class SwarmFlight:
         if slow_from_s is not None and self._flight_start_s is not None and now_s - self._flight_start_s >= slow_from_s:
             self.stop_event.wait(self.settings.slow_step_s)  # test hook (FlightSettings.slow_steps_from_s)
         step = plan_step(positions, velocities, swarms, self.mission.area, density=self.mission.density,
-                         params=self.params, plan_for=[0], free_space=self.mission.free_space)
+                         params=self._step_params(), plan_for=[0], free_space=self.mission.free_space)
         self._plan_times_s.append(time.perf_counter() - t0)
         self.report.steps += 1
         vel_cmd = np.asarray(step.velocities_enu_m_s[0], dtype=float)
@@ -1346,6 +1346,17 @@ class SwarmFlight:
         margin = t_s * window.update(now_s, float(speed_m_s))
         self.report.tracking_margin_max_m = max(self.report.tracking_margin_max_m or 0.0, margin)
         return margin
+
+    def _step_params(self) -> AvoidanceParams:
+        """The planner's parameters for this step: the area edges' horizon grown to
+        EDGE_HORIZON_PER_RESPONSE response times of the own vehicles (the fit `_margin_m` just
+        used), so that a vehicle lagging its setpoint slows down to an edge instead of
+        overshooting it (ArduCopter ran 0.25-0.9 m out of the area with the one-period horizon)."""
+        t_s = self.report.response_time_s
+        if self.mission.tracking_time_s <= 0.0 or not t_s:
+            return self.params
+        horizon_s = max(self.params.edge_horizon_s, EDGE_HORIZON_PER_RESPONSE * t_s)
+        return replace(self.params, boundary_horizon_s=horizon_s)
 
     def _converged(self, now_s: float) -> bool:
         """Every own vehicle and every fresh foreign track has stayed put for `converge_hold_s`.
@@ -1877,6 +1888,10 @@ class _RecentMax:
         return self._items[0][1]
 
 
+#: The area edges' horizon in response times of the own vehicles' velocity loop (fitted): a
+#: first-order follower told `n . v <= d / h` approaches an edge as `T d'' + d' + d / h = 0`,
+#: which does not overshoot for h >= 4 T (`planner.algorithm.AvoidanceParams.boundary_horizon_s`).
+EDGE_HORIZON_PER_RESPONSE = 4.0
 #: How long the preflight waits for a vehicle's STATUSTEXT after asking why its pre-arm fails, s.
 PREARM_REASON_WAIT_S = 1.5
 

@@ -200,6 +200,16 @@ class AvoidanceParams:
     """With a free space only: ORCA's horizon for the static obstacles (the zones and F's outer
     ring, RVO2's `timeHorizonObst`), s. None: max(tau_s, dt_s), so that a velocity the obstacle
     lines permit keeps the disc off every zone for the whole step."""
+    boundary_horizon_s: float | None = None
+    """Horizon of a convex area's edge constraints, s: the centre may approach an edge at most at
+    its distance to it over this horizon, `n . v <= d / h`. None (or anything below `dt_s`):
+    `dt_s`, the paper's kinematic vehicle, which may run at full speed until its last step
+    before the edge. A real vehicle lags its setpoint; one with a first-order response of time
+    constant T, told to stop at the edge from full speed, overshoots it by about `v T`
+    (ArduCopter: 0.25-0.9 m at 3 m/s). With `h >= 4 T` its approach `T d'' + d' + d / h = 0`
+    is damped: it slows down to the edge without crossing it (`fly` sets `h` from the fitted
+    response time, `bridge.flight.EDGE_HORIZON_PER_RESPONSE`). Motion away from or along an
+    edge is not constrained, so neither are the equilibria."""
 
     def __post_init__(self) -> None:
         for field_name in ("tau_s", "dt_s"):
@@ -235,10 +245,21 @@ class AvoidanceParams:
             raise PlannerInputError(
                 f"avoidance: min_clearance_m must be >= 0 or None, got {self.min_clearance_m}"
             )
+        if self.boundary_horizon_s is not None and not (
+            np.isfinite(self.boundary_horizon_s) and self.boundary_horizon_s > 0
+        ):
+            raise PlannerInputError(
+                f"avoidance: boundary_horizon_s must be positive or None, got {self.boundary_horizon_s}"
+            )
         if self.tau_obst_s is not None and not (np.isfinite(self.tau_obst_s) and self.tau_obst_s > 0):
             raise PlannerInputError(
                 f"avoidance: tau_obst_s must be positive or None, got {self.tau_obst_s}"
             )
+
+    @property
+    def edge_horizon_s(self) -> float:
+        """`boundary_horizon_s`, at least `dt_s` (`dt_s` when None)."""
+        return max(self.dt_s, float(self.boundary_horizon_s or 0.0))
 
     @property
     def obstacle_horizon_s(self) -> float:
@@ -468,12 +489,12 @@ def _boundary_can_bind(
 ) -> bool:
     """Whether any area edge can constrain a velocity of the max-speed disc in the coming step.
 
-    A vehicle farther than `max_speed * dt` from every edge stays inside whatever velocity of the
-    disc it picks, so its edge lines are redundant (they cut nothing off the disc) and are left
-    out: the LP's permitted set is the same, only cheaper to build. The small factor keeps lines
-    that are tangent to the disc up to rounding.
+    A vehicle farther than `max_speed * h` (h the edge horizon) from every edge stays inside
+    whatever velocity of the disc it picks, so its edge lines are redundant (they cut nothing
+    off the disc) and are left out: the LP's permitted set is the same, only cheaper to build.
+    The small factor keeps lines that are tangent to the disc up to rounding.
     """
-    reach_m = swarm.max_speed_m_s * params.dt_s
+    reach_m = swarm.max_speed_m_s * params.edge_horizon_s
     return bool(area.boundary_distance_m(pos_enu_m) <= reach_m * (1.0 + 1e-9) + 1e-12)
 
 
@@ -512,7 +533,7 @@ def _vehicle_lp(
             scene.pos_all[k],
             area.edge_normals,
             area.edge_offsets,
-            dt_s=params.dt_s,
+            dt_s=params.edge_horizon_s,
             max_speed_m_s=swarm.max_speed_m_s,
             margin_m=0.0,
         )
@@ -610,6 +631,7 @@ def _fast_lps(
         edge_normals=area.edge_normals if params.boundary else None,
         edge_offsets=area.edge_offsets if params.boundary else None,
         margin_m=0.0,
+        edge_horizon_s=params.edge_horizon_s,
     )
     return res.velocities_enu_m_s, ~res.feasible, res.max_violation_m_s
 
@@ -1014,7 +1036,7 @@ def plan_step_reference(
         elif params.boundary and _boundary_can_bind(x_ij, area, swarms[j], params):
             hard = boundary_halfplanes(
                 x_ij, area.edge_normals, area.edge_offsets,
-                dt_s=params.dt_s, max_speed_m_s=swarms[j].max_speed_m_s, margin_m=0.0,
+                dt_s=params.edge_horizon_s, max_speed_m_s=swarms[j].max_speed_m_s, margin_m=0.0,
             )
             planes.append(hard)
             n_hard = len(hard.points)

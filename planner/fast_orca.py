@@ -470,6 +470,7 @@ def orca_velocities_fast(
     edge_offsets: object | None = None,
     margin_m: float = 0.0,
     return_speed_fraction: float = DEFAULT_RETURN_SPEED_FRACTION,
+    edge_horizon_s: float | None = None,
 ) -> FastOrcaResult:
     """ORCA new velocities for n vehicles at once, compiled; equal to the reference path.
 
@@ -543,9 +544,12 @@ def orca_velocities_fast(
     pos, vel, pref, radius, max_speed, nb, share_table, normals, offsets = (
         _kernel_array(a) for a in (pos, vel, pref, radius, max_speed, nb, share_table, normals, offsets)
     )
+    # The area edges' horizon (`AvoidanceParams.boundary_horizon_s`): their lines are the
+    # boundary_halfplanes of that horizon; the kernel's `dt` argument serves only them.
+    edge_h = dt if edge_horizon_s is None else _as_scalar(edge_horizon_s, "edge_horizon_s", minimum=0.0, strict=True)
     status = _orca_batch(
         pos, vel, pref, radius, max_speed, nb, share_table, share_scalar, use_table,
-        1.0 / tau, 1.0 / dt, dt, normals, offsets, margin, fraction,
+        1.0 / tau, 1.0 / dt, edge_h, normals, offsets, margin, fraction,
         out_vel, out_feasible, out_violation,
     )
     if status == _EMPTY_SHRUNK_AREA:

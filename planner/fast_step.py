@@ -85,7 +85,7 @@ _DEGENERATE = 4
 # Indices into the kernel's scalar parameter array.
 (_F_TAU, _F_DT, _F_FOREIGN, _F_FLOOR, _F_DENSITY, _F_TOL, _F_MIN_SHARE, _F_MARGIN,
  _F_RETURN, _F_MIN_SPEED, _F_MAX_PROGRESS, _F_COS_HEAD, _F_TURN_COS, _F_TURN_SIN,
- _F_HOLD, _F_PUSHED, _N_F) = range(17)
+ _F_HOLD, _F_PUSHED, _F_EDGE_H, _N_F) = range(18)
 # Indices into the kernel's integer parameter array.
 (_I_ENABLED, _I_PREFERRED, _I_RUNS_PASS, _I_DEADLOCK, _I_MAX_ROUNDS, _I_GROUPS, _N_I) = range(7)
 # Columns of the flag output.
@@ -657,6 +657,7 @@ def _step_kernel(pos, vel, swarm_start, swarm_of, area_vertices, normals, offset
     stopped = np.zeros(n, dtype=np.bool_)
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
+    edge_h = fp[_F_EDGE_H]  # the area edges' horizon (AvoidanceParams.edge_horizon_s)
     foreign = fp[_F_FOREIGN]
     fraction = fp[_F_RETURN]
     any_fallback = False
@@ -673,7 +674,7 @@ def _step_kernel(pos, vel, swarm_start, swarm_of, area_vertices, normals, offset
             if view_target[view, a]:
                 st, rx, ry, ok, worst = _vehicle_lp(
                     a, pos, vel_ref, pref, radius, max_speed, swarm_of, table, foreign,
-                    inv_tau, inv_dt, dt, normals, offsets, fraction, lines, projected, area_lines,
+                    inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, projected, area_lines,
                 )
                 if st != _OK:
                     return st, False
@@ -729,7 +730,7 @@ def _step_kernel(pos, vel, swarm_start, swarm_of, area_vertices, normals, offset
                         objective[a, 1] = -turn_s * ux + turn_c * uy
                         st, rx, ry, ok, worst = _vehicle_lp(
                             a, pos, vel_ref, objective, radius, max_speed, swarm_of, table,
-                            foreign, inv_tau, inv_dt, dt, normals, offsets, fraction, lines,
+                            foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines,
                             projected, area_lines,
                         )
                         if st != _OK:
@@ -911,6 +912,7 @@ class StepPlanner:
         fp = np.zeros(_N_F)
         fp[_F_TAU] = params.tau_s
         fp[_F_DT] = params.dt_s
+        fp[_F_EDGE_H] = params.edge_horizon_s
         fp[_F_FOREIGN] = params.foreign_responsibility
         fp[_F_FLOOR] = clearance_floor_m(swarms, params)
         fp[_F_DENSITY] = float(density.value_per_m2)

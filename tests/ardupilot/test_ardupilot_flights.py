@@ -66,13 +66,13 @@ def test_demo_example2_on_eight_real_arducopter_instances(tmp_path: Path) -> Non
     assert summary["autopilot"] == "ardupilot"
     assert summary["converged"], summary["swarm_reports"]
     assert summary["collisions"] == 0
-    # ArduCopter's velocity loop decelerates at its own limits (WPNAV_ACCEL, PSC_JERK_XY): a vehicle
-    # sent at full speed to the area's edge overshoots it (0.5-0.9 m measured, for 1.3-1.9 s)
-    # before it is back. Bounded here by what its fitted response time allows at full speed; the
-    # count itself is in the report (boundary_violations).
-    response_s = max(rep["response_time_s"] for rep in summary["swarm_reports"].values())
-    max_speed_m_s = 3.0  # the mission's
-    assert max_boundary_excess_m(summary, out, mission) < max_speed_m_s * response_s
+    # ArduCopter lags its setpoints (WPNAV_ACCEL, PSC_JERK_XY): with the paper's one-period edge
+    # horizon a vehicle sent at full speed toward an edge overshot it by 0.25-0.9 m. `fly` grows
+    # the edges' horizon to four fitted response times, so it slows down to the edge instead
+    # (2.07 m inside at the closest, measured).
+    assert summary["boundary_violations"] == 0
+    assert summary["whole_recording"]["boundary_violations"] == 0
+    assert max_boundary_excess_m(summary, out, mission) <= 0.0
     whole = summary["whole_recording"]
     assert whole["min_clearance_m"] > 0.0, whole
     assert whole["contacts_3d"] == 0, whole

@@ -29,9 +29,7 @@ def test_example2_with_one_swarm_on_px4_and_one_on_arducopter(tmp_path: Path) ->
     assert whole["min_clearance_m"] > 0.0, whole
     assert whole["contacts_3d"] == 0, whole
     assert whole["all_disarmed_at_end"], whole["final_modes"]
-    # ArduCopter overshoots an edge it is sent at full speed (see the ArduCopter demo test).
-    response_s = max(rep["response_time_s"] for rep in summary["swarm_reports"].values())
-    assert max_boundary_excess_m(summary, out, mission) < 3.0 * response_s
+    assert whole["boundary_violations"] == 0 and max_boundary_excess_m(summary, out, mission) <= 0.0
     for name, rep in summary["swarm_reports"].items():
         # Each planner heard the other swarm's four vehicles, relayed by its own autopilots.
         assert rep["tracks_seen"] >= 4, (name, rep["tracks_seen"], rep["traffic_reports"])

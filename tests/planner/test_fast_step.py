@@ -33,6 +33,8 @@ PARAM_CASES = {
     "safe-floor": AvoidanceParams(min_clearance_m=0.05, foreign_responsibility=0.8),
     "no-avoidance": AvoidanceParams(enabled=False),
     "no-boundary": AvoidanceParams(boundary=False),
+    "safe-edge-horizon": AvoidanceParams(boundary_horizon_s=2.8),
+    "paper-edge-horizon": AvoidanceParams(mode="paper", boundary_horizon_s=2.8),
 }
 
 
@@ -118,6 +120,7 @@ def test_random_scenes_and_settings_equal_plan_step(seed: int) -> None:
         estimated_gain=None if rng.random() < 0.5 else 1.2,
         boundary=bool(rng.random() < 0.8),
         min_clearance_m=None if rng.random() < 0.7 else 0.03,
+        boundary_horizon_s=None if rng.random() < 0.7 else float(rng.uniform(0.05, 3.0)),
     )
     plan_for = None if rng.random() < 0.6 else [int(rng.integers(len(counts)))]
     planner, fast = _fast(pos, vel, swarms, SQUARE, params, plan_for)
