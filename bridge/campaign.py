@@ -88,9 +88,12 @@ def connect_scheduler(address: str | SchedulerAddress, *, timeout_s: float = DEF
     Raises `ConfigError` for a malformed address and `LinkTimeoutError` when the scheduler does
     not answer in `timeout_s`, or answers but has no worker within another `timeout_s`.
     """
-    from distributed import Client
-
     addr = address if isinstance(address, SchedulerAddress) else parse_scheduler_address(address)
+    try:
+        from distributed import Client
+    except ImportError as exc:  # the runtime install leaves Dask out (pyproject: the "cluster" extra)
+        raise ConfigError("--scheduler", "needs Dask's distributed scheduler client, which is not installed: "
+                                         "pip install 'swarmcover[cluster]'") from exc
     try:
         client = Client(str(addr), timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError) as exc:  # distributed raises OSError("Timed out trying to connect ...")
