@@ -10,7 +10,7 @@ repeat, medians over the repeats:
   `scipy.spatial.cKDTree` (`method="kdtree"`);
 - `kernel`: `orca_velocities_fast` on that table (validation, lines, LPs);
 - ours = table + kernel, against pyrvo `do_step` alone and `do_step` plus the Python calls that
-  set the preferred velocities (the issue's target; `bridge.bench.PyrvoScene`).
+  set the preferred velocities (what the speed target is set against; `bridge.bench.PyrvoScene`).
 
 It also checks the answers: max |ours - pyrvo| (float32 against float64) and max |ours -
 `bridge.bench.standard_orca_velocities_reference`| (the per-vehicle reference path, must be <= 1e-9;

@@ -126,7 +126,7 @@ MONTECARLO_MISSION = "paper_montecarlo.yaml"
 # --- sizes --------------------------------------------------------------------------------
 
 DEFAULT_SIZES: tuple[tuple[int, int], ...] = ((2, 4), (4, 25), (10, 100), (10, 1000), (10, 10000))
-"""(swarms, vehicles per swarm): the issue's sizes plus 10x10,000 for the growth exponent."""
+"""(swarms, vehicles per swarm): the speed targets' sizes plus 10x10,000 for the growth exponent."""
 QUICK_SIZES: tuple[tuple[int, int], ...] = ((2, 4), (4, 25))
 GROWTH_RANGE = (1000, 10000)
 """Vehicles per swarm between which the growth exponent is fitted (swarm count fixed)."""
@@ -581,7 +581,7 @@ class BenchRow:
     baseline: str | None = None
     """`shapely` or `pyrvo`, where a baseline ran."""
     baseline_median_ms: float | None = None
-    """For pyrvo: `do_step` plus the preferred-velocity calls (the issue's target)."""
+    """For pyrvo: `do_step` plus the preferred-velocity calls (what the speed target is set against)."""
     baseline_repeats: int | None = None
     ratio: float | None = None
     """`median_ms / baseline_median_ms` (below 1: ours is faster)."""
@@ -621,7 +621,7 @@ class BenchRow:
     rows_identical: bool | None = None
     """montecarlo only: the campaign's rows equal the serial campaign's exactly (runs.csv)."""
     target: str | None = None
-    """The issue's target for this row: `ratio<=1` (orca, dense, 1,000 and 10,000 vehicles),
+    """The speed target for this row: `ratio<=1` (orca, dense, 1,000 and 10,000 vehicles),
     `ratio<=0.5` (tessellation, 1,000 generators), `<10 ms` (step 10x100), `<150 ms` (10x1000),
     `<=0.1 ms, ratio<=1` (fast_step 2x4), `<=5 ms` (fast_step dense 10x100), `<=50 ms`
     (fast_step dense 10x1000), `<=10 s, identical` (montecarlo, 100 runs, 2 workers)."""

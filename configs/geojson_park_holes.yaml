@@ -1,4 +1,4 @@
-# A park from a GIS (issue 11): areas/park_two_holes.geojson is one Polygon of 120 m x 80 m with
+# A park from a GIS: areas/park_two_holes.geojson is one Polygon of 120 m x 80 m with
 # two holes, a pond and a playground; each hole is a no-fly zone. Two swarms of four start in
 # opposite corners and cover the park around both.
 #   swarmcover validate configs/geojson_park_holes.yaml

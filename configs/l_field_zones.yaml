@@ -1,5 +1,5 @@
 # An L-shaped field (40 m arms, 15 m wide) with a rectangular no-fly zone (a shed) in the east arm
-# and a no-fly circle (a tree, 3 m) in the north arm (issue 11). The area is non-convex: the
+# and a no-fly circle (a tree, 3 m) in the north arm. The area is non-convex: the
 # planner cuts each swarm's Voronoi cells with F = the L minus both zones, heads for targets
 # it can reach along free paths, and keeps every disc out of the zones and inside the L.
 # Three swarms of 3-4 vehicles start in the three ends of the L.

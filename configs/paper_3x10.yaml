@@ -1,5 +1,6 @@
 # Three swarms of ten vehicles (radius 0.2 m) in three corners of the paper's pentagon: the
-# dense case where Algorithm 1's LP becomes infeasible (issue 2, item 11).
+# dense case where Algorithm 1's LP becomes infeasible and the planner falls back to
+# minimising the worst constraint violation.
 #   swarmcover montecarlo configs/paper_3x10.yaml --runs 100 --seed 1 --out out/mc3x10
 # start_enu_m: one fixed draw for `simulate`; the Monte Carlo draws inside start_region_enu_m.
 name: paper-3x10

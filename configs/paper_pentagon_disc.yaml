@@ -1,4 +1,4 @@
-# The paper's pentagon (Example 2's area, swarms and starts) with a central no-fly disc (issue 11):
+# The paper's pentagon (Example 2's area, swarms and starts) with a central no-fly disc:
 # the free space F is the pentagon minus a circle of radius 1 m about (4, 3.5); the planner
 # cuts the Voronoi cells with F and keeps every disc out of the zone.
 name: paper-pentagon-disc

@@ -1,4 +1,4 @@
-# An L-shaped field drawn in QGroundControl (issue 11): the geofence of areas/l_field.plan has an
+# An L-shaped field drawn in QGroundControl: the geofence of areas/l_field.plan has an
 # L-shaped inclusion polygon (80 m arms, 30 m wide), an exclusion polygon (a shed, 16 m x 12 m,
 # in the east arm) and an exclusion circle (a tree, 6 m radius, in the north arm). Every zone is
 # respected: the planner cuts each swarm's Voronoi cells with F = the L minus both zones, heads

@@ -79,7 +79,7 @@ def test_geojson_errors_are_config_errors(tmp_path: Path, doc: Any, reason: str)
 
 
 def test_geojson_polygon_holes_are_no_fly_zones(tmp_path: Path) -> None:
-    # Issue 11: a hole is a zone, not a reason to refuse the file.
+    # A hole is a no-fly zone, not a reason to refuse the file.
     hole = [[lon, lat] for lat, lon in SMALL]
     poly = read_geojson_area(write_json(tmp_path, "park.geojson", {"type": "Polygon",
                                                                    "coordinates": [lonlat_ring(), hole]}))
@@ -147,7 +147,7 @@ def test_plan_geofence_picks_the_inclusion_polygon(tmp_path: Path) -> None:
 
 
 def test_plan_exclusion_polygons_and_circles_are_zones_not_dropped(tmp_path: Path) -> None:
-    # Issue 11: exclusions used to be skipped silently and flown through; then refused; now zones.
+    # Exclusions become zones: never skipped silently (which would fly through them), never refused.
     doc = plan()
     doc["geoFence"] = {"version": 2, "polygons": [
         {"inclusion": False, "polygon": SMALL, "version": 1},
@@ -240,7 +240,7 @@ def test_shipped_area_files_read() -> None:
 
 
 def test_unused_parts_of_a_plan_and_a_feature_collection_are_named(tmp_path: Path) -> None:
-    # Issue 11: nothing in an area file is left out without saying so.
+    # Nothing in an area file is left out without saying so.
     doc = plan(polygons=[{"inclusion": True, "polygon": RING_LATLON, "version": 1},
                          {"inclusion": True, "polygon": SMALL, "version": 1}], survey=SMALL)
     doc["rallyPoints"]["points"] = [[45.5, -73.6, 20.0]]

@@ -24,7 +24,7 @@ from bridge.commands.offline import _campaign_setup
 from bridge.config import load_and_resolve
 from bridge.errors import ConfigError
 from planner.errors import PlannerInputError
-from tests.bridge.test_config_helpers import paper_mission, write_yaml
+from tests.support.config_helpers import paper_mission, write_yaml
 
 distributed = pytest.importorskip("distributed")
 

@@ -9,7 +9,7 @@ import pytest
 from bridge.config import MissionErrors, load_and_resolve
 from bridge.flight import swarm_mission_from_plan
 from planner.algorithm import clearance_floor_m
-from tests.bridge.test_config_helpers import paper_mission, write_yaml
+from tests.support.config_helpers import paper_mission, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
+from bridge import cli
 from bridge.cli import main
 from bridge.outputs import TRAJECTORY_COLUMNS, read_trajectory_csv
-from tests.bridge.test_config_helpers import paper_mission, write_yaml
+from tests.support.config_helpers import paper_mission, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
@@ -28,6 +29,19 @@ def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, 
     code = main(argv)
     out, err = capsys.readouterr()
     return code, out, err
+
+
+def test_every_command_module_registers_and_a_missing_one_fails_loudly(
+        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    code, stdout, _ = run(["--help"], capsys)
+    assert code == 0
+    for command in ("version", "validate", "simulate", "montecarlo", "fly", "demo", "sitl", "bench", "faults"):
+        assert f" {command} " in stdout, command
+    # A listed module that does not import is a broken install: building the CLI raises rather
+    # than leaving its commands out of `--help`.
+    monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, "bridge.commands.no_such_module"))
+    with pytest.raises(ModuleNotFoundError, match="no_such_module"):
+        cli.build_app()
 
 
 def test_simulate_writes_summary_trajectory_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -25,7 +25,7 @@ from bridge.config import checks
 from bridge.errors import ConfigError
 from bridge.geo import MissionFrame
 from planner.density import GaussianMixtureDensity, RasterDensity, UniformDensity
-from tests.bridge.test_config_helpers import PENTAGON, paper_mission, write_yaml
+from tests.support.config_helpers import PENTAGON, paper_mission, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = sorted((ROOT / "configs").glob("*.yaml"))

@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from bridge.cli import main
-from tests.bridge.test_config_helpers import paper_mission
+from tests.support.config_helpers import paper_mission
 from tests.bridge.test_validate_cli import geo_mission
 
 Path_ = tuple[str | int, ...]

@@ -14,7 +14,7 @@ from typing import Any
 import pytest
 
 from bridge.cli import main
-from tests.bridge.test_config_helpers import paper_mission, write_text, write_yaml
+from tests.support.config_helpers import paper_mission, write_text, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 Mutation = Callable[[dict[str, Any]], None]
@@ -361,7 +361,7 @@ def test_missing_area_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 
 def test_geojson_with_a_hole_is_a_zone(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    # Issue 11: the hole was refused; now it is a no-fly zone, listed.
+    # A GeoJSON hole is not refused: it is a no-fly zone, and `validate` lists it.
     outer = [[-73.6005, 45.4997], [-73.5995, 45.4997], [-73.5995, 45.5003], [-73.6005, 45.5003], [-73.6005, 45.4997]]
     inner = [[-73.6001, 45.4999], [-73.5999, 45.4999], [-73.5999, 45.5001], [-73.6001, 45.4999]]
     (tmp_path / "holed.geojson").write_text(json.dumps({"type": "Polygon", "coordinates": [outer, inner]}))
@@ -416,7 +416,7 @@ def test_signing_key_file(tmp_path: Path, capsys: pytest.CaptureFixture[str], co
 
 def test_plan_with_a_no_fly_zone_is_listed_by_validate_and_refused_by_fly(tmp_path: Path,
                                                                           capsys: pytest.CaptureFixture[str]) -> None:
-    """Issue 11: a geofence exclusion used to be dropped and flown through; now `validate` lists
+    """A geofence exclusion is never dropped (which would fly through it): `validate` lists
     it as a zone, and the flight mission every `fly --swarm` process plans in carries it."""
     plan = json.loads((ROOT / "configs/areas/plains_of_abraham.plan").read_text(encoding="utf-8"))
     inclusion = plan["geoFence"]["polygons"][0]["polygon"]

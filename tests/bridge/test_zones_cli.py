@@ -11,7 +11,7 @@ from typing import Any
 
 import pytest
 
-from tests.bridge.test_config_helpers import paper_mission, write_yaml
+from tests.support.config_helpers import paper_mission, write_yaml
 from tests.bridge.test_validate_cli import expect_error, run_validate
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -4,7 +4,7 @@
 --duration` and samples the supervisor, the simulator and each planner with psutil. The test
 fails on a memory growth trend: a least-squares RSS slope over the second half of the planning
 window above `DEFAULT_MAX_SLOPE_MB_MIN` (2 MB/min) in any process. The 2-minute flight runs in
-the default suite (the issue asks for it in CI); the half-hour one is behind `-m soak`.
+the default suite, so CI catches a leak; the half-hour one is behind `-m soak`.
 The fit and the verdict are checked on synthetic series too, so the criterion itself can fail.
 """
 

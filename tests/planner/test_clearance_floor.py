@@ -166,7 +166,7 @@ def test_plan_step_keeps_the_floor_and_fast_equals_reference(seed: int, floor_m:
 
 
 def test_dense_four_swarm_flight_never_goes_below_the_floor() -> None:
-    # The dense scene, shortened: 4 x 12 discs of 0.45 m in a 260 m^2 hexagon.
+    # benchmarks/settling.py's dense scene, shortened: 4 x 12 discs of 0.45 m in a 260 m^2 hexagon.
     side_m = np.sqrt(2.0 * 260.0 / (3.0 * np.sqrt(3.0)))
     area = ConvexArea.from_vertices(
         [(side_m * np.cos(a), side_m * np.sin(a)) for a in np.linspace(0.0, 2.0 * np.pi, 7)[:-1]]
