@@ -86,9 +86,9 @@ point, which far lines or edges change) decides a line lying within it of the op
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Literal
+from typing import TYPE_CHECKING, Any, Literal, TypeAlias, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -114,6 +114,7 @@ if TYPE_CHECKING:
     from planner.area import ConvexArea
     from planner.density import Density
     from planner.freespace import FreeSpace
+    from planner.linear_program import LPResult
 
 OWN_SWARM_RESPONSIBILITY = 0.5
 """Share of avoidance inside one swarm: ORCA's reciprocal half (van den Berg et al. 2011)."""
@@ -208,7 +209,7 @@ class AvoidanceParams:
     constant T, told to stop at the edge from full speed, overshoots it by about `v T`
     (ArduCopter: 0.25-0.9 m at 3 m/s). With `h >= 4 T` its approach `T d'' + d' + d / h = 0`
     is damped: it slows down to the edge without crossing it (`fly` sets `h` from the fitted
-    response time, `bridge.flight.EDGE_HORIZON_PER_RESPONSE`). Motion away from or along an
+    response time, `bridge.flight.controller.EDGE_HORIZON_PER_RESPONSE`). Motion away from or along an
     edge is not constrained, so neither are the equilibria."""
 
     def __post_init__(self) -> None:
@@ -325,7 +326,7 @@ def lloyd_velocity(
     pos = np.asarray(positions_enu_m, dtype=float).reshape(-1, 2)
     cms = np.asarray(centroids_enu_m, dtype=float).reshape(-1, 2)
     goals = cms if goals_enu_m is None else np.asarray(goals_enu_m, dtype=float).reshape(-1, 2)
-    u = gain * (goals - pos)
+    u: NDArray[np.float64] = gain * (goals - pos)
     speed = np.linalg.norm(u, axis=1)
     too_fast = speed > max_speed_m_s
     u[too_fast] *= (max_speed_m_s / speed[too_fast])[:, None]
@@ -510,7 +511,7 @@ def _vehicle_lp(
     area: ConvexArea,
     params: AvoidanceParams,
     obstacles: Obstacles | None = None,
-):
+) -> LPResult:
     """Half-planes of vehicle `k` (flat index) against all others and the area, then the LP.
 
     Constraint order: the area edges first (hard, RVO2's obstacle lines), then the other
@@ -564,8 +565,14 @@ def _vehicle_lp(
 # --- deadlock resolution (planner.deadlock) -------------------------------------------------
 
 
+_LPResults: TypeAlias = tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]
+"""One view's LP velocities `(n, 2)`, infeasible `(n,)` and largest violations `(n,)`."""
+_LPs: TypeAlias = Callable[[NDArray[np.bool_], NDArray[np.float64]], _LPResults]
+"""`lps(targets, objective)`: the targets' LPs with one view's half-planes, for `objective (n, 2)`."""
+
+
 def _resolve_deadlocks(
-    lps,
+    lps: _LPs,
     *,
     scene: _Scene,
     targets: NDArray[np.bool_],
@@ -576,7 +583,7 @@ def _resolve_deadlocks(
     violation: NDArray[np.float64],
     radius_of: NDArray[np.float64],
     params: AvoidanceParams,
-):
+) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64], NDArray[np.bool_], NDArray[np.bool_]]:
     """The head-on sidestep and the stand-off hold of `planner.deadlock` on one view's LPs.
 
     `lps(targets, objective)` solves the targets' LPs again with the same half-planes for other
@@ -748,6 +755,7 @@ def plan_step(
     n_swarms = len(swarms)
 
     obstacles = None
+    tessellations: tuple[Tessellation | FreeTessellation, ...]
     if free_space is None:
         if fast:
             tessellations = tuple(tessellate_many(scene.positions, area, density))
@@ -756,9 +764,10 @@ def plan_step(
         centroids = tuple(np.asarray(t.centroids_enu_m, dtype=float) for t in tessellations)
         goals = centroids
     else:
-        tessellations = tessellate_free_many(scene.positions, area, free_space, density)
+        free_tessellations = tessellate_free_many(scene.positions, area, free_space, density)
+        tessellations = free_tessellations
         centroids = tuple(np.asarray(t.centroids_enu_m, dtype=float) for t in tessellations)
-        goals = _free_goals(scene.positions, tessellations, free_space, swarms, params)
+        goals = _free_goals(scene.positions, free_tessellations, free_space, swarms, params)
         obstacles = _obstacles_of(free_space)
 
     def prefs(gains: Sequence[float]) -> list[NDArray[np.float64]]:
@@ -772,8 +781,9 @@ def plan_step(
         ]
 
     own_prefs = prefs([s.gain for s in swarms])
-    none: list = [None] * n_swarms
-    out = {
+    none: list[NDArray[Any] | None] = [None] * n_swarms
+    # Each key is a StepResult field of its own array type (float velocities, bool masks).
+    out: dict[str, list[Any]] = {
         "velocities_enu_m_s": list(none),
         "lp_velocities_enu_m_s": list(none),
         "infeasible": list(none),
@@ -823,6 +833,7 @@ def plan_step(
             table = neighbour_table(
                 scene.pos_all, neighbour_dist_m=limits.neighbour_dist_m, max_neighbours=None
             )
+            share: float | NDArray[np.float64]
             if params.foreign_responsibility == OWN_SWARM_RESPONSIBILITY:
                 share = OWN_SWARM_RESPONSIBILITY  # one share for every pair: no (n, k) table
             else:
@@ -843,7 +854,7 @@ def plan_step(
             else:
                 targets = np.isin(scene.swarm_of, members)
 
-            def lps(lp_targets, objective):
+            def lps(lp_targets: NDArray[np.bool_], objective: NDArray[np.float64]) -> _LPResults:
                 # The view's LPs for `objective` (the preferred velocities, or the deadlock
                 # resolution's sidestep objectives): the same half-planes either way.
                 if obstacles is not None and fast:
@@ -894,7 +905,7 @@ def plan_step(
                 )
                 final_v, limited, stopped = safe.velocities_enu_m_s, safe.limited, safe.stopped
                 fallback = fallback or safe.fallback
-                shown = range(n_swarms)
+                shown: Sequence[int] = range(n_swarms)
             else:
                 final_v = pass_v
                 limited = stopped = np.zeros(scene.pos_all.shape[0], dtype=bool)
@@ -967,7 +978,7 @@ def _obstacles_of(free_space: FreeSpace) -> Obstacles:
     key = ("obstacles",)
     if key not in free_space._cache:
         free_space._cache[key] = Obstacles.from_rings(free_space.obstacle_rings())
-    return free_space._cache[key]
+    return cast(Obstacles, free_space._cache[key])  # only this function stores under this key
 
 
 # --- the literal per-agent loop (for tests) -----------------------------------------------
@@ -998,15 +1009,17 @@ def plan_step_reference(
     obstacles = None if free_space is None else _obstacles_of(free_space)
     path_radius = _orca_radii(swarms, params) if params.enabled else _contact_radii(swarms)
 
-    def cell_target(x_swarm, s: int, i: int):
+    def cell_target(
+        x_swarm: NDArray[np.float64], s: int, i: int
+    ) -> tuple[Tessellation | FreeTessellation, NDArray[np.float64], NDArray[np.float64]]:
         """Lines 3-4 (and 8-9): swarm s's tessellation, vehicle i's centroid and goal."""
         if free_space is None:
             tess = tessellate(x_swarm, area, density)
             cm = np.asarray(tess.centroids_enu_m)[i]
             return tess, cm, cm
-        tess = tessellate_free(x_swarm, area, free_space, density)
-        goals = free_waypoints(x_swarm, tess, roadmap(free_space, path_clearance_m(path_radius[s])))[1]
-        return tess, np.asarray(tess.centroids_enu_m)[i], goals[i]
+        free_tess = tessellate_free(x_swarm, area, free_space, density)
+        goals = free_waypoints(x_swarm, free_tess, roadmap(free_space, path_clearance_m(path_radius[s])))[1]
+        return free_tess, np.asarray(free_tess.centroids_enu_m)[i], goals[i]
 
     planners = _plan_indices(plan_for, swarms)
     n_swarms = len(swarms)
@@ -1014,12 +1027,17 @@ def plan_step_reference(
     orca_radius = _orca_radii(swarms, params)
     contact = _contact_radii(swarms)
 
-    def desired_velocity(goal, cm, x, c, s):  # line 5 / line 10
-        return lloyd_velocity(x[None, :], cm[None, :], goals_enu_m=goal[None, :], gain=c,
-                              max_speed_m_s=swarms[s].max_speed_m_s,
-                              deadband_m=lloyd_deadband_m(params, swarms[s]))[0]
+    def desired_velocity(
+        goal: NDArray[np.float64], cm: NDArray[np.float64], x: NDArray[np.float64], c: float, s: int
+    ) -> NDArray[np.float64]:  # line 5 / line 10
+        u: NDArray[np.float64] = lloyd_velocity(x[None, :], cm[None, :], goals_enu_m=goal[None, :], gain=c,
+                                                max_speed_m_s=swarms[s].max_speed_m_s,
+                                                deadband_m=lloyd_deadband_m(params, swarms[s]))[0]
+        return u
 
-    def algorithm_1(i: int, j: int, gains: Sequence[float], objective=None):
+    def algorithm_1(
+        i: int, j: int, gains: Sequence[float], objective: NDArray[np.float64] | None = None
+    ) -> LPResult:
         x_ij = X[j][i]  # line 2
         _, cm_ij, goal_ij = cell_target(X[j], j, i)  # lines 3-4
         v_pref = desired_velocity(goal_ij, cm_ij, x_ij, gains[j], j)  # line 5
@@ -1083,7 +1101,7 @@ def plan_step_reference(
             ])
         )
 
-    none: list = [None] * n_swarms
+    none: list[NDArray[Any] | None] = [None] * n_swarms
     vel, lp_vel, infeas, viol, lim, stop, side, held = (list(none) for _ in range(8))
     zoned = list(none)
     fallback = False
@@ -1137,7 +1155,8 @@ def plan_step_reference(
         sl = slice(scene.offsets[p], scene.offsets[p + 1])
         if _runs_pass(params):
             lp_all = np.array([lp_velocity(i, j) for (i, j) in keys])
-            if limit_zones:  # as plan_step: the disc's step kept in F, then the pairs' pass
+            # As plan_step: the disc's step kept in F, then the pairs' pass.
+            if limit_zones and free_space is not None:
                 lp_all, zoned_all = zone_limit(
                     scene.pos_all, lp_all, contact[scene.swarm_of], free_space, dt_s=params.dt_s
                 )
@@ -1152,7 +1171,7 @@ def plan_step_reference(
             v_final, l_mask, s_mask = safe.velocities_enu_m_s[sl], safe.limited[sl], safe.stopped[sl]
         else:
             v_final = np.array([lp_velocity(i, p) for i in range(X[p].shape[0])])
-            if limit_zones:
+            if limit_zones and free_space is not None:
                 v_final, zoned[p] = zone_limit(
                     X[p], v_final, contact[p], free_space, dt_s=params.dt_s
                 )
@@ -1165,6 +1184,9 @@ def plan_step_reference(
         viol[p] = np.array([results[(i, p)].max_violation_m_s for i in range(X[p].shape[0])])
         lim[p], stop[p] = np.array(l_mask), np.array(s_mask)
 
+    extra: dict[str, tuple[Any, ...]] = (
+        {} if free_space is None else {"waypoints_enu_m": tuple(goals), "zone_limited": tuple(zoned)}
+    )
     return StepResult(
         planned=tuple(s in planners for s in range(n_swarms)),
         velocities_enu_m_s=tuple(vel),
@@ -1179,5 +1201,5 @@ def plan_step_reference(
         safety_fallback=fallback,
         sidestepped=tuple(side),
         held=tuple(held),
-        **({} if free_space is None else {"waypoints_enu_m": tuple(goals), "zone_limited": tuple(zoned)}),
+        **extra,
     )

@@ -24,13 +24,14 @@ from functools import cached_property
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike, NDArray
 
 from planner.errors import AreaError
 
 __all__ = ["ConvexArea", "polygon_area_centroid"]
 
 
-def polygon_area_centroid(vertices_enu_m: np.ndarray) -> tuple[float, np.ndarray]:
+def polygon_area_centroid(vertices_enu_m: ArrayLike) -> tuple[float, np.ndarray]:
     """Signed area (positive for CCW) and centroid of a simple polygon `(k, 2)`.
 
     Uses the shoelace formulas about the first vertex, so large ENU offsets cost no precision.
@@ -52,23 +53,25 @@ def _fmt(point: np.ndarray) -> str:
     return f"({point[0]:.6g}, {point[1]:.6g})"
 
 
-def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _cross(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
     return a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]
 
 
-def _segments_intersect(p1, p2, q1, q2) -> np.ndarray:
+def _segments_intersect(
+    p1: NDArray[np.float64], p2: NDArray[np.float64], q1: NDArray[np.float64], q2: NDArray[np.float64]
+) -> NDArray[np.bool_]:
     """Vectorised closed-segment intersection test (touching counts), exact orientation signs."""
     d1 = np.sign(_cross(p2 - p1, q1 - p1))
     d2 = np.sign(_cross(p2 - p1, q2 - p1))
     d3 = np.sign(_cross(q2 - q1, p1 - q1))
     d4 = np.sign(_cross(q2 - q1, p2 - q1))
-    proper = (d1 * d2 <= 0) & (d3 * d4 <= 0)
+    proper: NDArray[np.bool_] = (d1 * d2 <= 0) & (d3 * d4 <= 0)
     # Collinear segments (all four signs zero) pass the test above even when disjoint:
     # then require their bounding boxes to overlap.
-    collinear = (d1 == 0) & (d2 == 0)
+    collinear: NDArray[np.bool_] = (d1 == 0) & (d2 == 0)
     lo_p, hi_p = np.minimum(p1, p2), np.maximum(p1, p2)
     lo_q, hi_q = np.minimum(q1, q2), np.maximum(q1, q2)
-    boxes = np.all((lo_p <= hi_q) & (lo_q <= hi_p), axis=-1)
+    boxes: NDArray[np.bool_] = np.all((lo_p <= hi_q) & (lo_q <= hi_p), axis=-1)
     return proper & (~collinear | boxes)
 
 
@@ -88,7 +91,7 @@ class ConvexArea:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_vertices(cls, vertices_enu_m, *, convexity_tol_m: float = 1e-9) -> ConvexArea:
+    def from_vertices(cls, vertices_enu_m: ArrayLike, *, convexity_tol_m: float = 1e-9) -> ConvexArea:
         """Validate a polygon and build the area. Raises `AreaError` naming what is wrong."""
         tol = float(convexity_tol_m)
         if not np.isfinite(tol) or tol < 0.0:
@@ -232,7 +235,7 @@ class ConvexArea:
 
     # ------------------------------------------------------------------ queries
     @staticmethod
-    def _points(points_enu_m) -> tuple[np.ndarray, bool]:
+    def _points(points_enu_m: ArrayLike) -> tuple[np.ndarray, bool]:
         from planner.errors import PlannerInputError
 
         p = np.asarray(points_enu_m, dtype=float)
@@ -243,7 +246,7 @@ class ConvexArea:
             raise PlannerInputError(f"points_enu_m must have shape (k, 2) or (2,), got {p.shape}")
         return p, single
 
-    def boundary_distance_m(self, points_enu_m) -> np.ndarray | float:
+    def boundary_distance_m(self, points_enu_m: ArrayLike) -> np.ndarray | float:
         """Signed clearance to the boundary, metres: `min_k offset_k - normal_k @ p`.
 
         Positive inside (then it is the true distance to the boundary), zero on it, negative outside
@@ -254,7 +257,7 @@ class ConvexArea:
         d = (self.edge_offsets[None, :] - p @ self.edge_normals.T).min(axis=1)
         return float(d[0]) if single else d
 
-    def contains(self, points_enu_m, *, tol_m: float = 1e-9) -> np.ndarray | bool:
+    def contains(self, points_enu_m: ArrayLike, *, tol_m: float = 1e-9) -> np.ndarray | bool:
         """Whether each point is inside or within `tol_m` of the area. `(k,)` bool, or a bool for `(2,)`."""
         p, single = self._points(points_enu_m)
         inside = (p @ self.edge_normals.T <= self.edge_offsets[None, :] + tol_m).all(axis=1)

@@ -166,8 +166,8 @@ def blocked_vehicles(
 ) -> NDArray[np.bool_]:
     """`(n,)`: the LP velocity makes less than `rule.max_progress` of a preferred velocity of at
     least `rule.min_speed_m_s` (condition 1 of the module docstring)."""
-    speed_sq = np.einsum("nk,nk->n", preferred_enu_m_s, preferred_enu_m_s)
-    progress = np.einsum("nk,nk->n", lp_velocities_enu_m_s, preferred_enu_m_s)
+    speed_sq: NDArray[np.float64] = np.einsum("nk,nk->n", preferred_enu_m_s, preferred_enu_m_s)
+    progress: NDArray[np.float64] = np.einsum("nk,nk->n", lp_velocities_enu_m_s, preferred_enu_m_s)
     return (speed_sq >= rule.min_speed_m_s**2) & (progress < rule.max_progress * speed_sq)
 
 
@@ -218,8 +218,8 @@ def holding_vehicles(
     less than `rule.hold_distance_m` within the time horizon `tau_s`, or points against the
     preferred velocity `(n, 2)` and covers less than `rule.pushed_back_distance_m`: they hold
     still (the module docstring's stand-off)."""
-    dist_sq = np.einsum("nk,nk->n", velocities_enu_m_s, velocities_enu_m_s) * (tau_s * tau_s)
+    dist_sq: NDArray[np.float64] = np.einsum("nk,nk->n", velocities_enu_m_s, velocities_enu_m_s) * (tau_s * tau_s)
     hold = dist_sq < rule.hold_distance_m**2
-    backward = np.einsum("nk,nk->n", velocities_enu_m_s, preferred_enu_m_s) < 0.0
+    backward: NDArray[np.bool_] = np.einsum("nk,nk->n", velocities_enu_m_s, preferred_enu_m_s) < 0.0
     hold |= backward & (dist_sq < rule.pushed_back_distance_m**2)
     return blocked & hold

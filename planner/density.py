@@ -11,8 +11,9 @@ taken about a point `a` (`about_enu_m`, the origin by default, which gives the c
 from the ENU origin and makes the cost `|x|^2 M - 2 x.S1 + S2` exact (it is S2 about x).
 
 `Density` is the protocol (only `moments(polygon)` is required). The three densities here also have
-`moments_batch(vertices, indptr, about)` for many polygons at once, which `planner.voronoi` uses, and
-`value_at(points)` for plots and tests.
+`moments_batch(vertices, indptr, about)` for many polygons at once (the optional protocol
+`BatchDensity`), which `planner.voronoi` uses when a density has it, and `value_at(points)` for
+plots and tests.
 
 - `UniformDensity`: closed-form shoelace formulas, exact.
 - `GaussianMixtureDensity`: closed form too. Each component is whitened (z = L^-1 (q - mu)), its mass
@@ -32,12 +33,14 @@ from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import special
 
 from planner.errors import PlannerInputError
 
 __all__ = [
     "Density",
+    "BatchDensity",
     "UniformDensity",
     "GaussianMixtureDensity",
     "RasterDensity",
@@ -60,8 +63,25 @@ class Density(Protocol):
         ...
 
 
+@runtime_checkable
+class BatchDensity(Density, Protocol):
+    """Optional: a `Density` that also gives the moments of many polygons in one call.
+
+    `planner.voronoi` uses `moments_batch` when a density has it (looked up at run time, so a
+    density with only `moments` still works, one polygon at a time). The three densities here
+    all implement it.
+    """
+
+    def moments_batch(
+        self, vertices_enu_m: np.ndarray, indptr: np.ndarray, about_enu_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Mass `(n,)`, first moment `(n, 2)` and polar moment `(n,)` of the CCW polygons
+        `vertices_enu_m[indptr[c]:indptr[c + 1]]`, polygon c about `about_enu_m[c]` `(n, 2)`."""
+        ...
+
+
 # ---------------------------------------------------------------------------- helpers
-def _polygon_array(polygon_enu_m, name: str = "polygon_enu_m") -> np.ndarray:
+def _polygon_array(polygon_enu_m: ArrayLike, name: str = "polygon_enu_m") -> np.ndarray:
     """The polygon as a float `(k, 2)` array, counter-clockwise (clockwise input is reversed)."""
     p = np.asarray(polygon_enu_m, dtype=float)
     if p.ndim != 2 or (p.shape[1] != 2):
@@ -75,7 +95,7 @@ def _polygon_array(polygon_enu_m, name: str = "polygon_enu_m") -> np.ndarray:
     return p
 
 
-def _about_point(about_enu_m) -> np.ndarray:
+def _about_point(about_enu_m: ArrayLike | None) -> np.ndarray:
     if about_enu_m is None:
         return np.zeros(2)
     a = np.asarray(about_enu_m, dtype=float)
@@ -155,7 +175,9 @@ def polygon_moments_batch(
     return area, first, polar
 
 
-def polygon_moments(polygon_enu_m, about_enu_m=None) -> tuple[float, np.ndarray, float]:
+def polygon_moments(
+    polygon_enu_m: ArrayLike, about_enu_m: ArrayLike | None = None
+) -> tuple[float, np.ndarray, float]:
     """Uniform (phi = 1) moments of one CCW polygon `(k, 2)` about `about_enu_m` (origin by default).
 
     Computed about the polygon's first vertex and shifted exactly (parallel-axis), for precision.
@@ -165,8 +187,8 @@ def polygon_moments(polygon_enu_m, about_enu_m=None) -> tuple[float, np.ndarray,
     if len(p) < 3:
         return 0.0, np.zeros(2), 0.0
     ref = p[0]
-    area, first, polar = polygon_moments_batch(p, np.array([0, len(p)]), ref[None, :])
-    area, first, polar = float(area[0]), first[0], float(polar[0])
+    areas, firsts, polars = polygon_moments_batch(p, np.array([0, len(p)]), ref[None, :])
+    area, first, polar = float(areas[0]), firsts[0], float(polars[0])
     d = ref - a  # q - a = (q - ref) + d
     return area, first + d * area, polar + 2.0 * float(d @ first) + float(d @ d) * area
 
@@ -184,16 +206,20 @@ class UniformDensity:
         if not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) or v <= 0:
             raise PlannerInputError(f"value_per_m2 must be finite and > 0, got {v!r}")
 
-    def value_at(self, points_enu_m) -> np.ndarray:
+    def value_at(self, points_enu_m: ArrayLike) -> np.ndarray:
         p = np.asarray(points_enu_m, dtype=float)
         return np.full(p.shape[:-1], float(self.value_per_m2))
 
-    def moments(self, polygon_enu_m, *, about_enu_m=None) -> tuple[float, np.ndarray, float]:
+    def moments(
+        self, polygon_enu_m: ArrayLike, *, about_enu_m: ArrayLike | None = None
+    ) -> tuple[float, np.ndarray, float]:
         m, s1, s2 = polygon_moments(polygon_enu_m, about_enu_m)
         v = float(self.value_per_m2)
         return m * v, s1 * v, s2 * v
 
-    def moments_batch(self, vertices_enu_m, indptr, about_enu_m):
+    def moments_batch(
+        self, vertices_enu_m: np.ndarray, indptr: np.ndarray, about_enu_m: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         m, s1, s2 = polygon_moments_batch(vertices_enu_m, indptr, about_enu_m)
         v = float(self.value_per_m2)
         return m * v, s1 * v, s2 * v
@@ -202,8 +228,8 @@ class UniformDensity:
 # ---------------------------------------------------------------------------- Gaussian mixture
 def _ndtr_diff(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Phi(hi) - Phi(lo) for hi >= lo, without cancellation in either tail."""
-    upper = special.ndtr(-lo) - special.ndtr(-hi)
-    lower = special.ndtr(hi) - special.ndtr(lo)
+    upper: np.ndarray = special.ndtr(-lo) - special.ndtr(-hi)
+    lower: np.ndarray = special.ndtr(hi) - special.ndtr(lo)
     return np.where(lo > 0.0, upper, lower)
 
 
@@ -417,7 +443,7 @@ class GaussianMixtureDensity:
             object.__setattr__(self, name, value)
         object.__setattr__(self, "floor_per_m2", floor)
 
-    def value_at(self, points_enu_m) -> np.ndarray:
+    def value_at(self, points_enu_m: ArrayLike) -> np.ndarray:
         """phi at points `(..., 2)`, mass per square metre."""
         p = np.asarray(points_enu_m, dtype=float)
         flat = p.reshape(-1, 2)
@@ -427,7 +453,9 @@ class GaussianMixtureDensity:
             out += w * np.exp(-0.5 * np.einsum("ij,ij->i", z, z)) * _INV_2PI / np.linalg.det(l)
         return out.reshape(p.shape[:-1])
 
-    def moments(self, polygon_enu_m, *, about_enu_m=None) -> tuple[float, np.ndarray, float]:
+    def moments(
+        self, polygon_enu_m: ArrayLike, *, about_enu_m: ArrayLike | None = None
+    ) -> tuple[float, np.ndarray, float]:
         p = _polygon_array(polygon_enu_m)
         a = _about_point(about_enu_m)
         if len(p) < 3:
@@ -435,7 +463,9 @@ class GaussianMixtureDensity:
         mass, first, polar = self.moments_batch(p, np.array([0, len(p)]), a[None, :])
         return float(mass[0]), first[0], float(polar[0])
 
-    def moments_batch(self, vertices_enu_m, indptr, about_enu_m):
+    def moments_batch(
+        self, vertices_enu_m: ArrayLike, indptr: ArrayLike, about_enu_m: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Moments of many CCW polygons (CSR `indptr`), polygon c about `about_enu_m[c]`."""
         vertices = np.asarray(vertices_enu_m, dtype=float)
         indptr = np.asarray(indptr, dtype=np.int64)
@@ -524,7 +554,7 @@ class RasterDensity:
     def shape(self) -> tuple[int, int]:
         return self.values.shape
 
-    def value_at(self, points_enu_m) -> np.ndarray:
+    def value_at(self, points_enu_m: ArrayLike) -> np.ndarray:
         """phi at points `(..., 2)` (zero outside the grid)."""
         p = np.asarray(points_enu_m, dtype=float)
         ij = np.floor((p - self.origin_enu_m) / self._size).astype(np.int64)
@@ -535,7 +565,9 @@ class RasterDensity:
         out[inside] = self.values[row[inside], col[inside]]
         return out
 
-    def moments(self, polygon_enu_m, *, about_enu_m=None) -> tuple[float, np.ndarray, float]:
+    def moments(
+        self, polygon_enu_m: ArrayLike, *, about_enu_m: ArrayLike | None = None
+    ) -> tuple[float, np.ndarray, float]:
         p = _polygon_array(polygon_enu_m)
         a = _about_point(about_enu_m)
         if len(p) < 3:
@@ -543,7 +575,9 @@ class RasterDensity:
         mass, first, polar = self.moments_batch(p, np.array([0, len(p)]), a[None, :])
         return float(mass[0]), first[0], float(polar[0])
 
-    def moments_batch(self, vertices_enu_m, indptr, about_enu_m):
+    def moments_batch(
+        self, vertices_enu_m: ArrayLike, indptr: ArrayLike, about_enu_m: ArrayLike
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Moments of many CCW convex polygons (CSR `indptr`), polygon c about `about_enu_m[c]`.
 
         Exact and vectorised: each polygon is cut into its grid rows (clipped between the row's
@@ -602,7 +636,17 @@ class RasterDensity:
         return mass, first, polar
 
     def _add_strips(
-        self, chunk, sv, sp, lines, strip_poly, strip_row, polys, a, c0, out
+        self,
+        chunk: slice,
+        sv: np.ndarray,
+        sp: np.ndarray,
+        lines: np.ndarray,
+        strip_poly: np.ndarray,
+        strip_row: np.ndarray,
+        polys: np.ndarray,
+        a: np.ndarray,
+        c0: np.ndarray,
+        out: tuple[np.ndarray, np.ndarray, np.ndarray],
     ) -> None:
         """Step 2-3 of `RasterDensity.moments_batch` for the strips in `chunk`, added into `out`."""
         mass, first, polar = out

@@ -28,13 +28,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 
 from planner.errors import PlannerInputError
 from planner.linear_program import _PARALLEL_EPS, _REL_TOL, _as_array, _as_scalar
 from planner.orca import _DEGENERATE_W, DEFAULT_RETURN_SPEED_FRACTION
+
+if TYPE_CHECKING:
+    from planner._types import BoolArray, FloatArray, IntArray
 
 __all__ = ["FastOrcaResult", "orca_velocities_fast", "pair_responsibility"]
 
@@ -60,7 +65,10 @@ class FastOrcaResult:
 
 
 @njit(cache=True)
-def _orca_line(rpx, rpy, rvx, rvy, comb_r, share, vx, vy, inv_tau, inv_dt):
+def _orca_line(
+    rpx: float, rpy: float, rvx: float, rvy: float, comb_r: float, share: float, vx: float, vy: float, inv_tau: float,
+    inv_dt: float,
+) -> tuple[float, float, float, float]:
     """One ORCA line from `rp = p_B - p_A`, `rv = v_A - v_B` (RVO2 computeNewVelocity; the
     row formula of `planner.orca._orca_lines`). Returns (point_x, point_y, dir_x, dir_y)."""
     dist_sq = rpx * rpx + rpy * rpy
@@ -108,8 +116,10 @@ def _orca_line(rpx, rpy, rvx, rvy, comb_r, share, vx, vy, inv_tau, inv_dt):
 
 
 @njit(cache=True)
-def _boundary_lines(px, py, normals, offsets, margin, dt, max_speed, fraction,
-                    lines, area_lines):
+def _boundary_lines(
+    px: float, py: float, normals: FloatArray, offsets: FloatArray, margin: float, dt: float, max_speed: float,
+    fraction: float, lines: FloatArray, area_lines: FloatArray,
+) -> bool:
     """The area edges as hard lines in `lines[:n_edges]` (`planner.orca.boundary_halfplanes`).
 
     Line k: `n_k . v <= (offset_k - margin - n_k . p) / dt`. A vehicle outside the shrunk area
@@ -159,7 +169,7 @@ def _boundary_lines(px, py, normals, offsets, margin, dt, max_speed, fraction,
 
 
 @njit(cache=True)
-def _tolerance(lines, m, radius):
+def _tolerance(lines: FloatArray, m: int, radius: float) -> float:
     """`planner.linear_program._tolerance`: _REL_TOL times the problem's velocity scale."""
     scale = max(1.0, radius)
     for i in range(m):
@@ -168,7 +178,9 @@ def _tolerance(lines, m, radius):
 
 
 @njit(cache=True)
-def _linear_program1(lines, line_no, radius, opt_x, opt_y, direction_opt, tol):
+def _linear_program1(
+    lines: FloatArray, line_no: int, radius: float, opt_x: float, opt_y: float, direction_opt: bool, tol: float,
+) -> tuple[bool, float, float]:
     """RVO2 linearProgram1 (`planner.linear_program._linear_program1`): the optimum on line
     `line_no` subject to the earlier lines and the disc. Returns (ok, x, y)."""
     px = lines[line_no, 0]
@@ -221,7 +233,9 @@ def _linear_program1(lines, line_no, radius, opt_x, opt_y, direction_opt, tol):
 
 
 @njit(cache=True)
-def _linear_program2(lines, m, radius, opt_x, opt_y, direction_opt, tol):
+def _linear_program2(
+    lines: FloatArray, m: int, radius: float, opt_x: float, opt_y: float, direction_opt: bool, tol: float,
+) -> tuple[int, float, float]:
     """RVO2 linearProgram2 (`planner.linear_program._linear_program2`): Seidel's incremental
     LP over `lines[:m]`. Returns (index of the first line that made it infeasible, or m;
     x, y of the optimum so far)."""
@@ -248,7 +262,10 @@ def _linear_program2(lines, m, radius, opt_x, opt_y, direction_opt, tol):
 
 
 @njit(cache=True)
-def _linear_program3(lines, m, n_hard, begin_line, radius, rx, ry, tol, projected):
+def _linear_program3(
+    lines: FloatArray, m: int, n_hard: int, begin_line: int, radius: float, rx: float, ry: float, tol: float,
+    projected: FloatArray,
+) -> tuple[float, float]:
     """RVO2 linearProgram3 (`planner.linear_program._linear_program3`): minimise the largest
     violation of `lines[n_hard:m]` keeping `lines[:n_hard]` hard, from linearProgram2's
     partial optimum; `projected` is a scratch buffer of at least m rows."""
@@ -299,7 +316,7 @@ def _linear_program3(lines, m, n_hard, begin_line, radius, rx, ry, tol, projecte
 
 
 @njit(cache=True)
-def _closest_permitted_point(lines, m, target_x, target_y):
+def _closest_permitted_point(lines: FloatArray, m: int, target_x: float, target_y: float) -> tuple[bool, float, float]:
     """`planner.linear_program.closest_permitted_point`: (ok, x, y), the point of the lines'
     intersection closest to the target (an unbounded disc)."""
     scale = max(1.0, abs(target_x), abs(target_y))
@@ -309,7 +326,9 @@ def _closest_permitted_point(lines, m, target_x, target_y):
 
 
 @njit(cache=True)
-def _solve_velocity(lines, m, n_hard, pref_x, pref_y, radius, projected):
+def _solve_velocity(
+    lines: FloatArray, m: int, n_hard: int, pref_x: float, pref_y: float, radius: float, projected: FloatArray,
+) -> tuple[float, float, bool, float]:
     """`planner.linear_program.solve_velocity` on `lines[:m]`, hard lines first:
     (vx, vy, feasible, max_violation)."""
     tol = _tolerance(lines, m, radius)
@@ -340,9 +359,12 @@ def _solve_velocity(lines, m, n_hard, pref_x, pref_y, radius, projected):
 
 
 @njit(cache=True)
-def _orca_batch(pos, vel_ref, pref, radius, max_speed, neighbours, share_table, share_scalar,
-                use_table, inv_tau, inv_dt, dt, normals, offsets, margin, fraction,
-                out_vel, out_feasible, out_violation):
+def _orca_batch(
+    pos: FloatArray, vel_ref: FloatArray, pref: FloatArray, radius: FloatArray, max_speed: FloatArray,
+    neighbours: IntArray, share_table: FloatArray, share_scalar: float, use_table: bool, inv_tau: float, inv_dt: float,
+    dt: float, normals: FloatArray, offsets: FloatArray, margin: float, fraction: float, out_vel: FloatArray,
+    out_feasible: BoolArray, out_violation: FloatArray,
+) -> int:
     """Every vehicle's lines (area edges first, then its neighbours in table order) and LP.
     Returns a status code: _OK, or _EMPTY_SHRUNK_AREA (a vehicle outside, nowhere to return)."""
     n = pos.shape[0]
@@ -391,7 +413,7 @@ def _orca_batch(pos, vel_ref, pref, radius, max_speed, neighbours, share_table, 
 
 def _per_vehicle(value: object, name: str, n: int, *, strict: bool) -> np.ndarray:
     """A scalar or an (n,) array as a finite contiguous (n,) float64 array, > 0 (strict) or >= 0."""
-    if np.ndim(value) == 0:
+    if np.ndim(cast("ArrayLike", value)) == 0:  # np.ndim takes any object (a non-array is 0-d)
         number = _as_scalar(value, name, minimum=0.0, strict=strict)
         return np.full(n, number)
     array = _as_array(value, name, (n,))
@@ -504,7 +526,7 @@ def orca_velocities_fast(
     k = nb.shape[1]
     tau = _as_scalar(tau_s, "tau_s", minimum=0.0, strict=True)
     dt = _as_scalar(dt_s, "dt_s", minimum=0.0, strict=True)
-    if np.ndim(responsibility) == 0:
+    if np.ndim(cast("ArrayLike", responsibility)) == 0:  # np.ndim takes any object (a non-array is 0-d)
         share_scalar = _as_scalar(responsibility, "responsibility", minimum=0.0, strict=False)
         if share_scalar > 1.0:
             raise PlannerInputError(f"responsibility: must lie in [0, 1], got {share_scalar!r}")

@@ -45,6 +45,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numba import njit
@@ -75,6 +76,9 @@ from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
 from planner.safety import _CANDIDATE_SLACK_REL, CONTACT_BUFFER_M, DEFAULT_MAX_ROUNDS
 from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, NEGLIGIBLE_AREA_REL, Tessellation, coverage_cost
 
+if TYPE_CHECKING:
+    from planner._types import BoolArray, FloatArray, IntArray
+
 __all__ = ["FastStep", "StepPlanner"]
 
 # Kernel status codes beyond planner.fast_orca's.
@@ -96,7 +100,7 @@ _INFEASIBLE, _LIMITED, _STOPPED, _SIDESTEP, _HELD, _N_FLAGS = range(6)
 
 
 @njit(cache=True)
-def _clip(src, n_src, nx, ny, off, dst):
+def _clip(src: FloatArray, n_src: int, nx: float, ny: float, off: float, dst: FloatArray) -> int:
     """`planner.voronoi._clip_polygon`: the part of the convex polygon `src[:n_src]` where
     `(nx, ny) . q <= off`, into `dst`; returns its vertex count, or -1 when `dst` is too small
     (rounding made the polygon non-convex: the step goes through `plan_step`)."""
@@ -125,7 +129,7 @@ def _clip(src, n_src, nx, ny, off, dst):
 
 
 @njit(cache=True)
-def _far_sq(poly, m):
+def _far_sq(poly: FloatArray, m: int) -> float:
     """Largest squared distance of the polygon's vertices from the origin (the generator)."""
     r = 0.0
     for i in range(m):
@@ -134,7 +138,9 @@ def _far_sq(poly, m):
 
 
 @njit(cache=True)
-def _cut(poly_a, poly_b, m, far, bx, by, d_sq):
+def _cut(
+    poly_a: FloatArray, poly_b: FloatArray, m: int, far: float, bx: float, by: float, d_sq: float,
+) -> tuple[int, float]:
     """Clip the cell `poly_a[:m]` (relative to its generator) by the bisector with the generator
     at `(bx, by)` (relative, `d_sq` its squared distance), unless that bisector lies beyond the
     cell's farthest vertex (`far`, squared), where it cannot cut it. Returns (m, far); m -1:
@@ -156,7 +162,7 @@ ones pick them nearest first from the whole swarm (O(n^2), cheaper at that size)
 
 
 @njit(cache=True)
-def _swarm_grid(pos, lo, hi):
+def _swarm_grid(pos: FloatArray, lo: int, hi: int) -> tuple[float, float, float, int, int, IntArray, IntArray]:
     """A grid of swarm [lo, hi)'s generators: (x0, y0, h, gx, gy, order, cell_start), cells of
     about one generator each, `order` the swarm's generators (local indices) cell by cell."""
     m = hi - lo
@@ -186,8 +192,11 @@ def _swarm_grid(pos, lo, hi):
 
 
 @njit(cache=True)
-def _cells(pos, swarm_start, area_vertices, density_value, tol, masses, centroids, costs,
-           cell_buf, cell_count, poly_a, poly_b, d_sq, done, cell_area):
+def _cells(
+    pos: FloatArray, swarm_start: IntArray, area_vertices: FloatArray, density_value: float, tol: float,
+    masses: FloatArray, centroids: FloatArray, costs: FloatArray, cell_buf: FloatArray, cell_count: IntArray,
+    poly_a: FloatArray, poly_b: FloatArray, d_sq: FloatArray, done: BoolArray, cell_area: FloatArray,
+) -> int:
     """Each swarm's cells (relative to their generators, in `cell_buf[a, :cell_count[a]]`),
     masses `(n,)`, centroids `(n, 2)` and costs `(n_swarms,)`. Returns _OK, or _COINCIDENT /
     _DEGENERATE for a step the kernel leaves to `plan_step`.
@@ -311,7 +320,10 @@ def _cells(pos, swarm_start, area_vertices, density_value, tol, masses, centroid
 
 
 @njit(cache=True)
-def _lloyd(pos, centroids, gain, max_speed, deadband, out):
+def _lloyd(
+    pos: FloatArray, centroids: FloatArray, gain: FloatArray, max_speed: FloatArray, deadband: FloatArray,
+    out: FloatArray,
+) -> None:
     """`planner.algorithm.lloyd_velocity` per vehicle: `c (CM - x)`, limited to the max speed,
     0 within `deadband` of the centroid."""
     for a in range(pos.shape[0]):
@@ -335,7 +347,7 @@ def _lloyd(pos, centroids, gain, max_speed, deadband, out):
 
 
 @njit(cache=True)
-def _neighbour_rows(pos, dist):
+def _neighbour_rows(pos: FloatArray, dist: float) -> IntArray:
     """`planner.neighbours._grid_table(pos, dist, None)`'s table: (n, k) nearest first, -1 padded."""
     n = pos.shape[0]
     lo_x = pos[0, 0]
@@ -378,8 +390,11 @@ def _neighbour_rows(pos, dist):
 
 
 @njit(cache=True)
-def _vehicle_lp(a, pos, vel_ref, objective, radius, max_speed, swarm_of, table, foreign,
-                inv_tau, inv_dt, dt, normals, offsets, fraction, lines, projected, area_lines):
+def _vehicle_lp(
+    a: int, pos: FloatArray, vel_ref: FloatArray, objective: FloatArray, radius: FloatArray, max_speed: FloatArray,
+    swarm_of: IntArray, table: IntArray, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
+    offsets: FloatArray, fraction: float, lines: FloatArray, projected: FloatArray, area_lines: FloatArray,
+) -> tuple[int, float, float, bool, float]:
     """Vehicle a's lines (area edges first, then its neighbours nearest first) and LP, as
     `planner.fast_orca._orca_batch`'s loop body: (status, vx, vy, feasible, violation)."""
     n_edges = normals.shape[0]
@@ -416,7 +431,7 @@ def _vehicle_lp(a, pos, vel_ref, objective, radius, max_speed, swarm_of, table, 
 
 
 @njit(cache=True)
-def _pair_factor(rpx, rpy, dpx, dpy, contact):
+def _pair_factor(rpx: float, rpy: float, dpx: float, dpy: float, contact: float) -> float:
     """`planner.safety._pair_factors` for one pair: rel. position x_j - x_i, rel. displacement
     (v_j - v_i) dt, contact distance r_i + r_j + f."""
     dist_sq = rpx * rpx + rpy * rpy
@@ -440,7 +455,7 @@ def _pair_factor(rpx, rpy, dpx, dpy, contact):
 
 
 @njit(cache=True)
-def _candidate_pairs(pos, vel, radii, dt, floor_m):
+def _candidate_pairs(pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float) -> IntArray:
     """`planner.safety._candidates`: pairs (i < j) that can touch within the step, (p, 2)."""
     n = pos.shape[0]
     reach = np.empty(n)
@@ -475,7 +490,10 @@ def _candidate_pairs(pos, vel, radii, dt, floor_m):
 
 
 @njit(cache=True)
-def _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor):
+def _factors(
+    pairs: IntArray, pos: FloatArray, vel: FloatArray, scale: FloatArray, radii: FloatArray, dt: float, floor_m: float,
+    factor: FloatArray,
+) -> int:
     """Every candidate pair's factor for the scaled velocities into `factor`; returns how many
     pairs are in conflict (factor < 1)."""
     conflicts = 0
@@ -494,7 +512,9 @@ def _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor):
 
 
 @njit(cache=True)
-def _group_caps(pos, vel, radii, dt, floor_m, group, scale):
+def _group_caps(
+    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, group: IntArray, scale: FloatArray,
+) -> None:
     """`planner.safety._group_caps`: each vehicle's half-gap cap toward the vehicles of other
     groups (other planners' views) into `scale`."""
     n = pos.shape[0]
@@ -535,8 +555,10 @@ def _group_caps(pos, vel, radii, dt, floor_m, group, scale):
 
 
 @njit(cache=True)
-def _safety(pos, vel, radii, dt, floor_m, max_rounds, group, use_groups, out_vel, limited,
-            stopped):
+def _safety(
+    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, max_rounds: int, group: IntArray,
+    use_groups: bool, out_vel: FloatArray, limited: BoolArray, stopped: BoolArray,
+) -> bool:
     """`planner.safety.safety_pass(..., pairs="candidates", groups=group if use_groups)`: the
     safe velocities into `out_vel`, the limited and stopped masks; returns whether the fallback
     was needed."""
@@ -585,7 +607,7 @@ def _safety(pos, vel, radii, dt, floor_m, max_rounds, group, use_groups, out_vel
 
 
 @njit(cache=True)
-def _max_speed(vel):
+def _max_speed(vel: FloatArray) -> float:
     """Largest `|v|` of `vel (n, 2)`, as `np.linalg.norm(vel, axis=1).max()` computes it."""
     top = 0.0
     for a in range(vel.shape[0]):
@@ -594,11 +616,15 @@ def _max_speed(vel):
 
 
 @njit(cache=True)
-def _step_kernel(pos, vel, swarm_start, swarm_of, area_vertices, normals, offsets, radius,
-                 contact, max_speed, deadband, own_gain, view_gain, view_target, view_write,
-                 group, fp, ip, out_vel, out_lp, out_pref, out_centroid, out_mass, out_violation,
-                 out_flags, out_cost, out_max_speed, cell_buf, cell_count, scratch_poly, scratch_n,
-                 scratch_done, scratch_area):
+def _step_kernel(
+    pos: FloatArray, vel: FloatArray, swarm_start: IntArray, swarm_of: IntArray, area_vertices: FloatArray,
+    normals: FloatArray, offsets: FloatArray, radius: FloatArray, contact: FloatArray, max_speed: FloatArray,
+    deadband: FloatArray, own_gain: FloatArray, view_gain: FloatArray, view_target: BoolArray, view_write: BoolArray,
+    group: IntArray, fp: FloatArray, ip: IntArray, out_vel: FloatArray, out_lp: FloatArray, out_pref: FloatArray,
+    out_centroid: FloatArray, out_mass: FloatArray, out_violation: FloatArray, out_flags: BoolArray,
+    out_cost: FloatArray, out_max_speed: FloatArray, cell_buf: FloatArray, cell_count: IntArray,
+    scratch_poly: FloatArray, scratch_n: FloatArray, scratch_done: BoolArray, scratch_area: FloatArray,
+) -> tuple[int, bool]:
     """One planner step (module docstring) into the output buffers. Returns (status, fallback)."""
     n = pos.shape[0]
     for a in range(n):
@@ -900,9 +926,9 @@ class StepPlanner:
                 if source[s] is not None and s not in members:
                     continue
                 source[s] = v
-        for s, v in enumerate(source):
-            if v is not None:
-                write[v, self.swarm_of == s] = True
+        for s, view in enumerate(source):
+            if view is not None:
+                write[view, self.swarm_of == s] = True
         if not params.enabled:
             source = [s if s in planners else None for s in range(n_swarms)]
         self.computed = tuple(v is not None for v in source)
@@ -915,7 +941,7 @@ class StepPlanner:
         fp[_F_EDGE_H] = params.edge_horizon_s
         fp[_F_FOREIGN] = params.foreign_responsibility
         fp[_F_FLOOR] = clearance_floor_m(swarms, params)
-        fp[_F_DENSITY] = float(density.value_per_m2)
+        fp[_F_DENSITY] = float(cast(UniformDensity, density).value_per_m2)  # supports() checked the type
         fp[_F_TOL] = DEFAULT_COINCIDENT_TOL_M
         fp[_F_MIN_SHARE] = min(OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility)
         fp[_F_MARGIN] = DEFAULT_DIST_MARGIN_M
@@ -952,9 +978,9 @@ class StepPlanner:
             self.swarm_start, self.swarm_of, np.array(area.vertices_enu_m, dtype=float), normals,
             offsets, np.ascontiguousarray(radii[self.swarm_of]),
             np.ascontiguousarray(_contact_radii(swarms)[self.swarm_of]),
-            np.array([swarms[s].max_speed_m_s for s in self.swarm_of], dtype=float),
-            np.array([lloyd_deadband_m(params, swarms[s]) for s in self.swarm_of], dtype=float),
-            np.array([swarms[s].gain for s in self.swarm_of], dtype=float),
+            np.array([swarms[int(s)].max_speed_m_s for s in self.swarm_of], dtype=float),
+            np.array([lloyd_deadband_m(params, swarms[int(s)]) for s in self.swarm_of], dtype=float),
+            np.array([swarms[int(s)].gain for s in self.swarm_of], dtype=float),
             np.ascontiguousarray(view_gain), np.ascontiguousarray(target),
             np.ascontiguousarray(write), group, fp, ip,
         )
@@ -1028,7 +1054,7 @@ class StepPlanner:
             r.centroids_enu_m[sl] = step.centroids_enu_m[s]
             r.masses[sl] = tess.masses
             r.preferred_enu_m_s[sl] = step.preferred_enu_m_s[s]
-            r.costs[s] = coverage_cost(pos[sl], tess, self.density)
+            r.costs[s] = coverage_cost(pos[sl], cast(Tessellation, tess), self.density)  # no free space here
             for name, target in (
                 ("velocities_enu_m_s", r.velocities_enu_m_s),
                 ("lp_velocities_enu_m_s", r.lp_velocities_enu_m_s),
@@ -1078,7 +1104,7 @@ class StepPlanner:
         """`step` from one `(n_s, 2)` array per swarm, as `plan_step` takes them."""
         return self.step(np.concatenate(positions_enu_m), np.concatenate(velocities_enu_m_s))
 
-    def split(self, values: NDArray) -> tuple[NDArray, ...]:
+    def split(self, values: NDArray[Any]) -> tuple[NDArray[Any] | None, ...]:
         """A flat `(n, ...)` array as one copy per swarm, `None` for swarms not computed."""
         b = self.swarm_start
         return tuple(

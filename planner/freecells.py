@@ -22,9 +22,11 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import cast
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
@@ -93,17 +95,20 @@ def _triangles(geoms: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 
 def free_moments(
-    geoms: Sequence[shapely.Geometry], about_enu_m: np.ndarray, density: Density
+    geoms: Sequence[shapely.Geometry] | np.ndarray, about_enu_m: ArrayLike, density: Density
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Moments `(mass (c,), first (c, 2), polar (c,))` of each geometry (Polygon, MultiPolygon,
     empty) about its point `about_enu_m (c, 2)`, by triangles (the module docstring)."""
-    geoms = np.asarray(geoms, dtype=object)
+    geom_array = np.asarray(geoms, dtype=object)
     about = np.asarray(about_enu_m, dtype=float).reshape(-1, 2)
-    n = len(geoms)
+    n = len(geom_array)
+    mass: np.ndarray
+    first: np.ndarray
+    polar: np.ndarray
     mass, first, polar = np.zeros(n), np.zeros((n, 2)), np.zeros(n)
     if n == 0:
         return mass, first, polar
-    tris, owner = _triangles(geoms)
+    tris, owner = _triangles(geom_array)
     if len(tris) == 0:
         return mass, first, polar
     indptr = np.arange(0, 3 * len(tris) + 1, 3, dtype=np.int64)
@@ -117,12 +122,14 @@ def free_moments(
     return mass, first, polar
 
 
-def _validated_free_space(free_space, area: ConvexArea) -> FreeSpace:
+def _validated_free_space(free_space: object, area: ConvexArea) -> FreeSpace:
     if not isinstance(free_space, FreeSpace):
         raise PlannerInputError(f"free_space must be a FreeSpace, got {type(free_space).__name__}")
     if not isinstance(area, ConvexArea):
         raise PlannerInputError(f"area must be a ConvexArea, got {type(area).__name__}")
-    if not area.contains(free_space.outer_enu_m, tol_m=1e-6 * max(1.0, area.diameter_m)).all():
+    # The outer ring is `(n, 2)`, so `contains` gives an array.
+    inside = cast(np.ndarray, area.contains(free_space.outer_enu_m, tol_m=1e-6 * max(1.0, area.diameter_m)))
+    if not inside.all():
         raise PlannerInputError(
             "area must contain the free space (the Voronoi cells are built in the area, then cut "
             "by F); use free_space.hull_area"
@@ -131,7 +138,10 @@ def _validated_free_space(free_space, area: ConvexArea) -> FreeSpace:
 
 
 def tessellate_free_many(
-    positions_per_swarm: Sequence, area: ConvexArea, free_space: FreeSpace, density: Density | None = None
+    positions_per_swarm: Sequence[ArrayLike] | np.ndarray,
+    area: ConvexArea,
+    free_space: FreeSpace,
+    density: Density | None = None,
 ) -> tuple[FreeTessellation, ...]:
     """Each swarm's cells in `area` (a convex area containing F) cut by `free_space`, with the
     free parts' moments for `density` (default uniform). One batched moments call for all swarms."""
@@ -169,7 +179,9 @@ def _areal(geom: shapely.Geometry) -> shapely.Geometry:
     return polys[0] if len(polys) == 1 else shapely.MultiPolygon(polys)
 
 
-def _assemble_free(t: Tessellation, cut, mass, first, polar) -> FreeTessellation:
+def _assemble_free(
+    t: Tessellation, cut: np.ndarray, mass: np.ndarray, first: np.ndarray, polar: np.ndarray
+) -> FreeTessellation:
     slot = t.cell_slot
     x = t.generators_enu_m
     pos = mass > 0.0
@@ -191,7 +203,7 @@ def _assemble_free(t: Tessellation, cut, mass, first, polar) -> FreeTessellation
 
 
 def tessellate_free(
-    positions_enu_m, area: ConvexArea, free_space: FreeSpace, density: Density | None = None
+    positions_enu_m: ArrayLike, area: ConvexArea, free_space: FreeSpace, density: Density | None = None
 ) -> FreeTessellation:
     """`tessellate_free_many` for one swarm."""
     return tessellate_free_many([positions_enu_m], area, free_space, density)[0]

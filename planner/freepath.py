@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 from scipy.sparse.csgraph import shortest_path
 
 from planner.errors import PlannerInputError
@@ -100,7 +101,8 @@ def _reflex_vertices(geom: shapely.Geometry) -> np.ndarray:
 def _segments(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """LineStrings from rows of a `(k, 2)` to rows of b `(k, 2)`."""
     coords = np.stack([a, b], axis=1)
-    return shapely.linestrings(coords)
+    lines: np.ndarray = shapely.linestrings(coords)
+    return lines
 
 
 def roadmap(free_space: FreeSpace, clearance_m: float, *, margin_m: float = DEFAULT_PATH_MARGIN_M) -> Roadmap:
@@ -141,7 +143,7 @@ def _sees(geom: shapely.Geometry, a: np.ndarray, b: np.ndarray) -> bool:
     return bool(shapely.covers(geom, shapely.LineString([a, b])))
 
 
-def free_path(graph: Roadmap, start_enu_m, goal_enu_m) -> np.ndarray | None:
+def free_path(graph: Roadmap, start_enu_m: ArrayLike, goal_enu_m: ArrayLike) -> np.ndarray | None:
     """The shortest path `(k, 2)` from start to goal whose segments lie in `F_r` (start and goal
     included), or None when there is none (either end outside `F_r`, or no connection)."""
     s = np.asarray(start_enu_m, dtype=float)
@@ -174,7 +176,8 @@ def free_path(graph: Roadmap, start_enu_m, goal_enu_m) -> np.ndarray | None:
 
 def _nearest(geom: shapely.Geometry, point: shapely.Point) -> np.ndarray:
     """`(2,)` the point of `geom` nearest to `point`."""
-    return np.asarray(shapely.shortest_line(geom, point).coords[0], dtype=float)
+    nearest: np.ndarray = np.asarray(shapely.shortest_line(geom, point).coords[0], dtype=float)
+    return nearest
 
 
 def _part_near(geom: shapely.Geometry, point: shapely.Point) -> shapely.Geometry:
@@ -185,7 +188,7 @@ def _part_near(geom: shapely.Geometry, point: shapely.Point) -> shapely.Geometry
 
 
 def reachable_target(
-    graph: Roadmap, piece: shapely.Geometry, pos_enu_m, centroid_enu_m
+    graph: Roadmap, piece: shapely.Geometry, pos_enu_m: ArrayLike, centroid_enu_m: ArrayLike
 ) -> np.ndarray:
     """`(2,)` the target of a vehicle at `pos_enu_m` whose own cell piece is `piece` (the module
     docstring): the centroid if it is in `piece ∩ M`, else that set's point nearest to it.
@@ -196,6 +199,7 @@ def reachable_target(
     """
     x = np.asarray(pos_enu_m, dtype=float)
     cm = np.asarray(centroid_enu_m, dtype=float)
+    stay: np.ndarray  # the vehicle's own position, as a new array
     here = shapely.Point(x)
     free = _part_near(graph.targets, here)
     cm_point = shapely.Point(cm)
@@ -204,9 +208,11 @@ def reachable_target(
     region = piece.intersection(free) if not piece.is_empty else shapely.Polygon()
     if region.is_empty or region.area <= 0.0:
         if free.is_empty:
-            return x.copy()
+            stay = x.copy()
+            return stay
         if free.covers(here):
-            return x.copy()
+            stay = x.copy()
+            return stay
         return _nearest(free, here)
     return _nearest(region, cm_point)
 
@@ -219,11 +225,12 @@ def _next_point(path: np.ndarray) -> np.ndarray:
     """The first point of `path[1:]` not at the start (a vehicle sitting on a node goes on)."""
     gaps = np.hypot(*(path[1:] - path[0]).T)
     far = np.flatnonzero(gaps > _AT_NODE_M)
-    return path[1 + int(far[0])] if far.size else path[-1]
+    point: np.ndarray = path[1 + int(far[0])] if far.size else path[-1]
+    return point
 
 
 def free_waypoints(
-    positions_enu_m,
+    positions_enu_m: ArrayLike,
     tessellation: FreeTessellation,
     graph: Roadmap,
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -260,9 +267,9 @@ def free_waypoints(
 
 
 def zone_limit(
-    positions_enu_m,
-    velocities_enu_m_s,
-    radii_m,
+    positions_enu_m: ArrayLike,
+    velocities_enu_m_s: ArrayLike,
+    radii_m: ArrayLike,
     free_space: FreeSpace,
     *,
     dt_s: float,

@@ -32,12 +32,14 @@ from the zones: the polygon lies inside the exact eroded set, short of it by at 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Hashable, Sequence
 from dataclasses import dataclass, field
 from functools import cached_property
+from typing import TypeVar, cast
 
 import numpy as np
 import shapely
+from numpy.typing import ArrayLike
 
 from planner.area import ConvexArea
 from planner.errors import FreeSpaceError, PlannerInputError
@@ -50,8 +52,12 @@ QUAD_SEGS = 16
 DEFAULT_CHORD_ERROR_M = 0.05
 """Default largest distance of a circle polygon's vertices from its circle, metres."""
 
+_T = TypeVar("_T")
 
-def circle_polygon(centre_enu_m, radius_m: float, *, chord_error_m: float = DEFAULT_CHORD_ERROR_M) -> np.ndarray:
+
+def circle_polygon(
+    centre_enu_m: ArrayLike, radius_m: float, *, chord_error_m: float = DEFAULT_CHORD_ERROR_M
+) -> np.ndarray:
     """`(k, 2)` CCW regular polygon circumscribed about the circle: it contains the disc, and its
     vertices lie at most `chord_error_m` outside the circle (at `radius / cos(pi / k)`).
 
@@ -69,10 +75,11 @@ def circle_polygon(centre_enu_m, radius_m: float, *, chord_error_m: float = DEFA
     k = max(8, math.ceil(math.pi / math.acos(r / (r + err))))
     rv = r / math.cos(math.pi / k)
     angle = 2.0 * math.pi * np.arange(k) / k
-    return c + rv * np.column_stack([np.cos(angle), np.sin(angle)])
+    polygon: np.ndarray = c + rv * np.column_stack([np.cos(angle), np.sin(angle)])
+    return polygon
 
 
-def _ring(vertices, part: str) -> np.ndarray:
+def _ring(vertices: ArrayLike, part: str) -> np.ndarray:
     """A validated ring `(n, 2)`, no repeated closing vertex, no consecutive duplicates."""
     try:
         v = np.array(vertices, dtype=float)
@@ -123,18 +130,20 @@ class FreeSpace:
     """Each `(k, 2)`: a no-fly zone's ring, clockwise, ENU metres (read-only)."""
     hole_names: tuple[str, ...]
     """Each hole's part name for messages (`hole 0`, `circle 1`)."""
-    _cache: dict = field(default_factory=dict, repr=False, compare=False)
+    _cache: dict[tuple[Hashable, ...], object] = field(default_factory=dict, repr=False, compare=False)
 
     #: Entries of one kind (inflated regions, roadmaps) F's cache keeps, the least recently
     #: used dropped first: a long flight whose radii wander must not grow it without bound.
     CACHE_PER_KIND = 16
 
-    def cached(self, key: tuple, build):
-        """`self._cache[key]`, built by `build()` when absent (see CACHE_PER_KIND)."""
+    def cached(self, key: tuple[Hashable, ...], build: Callable[[], _T]) -> _T:
+        """`self._cache[key]`, built by `build()` when absent (see CACHE_PER_KIND).
+
+        `key[0]` names the kind; every caller builds one type of value per kind."""
         cache = self._cache
         if key in cache:
             cache[key] = cache.pop(key)  # most recently used last
-            return cache[key]
+            return cast(_T, cache[key])  # stored by a build() of this same key
         value = build()
         same = [k for k in cache if k[0] == key[0]]
         for old in same[: max(0, len(same) - self.CACHE_PER_KIND + 1)]:
@@ -146,10 +155,10 @@ class FreeSpace:
     @classmethod
     def from_vertices(
         cls,
-        outer_enu_m,
+        outer_enu_m: ArrayLike,
         *,
-        holes: Sequence = (),
-        circles: Sequence = (),
+        holes: Sequence[ArrayLike] = (),
+        circles: Sequence[tuple[ArrayLike, float]] = (),
         chord_error_m: float = DEFAULT_CHORD_ERROR_M,
     ) -> FreeSpace:
         """Validate and build F. `holes`: polygons `(k, 2)`; `circles`: `(centre (2,), radius_m)`
@@ -232,7 +241,8 @@ class FreeSpace:
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
-        return tuple(float(b) for b in self.polygon.bounds)  # type: ignore[return-value]
+        min_e, min_n, max_e, max_n = (float(b) for b in self.polygon.bounds)
+        return min_e, min_n, max_e, max_n
 
     def obstacle_rings(self) -> tuple[np.ndarray, ...]:
         """Rings for ORCA's static obstacles in RVO2's convention: each zone counter-clockwise
@@ -241,7 +251,7 @@ class FreeSpace:
 
     # ------------------------------------------------------------------ queries
     @staticmethod
-    def _points(points_enu_m) -> tuple[np.ndarray, bool]:
+    def _points(points_enu_m: ArrayLike) -> tuple[np.ndarray, bool]:
         p = np.asarray(points_enu_m, dtype=float)
         single = p.shape == (2,)
         if single:
@@ -250,7 +260,7 @@ class FreeSpace:
             raise PlannerInputError(f"points_enu_m must be finite with shape (k, 2) or (2,), got {p.shape}")
         return p, single
 
-    def boundary_distance_m(self, points_enu_m) -> np.ndarray | float:
+    def boundary_distance_m(self, points_enu_m: ArrayLike) -> np.ndarray | float:
         """Signed distance to F's boundary (outer ring or any zone), metres: positive inside F,
         negative outside. `(k,)`, or a float for one point `(2,)`."""
         p, single = self._points(points_enu_m)
@@ -260,10 +270,10 @@ class FreeSpace:
         d = np.where(inside, d, -d)
         return float(d[0]) if single else d
 
-    def contains(self, points_enu_m, *, tol_m: float = 1e-9) -> np.ndarray | bool:
+    def contains(self, points_enu_m: ArrayLike, *, tol_m: float = 1e-9) -> np.ndarray | bool:
         """Whether each point is in F or within `tol_m` of it. `(k,)` bool, or a bool for `(2,)`."""
         p, single = self._points(points_enu_m)
-        inside = self.boundary_distance_m(p) >= -tol_m
+        inside = cast(np.ndarray, self.boundary_distance_m(p)) >= -tol_m  # p is (k, 2): an array
         return bool(inside[0]) if single else inside
 
     def inflated(self, clearance_m: float) -> shapely.Geometry:
@@ -284,12 +294,12 @@ class FreeSpace:
 
         return self.cached(("inflated", r), build)
 
-    def check_starts(self, positions_enu_m, radii_m) -> None:
+    def check_starts(self, positions_enu_m: ArrayLike, radii_m: ArrayLike) -> None:
         """Raise `FreeSpaceError` naming the first vehicle whose disc (radius `radii_m`, scalar or
         `(k,)`) is not inside F: its centre must lie in `inflated(radius)`."""
         p, _ = self._points(positions_enu_m)
         r = np.broadcast_to(np.asarray(radii_m, dtype=float), (len(p),))
-        clearance = self.boundary_distance_m(p)
+        clearance = cast(np.ndarray, self.boundary_distance_m(p))  # p is (k, 2): an array
         for k in range(len(p)):
             if clearance[k] < r[k]:
                 where = "outside F" if clearance[k] < 0 else f"{clearance[k]:.6g} m from F's boundary"
@@ -320,7 +330,7 @@ class FreeSpace:
                 f"than {2 * r:g} m splits it into {len(parts)} pieces ({where})"
             )
 
-    def nearest_part(self, point_enu_m) -> str:
+    def nearest_part(self, point_enu_m: ArrayLike) -> str:
         """The name of the boundary part nearest to a point (`outer ring`, `hole k`, `circle k`)."""
         pt = shapely.Point(np.asarray(point_enu_m, dtype=float))
         best, name = shapely.LinearRing(self.outer_enu_m).distance(pt), "outer ring"

@@ -71,7 +71,7 @@ def _as_array(value: object, name: str, shape: tuple[int | None, ...]) -> np.nda
 def _as_scalar(value: object, name: str, *, minimum: float, strict: bool) -> float:
     """`value` as a finite float above `minimum` (strictly if `strict`), else PlannerInputError."""
     try:
-        number = float(value)  # type: ignore[arg-type]
+        number = float(value)  # type: ignore[arg-type]  # any object is tried: float() raising is the check
     except (TypeError, ValueError) as exc:
         raise PlannerInputError(f"{name}: not a number ({value!r})") from exc
     if not math.isfinite(number):
@@ -166,7 +166,8 @@ class HalfPlanes:
         """
         v = _as_array(velocity_enu_m_s, "velocity_enu_m_s", (2,))
         rel = self.points - v
-        return self.directions[:, 0] * rel[:, 1] - self.directions[:, 1] * rel[:, 0]
+        violation: np.ndarray = self.directions[:, 0] * rel[:, 1] - self.directions[:, 1] * rel[:, 0]
+        return violation
 
     def permits(self, velocity_enu_m_s: object, *, tol_m_s: float = 0.0) -> np.ndarray:
         """(m,) bool: line k permits the velocity (violation at most `tol_m_s`)."""

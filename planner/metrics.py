@@ -89,7 +89,8 @@ def sampled_clearance_m(positions_enu_m: ArrayLike, radii_m: ArrayLike) -> NDArr
     radii = _radii(radii_m, traj.shape[1])
     i, j = pair_indices(traj.shape[1])
     rel = traj[:, j, :] - traj[:, i, :]
-    return np.linalg.norm(rel, axis=2) - (radii[i] + radii[j])[None, :]
+    clearance: NDArray[np.float64] = np.linalg.norm(rel, axis=2) - (radii[i] + radii[j])[None, :]
+    return clearance
 
 
 def continuous_clearance_m(positions_enu_m: ArrayLike, radii_m: ArrayLike) -> NDArray[np.float64]:
@@ -105,7 +106,8 @@ def continuous_clearance_m(positions_enu_m: ArrayLike, radii_m: ArrayLike) -> ND
     start, disp = rel[:-1], rel[1:] - rel[:-1]
     s = closest_approach_fraction(start, disp)
     closest = start + s[..., None] * disp
-    return np.linalg.norm(closest, axis=2) - (radii[i] + radii[j])[None, :]
+    clearance: NDArray[np.float64] = np.linalg.norm(closest, axis=2) - (radii[i] + radii[j])[None, :]
+    return clearance
 
 
 def min_clearance_m(
@@ -157,7 +159,8 @@ def boundary_excess_m(
     pts = np.asarray(positions_enu_m, dtype=float)
     normals = np.asarray(edge_normals, dtype=float)
     offsets = np.asarray(edge_offsets, dtype=float)
-    return (pts @ normals.T - offsets).max(axis=-1)
+    outside: NDArray[np.float64] = (pts @ normals.T - offsets).max(axis=-1)
+    return outside
 
 
 def boundary_violations(
@@ -200,7 +203,7 @@ def zone_clearance_m(
     to_boundary = shapely.distance(poly.boundary, geoms)
     outside = shapely.distance(poly, geoms)
     r = np.tile(radii, len(starts) // len(radii))
-    clearance = np.where(inside, to_boundary - r, -r - outside)
+    clearance: NDArray[np.float64] = np.where(inside, to_boundary - r, -r - outside)
     return clearance.reshape(-1, traj.shape[1])
 
 

@@ -182,6 +182,7 @@ def sample_starts(
         if failed_swarm is None:
             bounds = np.concatenate([[0], np.cumsum(vehicle_counts)])
             return [placed[bounds[s] : bounds[s + 1]].copy() for s in range(len(swarms))]
+    assert failed_swarm is not None  # the loop returns as soon as no swarm fails
     sw = swarms[failed_swarm]
     raise PlannerInputError(
         f"cannot fit the starts of swarm {sw.name!r}: {vehicle_counts[failed_swarm]} vehicles of "
@@ -266,7 +267,7 @@ def run_one(run_index: int, seed: int, setup: CampaignSetup) -> dict[str, Any]:
         settle_speed_m_s=setup.settle_speed_m_s,
         settle_window_steps=setup.settle_window_steps,
         compiled=setup.compiled,
-        **({} if setup.free_space is None else {"free_space": setup.free_space}),
+        free_space=setup.free_space,
     )
     summary = result.summary()
     row: dict[str, Any] = {"run": int(run_index), "seed": int(seed)}
@@ -292,7 +293,7 @@ def run_one(run_index: int, seed: int, setup: CampaignSetup) -> dict[str, Any]:
             settle_speed_m_s=setup.settle_speed_m_s,
             settle_window_steps=setup.settle_window_steps,
             compiled=setup.compiled,
-            **({} if setup.free_space is None else {"free_space": setup.free_space}),
+            free_space=setup.free_space,
         )
         base_cost = float(baseline.cost_history[-1].sum())
         row["baseline_total_final_cost"] = base_cost

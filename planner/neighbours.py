@@ -43,13 +43,18 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from numba import njit
+from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from planner.errors import PlannerInputError
 from planner.linear_program import _as_array, _as_scalar
+
+if TYPE_CHECKING:
+    from planner._types import FloatArray, IntArray
 
 __all__ = ["NeighbourLimits", "NeighbourTable", "neighbour_limits", "neighbour_table"]
 
@@ -90,7 +95,7 @@ class NeighbourTable:
 
 
 def _per_vehicle(value: object, name: str, n: int | None) -> np.ndarray:
-    if np.ndim(value) == 0:
+    if np.ndim(cast("ArrayLike", value)) == 0:  # np.ndim takes any object (a non-array is 0-d)
         return np.array([_as_scalar(value, name, minimum=0.0, strict=False)])
     array = _as_array(value, name, (n,))
     if array.size and array.min() < 0.0:
@@ -258,7 +263,7 @@ def _grid_table(pos: np.ndarray, dist: float, max_neighbours: int | None) -> Nei
 
 
 @njit(cache=True)
-def _counting_sort(ids, n_cells):
+def _counting_sort(ids: IntArray, n_cells: int) -> tuple[IntArray, IntArray]:
     """(order, cell_start): a stable sort of the vehicles by cell id, and (n_cells + 1,) the
     sorted position where each cell's vehicles start."""
     cell_start = np.zeros(n_cells + 1, dtype=np.int64)
@@ -275,7 +280,7 @@ def _counting_sort(ids, n_cells):
 
 
 @njit(cache=True)
-def _block(sorted_ids, cell_start, nx, a, row_offset):
+def _block(sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int) -> tuple[int, int]:
     """[start, stop) in the sorted arrays of the up-to-3 cells of row `row_offset` (-1, 0,
     1) around sorted vehicle a's cell (clamped at the grid's left and right edges; rows
     outside the grid are empty)."""
@@ -293,7 +298,9 @@ def _block(sorted_ids, cell_start, nx, a, row_offset):
 
 
 @njit(cache=True)
-def _grid_count(sorted_pos, sorted_ids, cell_start, nx, dist_sq):
+def _grid_count(
+    sorted_pos: FloatArray, sorted_ids: IntArray, cell_start: IntArray, nx: int, dist_sq: float,
+) -> IntArray:
     """(n,) in sorted order: others strictly within the distance of each vehicle."""
     n = sorted_pos.shape[0]
     out = np.zeros(n, dtype=np.int64)
@@ -313,7 +320,10 @@ def _grid_count(sorted_pos, sorted_ids, cell_start, nx, dist_sq):
 
 
 @njit(cache=True)
-def _grid_fill(sorted_pos, sorted_ids, cell_start, order, nx, dist_sq, table, found):
+def _grid_fill(
+    sorted_pos: FloatArray, sorted_ids: IntArray, cell_start: IntArray, order: IntArray, nx: int, dist_sq: float,
+    table: IntArray, found: IntArray,
+) -> None:
     """Row i of `table` (original order): the k nearest others strictly within the distance,
     nearest first, ties by increasing index (RVO2's insertAgentNeighbor: insertion into a
     sorted row); `found[i]`: how many others are within the distance in all."""

@@ -37,6 +37,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from planner.errors import PlannerInputError
 from planner.linear_program import HalfPlanes
@@ -63,7 +64,7 @@ class Obstacles:
     """`(m,)` bool: RVO2's `isConvex_`."""
 
     @classmethod
-    def from_rings(cls, rings: Sequence) -> Obstacles:
+    def from_rings(cls, rings: Sequence[ArrayLike]) -> Obstacles:
         """Obstacles from rings `(k, 2)` (k >= 2) in RVO2's orientation (the module docstring)."""
         pts, nxt, prv, conv = [], [], [], []
         start = 0
@@ -127,8 +128,8 @@ def _det(ax: float, ay: float, bx: float, by: float) -> float:
 
 
 def obstacle_halfplanes(
-    pos_enu_m,
-    vel_ref_enu_m_s,
+    pos_enu_m: ArrayLike,
+    vel_ref_enu_m_s: ArrayLike,
     radius_m: float,
     obstacles: Obstacles,
     *,
@@ -155,8 +156,10 @@ def obstacle_halfplanes(
         raise PlannerInputError("obstacle_halfplanes: radius_m and tau_obst_s must be > 0, max_speed_m_s >= 0")
     inv_t = 1.0 / float(tau_obst_s)
     if order is None:
-        order = obstacles.neighbours(np.array([px, py]), float(tau_obst_s) * max_speed_m_s + radius)
-    order = np.asarray(order, dtype=np.int64)
+        chosen: ArrayLike = obstacles.neighbours(np.array([px, py]), float(tau_obst_s) * max_speed_m_s + radius)
+    else:
+        chosen = order
+    edge_order = np.asarray(chosen, dtype=np.int64)
     pts = obstacles.points_enu_m.tolist()
     dirs = obstacles.directions.tolist()
     nxt = obstacles.next_index.tolist()
@@ -165,10 +168,10 @@ def obstacle_halfplanes(
     lines: list[tuple[float, float, float, float]] = []
     r_sq = radius * radius
 
-    def push(point_x, point_y, dir_x, dir_y):
+    def push(point_x: float, point_y: float, dir_x: float, dir_y: float) -> None:
         lines.append((point_x, point_y, dir_x, dir_y))
 
-    for o1 in order.tolist():
+    for o1 in edge_order.tolist():
         o2 = nxt[o1]
         r1x, r1y = pts[o1][0] - px, pts[o1][1] - py
         r2x, r2y = pts[o2][0] - px, pts[o2][1] - py

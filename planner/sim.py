@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeAlias, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -45,7 +45,10 @@ def step_positions(
     positions_enu_m: ArrayLike, velocities_enu_m_s: ArrayLike, dt_s: float
 ) -> NDArray[np.float64]:
     """First-order kinematics: `x + v dt`, `(n, 2)` each."""
-    return np.asarray(positions_enu_m, dtype=float) + np.asarray(velocities_enu_m_s, dtype=float) * dt_s
+    stepped: NDArray[np.float64] = (
+        np.asarray(positions_enu_m, dtype=float) + np.asarray(velocities_enu_m_s, dtype=float) * dt_s
+    )
+    return stepped
 
 
 @dataclass(frozen=True)
@@ -104,7 +107,8 @@ class SimResult:
 
     def swarm_positions(self, swarm: int, instant: int = -1) -> NDArray[np.float64]:
         """`(n_s, 2)`: swarm `swarm`'s positions at `instant` (default: the end), ENU m."""
-        return self.positions_enu_m[instant][self.swarm_of == swarm]
+        positions: NDArray[np.float64] = self.positions_enu_m[instant][self.swarm_of == swarm]
+        return positions
 
     def summary(self) -> dict[str, Any]:
         """Every key of the offline `summary.json`, as JSON-ready plain types.
@@ -187,6 +191,17 @@ def _validated_starts(
     return out
 
 
+_Rows: TypeAlias = tuple[
+    list[NDArray[np.float64]],
+    list[NDArray[np.float64]],
+    list[NDArray[np.bool_]],
+    list[NDArray[np.bool_]],
+    list[NDArray[np.bool_]],
+    list[list[float]],
+]
+"""`simulate`'s row lists: positions, velocities, infeasible, limited, stopped, costs."""
+
+
 def _fly_compiled(
     positions: list[NDArray[np.float64]],
     velocities: list[NDArray[np.float64]],
@@ -198,7 +213,7 @@ def _fly_compiled(
     max_steps: int,
     settle_speed_m_s: float,
     settle_window_steps: int,
-    rows: tuple[list, ...],
+    rows: _Rows,
 ) -> tuple[bool, tuple[Tessellation, ...] | None, list[float] | None]:
     """`simulate`'s loop on one `StepPlanner`: the scene validated once, one compiled call per
     step, the positions and velocities kept flat; appends to `simulate`'s row lists. Returns
@@ -279,13 +294,17 @@ def simulate(
     if free_space is not None:
         free_space.check_starts(
             np.concatenate(positions),
-            np.array([swarms[s].radius_m + swarms[s].safety_margin_m for s in swarm_of]),
+            np.array([swarms[int(s)].radius_m + swarms[int(s)].safety_margin_m for s in swarm_of]),
         )
 
-    def costs(pos, tessellations) -> list[float]:
+    def costs(
+        pos: Sequence[NDArray[np.float64]], tessellations: Sequence[Tessellation | FreeTessellation]
+    ) -> list[float]:
         if free_space is None:
-            return [coverage_cost(pos[s], tessellations[s], density) for s in range(len(swarms))]
-        return [coverage_cost_free(t) for t in tessellations]
+            convex = cast("Sequence[Tessellation]", tessellations)  # no free space: convex cells
+            return [coverage_cost(pos[s], convex[s], density) for s in range(len(swarms))]
+        free = cast("Sequence[FreeTessellation]", tessellations)  # a free space: cells cut by F
+        return [coverage_cost_free(t) for t in free]
 
     offsets = np.concatenate([[0], np.cumsum(counts)])
 
@@ -311,25 +330,27 @@ def simulate(
     for _ in range(max_steps):
         step = plan_step(
             positions, velocities, swarms, area, density=density, params=params,
-            **({} if free_space is None else {"free_space": free_space}),
+            free_space=free_space,
         )
         cost_rows.append(costs(positions, step.tessellations))
         velocities = [np.asarray(v, dtype=float) for v in step.velocities_enu_m_s]
         positions = [step_positions(p, v, params.dt_s) for p, v in zip(positions, velocities)]
         pos_rows.append(np.concatenate(positions))
         vel_rows.append(np.concatenate(velocities))
-        infeasible_rows.append(np.concatenate(step.infeasible))
-        limited_rows.append(np.concatenate(step.safety_limited))
-        stopped_rows.append(np.concatenate(step.safety_stopped))
+        # Every swarm is planned (plan_for=None): no entry is None.
+        infeasible_rows.append(np.concatenate(cast("tuple[NDArray[np.bool_], ...]", step.infeasible)))
+        limited_rows.append(np.concatenate(cast("tuple[NDArray[np.bool_], ...]", step.safety_limited)))
+        stopped_rows.append(np.concatenate(cast("tuple[NDArray[np.bool_], ...]", step.safety_stopped)))
         calm = bool(np.all(np.linalg.norm(vel_rows[-1], axis=1) < settle_speed_m_s))
         calm_steps = calm_steps + 1 if calm else 0
         if calm_steps >= settle_window_steps:
             converged = True
             break
 
+    final_tess: tuple[Tessellation | FreeTessellation, ...]
     if final_compiled is not None:
         final_tess = final_compiled
-        cost_rows.append(final_costs)
+        cost_rows.append(cast("list[float]", final_costs))  # returned with final_compiled
     elif free_space is None:
         final_tess = tuple(tessellate(p, area, density) for p in positions)
         cost_rows.append(costs(positions, final_tess))

@@ -43,10 +43,13 @@ clipped by every other generator's bisector in a Python loop); the tests hold th
 
 from __future__ import annotations
 
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TypeAlias, cast
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError, cKDTree
@@ -72,6 +75,13 @@ NEGLIGIBLE_AREA_REL = 1e-12
 
 _EMPTY_CELL = np.zeros((0, 2))
 _EMPTY_CELL.setflags(write=False)
+
+_Cells: TypeAlias = tuple[np.ndarray, np.ndarray]
+"""CSR cells: vertices `(V, 2)` and indptr `(m + 1,)`."""
+_Triangulation: TypeAlias = tuple[np.ndarray, np.ndarray, np.ndarray, float]
+"""One generator set's qhull output: (points, simplices, neighbours, reach)."""
+_MomentsBatch: TypeAlias = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+"""`BatchDensity.moments_batch`, bound to its density."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -111,7 +121,7 @@ class Tessellation:
 
 
 # ---------------------------------------------------------------------------- validation
-def _validated_positions(positions_enu_m, name: str = "positions_enu_m") -> np.ndarray:
+def _validated_positions(positions_enu_m: ArrayLike, name: str = "positions_enu_m") -> np.ndarray:
     try:
         x = np.array(positions_enu_m, dtype=float)
     except (TypeError, ValueError) as exc:
@@ -128,7 +138,7 @@ def _validated_positions(positions_enu_m, name: str = "positions_enu_m") -> np.n
     return x
 
 
-def _validated_area(area) -> ConvexArea:
+def _validated_area(area: object) -> ConvexArea:
     if not isinstance(area, ConvexArea):
         raise PlannerInputError(
             f"area must be a planner.area.ConvexArea (build it with ConvexArea.from_vertices), "
@@ -137,7 +147,7 @@ def _validated_area(area) -> ConvexArea:
     return area
 
 
-def _validated_density(density) -> Density:
+def _validated_density(density: Density | None) -> Density:
     if density is None:
         return UniformDensity()
     if not callable(getattr(density, "moments", None)):
@@ -145,7 +155,7 @@ def _validated_density(density) -> Density:
     return density
 
 
-def _validated_tol(tol) -> float:
+def _validated_tol(tol: float) -> float:
     t = float(tol)
     if not np.isfinite(t) or t < 0:
         raise PlannerInputError(f"coincident_tol_m must be finite and >= 0, got {tol!r}")
@@ -159,6 +169,9 @@ def _representatives(x: np.ndarray, tol: float) -> np.ndarray:
     rep = np.arange(n)
     if n < 2:
         return rep
+    first: np.ndarray
+    inverse: NDArray[np.intp]
+    label: NDArray[np.int32]  # scipy's connected_components labels
     pairs = cKDTree(x).query_pairs(r=tol, output_type="ndarray") if tol > 0 else None
     if tol == 0:
         # Exact duplicates only.
@@ -187,7 +200,8 @@ def _phantoms(reach: float) -> np.ndarray:
     generators) and own no point within `reach` of the origin (any such point is within 2 reach of
     every generator in reach and at least 9 reach from every phantom)."""
     angles = np.array([0.5, 0.5 + 2.0 / 3.0, 0.5 + 4.0 / 3.0]) * np.pi
-    return 10.0 * reach * np.column_stack([np.cos(angles), np.sin(angles)])
+    phantoms: np.ndarray = 10.0 * reach * np.column_stack([np.cos(angles), np.sin(angles)])
+    return phantoms
 
 
 def _reach(g: np.ndarray, polygon: np.ndarray) -> float:
@@ -250,7 +264,7 @@ _FAR_FACTOR = 10.0
 area's centroid are 'far' (see `_bounded_cells`)."""
 
 
-def _area_lines(polygon: np.ndarray, edges) -> tuple[np.ndarray, np.ndarray]:
+def _area_lines(polygon: np.ndarray, edges: tuple[np.ndarray, np.ndarray] | None) -> tuple[np.ndarray, np.ndarray]:
     if edges is not None:
         return edges
     e = np.roll(polygon, -1, axis=0) - polygon
@@ -260,7 +274,7 @@ def _area_lines(polygon: np.ndarray, edges) -> tuple[np.ndarray, np.ndarray]:
 
 def _far_split(g: np.ndarray, polygon: np.ndarray) -> np.ndarray:
     """Boolean `(m,)`: generators that provably own nothing of the area (see `_bounded_cells`)."""
-    dist = np.sqrt((g * g).sum(axis=1))
+    dist: np.ndarray = np.sqrt((g * g).sum(axis=1))
     r_area = float(np.sqrt((polygon * polygon).sum(axis=1).max()))
     return dist > _FAR_FACTOR * max(r_area, float(dist.min()))
 
@@ -301,8 +315,8 @@ def _bounded_cells_many(
     k = len(polygon)
     fars = [_far_split(g, polygon) for g in gs]
     near = [g[~far] for g, far in zip(gs, fars)]
-    cells: list = [None] * len(gs)
-    tris = {}
+    cells: list[_Cells | None] = [None] * len(gs)
+    tris: dict[int, _Triangulation] = {}
     for s, g in enumerate(near):
         if len(g) == 1:
             cells[s] = (polygon.copy(), np.array([0, k], dtype=np.int64))
@@ -327,10 +341,13 @@ def _bounded_cells_many(
         else:
             for s, c in zip(tris, together):
                 cells[s] = c
-    return [_expand_far(far, *c) for far, c in zip(fars, cells)]
+    filled = cast("list[_Cells]", cells)  # every set got its cells above
+    return [_expand_far(far, *c) for far, c in zip(fars, filled)]
 
 
-def _cells_from_triangulations(tris, an: np.ndarray, ao: np.ndarray):
+def _cells_from_triangulations(
+    tris: Sequence[_Triangulation], an: np.ndarray, ao: np.ndarray
+) -> list[_Cells] | None:
     """Cells of one or more generator sets from their triangulations `(pts, simplices, neighbours,
     reach)` (pts: the set's m generators then its 3 phantoms), clipped to the area `an @ q <= ao`.
 
@@ -347,14 +364,15 @@ def _cells_from_triangulations(tris, an: np.ndarray, ao: np.ndarray):
     real_start = np.concatenate([[0], np.cumsum(ms)[:-1]])
     tri_start = np.concatenate([[0], np.cumsum([len(t) for _, t, _, _ in tris])[:-1]])
     pts = np.concatenate([p[:-3] for p, _, _, _ in tris] + [p[-3:] for p, _, _, _ in tris])
-    simplices, neighbours = [], []
+    simplex_parts: list[np.ndarray] = []
+    neighbour_parts: list[np.ndarray] = []
     for s, (_, simp, nbr, _) in enumerate(tris):
         # Local point index -> global: generators to their block, phantoms after all generators.
         local = np.concatenate([real_start[s] + np.arange(ms[s]), m + 3 * s + np.arange(3)])
-        simplices.append(local[simp])
-        neighbours.append(np.where(nbr >= 0, nbr + tri_start[s], -1))
-    simplices = np.concatenate(simplices)
-    neighbours = np.concatenate(neighbours)
+        simplex_parts.append(local[simp])
+        neighbour_parts.append(np.where(nbr >= 0, nbr + tri_start[s], -1))
+    simplices = np.concatenate(simplex_parts)
+    neighbours = np.concatenate(neighbour_parts)
     p0, p1, p2 = pts[simplices[:, 0]], pts[simplices[:, 1]], pts[simplices[:, 2]]
     d01, d12, d20 = p1 - p0, p2 - p1, p0 - p2
     l01, l12, l20 = (d01 * d01).sum(axis=1), (d12 * d12).sum(axis=1), (d20 * d20).sum(axis=1)
@@ -421,7 +439,9 @@ def _cells_from_triangulations(tris, an: np.ndarray, ao: np.ndarray):
     return out
 
 
-def _rings(simplices: np.ndarray, neighbours: np.ndarray, m: int):
+def _rings(
+    simplices: np.ndarray, neighbours: np.ndarray, m: int
+) -> tuple[np.ndarray | None, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Each real vertex's triangles in counter-clockwise order around it, as incidences.
 
     Incidence (triangle s, slot j) of vertex v = simplices[s, j] with p, q the next two slots: in a
@@ -545,10 +565,15 @@ def _bounded_cells_clip(
 
 
 # ---------------------------------------------------------------------------- moments and assembly
-def _moments_batch(density, vertices, indptr, about):
+def _moments_batch(
+    density: Density, vertices: np.ndarray, indptr: np.ndarray, about: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Mass, first and polar moments of the CSR cells, cell c about `about[c]`: the density's
+    `moments_batch` when it has one (`planner.density.BatchDensity`), else `moments` per cell."""
     batch = getattr(density, "moments_batch", None)
     if callable(batch):
-        return batch(vertices, indptr, about)
+        batch_fn: _MomentsBatch = batch
+        return batch_fn(vertices, indptr, about)
     # A density with only the protocol's moments(polygon): moments about the origin, shifted.
     n = len(indptr) - 1
     mass, first, polar = np.zeros(n), np.zeros((n, 2)), np.zeros(n)
@@ -588,7 +613,7 @@ def _assemble(
     uniq: np.ndarray,
     vertices: np.ndarray,
     indptr: np.ndarray,
-    density,
+    density: Density,
     moments: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Tessellation:
     """Moments of the representatives' cells (unless given), then each generator gets its group's cell."""
@@ -631,7 +656,7 @@ def _assemble(
 
 
 def tessellate(
-    positions_enu_m,
+    positions_enu_m: ArrayLike,
     area: ConvexArea,
     density: Density | None = None,
     *,
@@ -646,7 +671,7 @@ def tessellate(
 
 
 def tessellate_many(
-    positions_per_swarm,
+    positions_per_swarm: Sequence[ArrayLike] | np.ndarray,
     area: ConvexArea,
     density: Density | None = None,
     *,
@@ -703,7 +728,7 @@ def tessellate_many(
 # ---------------------------------------------------------------------------- reference
 def _clip_polygon(poly: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
     """Sutherland-Hodgman: the part of convex `poly (k, 2)` where `normal @ q <= offset`."""
-    out = []
+    out: list[np.ndarray] = []
     k = len(poly)
     for i in range(k):
         a, b = poly[i], poly[(i + 1) % k]
@@ -716,7 +741,7 @@ def _clip_polygon(poly: np.ndarray, normal: np.ndarray, offset: float) -> np.nda
 
 
 def tessellate_reference(
-    positions_enu_m,
+    positions_enu_m: ArrayLike,
     area: ConvexArea,
     density: Density | None = None,
     *,
@@ -749,7 +774,7 @@ def tessellate_reference(
 
 
 # ---------------------------------------------------------------------------- cost
-def coverage_cost(positions_enu_m, tessellation: Tessellation, density: Density | None = None) -> float:
+def coverage_cost(positions_enu_m: ArrayLike, tessellation: Tessellation, density: Density | None = None) -> float:
     """`V(x) = sum_i int_{V_i} |x_i - q|^2 phi(q) dq` over the tessellation's cells (paper eq. 3).
 
     Closed form from the cell moments: `|x|^2 M - 2 x.S1 + S2`, evaluated as the polar moment about

@@ -16,7 +16,7 @@ is typed the same way whatever the settings (the share table and the edge arrays
 arrays), so this compiles or loads each one, once per process.
 
 `timing_scene` places a mission's own number of vehicles in its area, deterministically, so the
-caller can time a few steps of the size it will fly (the planner has no clocks; `bridge.flight`
+caller can time a few steps of the size it will fly (the planner has no clocks; `bridge.flight.controller`
 times them and refuses to arm when they do not fit in the control period).
 """
 
@@ -40,7 +40,8 @@ every time)."""
 
 def _ring(centre_enu_m: NDArray[np.float64], n: int, radius_m: float, phase_rad: float) -> NDArray[np.float64]:
     angles = phase_rad + 2.0 * np.pi * np.arange(n) / n
-    return centre_enu_m + radius_m * np.column_stack([np.cos(angles), np.sin(angles)])
+    ring: NDArray[np.float64] = centre_enu_m + radius_m * np.column_stack([np.cos(angles), np.sin(angles)])
+    return ring
 
 
 def _tiny_scenes(area: ConvexArea, swarms: Sequence[SwarmParams]) -> list[list[NDArray[np.float64]]]:
