@@ -1,8 +1,8 @@
 """The compiled ORCA stage (`planner.fast_orca`) against RVO2 (`pyrvo`) on the same scenes.
 
-Scenes are `bridge.bench.make_scene`'s `dense` (grid, about 10 neighbours each) and `sparse`
+Scenes are `bridge.apps.bench.make_scene`'s `dense` (grid, about 10 neighbours each) and `sparse`
 ones, standard ORCA (cones around the current velocities, reciprocal shares, no area), RVO2's
-neighbour distance and max neighbours (`bridge.bench.REACH_M`, `MAX_NEIGHBORS`). Timed per
+neighbour distance and max neighbours (`bridge.apps.bench.REACH_M`, `MAX_NEIGHBORS`). Timed per
 repeat, medians over the repeats:
 
 - `table`: `planner.neighbours.neighbour_table` (its compiled cell grid, the default; RVO2's
@@ -10,10 +10,10 @@ repeat, medians over the repeats:
   `scipy.spatial.cKDTree` (`method="kdtree"`);
 - `kernel`: `orca_velocities_fast` on that table (validation, lines, LPs);
 - ours = table + kernel, against pyrvo `do_step` alone and `do_step` plus the Python calls that
-  set the preferred velocities (what the speed target is set against; `bridge.bench.PyrvoScene`).
+  set the preferred velocities (what the speed target is set against; `bridge.apps.bench.PyrvoScene`).
 
 It also checks the answers: max |ours - pyrvo| (float32 against float64) and max |ours -
-`bridge.bench.standard_orca_velocities_reference`| (the per-vehicle reference path, must be <= 1e-9;
+`bridge.apps.bench.standard_orca_velocities_reference`| (the per-vehicle reference path, must be <= 1e-9;
 skipped above `--reference-max` vehicles, it takes ~50 us per vehicle).
 
 Run: `python benchmarks/bench_fast_orca.py [--sizes 1000,10000] [--repeats 15]`.
@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from bridge.bench import (
+from bridge.apps.bench import (
     DT_S,
     MAX_NEIGHBORS,
     MAX_SPEED_M_S,

@@ -3,8 +3,8 @@
 Writes a mission into a temporary directory (4 swarms of 25 vehicles on one 10 x 10 grid, one
 5 x 5 block per swarm, in a square area large enough for them to spread; one UDP port each from
 a free block on 127.0.0.1), starts the built-in simulator for all of them
-(`bridge.sitl_launch.SimulatorProcess`, with the manifest's `setpoint_log_csv` on) and one
-``swarmcover fly --swarm`` planner process per swarm (`bridge.demo.supervise_swarms`), flies
+(`bridge.backends.builtin.SimulatorProcess`, with the manifest's `setpoint_log_csv` on) and one
+``swarmcover fly --swarm`` planner process per swarm (`bridge.apps.supervise.supervise_swarms`), flies
 `--seconds` of planner control (then every swarm holds), and reports:
 
 - setpoint period jitter at the simulator's receive side: per vehicle, the inter-arrival times of
@@ -52,11 +52,12 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bridge.config import load_and_resolve  # noqa: E402
-from bridge.demo import read_ground_truth, supervise_swarms  # noqa: E402
-from bridge.sitl_launch import SimulatorProcess, build_manifest, write_manifest  # noqa: E402
+from bridge.mission import load_and_resolve  # noqa: E402
+from bridge.apps.demo import read_ground_truth  # noqa: E402
+from bridge.apps.supervise import supervise_swarms  # noqa: E402
+from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest  # noqa: E402
 from planner.metrics import min_clearance_m  # noqa: E402
-from bridge.netports import free_udp_port_block  # noqa: E402
+from bridge.apps.netports import free_udp_port_block  # noqa: E402
 
 #: PX4 leaves OFFBOARD when no setpoint arrives for this long (COM_OF_LOSS_T default), s.
 OFFBOARD_LOSS_S = 0.5

@@ -1,6 +1,6 @@
 """Monte Carlo scale-out on this machine: the same campaign serial, on 2 local processes, on Dask.
 
-Times `bridge.campaign.run_rows` (what `swarmcover montecarlo` runs) for one campaign three ways,
+Times `bridge.apps.campaign.run_rows` (what `swarmcover montecarlo` runs) for one campaign three ways,
 in one run (interleaved rounds in rotated order, medians), and checks that the three give identical rows:
 
 - ``serial``: this process (`--workers 1`);
@@ -36,9 +36,9 @@ import psutil
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bridge.campaign import run_rows  # noqa: E402
-from bridge.commands.offline import _campaign_setup  # noqa: E402
-from bridge.config import load_and_resolve  # noqa: E402
+from bridge.apps.campaign import run_rows  # noqa: E402
+from bridge.apps.commands.offline import _campaign_setup  # noqa: E402
+from bridge.mission import load_and_resolve  # noqa: E402
 
 
 def _process_cpu_s() -> float:

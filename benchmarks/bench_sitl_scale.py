@@ -33,7 +33,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-from bridge.netports import free_udp_port_block  # noqa: E402
+from bridge.apps.netports import free_udp_port_block  # noqa: E402
 
 
 def main() -> int:

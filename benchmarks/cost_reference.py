@@ -42,7 +42,7 @@ from scipy.spatial import cKDTree
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bridge.config import load_and_resolve  # noqa: E402
+from bridge.mission import load_and_resolve  # noqa: E402
 
 
 def free_samples(plan, pitch_m: float) -> tuple[np.ndarray, np.ndarray]:
@@ -92,7 +92,7 @@ def grid_lloyd(starts: np.ndarray, pts: np.ndarray, w: np.ndarray, pitch_m: floa
 
 def simulate(mission: Path) -> dict:
     with tempfile.TemporaryDirectory() as out:
-        run = subprocess.run([sys.executable, "-m", "bridge.cli", "simulate", str(mission), "--out", out],
+        run = subprocess.run([sys.executable, "-m", "bridge.apps.cli", "simulate", str(mission), "--out", out],
                              capture_output=True, text=True, check=False)
         if run.returncode != 0:
             raise SystemExit(f"simulate {mission} failed: {run.stderr[-2000:]}")

@@ -1,6 +1,6 @@
 """The fault campaign as a script: ``python benchmarks/fault_campaign.py [--quick] --out DIR``.
 
-The same as ``swarmcover faults`` (`bridge.faults.run_campaign`): every fault flown through the
+The same as ``swarmcover faults`` (`bridge.apps.faults.run_campaign`): every fault flown through the
 built-in simulator over UDP on 127.0.0.1, ground truth measured in the simulator, a Markdown
 summary table printed and written to ``DIR/campaign.md`` (figures in ``DIR/campaign.json``).
 About a minute per case on the 2-core development machine.
@@ -14,7 +14,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bridge.faults import fault_cases, run_campaign, summary_table  # noqa: E402
+from bridge.apps.faults import fault_cases, run_campaign, summary_table  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:

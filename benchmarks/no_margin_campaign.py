@@ -53,7 +53,7 @@ def mission_file(out: Path, *, margins: str, pos_noise_m: float) -> Path:
 
 
 def fly(mission: Path, autopilot: str, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "bridge.cli", "demo", str(mission), "--autopilot", autopilot,
+    cmd = [sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--autopilot", autopilot,
            "--out", str(out), "--no-live", "--timeout", "900"]
     # The demo (and its simulator or autopilots) ends with this script (PR_SET_PDEATHSIG).
     from bridge.procs import popen_child
@@ -77,7 +77,7 @@ def main() -> int:
     args = ap.parse_args()
     mission = mission_file(args.out, margins=args.margins, pos_noise_m=args.pos_noise)
     sys.path.insert(0, str(REPO))
-    from bridge.config import load_and_resolve
+    from bridge.mission import load_and_resolve
     from planner.algorithm import clearance_floor_m
 
     plan = load_and_resolve(mission)

@@ -28,7 +28,7 @@ DEFAULT_MISSIONS = ("configs/paper_example2_geo.yaml", "configs/plan_abraham_3sw
 
 def fly(mission: str, autopilot: str, out: Path) -> dict:
     """One demo run; returns its summary."""
-    cmd = [sys.executable, "-m", "bridge.cli", "demo", mission, "--autopilot", autopilot, "--out", str(out),
+    cmd = [sys.executable, "-m", "bridge.apps.cli", "demo", mission, "--autopilot", autopilot, "--out", str(out),
            "--no-live", "--timeout", "600"]
     # The demo (and its simulator or autopilots) ends with this script (PR_SET_PDEATHSIG).
     from bridge.procs import popen_child

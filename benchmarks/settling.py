@@ -151,7 +151,7 @@ def summarise(rows: list[dict]) -> str:
 def paper_montecarlo(runs: int, seed: int, modes: list[str]) -> str:
     """`configs/paper_montecarlo.yaml` as `swarmcover montecarlo` flies it (the paper's start
     rule, 3,000 steps, baseline), once per mode: the campaign summaries side by side."""
-    from bridge.config import load_and_resolve
+    from bridge.mission import load_and_resolve
     from planner.montecarlo import CampaignSetup, run_campaign
 
     plan = load_and_resolve(ROOT / "configs/paper_montecarlo.yaml")

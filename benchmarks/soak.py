@@ -5,7 +5,7 @@
 
 It writes a copy of the mission (the shipped geographic Example 2 by default, every vehicle on
 free UDP ports on 127.0.0.1, a low altitude so takeoff and landing are short), runs
-``python -m bridge.cli demo MISSION --duration D`` and, every `--period-s`, samples with psutil
+``python -m bridge.apps.cli demo MISSION --duration D`` and, every `--period-s`, samples with psutil
 the demo supervisor and each of its descendants (the simulator, one planner per swarm): RSS
 (MB) and CPU (% of one core over the last period). Output in `--out`:
 
@@ -129,7 +129,7 @@ def write_mission(out: Path, source: Path, *, altitude_m: float) -> Path:
 
     import yaml
 
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     data = yaml.safe_load(source.read_text(encoding="utf-8"))
     n = sum(len(s["vehicles"]) for s in data["swarms"])
@@ -176,7 +176,7 @@ def run_soak(*, duration_s: float, out: Path, mission: Path = DEFAULT_MISSION, p
     t0_wall_s = time.time()
     t0_s = time.monotonic()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.cli", "demo", str(mission_copy), "--out", str(demo_out), "--no-live",
+        [sys.executable, "-m", "bridge.apps.cli", "demo", str(mission_copy), "--out", str(demo_out), "--no-live",
          "--duration", str(duration_s), "--timeout", str(duration_s + 180.0), "--log-level", "INFO"],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
     )

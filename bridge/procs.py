@@ -22,7 +22,7 @@ from typing import Any
 
 LOG = logging.getLogger(__name__)
 
-#: Set by a supervisor (`demo.supervise_swarms`) for each planner child: the supervisor's pid.
+#: Set by a supervisor (`bridge.apps.supervise.supervise_swarms`) for each planner child: the supervisor's pid.
 #: A child that finds its parent is no longer that pid holds its vehicles and stops.
 SUPERVISOR_PID_ENV = "SWARMCOVER_SUPERVISOR_PID"
 

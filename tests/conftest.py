@@ -8,7 +8,7 @@ from collections.abc import Callable
 import pytest
 from hypothesis import settings
 
-from bridge.netports import free_udp_port_block
+from bridge.apps.netports import free_udp_port_block
 
 # CI runs the property tests on a fixed example sequence (a red CI then means a real change, and
 # the failing example is reproducible); a developer's run explores new examples every time.

@@ -1,4 +1,5 @@
-"""The import rules of STYLE.md, enforced: planner is pure, sitl stands alone, nothing imports bridge."""
+"""The import rules of STYLE.md, enforced: planner is pure, sitl stands alone, nothing imports bridge;
+bridge/ is layers (mission, mavlink, autopilots, flight, backends) under its applications (apps)."""
 
 from __future__ import annotations
 
@@ -48,3 +49,64 @@ def test_nothing_outside_bridge_imports_bridge() -> None:
             if "bridge" in _imported_top_levels(path):
                 offenders.append(str(path.relative_to(ROOT)))
     assert not offenders
+
+
+def _imported_modules(path: Path) -> set[str]:
+    """Every module `path` imports, dotted (relative imports resolved within bridge/)."""
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    names: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            names.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module:
+            names.add(node.module)
+            names.update(f"{node.module}.{alias.name}" for alias in node.names)
+    return names
+
+
+BRIDGE_LAYERS = ("apps", "autopilots", "backends", "flight", "mavlink", "mission")
+#: bridge/'s top level holds only what every layer shares.
+BRIDGE_TOP_LEVEL = {"__init__.py", "errors.py", "procs.py"}
+
+
+def test_bridge_is_its_layers_and_a_few_shared_modules() -> None:
+    bridge = ROOT / "bridge"
+    loose = sorted(p.name for p in bridge.glob("*.py") if p.name not in BRIDGE_TOP_LEVEL)
+    assert not loose, f"bridge/ modules outside a layer: {loose}"
+    folders = sorted(p.name for p in bridge.iterdir() if p.is_dir() and not p.name.startswith("__"))
+    assert folders == sorted(BRIDGE_LAYERS)
+
+
+def test_adapters_never_import_the_applications() -> None:
+    offenders = []
+    for path in sorted((ROOT / "bridge").rglob("*.py")):
+        rel = path.relative_to(ROOT / "bridge")
+        if rel.parts[0] == "apps":
+            continue
+        bad = {m for m in _imported_modules(path) if m == "bridge.apps" or m.startswith("bridge.apps.")}
+        if bad:
+            offenders.append(f"bridge/{rel} imports {sorted(bad)}")
+    assert not offenders, "\n".join(offenders)
+
+
+def test_only_the_launcher_imports_the_simulator() -> None:
+    offenders = []
+    for path in sorted((ROOT / "bridge").rglob("*.py")):
+        rel = path.relative_to(ROOT)
+        if str(rel) == "bridge/backends/builtin.py":
+            continue
+        if "sitl" in _imported_top_levels(path):
+            offenders.append(str(rel))
+    assert not offenders, f"bridge/ modules importing sitl/ (only bridge/backends/builtin.py may): {offenders}"
+
+
+def test_the_planner_layer_rules_hold_for_the_lower_bridge_layers() -> None:
+    """mission/ and mavlink/ are the bottom of bridge/: they import neither flight/ nor backends/."""
+    offenders = []
+    for layer in ("mission", "mavlink"):
+        for path in sorted((ROOT / "bridge" / layer).rglob("*.py")):
+            bad = {m for m in _imported_modules(path)
+                   if any(m == f"bridge.{up}" or m.startswith(f"bridge.{up}.") for up in ("flight", "backends", "apps"))}
+            if bad:
+                offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")
+    assert not offenders, "\n".join(offenders)

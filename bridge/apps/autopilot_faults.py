@@ -107,7 +107,7 @@ class CaseResult:
 
 def write_case_mission(case: str, directory: Path, *, autopilot: str = "px4") -> Path:
     """The case's mission file (free planner ports on 127.0.0.1)."""
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     base = free_udp_port_block(4)
     refuse = ", faults: {refuse_arm: true}" if case == "refused_arm" else ""
@@ -119,7 +119,7 @@ def write_case_mission(case: str, directory: Path, *, autopilot: str = "px4") ->
 
 def _fly(mission: Path, swarm: str, out: Path, tag: str = "", *, duration_s: float = FLIGHT_S) -> subprocess.Popen[bytes]:
     log = (out / f"fly-{swarm}{tag}.out").open("wb")
-    cmd = [sys.executable, "-m", "bridge.cli", "fly", str(mission), "--swarm", swarm, "--no-live",
+    cmd = [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--swarm", swarm, "--no-live",
            "--duration", str(duration_s), "--land-at-end", "--log-level", "INFO",
            "--report", str(out / f"report-{swarm}{tag}.json"), "--log-file", str(out / f"fly-{swarm}{tag}.log")]
     return popen_child(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
@@ -128,8 +128,8 @@ def _fly(mission: Path, swarm: str, out: Path, tag: str = "", *, duration_s: flo
 def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | None = None,
              ardupilot_path: str | None = None, timeout_s: float = 300.0) -> CaseResult:
     """Fly one case on real PX4 or ArduCopter (see the module docstring)."""
-    from bridge.config import load_and_resolve
-    from bridge.demo import Backend
+    from bridge.mission import load_and_resolve
+    from bridge.apps.demo import Backend
 
     if case not in CASES:
         raise ConfigError("--case", f"unknown case {case!r}; known: {', '.join(CASES)}")
@@ -188,7 +188,7 @@ def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | No
 def _wait_all_offboard(backend: Any, plan: Any, deadline_s: float, *, mode: str) -> float:
     """Block until the ground truth shows every vehicle in `mode` and airborne (ArduCopter is in
     GUIDED from before its takeoff); returns that monotonic time."""
-    from bridge.demo import read_ground_truth
+    from bridge.apps.demo import read_ground_truth
 
     while time.monotonic() < deadline_s:
         time.sleep(0.5)
@@ -202,7 +202,7 @@ def _wait_all_offboard(backend: Any, plan: Any, deadline_s: float, *, mode: str)
 
 
 def _judge(result: CaseResult, plan: Any, out: Path, *, truth_t0_s: float) -> None:
-    from bridge.demo import read_ground_truth
+    from bridge.apps.demo import read_ground_truth
     from planner.metrics import min_clearance_m
 
     truth = read_ground_truth(out / "truth.csv", plan)

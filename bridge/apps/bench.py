@@ -21,7 +21,7 @@ Times three planner stages, each side by side with a baseline on the *same* scen
   law in numpy, the preferred velocities handed to pyrvo, `do_step`, the new velocities read
   back), and against `plan_step` on the same scene (`reference_median_ms`, `ratio_reference`);
 - `montecarlo` (not per size): the paper's Monte Carlo (`configs/paper_montecarlo.yaml`, 2 x 4,
-  with its no-avoidance baseline flight per run) through `bridge.campaign.run_rows`, `mc_runs`
+  with its no-avoidance baseline flight per run) through `bridge.apps.campaign.run_rows`, `mc_runs`
   runs on 1 and 2 worker processes, in runs per minute, against the same campaign's first
   `mc_baseline_runs` runs flown through `plan_step` (serial); the rows of every worker count are
   checked identical to the serial ones (`rows_identical`), and the fast rows against the
@@ -53,7 +53,7 @@ than the budget gets only the repeats that fit in `max_call_s`. A size whose pre
 single one) exceeds `max_call_s` is skipped and reported as such, so a slow stage cannot stall
 the run (or fill the memory with all-pairs arrays).
 
-This module is I/O-free apart from reading machine facts; the CLI (`bridge.commands.bench`)
+This module is I/O-free apart from reading machine facts; the CLI (`bridge.apps.commands.bench`)
 prints the table and writes the JSON.
 """
 
@@ -121,7 +121,7 @@ STAGES = ("tessellation", "orca", "step", "fast_step", "montecarlo")
 """Every stage; `BenchConfig.quick` leaves out `montecarlo` (tens of seconds)."""
 PER_SIZE_STAGES = ("tessellation", "orca", "step", "fast_step")
 MONTECARLO_MISSION = "paper_montecarlo.yaml"
-"""The shipped mission of the `montecarlo` row (`bridge.resources.shipped_config`)."""
+"""The shipped mission of the `montecarlo` row (`bridge.apps.resources.shipped_config`)."""
 
 # --- sizes --------------------------------------------------------------------------------
 
@@ -890,9 +890,9 @@ def _bench_fast_step(scene: Scene, config: BenchConfig, n: int, skip: str | None
 def paper_campaign_setup(*, compiled: bool = True):
     """The `montecarlo` row's campaign: `MONTECARLO_MISSION` as `swarmcover montecarlo` sets it
     up (its own max_steps, the no-avoidance baseline flight per run)."""
-    from bridge.commands.offline import _campaign_setup
-    from bridge.config.resolve import load_and_resolve
-    from bridge.resources import shipped_config
+    from bridge.apps.commands.offline import _campaign_setup
+    from bridge.mission.resolve import load_and_resolve
+    from bridge.apps.resources import shipped_config
 
     plan = load_and_resolve(shipped_config(MONTECARLO_MISSION))
     setup = _campaign_setup(plan, max_steps=plan.max_steps, baseline=True)
@@ -928,7 +928,7 @@ def _numeric_diff(rows_a: Sequence[dict], rows_b: Sequence[dict]) -> float:
 
 def _bench_montecarlo(config: BenchConfig) -> list[BenchRow]:
     """The `montecarlo` rows (module docstring): one per worker count."""
-    from bridge.campaign import run_rows
+    from bridge.apps.campaign import run_rows
 
     setup = paper_campaign_setup(compiled=True)
     runs, seed = config.mc_runs, config.mc_seed

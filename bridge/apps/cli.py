@@ -1,6 +1,6 @@
 """The `swarmcover` console script.
 
-Subcommands live in `bridge.commands.*`, each module registering its commands on the one
+Subcommands live in `bridge.apps.commands.*`, each module registering its commands on the one
 Typer app. Errors raised on purpose (`SwarmcoverError`) become a one-line message on
 stderr and an exit status: 2 for configuration and usage errors, 1 for a mission stopped
 by a refusal or a failed check. No traceback reaches an operator for those.
@@ -17,11 +17,11 @@ from bridge.errors import EXIT_MISSION_FAILED, EXIT_USAGE, ConfigError, Swarmcov
 
 #: Command modules, in the order their commands appear in `--help`.
 COMMAND_MODULES = (
-    "bridge.commands.offline",  # validate, simulate, montecarlo
-    "bridge.commands.flight",  # fly, demo
-    "bridge.commands.sitl_cmd",  # sitl
-    "bridge.commands.bench",  # bench
-    "bridge.commands.faults",  # faults
+    "bridge.apps.commands.offline",  # validate, simulate, montecarlo
+    "bridge.apps.commands.flight",  # fly, demo
+    "bridge.apps.commands.sitl_cmd",  # sitl
+    "bridge.apps.commands.bench",  # bench
+    "bridge.apps.commands.faults",  # faults
 )
 
 

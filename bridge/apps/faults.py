@@ -1,7 +1,7 @@
 """The fault campaign: each fault flown through the built-in simulator over UDP.
 
 One `FaultCase` is one mission flown end to end: the built-in simulator runs in this process
-(`sitl.simulator.SimulatorHandle`, so its true state is read directly), and one real
+(`bridge.backends.builtin.in_process_simulator`, so its true state is read directly), and one real
 ``swarmcover fly MISSION --swarm NAME --land-at-end`` subprocess per swarm talks to it over UDP
 on 127.0.0.1. Faults come from the simulator's own knobs (`docs/SITL.md`): link loss and latency
 and position noise from the start; a link cut, a silent transmitter, a reboot or a temporary
@@ -44,7 +44,7 @@ import yaml
 
 from bridge.errors import ConfigError
 from bridge.procs import SUPERVISOR_PID_ENV
-from bridge.resources import configs_dir
+from bridge.apps.resources import configs_dir
 
 CONFIGS = configs_dir()
 #: PX4's offboard-loss timeout as the simulator is configured (its default, `docs/SITL.md`).
@@ -251,7 +251,7 @@ class _Monitor:
 
 # --- one run ----------------------------------------------------------------------------------
 def _fly_command(mission: Path, swarm: str, out: Path) -> list[str]:
-    return [sys.executable, "-m", "bridge.cli", "fly", str(mission), "--swarm", swarm, "--no-live",
+    return [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--swarm", swarm, "--no-live",
             "--land-at-end", "--log-level", "WARNING", "--log-file", str(out / f"fly-{swarm}.log"),
             "--report", str(out / f"report-{swarm}.json")]
 
@@ -283,10 +283,8 @@ def _schedule_fault(sim: Any, system_id: int, knobs: tuple[tuple[str, float], ..
 def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeout_s: float = 360.0,
              say: Callable[[str], None] | None = None) -> CaseResult:
     """Fly `case` once (see the module docstring); writes its files under `out`."""
-    from bridge.config import load_and_resolve
-    from bridge.sitl_launch import build_manifest
-    from sitl.manifest import manifest_from_dict
-    from sitl.simulator import SimulatorHandle
+    from bridge.mission import load_and_resolve
+    from bridge.backends.builtin import build_manifest, in_process_simulator
 
     say = say or (lambda text: None)
     t0 = time.monotonic()
@@ -304,7 +302,7 @@ def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeo
     kill_s: float | None = None
     procs: dict[str, subprocess.Popen[bytes]] = {}
     restarted: subprocess.Popen[bytes] | None = None
-    sim = SimulatorHandle(manifest_from_dict(manifest)).start()
+    sim = in_process_simulator(manifest).start()
     monitor = _Monitor(sim=sim, plan=plan, system_ids=system_ids, radii_m=radii)
     watcher = threading.Thread(target=monitor.run, name="fault-monitor", daemon=True)
     watcher.start()

@@ -1,6 +1,6 @@
 """What an operator sees while flying: a rich live table per swarm, or plain progress lines.
 
-The view works on plain status dicts (a `bridge.flight.FlightStatus` through `status_dict`, or
+The view works on plain status dicts (a `bridge.flight.controller.FlightStatus` through `status_dict`, or
 the same read back from a swarm process's status file), so one renderer serves `fly --swarm`
 (in-process), `fly` (one child per swarm) and `demo`. The live table is shown only on a TTY;
 elsewhere `progress_line` gives one line per swarm for logs.

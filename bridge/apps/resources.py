@@ -10,7 +10,7 @@ from __future__ import annotations
 from importlib.util import find_spec
 from pathlib import Path
 
-_SOURCE_TREE_CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+_SOURCE_TREE_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 
 def configs_dir() -> Path:

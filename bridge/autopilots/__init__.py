@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-from bridge.codecs import CommandLong, Heartbeat
+from bridge.mavlink.codecs import CommandLong, Heartbeat
 
 
 class Autopilot(Protocol):

@@ -32,7 +32,7 @@ import math
 from enum import IntEnum
 
 from bridge.autopilots.px4 import FORCE_DISARM_MAGIC, ParamRequest
-from bridge.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag, MavParamType
+from bridge.mavlink.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag, MavParamType
 
 
 class CopterMode(IntEnum):

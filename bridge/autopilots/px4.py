@@ -18,7 +18,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from enum import IntEnum
 
-from bridge.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag, MavParamType
+from bridge.mavlink.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag, MavParamType
 
 #: MAV_CMD_COMPONENT_ARM_DISARM param2 that forces a disarm in the air (PX4 and ArduPilot).
 FORCE_DISARM_MAGIC = 21196.0

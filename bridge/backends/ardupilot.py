@@ -56,8 +56,8 @@ from pymavlink.dialects.v20 import ardupilotmega as apm
 from bridge.autopilots.ardupilot import CopterMode
 from bridge.errors import ConfigError, LinkTimeoutError
 from bridge.procs import popen_child, stop_child
-from bridge.signing import LinkSigning, signing_timestamp
-from bridge.sitl_common import (
+from bridge.mavlink.signing import LinkSigning, signing_timestamp
+from bridge.backends.common import (
     ARMED_FLAG,
     DEFAULT_ADSB_RANGE_M,
     DEFAULT_ADSB_RATE_HZ,
@@ -84,7 +84,7 @@ LOG = logging.getLogger(__name__)
 #: Environment variable naming the ArduCopter SITL build or tarball.
 ARDUPILOT_ENV = "SWARMCOVER_ARDUPILOT_SITL"
 #: The source tree's neighbour that holds the project's reference ArduCopter (tests and CI use it).
-SHARED_ARDUPILOT_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "ardupilot-sitl"
+SHARED_ARDUPILOT_DIR = Path(__file__).resolve().parents[3] / "shared" / "ardupilot-sitl"
 #: How a user gets ArduCopter SITL (printed whenever none is found).
 HOW_TO_GET_ARDUPILOT = (
     "build ArduCopter SITL (git clone --recursive https://github.com/ArduPilot/ardupilot; cd ardupilot; "
@@ -701,7 +701,7 @@ def fleet_from_plan(plan: object, install: ArduPilotInstall, *, truth_csv: Path 
                                               "physics and telemetry rates)")
     traffic = TrafficSettings(range_m=float(knobs.get("adsb_range_m", DEFAULT_ADSB_RANGE_M)),
                               rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)))
-    from bridge.signing import link_signing_from_plan
+    from bridge.mavlink.signing import link_signing_from_plan
 
     fleet = ArduPilotFleet(install, specs, gcs_port=knobs.get("gcs_port", gcs_port), truth_csv=truth_csv,
                            traffic=traffic, log_dir=log_dir, signing=link_signing_from_plan(plan))

@@ -1,8 +1,9 @@
 """Mission -> built-in simulator manifest, and starting/stopping the simulator subprocess.
 
-The manifest format is the simulator's own (`sitl/manifest.py`, docs/SITL.md); this module only
-writes it as plain JSON and never imports `sitl`, so the simulator stays an independent
-implementation of PX4's conventions. Each mission vehicle becomes one simulated vehicle: its
+The manifest format is the simulator's own (`sitl/manifest.py`, docs/SITL.md); this module
+writes it as plain JSON, so the simulator stays an independent implementation of PX4's
+conventions. It is the one module of `bridge/` that may import `sitl/`, and does so only in
+`in_process_simulator` (the fault campaign reads the simulator's true state directly). Each mission vehicle becomes one simulated vehicle: its
 home is its start (`start_enu_m` converted to geodetic at the origin's altitude), its system id
 the mission's, and the port it sends to the one its `udpin:` URL listens on. With `signing:` in the mission every
 vehicle gets the mission's key (`signing_key_hex`), so the simulator and the bridge share it.
@@ -27,7 +28,7 @@ from pathlib import Path
 from typing import Any
 
 from bridge.errors import ConfigError, LinkTimeoutError
-from bridge.flight import vehicle_name
+from bridge.flight.controller import vehicle_name
 
 LOG = logging.getLogger(__name__)
 
@@ -102,6 +103,16 @@ def write_manifest(manifest: dict[str, Any], path: Path) -> Path:
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write(json.dumps(manifest, indent=2) + "\n")
     return path
+
+
+def in_process_simulator(manifest: dict[str, Any]) -> Any:
+    """The built-in simulator of `manifest` in a background thread of this process
+    (`sitl.simulator.SimulatorHandle`, not started): its vehicles' true state is readable
+    directly, and it still speaks only MAVLink over UDP to the planners."""
+    from sitl.manifest import manifest_from_dict
+    from sitl.simulator import SimulatorHandle
+
+    return SimulatorHandle(manifest_from_dict(manifest))
 
 
 #: The line the simulator prints once every vehicle's socket is bound (sitl/cli.py).

@@ -1,4 +1,4 @@
-"""What the real-autopilot backends share (`bridge.px4_sitl`, `bridge.ardupilot_sitl`).
+"""What the real-autopilot backends share (`bridge.backends.px4`, `bridge.backends.ardupilot`).
 
 Ground truth in the built-in simulator's CSV columns (one reader serves every backend), the
 simulated ADS-B receivers' reports, local-tangent offsets for the CSV's informative columns,
@@ -25,7 +25,7 @@ from typing import IO, Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-#: ADS-B receivers' defaults (as the built-in simulator's, `bridge.sitl_launch`).
+#: ADS-B receivers' defaults (as the built-in simulator's, `bridge.backends.builtin`).
 DEFAULT_ADSB_RATE_HZ = 10.0
 DEFAULT_ADSB_RANGE_M = 2000.0
 GROUND_TRUTH_RATE_HZ = 10.0

@@ -58,7 +58,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from bridge.autopilots.px4 import decode_custom_mode
 from bridge.errors import ConfigError, LinkTimeoutError
 from bridge.procs import popen_child, stop_child
-from bridge.sitl_common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_message, ... stay importable from here
+from bridge.backends.common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_message, ... stay importable from here
     ADSB_FLAGS,
     ARMED_FLAG,
     DEFAULT_ADSB_RANGE_M,
@@ -87,7 +87,7 @@ LOG = logging.getLogger(__name__)
 #: Environment variable naming the PX4 SITL build or tarball.
 PX4_ENV = "SWARMCOVER_PX4_SITL"
 #: The source tree's neighbour that holds the project's reference PX4 (tests and CI use it).
-SHARED_PX4_DIR = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl"
+SHARED_PX4_DIR = Path(__file__).resolve().parents[3] / "shared" / "px4-sitl"
 #: How a user gets PX4 SITL (printed whenever none is found).
 HOW_TO_GET_PX4 = (
     "build PX4 SITL (git clone https://github.com/PX4/PX4-Autopilot --recursive; cd PX4-Autopilot; "

@@ -2,7 +2,7 @@
 
 `SwarmFlight.run()` flies this sequence:
 
-1. connect to each own vehicle (`bridge.mavlink_link`), wait for its heartbeat;
+1. connect to each own vehicle (`bridge.mavlink.link`), wait for its heartbeat;
 2. ask for the telemetry it needs with MAV_CMD_SET_MESSAGE_INTERVAL (and HOME_POSITION once);
 3. preflight: every own vehicle present, PX4 in the heartbeat, GPS 3-D fix, required sensors
    healthy, inside the area. Any failure raises `PreflightError` listing all of them, before
@@ -24,7 +24,7 @@ Altitude is held by a vertical velocity correction (`codecs.altitude_hold_vz_ned
 every setpoint is velocity-only with one type_mask.
 
 Other swarms are seen only through the ADSB_VEHICLE reports the own vehicles relay and the
-mission's read-only `observe:` feeds; each is tracked (`bridge.tracking`) and given to the
+mission's read-only `observe:` feeds; each is tracked (`bridge.flight.tracking`) and given to the
 planner in its mission swarm when its ICAO address names a mission vehicle (the built-in
 simulator's are `SITL_ICAO_BASE` + system id), or as a stand-alone obstacle otherwise. Reports
 about the own vehicles (heard by their siblings) are kept apart: they place an own vehicle whose
@@ -58,14 +58,14 @@ from typing import Any
 
 import numpy as np
 
-from bridge import codecs
+from bridge.mavlink import codecs
 from bridge.autopilots import Autopilot, autopilot_for
-from bridge.codecs import MavLandedState, MessageId
+from bridge.mavlink.codecs import MavLandedState, MessageId
 from bridge.errors import CommandRejectedError, LinkTimeoutError, PreflightError, SwarmcoverError
-from bridge.estimation import CvFilter, FilterParams
-from bridge.geo import MissionFrame, VehicleFrame
-from bridge.mavlink_link import SetpointStreamer, Stamped, VehicleLink
-from bridge.tracking import MarginModel, TrackingParams, TrackReport, TrackTable, TrackView
+from bridge.flight.estimation import CvFilter, FilterParams
+from bridge.mission.geo import MissionFrame, VehicleFrame
+from bridge.mavlink.link import SetpointStreamer, Stamped, VehicleLink
+from bridge.flight.tracking import MarginModel, TrackingParams, TrackReport, TrackTable, TrackView
 from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
 from planner.freespace import FreeSpace
 from planner.warmup import timing_scene, warm_up
@@ -191,7 +191,7 @@ class SwarmMission:
         params = next(s for s in self.swarms if s.name == swarm)
         return MarginModel(base_m=params.safety_margin_m)
     signing: Any = field(default=None, repr=False)
-    """`bridge.signing.LinkSigning` of every link, or None (unsigned)."""
+    """`bridge.mavlink.signing.LinkSigning` of every link, or None (unsigned)."""
     free_space: FreeSpace | None = None
     """The free space F (`area` minus the no-fly zones, or a non-convex area; `area` is then its
     convex hull), or None: the planner flies in F and every setpoint keeps the discs in it."""
@@ -1958,9 +1958,9 @@ def vehicle_name(swarm: str, index: int) -> str:
 
 
 def swarm_mission_from_plan(plan: Any, swarm: str) -> SwarmMission:
-    """Build the `SwarmMission` of swarm `swarm` from a resolved `bridge.config` MissionPlan."""
+    """Build the `SwarmMission` of swarm `swarm` from a resolved `bridge.mission` MissionPlan."""
     from bridge.errors import ConfigError
-    from bridge.signing import link_signing_from_plan
+    from bridge.mavlink.signing import link_signing_from_plan
 
     own = plan.swarm(swarm)  # ConfigError naming --swarm when there is none
     if plan.frame is None:

@@ -3,13 +3,13 @@
 A swarm process never talks to another swarm's planner; it learns the other vehicles only
 from traffic reports (ADSB_VEHICLE relayed by its own vehicles, or read-only `observe:`
 feeds). Each report updates one track keyed by the reporter's stable identity (the ICAO
-address) and its constant-velocity Kalman filter (`bridge.estimation`: noise measured, jumps
+address) and its constant-velocity Kalman filter (`bridge.flight.estimation`: noise measured, jumps
 gated). Between reports a fresh track is predicted by its filter; a track
 older than `stale_after_s` is treated conservatively: its velocity is unknown (taken as 0)
 and its radius grows by how far it could have flown since, ``max_speed_m_s * age_s``, so the
 planner keeps clear of everywhere it could be. Tracks unheard for `drop_after_s` are dropped.
 
-Positions are already in the mission ENU frame (the caller converts through `bridge.geo`);
+Positions are already in the mission ENU frame (the caller converts through `bridge.mission.geo`);
 the clock is the caller's (monotonic seconds), so tests drive time directly.
 """
 
@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
-from bridge.estimation import CvFilter, FilterParams
+from bridge.flight.estimation import CvFilter, FilterParams
 
 
 @dataclass(frozen=True)
@@ -177,7 +177,7 @@ class MarginModel:
     receive time does not show, plus the telemetry's age at planning time).
 
     Measured (``measured`` True, the default in flight): the noise and the age are the
-    vehicles' Kalman filters' (`bridge.estimation`), whose position uncertainty predicted to the
+    vehicles' Kalman filters' (`bridge.flight.estimation`), whose position uncertainty predicted to the
     planning instant grows with the age of the last good sample, and the latency is the link's,
     from TIMESYNC round trips:
     ``margin_m(age_s, sigma_m, latency_s) = base_m + min(max_auto_m, k_sigma * sigma_m + speed_m_s * latency_s)``.

@@ -2,7 +2,7 @@
 
 Nothing here opens a socket or keeps state: every function maps values to values, so the
 wire conventions (MAVLink's integer scalings, NED, type_mask bits) are tested byte for byte
-without a link. `bridge.mavlink_link` is the one module that sends and receives.
+without a link. `bridge.mavlink.link` is the one module that sends and receives.
 
 Frames: the planner works in mission ENU (x east, y north); PX4's setpoints are in the
 vehicle's own local NED frame (x north, y east, z down). Wire integers keep their scaling in

@@ -4,7 +4,7 @@
 message, keeps only those from the vehicle's own system id (others are counted per system id
 and ignored) and, on `udpin:`, from the one address the vehicle speaks from, writes it to the optional `.tlog`, and dispatches it through a table from message
 type to handler; an unknown type is noted once, a handler that raises is logged and the loop
-goes on. The latest typed telemetry (see `bridge.codecs`) is kept with its receive time.
+goes on. The latest typed telemetry (see `bridge.mavlink.codecs`) is kept with its receive time.
 
 On a `udpin:` link the reader takes one datagram at a time (pymavlink alone reads UDP as a
 byte stream, so a datagram with a damaged length field would swallow the start of the next
@@ -12,7 +12,7 @@ one): a partial frame left at a datagram's end is counted as bad data and droppe
 replaces pymavlink's "reply to whoever sent anything" with "reply to whoever sent an accepted
 message": a spoofer or a garbage sender does not become a destination of our setpoints.
 
-With a `LinkSigning` (`bridge.signing`) every message we send is MAVLink 2 signed and, when
+With a `LinkSigning` (`bridge.mavlink.signing`) every message we send is MAVLink 2 signed and, when
 signing is required, unsigned or wrongly signed inbound messages are rejected and counted
 (`LinkStats.signing_rejected`).
 
@@ -52,9 +52,9 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Generic, TypeVar
 
-from bridge import codecs
-from bridge import signing as mav_signing
-from bridge.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
+from bridge.mavlink import codecs
+from bridge.mavlink import signing as mav_signing
+from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.errors import CommandRejectedError, ConfigError, LinkTimeoutError
 
 LOG = logging.getLogger(__name__)

@@ -10,8 +10,8 @@ naming the field and the reason.
 
 from __future__ import annotations
 
-from bridge.config.loading import MissionErrors, load_mission, parse_mission
-from bridge.config.resolve import (
+from bridge.mission.loading import MissionErrors, load_mission, parse_mission
+from bridge.mission.resolve import (
     PX4_SITL_BASE_PORT,
     MissionPlan,
     SwarmPlan,
@@ -19,7 +19,7 @@ from bridge.config.resolve import (
     load_and_resolve,
     resolve_mission,
 )
-from bridge.config.schema import Mission
+from bridge.mission.schema import Mission
 
 __all__ = [
     "PX4_SITL_BASE_PORT",

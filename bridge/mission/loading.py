@@ -16,7 +16,7 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from bridge.config.schema import UNION_TAGS, Mission
+from bridge.mission.schema import UNION_TAGS, Mission
 from bridge.errors import ConfigError
 
 __all__ = ["MissionErrors", "load_mission", "parse_mission", "format_loc"]

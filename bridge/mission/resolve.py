@@ -3,7 +3,7 @@
 `resolve_mission` reads the area (inline or from a GeoJSON / .plan file), fixes the mission
 frame (the given origin, or the area's centroid for a geographic area, or none for a purely
 local mission), converts every geodetic coordinate to ENU metres, fills in the PX4 SITL
-connection defaults, and runs every semantic check of `bridge.config.checks`. All problems
+connection defaults, and runs every semantic check of `bridge.mission.checks`. All problems
 found are raised together as one `MissionErrors` (a ConfigError), each naming its field.
 """
 
@@ -18,12 +18,12 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from bridge.areafiles import FileZone, read_area_file
-from bridge.config import checks
-from bridge.config.loading import MissionErrors, load_mission
-from bridge.config.schema import DensityMapSpec, FaultSpec, Mission, SitlSpec
+from bridge.mission.areafiles import FileZone, read_area_file
+from bridge.mission import checks
+from bridge.mission.loading import MissionErrors, load_mission
+from bridge.mission.schema import DensityMapSpec, FaultSpec, Mission, SitlSpec
 from bridge.errors import ConfigError, GeographyError
-from bridge.geo import GeodeticPoint, MissionFrame, geodetic_centroid
+from bridge.mission.geo import GeodeticPoint, MissionFrame, geodetic_centroid
 
 if TYPE_CHECKING:
     from planner.algorithm import AvoidanceParams, SwarmParams
@@ -772,7 +772,7 @@ SIGNING_KEY_HEX_DIGITS = 64
 
 
 def _signing_key(mission: Mission, base_dir: Path, errs: _Collector) -> str | None:
-    from bridge.signing import read_key_file
+    from bridge.mavlink.signing import read_key_file
 
     if mission.signing is None:
         return None

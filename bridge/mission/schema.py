@@ -3,7 +3,7 @@
 Every number is strict (a string such as ``"1.0"`` or a boolean is refused where a number
 is expected) and finite (``.nan`` and ``.inf`` are refused). Ranges that are purely local to
 one key live here; checks that relate several keys (convexity, starts inside the area,
-duplicate ports) live in `bridge.config.checks`, so that they can report several problems
+duplicate ports) live in `bridge.mission.checks`, so that they can report several problems
 at once and name the field of each.
 
 Keys are the ones of the first mission version, extended with geography,

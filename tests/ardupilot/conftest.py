@@ -10,7 +10,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from bridge.ardupilot_sitl import ArduPilotInstall
+from bridge.backends.ardupilot import ArduPilotInstall
 from tests.support.autopilots import LeftBehind, require_ardupilot
 
 

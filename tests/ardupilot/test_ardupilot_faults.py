@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge.autopilot_faults import AP_STOP_BOUND_S, run_case
+from bridge.apps.autopilot_faults import AP_STOP_BOUND_S, run_case
 
 
 def test_cut_link_arducopter_stops_in_guided_and_the_others_avoid_it(tmp_path: Path) -> None:

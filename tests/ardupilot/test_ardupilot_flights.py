@@ -23,14 +23,14 @@ import pytest
 from tests.support.stall import check_stalled_planner_held
 
 REPO = Path(__file__).resolve().parents[2]
-SWARMCOVER = [sys.executable, "-m", "bridge.cli"]
+SWARMCOVER = [sys.executable, "-m", "bridge.apps.cli"]
 EXAMPLE2 = REPO / "configs" / "paper_example2_geo.yaml"
 
 
 def example2_on_free_ports(directory: Path, *, signing_key: Path | None = None) -> Path:
     """The shipped Example 2 with its planner links on free UDP ports (PX4's defaults, 14540+,
     may belong to another flight on the machine), signed with `signing_key` if given."""
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     base = free_udp_port_block(8)
     ports = iter(range(base, base + 8))
@@ -46,8 +46,8 @@ def example2_on_free_ports(directory: Path, *, signing_key: Path | None = None) 
 
 def max_boundary_excess_m(summary: dict, out: Path, mission: Path) -> float:
     """How far (m) any vehicle's true centre went outside the area in the whole recording."""
-    from bridge.config import load_and_resolve
-    from bridge.demo import read_ground_truth
+    from bridge.mission import load_and_resolve
+    from bridge.apps.demo import read_ground_truth
     from planner.metrics import boundary_excess_m
 
     plan = load_and_resolve(mission)
@@ -161,9 +161,9 @@ def test_stalled_planner_step_holds_real_arducopter_vehicles(tmp_path: Path, ard
     the vehicles stop within life + brake time, not after GUID_TIMEOUT of flying the last velocity
     on; and unsigned or wrongly signed LAND, DISARM and setpoints from someone else on the planner
     links change nothing on real ArduCopter (which obeys them unsigned when no key is set)."""
-    from bridge.config import load_and_resolve
-    from bridge.demo import Backend, read_ground_truth
-    from bridge.flight import FlightSettings, SwarmFlight, swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
+    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
     from bridge.procs import popen_child
 
     key = tmp_path / "key.hex"

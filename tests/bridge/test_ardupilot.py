@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge.ardupilot_sitl import (
+from bridge.backends.ardupilot import (
     ARDUPILOT_ENV,
     HOW_TO_GET_ARDUPILOT,
     ArduPilotNotFoundError,
@@ -26,11 +26,11 @@ from bridge.autopilots.ardupilot import (
     CopterMode,
     guid_timeout_s,
 )
-from bridge.codecs import Heartbeat, MavCmd, MavModeFlag
-from bridge.config import load_and_resolve
+from bridge.mavlink.codecs import Heartbeat, MavCmd, MavModeFlag
+from bridge.mission import load_and_resolve
 from bridge.errors import ConfigError
-from bridge.flight import _choose_autopilot
-from bridge.sitl_common import port_free
+from bridge.flight.controller import _choose_autopilot
+from bridge.backends.common import port_free
 
 
 def _hb(custom_mode: int, *, base_mode: int = 1 | 128, autopilot: int = 3) -> Heartbeat:

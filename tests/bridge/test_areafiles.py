@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bridge.areafiles import read_area_file, read_geojson_area, read_plan_area
+from bridge.mission.areafiles import read_area_file, read_geojson_area, read_plan_area
 from bridge.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parents[2]

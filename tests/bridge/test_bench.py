@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from bridge import bench
-from bridge.cli import main
+from bridge.apps import bench
+from bridge.apps.cli import main
 
 pytest.importorskip("pyrvo")
 

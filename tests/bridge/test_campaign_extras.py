@@ -7,7 +7,7 @@ import sys
 
 import pytest
 
-from bridge.campaign import connect_scheduler
+from bridge.apps.campaign import connect_scheduler
 from bridge.errors import ConfigError
 
 

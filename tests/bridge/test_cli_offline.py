@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 from matplotlib.image import imread
 
-from bridge import cli
-from bridge.cli import main
-from bridge.outputs import TRAJECTORY_COLUMNS, read_trajectory_csv
+from bridge.apps import cli
+from bridge.apps.cli import main
+from bridge.apps.outputs import TRAJECTORY_COLUMNS, read_trajectory_csv
 from tests.support.config_helpers import paper_mission, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -39,7 +39,7 @@ def test_every_command_module_registers_and_a_missing_one_fails_loudly(
         assert f" {command} " in stdout, command
     # A listed module that does not import is a broken install: building the CLI raises rather
     # than leaving its commands out of `--help`.
-    monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, "bridge.commands.no_such_module"))
+    monkeypatch.setattr(cli, "COMMAND_MODULES", (*cli.COMMAND_MODULES, "bridge.apps.commands.no_such_module"))
     with pytest.raises(ModuleNotFoundError, match="no_such_module"):
         cli.build_app()
 
@@ -177,7 +177,7 @@ def test_validate_prints_the_geographic_summary(capsys: pytest.CaptureFixture[st
 
 
 def test_simulate_geographic_mission_reports_final_latlon(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from bridge.geo import MissionFrame
+    from bridge.mission.geo import MissionFrame
 
     out = tmp_path / "geo"
     code, _, err = run(["simulate", str(ROOT / "configs/paper_example2_geo.yaml"), "--out", str(out),

@@ -13,7 +13,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
-from bridge.config import (
+from bridge.mission import (
     MissionErrors,
     MissionPlan,
     load_and_resolve,
@@ -21,9 +21,9 @@ from bridge.config import (
     parse_mission,
     resolve_mission,
 )
-from bridge.config import checks
+from bridge.mission import checks
 from bridge.errors import ConfigError
-from bridge.geo import MissionFrame
+from bridge.mission.geo import MissionFrame
 from planner.density import GaussianMixtureDensity, RasterDensity, UniformDensity
 from tests.support.config_helpers import PENTAGON, paper_mission, write_yaml
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge.estimation import CvFilter, FilterParams
+from bridge.flight.estimation import CvFilter, FilterParams
 
 RATE_HZ = 10.0
 

@@ -1,4 +1,4 @@
-"""The speed margin's response-time fit (`bridge.flight._LagEstimate`) on a first-order follower:
+"""The speed margin's response-time fit (`bridge.flight.controller._LagEstimate`) on a first-order follower:
 it finds the time constant through telemetry noise, and keeps the prior without manoeuvres."""
 
 from __future__ import annotations
@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge.flight import _LagEstimate
+from bridge.flight.controller import _LagEstimate
 
 
 def _fly(time_constant_s: float, *, noise_m_s: float, steps: int = 3000, seed: int = 0) -> _LagEstimate:

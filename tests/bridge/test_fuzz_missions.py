@@ -5,7 +5,7 @@ a whole subtree replaced by a value of the wrong type, NaN, an infinity, a huge 
 integers beyond any float), a unicode string; a required key deleted; an unknown (unicode) key
 added; the area replaced by a non-convex, self-intersecting or degenerate polygon; the whole
 file replaced by random text. Each is written as a real YAML file and run through
-`bridge.cli.main(["validate", FILE])`. Every invalid one must give exit 2 and a one-line
+`bridge.apps.cli.main(["validate", FILE])`. Every invalid one must give exit 2 and a one-line
 message that names the mutated field (or an enclosing one), never a traceback. Mutations that
 may stay valid (a unicode mission or swarm name) must give 0 or 2, never a traceback.
 """
@@ -24,7 +24,7 @@ import yaml
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
-from bridge.cli import main
+from bridge.apps.cli import main
 from tests.support.config_helpers import paper_mission
 from tests.bridge.test_validate_cli import geo_mission
 

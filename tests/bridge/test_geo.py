@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from bridge.errors import GeographyError
-from bridge.geo import (
+from bridge.mission.geo import (
     GeodeticPoint,
     MissionFrame,
     VehicleFrame,

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 from dataclasses import replace
 
-from bridge.bench import paper_campaign_setup
-from bridge.campaign import run_rows
-from bridge.outputs import write_runs_csv
+from bridge.apps.bench import paper_campaign_setup
+from bridge.apps.campaign import run_rows
+from bridge.apps.outputs import write_runs_csv
 
 
 def test_two_workers_write_the_serial_runs_csv_byte_for_byte(tmp_path) -> None:

@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 
 from bridge.autopilots import autopilot_for
 from bridge.autopilots import px4
-from bridge.codecs import Heartbeat, MavCmd
+from bridge.mavlink.codecs import Heartbeat, MavCmd
 
 
 def _hb(custom_mode: int, *, base_mode: int = 1 | 128, autopilot: int = 12) -> Heartbeat:

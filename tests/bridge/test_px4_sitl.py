@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from bridge import codecs
-from bridge.config import load_and_resolve
+from bridge.mavlink import codecs
+from bridge.mission import load_and_resolve
 from bridge.errors import ConfigError
-from bridge.px4_sitl import (
+from bridge.backends.px4 import (
     HOW_TO_GET_PX4,
     PX4_ENV,
     Px4NotFoundError,
@@ -187,7 +187,7 @@ def test_traffic_report_decodes_to_where_the_vehicle_is() -> None:
 
 
 def test_truth_csv_columns_are_the_built_in_simulators() -> None:
-    from bridge.px4_sitl import TRUTH_CSV_HEADER
+    from bridge.backends.px4 import TRUTH_CSV_HEADER
     from sitl.simulator import TRUTH_CSV_HEADER as SITL_HEADER
 
     assert TRUTH_CSV_HEADER == SITL_HEADER

@@ -6,8 +6,8 @@ import fnmatch
 import tomllib
 from pathlib import Path
 
-from bridge.demo import DEFAULT_DEMO_MISSION
-from bridge.resources import configs_dir, shipped_config
+from bridge.apps.demo import DEFAULT_DEMO_MISSION
+from bridge.apps.resources import configs_dir, shipped_config
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -13,8 +13,8 @@ import math
 import numpy as np
 import pytest
 
-from bridge import codecs
-from bridge.mavlink_link import SetpointStreamer, VehicleLink, hold_setpoint
+from bridge.mavlink import codecs
+from bridge.mavlink.link import SetpointStreamer, VehicleLink, hold_setpoint
 
 
 class FakeClock:
@@ -86,7 +86,7 @@ def test_a_failing_hold_falls_back_to_the_setpoints_own_vz_and_is_logged_once(ca
         raise RuntimeError("no altitude yet")
 
     link.set_stream_setpoint(_setpoint(1.0, 1.0, 0.2), expires_s=100.0, hold=broken)
-    with caplog.at_level(logging.ERROR, logger="bridge.mavlink_link"):
+    with caplog.at_level(logging.ERROR, logger="bridge.mavlink.link"):
         held = [link.setpoint_for_period(100.0 + 0.1 * k) for k in range(1, 4)]
     assert all((h.vx, h.vy, h.vz) == (0.0, 0.0, 0.2) for h in held)
     assert link.stats.setpoints_expired == 3

@@ -1,6 +1,6 @@
 """MAVLink 2 signing keys: the key file's two forms, its permissions, and a key that never prints.
 
-Real files in `tmp_path`; the CLI run in-process (`bridge.cli.main`) for the operator's view:
+Real files in `tmp_path`; the CLI run in-process (`bridge.apps.cli.main`) for the operator's view:
 exit 2, the field named, and the key nowhere in the output.
 """
 
@@ -13,10 +13,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bridge.cli import main
-from bridge.config import load_and_resolve
+from bridge.apps.cli import main
+from bridge.mission import load_and_resolve
 from bridge.errors import ConfigError
-from bridge.signing import (
+from bridge.mavlink.signing import (
     LinkSigning,
     SigningKey,
     configure_connection,
@@ -25,7 +25,7 @@ from bridge.signing import (
     read_key_file,
     signing_timestamp,
 )
-from bridge.sitl_launch import build_manifest
+from bridge.backends.builtin import build_manifest
 from tests.integration.test_fly_mission_files import mission_variant
 
 KEY = bytes(range(32))
@@ -142,7 +142,7 @@ def test_manifest_gives_every_simulated_vehicle_the_mission_key(tmp_path: Path) 
 
 
 def test_manifest_file_is_owner_only(tmp_path: Path) -> None:
-    from bridge.sitl_launch import write_manifest
+    from bridge.backends.builtin import write_manifest
 
     path = write_manifest(build_manifest(load_and_resolve(signed_mission(tmp_path, KEY.hex()))), tmp_path / "m.json")
     assert os.stat(path).st_mode & 0o077 == 0

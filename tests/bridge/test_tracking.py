@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.tracking import TrackingParams, TrackReport, TrackTable
+from bridge.flight.tracking import TrackingParams, TrackReport, TrackTable
 
 
 def _report(key: int, t_s: float, pos=(0.0, 0.0), vel=(1.0, 0.0)) -> TrackReport:

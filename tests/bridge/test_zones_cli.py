@@ -49,13 +49,13 @@ def test_the_l_field_validates_non_convex_with_both_zones(capsys: pytest.Capture
 
 
 def test_a_mission_without_zones_resolves_without_free_space() -> None:
-    from bridge.config import load_and_resolve
+    from bridge.mission import load_and_resolve
 
     assert load_and_resolve(ROOT / "configs/paper_example2.yaml").free_space is None
 
 
 def test_a_non_convex_area_without_zones_is_a_free_space(tmp_path: Path) -> None:
-    from bridge.config import load_and_resolve
+    from bridge.mission import load_and_resolve
 
     data = _square_mission([])
     data["area"] = {"enu_m": [[0, 0], [10, 0], [10, 4], [4, 4], [4, 10], [0, 10]]}
@@ -166,8 +166,8 @@ def _geo_pentagon_disc(tmp_path: Path) -> Path:
 
 def test_the_flight_mission_carries_the_free_space(tmp_path: Path) -> None:
     """What each `fly --swarm` process plans in: F itself, zones and all, never the hull alone."""
-    from bridge.config import load_and_resolve
-    from bridge.flight import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
+    from bridge.flight.controller import swarm_mission_from_plan
 
     plan = load_and_resolve(_geo_pentagon_disc(tmp_path))
     for swarm in ("S1", "S2"):
@@ -178,8 +178,8 @@ def test_the_flight_mission_carries_the_free_space(tmp_path: Path) -> None:
 
 
 def test_a_non_convex_area_reaches_the_flight_mission_as_free_space(tmp_path: Path) -> None:
-    from bridge.config import load_and_resolve
-    from bridge.flight import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
+    from bridge.flight.controller import swarm_mission_from_plan
 
     data = _square_mission([])
     data["origin"] = {"lat_deg": 46.8, "lon_deg": -71.2}
@@ -194,7 +194,7 @@ def test_the_fault_campaign_refuses_zones_before_anything_is_commanded(
     tmp_path: Path, nothing_commanded: list[str]
 ) -> None:
     """Its cases and bounds are written for convex areas: a mission with zones is refused."""
-    from bridge.config import load_and_resolve
+    from bridge.mission import load_and_resolve
     from bridge.errors import ConfigError
 
     plan = load_and_resolve(_geo_pentagon_disc(tmp_path))
@@ -207,7 +207,7 @@ def test_the_fault_campaign_refuses_zones_before_anything_is_commanded(
 # --- the shipped missions with zones, simulated offline --------------------------------------
 @pytest.mark.parametrize("name", ["paper_pentagon_disc", "l_field_zones", "plan_l_field_zones", "geojson_park_holes"])
 def test_shipped_zone_missions_simulate_to_convergence_clear_of_the_zones(tmp_path: Path, name: str) -> None:
-    from bridge.commands.offline import run_simulate
+    from bridge.apps.commands.offline import run_simulate
 
     summary = run_simulate(ROOT / f"configs/{name}.yaml", tmp_path)
     assert summary["converged"], summary["steps"]
@@ -218,14 +218,14 @@ def test_shipped_zone_missions_simulate_to_convergence_clear_of_the_zones(tmp_pa
 
 
 def test_a_mission_without_zones_has_no_zone_keys_in_its_summary(tmp_path: Path) -> None:
-    from bridge.commands.offline import run_simulate
+    from bridge.apps.commands.offline import run_simulate
 
     summary = run_simulate(ROOT / "configs/paper_example2.yaml", tmp_path, max_steps=5)
     assert "zone_violations" not in summary and "min_zone_clearance_m" not in summary
 
 
 def test_montecarlo_draws_starts_clear_of_the_zones_and_counts_zone_violations(tmp_path: Path) -> None:
-    from bridge.commands.offline import run_montecarlo
+    from bridge.apps.commands.offline import run_montecarlo
 
     summary = run_montecarlo(ROOT / "configs/paper_pentagon_disc.yaml", tmp_path, runs=2, seed=1)
     assert summary["runs_with_collision"] == 0
@@ -248,7 +248,7 @@ def _abraham(tmp_path: Path, fence_extra: dict[str, Any]) -> Path:
 
 
 def _latlon(enu: tuple[float, float]) -> list[float]:
-    from bridge.geo import MissionFrame
+    from bridge.mission.geo import MissionFrame
 
     lat, lon = MissionFrame.at(46.8033, -71.2180, 95.0).enu_to_geodetic([list(enu)])[0][:2]
     return [float(lat), float(lon)]

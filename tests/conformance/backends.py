@@ -2,8 +2,8 @@
 
 Both give the same thing: vehicles, each with the UDP port it sends to (where a `Client`
 listens) and a ground-truth reader independent of what the vehicle reports over MAVLink (PX4's
-SIH display link through `bridge.px4_sitl.TruthMonitor`; the simulator's true state). PX4 is
-started with `bridge.px4_sitl.Px4Fleet` on instance numbers nobody else on the machine is using
+SIH display link through `bridge.backends.px4.TruthMonitor`; the simulator's true state). PX4 is
+started with `bridge.backends.px4.Px4Fleet` on instance numbers nobody else on the machine is using
 (free ports, no live daemon socket), with no traffic source and no GCS link, so the scenario's
 client is the only one talking to it.
 """
@@ -18,9 +18,9 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from bridge.netports import free_udp_port_block
-from bridge.px4_sitl import Px4Fleet, Px4Install, Px4VehicleSpec, socket_path
-from bridge.sitl_common import ned_from_home_m
+from bridge.apps.netports import free_udp_port_block
+from bridge.backends.px4 import Px4Fleet, Px4Install, Px4VehicleSpec, socket_path
+from bridge.backends.common import ned_from_home_m
 from sitl.geodesy import GeodeticPoint
 from sitl.manifest import AdsbConfig, manifest_for_count
 from sitl.simulator import SimulatorHandle
@@ -133,7 +133,7 @@ def free_px4_instances(count: int, *, first: int = 20) -> list[int]:
 
 
 class Px4Backend:
-    """Real PX4 v1.17 SITL instances (SIH), through `bridge.px4_sitl.Px4Fleet`."""
+    """Real PX4 v1.17 SITL instances (SIH), through `bridge.backends.px4.Px4Fleet`."""
 
     name = "px4"
 

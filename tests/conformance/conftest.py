@@ -17,7 +17,7 @@ import threading
 
 import pytest
 
-from bridge.px4_sitl import HOW_TO_GET_PX4, Px4NotFoundError, find_px4
+from bridge.backends.px4 import HOW_TO_GET_PX4, Px4NotFoundError, find_px4
 from tests.conformance.backends import Px4Backend, SitlBackend
 from tests.conformance.run import VEHICLES, run_scripts
 

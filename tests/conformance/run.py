@@ -66,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     n = VEHICLES
     if args.backend == "px4":
-        from bridge.px4_sitl import find_px4
+        from bridge.backends.px4 import find_px4
         from tests.conformance.backends import Px4Backend
         backend = Px4Backend(find_px4(None), n)
     else:

@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge.config import load_and_resolve
-from bridge.demo import check_tlog
+from bridge.mission import load_and_resolve
+from bridge.apps.demo import check_tlog
 from planner.sim import simulate
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
 
@@ -36,7 +36,7 @@ AGREEMENT_TOL_M = 15.0
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, object]:
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     tmp = tmp_path_factory.mktemp("demo")
     mission = mission_variant(tmp, free_udp_port_block(vehicle_count()))

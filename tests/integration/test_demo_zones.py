@@ -26,7 +26,7 @@ COST_TOL_RELATIVE = 0.02
 
 @pytest.fixture(scope="module")
 def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, object]:
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     tmp = tmp_path_factory.mktemp("demo-zones")
     mission = mission_variant(tmp, free_udp_port_block(vehicle_count(SOURCE)), source=SOURCE)

@@ -1,6 +1,6 @@
 """The fault campaign, each case flown through the simulator over UDP.
 
-Each case is `bridge.faults.run_case`: the built-in simulator in this process (its true state
+Each case is `bridge.apps.faults.run_case`: the built-in simulator in this process (its true state
 sampled at 50 Hz), one real `swarmcover fly --swarm NAME --land-at-end` process per swarm on
 127.0.0.1. `CaseResult.problems` lists every stated bound a run broke: a true contact, a
 vehicle in OFFBOARD without setpoints for longer than COM_OF_LOSS_T (+ a tick), left in
@@ -18,7 +18,7 @@ from pathlib import Path
 
 import pytest
 
-from bridge.faults import COM_OF_LOSS_T_S, HOLD_MARGIN_S, STALE_BOUND_S, fault_cases, run_case, summary_table
+from bridge.apps.faults import COM_OF_LOSS_T_S, HOLD_MARGIN_S, STALE_BOUND_S, fault_cases, run_case, summary_table
 
 CASES = {c.name: c for c in fault_cases()}
 VEHICLES = 8

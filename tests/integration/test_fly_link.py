@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge import codecs
+from bridge.mavlink import codecs
 from bridge.errors import CommandRejectedError, LinkTimeoutError
-from bridge.mavlink_link import SetpointStreamer, VehicleLink
+from bridge.mavlink.link import SetpointStreamer, VehicleLink
 
 
 class FakeVehicle:
@@ -136,8 +136,8 @@ def test_streamer_sends_velocity_setpoints_at_the_rate_and_heartbeats(link_and_v
 
 
 def _local_mission(tmp_path, base_port: int):
-    from bridge.config import load_and_resolve
-    from bridge.flight import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
+    from bridge.flight.controller import swarm_mission_from_plan
     from tests.integration.test_fly_mission_files import mission_variant
 
     plan = load_and_resolve(mission_variant(tmp_path, base_port))
@@ -145,7 +145,7 @@ def _local_mission(tmp_path, base_port: int):
 
 
 def test_fly_names_every_vehicle_that_never_answers(tmp_path, free_udp_base_port) -> None:
-    from bridge.flight import FlightSettings, SwarmFlight
+    from bridge.flight.controller import FlightSettings, SwarmFlight
 
     mission = _local_mission(tmp_path, free_udp_base_port(8))
     flight = SwarmFlight(mission, settings=FlightSettings(heartbeat_timeout_s=0.5))
@@ -156,7 +156,7 @@ def test_fly_names_every_vehicle_that_never_answers(tmp_path, free_udp_base_port
 
 def test_fly_refuses_an_autopilot_it_has_no_strategy_for_before_commanding_anything(tmp_path, free_udp_base_port) -> None:
     from bridge.errors import PreflightError
-    from bridge.flight import FlightSettings, SwarmFlight
+    from bridge.flight.controller import FlightSettings, SwarmFlight
 
     base = free_udp_base_port(8)
     mission = _local_mission(tmp_path, base)

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 import yaml
 
-from bridge.config import load_and_resolve
+from bridge.mission import load_and_resolve
 from bridge.errors import ConfigError
-from bridge.sitl_launch import build_manifest
+from bridge.backends.builtin import build_manifest
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"
@@ -97,7 +97,7 @@ def wait_for_truth(path: Path, predicate, *, timeout_s: float, what: str) -> dic
 
 def swarmcover(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess[str]:
     """Run the real CLI in a subprocess."""
-    return subprocess.run([sys.executable, "-m", "bridge.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "bridge.apps.cli", *args], capture_output=True, text=True,
                           timeout=timeout_s)
 
 

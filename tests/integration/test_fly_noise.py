@@ -15,8 +15,8 @@ from pathlib import Path
 
 import yaml
 
-from bridge.config import load_and_resolve
-from bridge.netports import free_udp_port_block
+from bridge.mission import load_and_resolve
+from bridge.apps.netports import free_udp_port_block
 from planner.algorithm import clearance_floor_m
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
 
@@ -42,7 +42,7 @@ def test_example2_with_1m_gps_noise_converges_with_measured_margins(tmp_path: Pa
     assert summary["min_clearance_m"] >= floor_m, (summary["min_clearance_m"], floor_m)
     for name, rep in summary["swarm_reports"].items():
         noise = list(rep["position_noise_m"].values())
-        # Covariance matching over a 50-sample window (bridge/estimation.py) reads low when the
+        # Covariance matching over a 50-sample window (bridge/flight/estimation.py) reads low when the
         # predicted variance it subtracts is a manoeuvring vehicle's and high while one manoeuvres:
         # 0.73-1.30 m seen for 1 m.
         assert len(noise) == 4 and all(0.6 * NOISE_M <= v <= 1.5 * NOISE_M for v in noise), (name, noise)

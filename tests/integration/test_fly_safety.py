@@ -20,10 +20,10 @@ from pathlib import Path
 import pytest
 
 from bridge.autopilots import px4
-from bridge.config import load_and_resolve
+from bridge.mission import load_and_resolve
 from bridge.errors import CommandRejectedError
-from bridge.flight import FlightSettings, SwarmFlight, swarm_mission_from_plan
-from bridge.sitl_launch import SimulatorProcess, build_manifest, write_manifest
+from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
+from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest
 from tests.integration.test_fly_mission_files import (
     heartbeat_modes,
     mission_variant,
@@ -86,7 +86,7 @@ def test_sigint_during_flight_leaves_every_vehicle_in_hold(tmp_path: Path, free_
     mission = mission_variant(tmp_path, base)
     sim, truth = _start_sim(tmp_path, mission)
     try:
-        fly = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fly", str(mission), "--no-live"],
+        fly = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--no-live"],
                                stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
         try:
             # In OFFBOARD and up (the OFFBOARD takeoff climbs under the planner).
@@ -118,7 +118,7 @@ def test_supervisor_killed_then_restarted_planners_take_over_airborne_vehicles(t
     mission = mission_variant(tmp_path, base)
     sim, truth = _start_sim(tmp_path, mission)
     try:
-        fly = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fly", str(mission), "--no-live"],
+        fly = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--no-live"],
                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
             wait_for_truth(truth, lambda rows: len(rows) == 8 and all(

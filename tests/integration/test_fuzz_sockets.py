@@ -20,7 +20,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.mavlink_link import VehicleLink
+from bridge.mavlink.link import VehicleLink
 from sitl.geodesy import GeodeticPoint
 from sitl.manifest import manifest_for_count
 from sitl.simulator import SimulatorHandle
@@ -84,7 +84,7 @@ def damaged_datagram(draw: st.DrawFn, *, system_id: int) -> tuple[str, bytes]:
 # --- the bridge's socket ---------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def bridge_link():
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     port = free_udp_port_block(1)
     link = VehicleLink("v1", f"udpin:127.0.0.1:{port}", system_id=1).open()
@@ -160,7 +160,7 @@ def test_bridge_survives_a_burst_of_random_datagrams_and_flies_on(bridge_link) -
 # --- the simulator's socket ------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def simulator():
-    from bridge.netports import free_udp_port_block
+    from bridge.apps.netports import free_udp_port_block
 
     port = free_udp_port_block(1)
     m = replace(manifest_for_count(1, HOME, base_port=port), gcs_port=None)

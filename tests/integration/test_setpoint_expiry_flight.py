@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.config import load_and_resolve
-from bridge.flight import FlightSettings, SwarmFlight, swarm_mission_from_plan
-from bridge.sitl_launch import build_manifest
+from bridge.mission import load_and_resolve
+from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
+from bridge.backends.builtin import build_manifest
 from sitl.manifest import manifest_from_dict
 from sitl.simulator import SimulatorHandle
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count
@@ -72,7 +72,7 @@ def test_stalled_planner_step_holds_the_swarm_within_the_setpoint_life(tmp_path:
     truth.thread.start()
     other = None
     try:
-        other = subprocess.Popen([sys.executable, "-m", "bridge.cli", "fly", str(mission), "--swarm", "S2",
+        other = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--swarm", "S2",
                                   "--duration", "14", "--no-live"],
                                  stdout=subprocess.DEVNULL, stderr=open(tmp_path / "s2.log", "wb"))
         flight = SwarmFlight(swarm_mission_from_plan(plan, "S1"), duration_s=10.0,

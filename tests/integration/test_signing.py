@@ -25,9 +25,9 @@ import pytest
 import yaml
 
 from bridge.autopilots.px4 import Px4Autopilot
-from bridge.codecs import MavResult, velocity_setpoint
-from bridge.mavlink_link import SetpointStreamer, VehicleLink
-from bridge.signing import LinkSigning, SigningKey
+from bridge.mavlink.codecs import MavResult, velocity_setpoint
+from bridge.mavlink.link import SetpointStreamer, VehicleLink
+from bridge.mavlink.signing import LinkSigning, SigningKey
 from sitl.geodesy import GeodeticPoint
 from sitl.manifest import manifest_for_count
 from sitl.simulator import SimulatorHandle

@@ -65,8 +65,8 @@ def test_verdict_uses_the_second_half_of_the_planning_window() -> None:
 
 def test_roles_are_named_from_command_lines() -> None:
     assert soak.role_of(["python", "-m", "sitl", "--manifest", "m.json"]) == "sitl"
-    assert soak.role_of(["python", "-m", "bridge.cli", "fly", "m.yaml", "--swarm", "S2"]) == "fly-S2"
-    assert soak.role_of(["python", "-m", "bridge.cli", "demo", "m.yaml"]) == "demo"
+    assert soak.role_of(["python", "-m", "bridge.apps.cli", "fly", "m.yaml", "--swarm", "S2"]) == "fly-S2"
+    assert soak.role_of(["python", "-m", "bridge.apps.cli", "demo", "m.yaml"]) == "demo"
 
 
 def check_soak(out: Path, duration_s: float) -> dict:

@@ -22,7 +22,7 @@ import pytest
 import yaml
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.config import load_and_resolve
+from bridge.mission import load_and_resolve
 from tests.integration.test_fly_mission_files import last_truth_by_vehicle, mission_variant, read_truth
 
 #: A system id the mission never names.
@@ -98,7 +98,7 @@ def test_spoofed_telemetry_from_other_system_ids_is_ignored_counted_and_unanswer
     ids = {v.port: v.system_id for v in plan.vehicles}
     assert len(ids) == 2
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.cli", "demo", str(mission), "--out", str(out),
+    proc = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--out", str(out),
                              "--no-live", "--duration", "8", "--timeout", "90"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     spoofer = Spoofer()

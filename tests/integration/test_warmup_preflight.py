@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bridge.config import load_and_resolve
+from bridge.mission import load_and_resolve
 from bridge.errors import PreflightError
-from bridge.flight import SwarmFlight, swarm_mission_from_plan
-from bridge.sitl_launch import build_manifest
+from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
+from bridge.backends.builtin import build_manifest
 from sitl.manifest import manifest_from_dict
 from sitl.simulator import SimulatorHandle
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count

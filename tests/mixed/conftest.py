@@ -8,8 +8,8 @@ from collections.abc import Iterator
 
 import pytest
 
-from bridge.ardupilot_sitl import ArduPilotInstall
-from bridge.px4_sitl import Px4Install
+from bridge.backends.ardupilot import ArduPilotInstall
+from bridge.backends.px4 import Px4Install
 from tests.support.autopilots import LeftBehind, px4_sockets_left, require_ardupilot, require_px4
 
 

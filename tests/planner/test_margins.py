@@ -4,7 +4,7 @@ Two one-vehicle swarms of a square both head for its centroid (each is alone in 
 tessellation), so they must stop short of each other. With a margin `m` on both, the planner
 keeps discs of radius `r + m` apart along the whole straight-line motion (the safety pass's
 contact radii), so the final gap grows by `2 m` over the margin-free run. This is what the
-flight's automatic margin (`bridge.tracking.MarginModel`) feeds each control period.
+flight's automatic margin (`bridge.flight.tracking.MarginModel`) feeds each control period.
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from bridge.px4_sitl import Px4Install
+from bridge.backends.px4 import Px4Install
 from tests.support.autopilots import LeftBehind, px4_sockets_left, require_px4
 
 

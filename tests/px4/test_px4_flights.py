@@ -22,7 +22,7 @@ from tests.px4.conftest import _px4_pids
 from tests.support.stall import check_stalled_planner_held
 
 REPO = Path(__file__).resolve().parents[2]
-SWARMCOVER = [sys.executable, "-m", "bridge.cli"]
+SWARMCOVER = [sys.executable, "-m", "bridge.apps.cli"]
 
 
 def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
@@ -47,7 +47,7 @@ def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
 
 
 def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -> None:
-    from bridge.autopilot_faults import run_case
+    from bridge.apps.autopilot_faults import run_case
 
     result = run_case("link_cut", tmp_path / "link_cut")
     assert result.ok, (result.problems, result.figures, result.modes)
@@ -58,7 +58,7 @@ def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -
 
 
 def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path) -> None:
-    from bridge.autopilot_faults import run_case
+    from bridge.apps.autopilot_faults import run_case
 
     result = run_case("refused_arm", tmp_path / "refused_arm")
     assert result.ok, (result.problems, result.figures, result.modes)
@@ -66,9 +66,9 @@ def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path)
 
 
 def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path) -> None:
-    from bridge.config import load_and_resolve
-    from bridge.demo import Backend, read_ground_truth
-    from bridge.autopilot_faults import write_case_mission
+    from bridge.mission import load_and_resolve
+    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.apps.autopilot_faults import write_case_mission
 
     key = tmp_path / "key.hex"
     key.write_text("ab" * 32 + "\n")
@@ -95,7 +95,7 @@ def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path
 
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGKILL])
 def test_px4_instances_end_with_their_parent(tmp_path: Path, how: signal.Signals) -> None:
-    from bridge.autopilot_faults import write_case_mission
+    from bridge.apps.autopilot_faults import write_case_mission
 
     mission = write_case_mission("orphans", tmp_path)
     proc = subprocess.Popen([*SWARMCOVER, "sitl", str(mission), "--autopilot", "px4"], cwd=REPO,
@@ -141,11 +141,11 @@ def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
     """The setpoint expiry on real PX4: a planner step hung for 3 s mid-flight. The streamed setpoints
     expire into holds, so PX4 brakes to a hover instead of flying on at the last velocity."""
 
-    from bridge.config import load_and_resolve
-    from bridge.demo import Backend, read_ground_truth
-    from bridge.flight import FlightSettings, SwarmFlight, swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
+    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
     from bridge.procs import popen_child
-    from bridge.autopilot_faults import write_case_mission
+    from bridge.apps.autopilot_faults import write_case_mission
 
     mission = write_case_mission("stall", tmp_path)
     plan = load_and_resolve(mission)

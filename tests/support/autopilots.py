@@ -15,8 +15,8 @@ from pathlib import Path
 import psutil
 import pytest
 
-from bridge.ardupilot_sitl import HOW_TO_GET_ARDUPILOT, ArduPilotInstall, ArduPilotNotFoundError, find_ardupilot
-from bridge.px4_sitl import HOW_TO_GET_PX4, Px4Install, Px4NotFoundError, find_px4, socket_path
+from bridge.backends.ardupilot import HOW_TO_GET_ARDUPILOT, ArduPilotInstall, ArduPilotNotFoundError, find_ardupilot
+from bridge.backends.px4 import HOW_TO_GET_PX4, Px4Install, Px4NotFoundError, find_px4, socket_path
 
 
 def require_px4() -> Px4Install:

@@ -2,7 +2,7 @@
 
 Prints a table of medians and ratios (the `fast_step` rows also against `plan_step`, the
 `montecarlo` rows in runs per minute) and, with `--json FILE`, writes the rows to FILE (a JSON
-list, one object per row; keys documented in `bridge.bench.BenchRow` and
+list, one object per row; keys documented in `bridge.apps.bench.BenchRow` and
 `benchmarks/README.md`) and the machine facts, growth exponents and settings to the sidecar
 `FILE` with the suffix `.meta.json`; `--markdown FILE` writes the table for the README.
 """
@@ -121,8 +121,7 @@ def register(app: typer.Typer) -> None:
         """Time tessellation, ORCA and the whole step against shapely and pyrvo."""
         from dataclasses import replace
 
-        from bridge import bench as harness
-
+        from bridge.apps import bench as harness
         config = harness.BenchConfig.quick() if quick else harness.BenchConfig()
         changes: dict = {
             "scenes": _csv(scenes, harness.SCENE_KINDS, "--scenes"),

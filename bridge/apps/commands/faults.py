@@ -1,6 +1,6 @@
 """`swarmcover faults [--quick] --out DIR`: the fault campaign through the simulator.
 
-Flies each fault case of `bridge.faults` (loss and latency, position noise at paper and field
+Flies each fault case of `bridge.apps.faults` (loss and latency, position noise at paper and field
 scale, a link cut, a silent vehicle, a dropout and rejoin, a reboot, a killed planner, a refused
 arm under both failsafe policies) and prints the summary table (also `DIR/campaign.md`, with
 every figure in `DIR/campaign.json`). Exit 1 when any case broke a stated bound.
@@ -39,7 +39,7 @@ def register(app: typer.Typer) -> None:
             _autopilot_campaign(out, autopilot=autopilot, cases=tuple(case or ()), px4_path=px4,
                                 ardupilot_path=ardupilot)
             return
-        from bridge.faults import run_campaign, summary_table
+        from bridge.apps.faults import run_campaign, summary_table
 
         results = run_campaign(out, quick=quick, runs=runs, only=tuple(case or ()), base_port=base_port)
         print(summary_table(results))
@@ -54,7 +54,7 @@ def register(app: typer.Typer) -> None:
 
 def _autopilot_campaign(out: Path, *, autopilot: str, cases: tuple[str, ...], px4_path: str | None,
                         ardupilot_path: str | None) -> None:
-    from bridge.autopilot_faults import AUTOPILOTS, CASES, run_campaign_on, summary_table
+    from bridge.apps.autopilot_faults import AUTOPILOTS, CASES, run_campaign_on, summary_table
     from bridge.errors import ConfigError
 
     if autopilot not in AUTOPILOTS:
@@ -63,11 +63,11 @@ def _autopilot_campaign(out: Path, *, autopilot: str, cases: tuple[str, ...], px
         if name not in CASES:
             raise ConfigError("--case", f"unknown case {name!r} on {autopilot}; known: {', '.join(CASES)}")
     if autopilot == "px4":
-        from bridge.px4_sitl import find_px4
+        from bridge.backends.px4 import find_px4
 
         find_px4(px4_path)  # exit 2 naming --px4 before anything starts
     else:
-        from bridge.ardupilot_sitl import find_ardupilot
+        from bridge.backends.ardupilot import find_ardupilot
 
         find_ardupilot(ardupilot_path)  # exit 2 naming --ardupilot before anything starts
     results = run_campaign_on(out, cases=cases, autopilot=autopilot, px4_path=px4_path, ardupilot_path=ardupilot_path)

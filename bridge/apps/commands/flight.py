@@ -1,12 +1,12 @@
 """Flight commands: `fly` (one planner process per swarm) and `demo` (simulator + planners + report).
 
 `swarmcover fly MISSION --swarm NAME` flies one swarm in this process. Without `--swarm` it
-starts one such process per swarm and supervises them (`bridge.demo.supervise_swarms`): they
+starts one such process per swarm and supervises them (`bridge.apps.supervise.supervise_swarms`): they
 share nothing but what their vehicles observe. Ctrl-C or SIGTERM asks every swarm to hold
 (and, with `--land-at-end`, land) before exiting.
 
 `swarmcover demo [MISSION] --out DIR` runs the built-in simulator for every vehicle, flies
-every swarm to convergence over real UDP, lands and writes the report (`bridge.demo`).
+every swarm to convergence over real UDP, lands and writes the report (`bridge.apps.demo`).
 """
 
 from __future__ import annotations
@@ -127,9 +127,9 @@ def fly_one_swarm(
     live: bool = True,
 ) -> dict[str, Any]:
     """Fly one swarm of a mission in this process; returns its report (also written to `report_path`)."""
-    from bridge.config import load_and_resolve
-    from bridge.flight import SwarmFlight, swarm_mission_from_plan
-    from bridge.liveview import LiveView, write_status_file
+    from bridge.mission import load_and_resolve
+    from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
+    from bridge.apps.liveview import LiveView, write_status_file
 
     plan = load_and_resolve(mission_path)
     mission = swarm_mission_from_plan(plan, swarm)
@@ -164,7 +164,7 @@ def fly_one_swarm(
         report = flight.report.as_dict()
         report["error"] = None if error is None else f"{type(error).__name__}: {error}"
         if report_path is not None:
-            from bridge.outputs import write_json
+            from bridge.apps.outputs import write_json
 
             write_json(report_path, report)
     _print_swarm_report(report)
@@ -229,8 +229,8 @@ def register(app: typer.Typer) -> None:
             fly_one_swarm(mission, swarm, duration_s=duration, land_at_end=land_at_end, tlog_dir=tlog_dir,
                           report_path=report, status_path=status_file, live=not no_live)
             return
-        from bridge.config import load_and_resolve
-        from bridge.demo import supervise_swarms
+        from bridge.mission import load_and_resolve
+        from bridge.apps.supervise import supervise_swarms
 
         plan = load_and_resolve(mission)  # config errors stop here, before any process starts
         supervise_swarms(
@@ -260,7 +260,7 @@ def register(app: typer.Typer) -> None:
                                                 "../shared/ardupilot-sitl).", show_default=False),
     ) -> None:
         """Fly a mission end to end (built-in simulator, real PX4 or real ArduCopter) and write the report."""
-        from bridge.demo import DEFAULT_DEMO_MISSION, run_demo
+        from bridge.apps.demo import DEFAULT_DEMO_MISSION, run_demo
 
         setup_logging(log_level, None)
         run_demo(mission or DEFAULT_DEMO_MISSION, out, duration_s=duration, timeout_s=timeout,

@@ -1,6 +1,6 @@
 """Offline commands: `validate`, `simulate` and `montecarlo` (no MAVLink, nothing flies).
 
-Each command loads and resolves the mission first (`bridge.config.load_and_resolve`), so every
+Each command loads and resolves the mission first (`bridge.mission.load_and_resolve`), so every
 schema and semantic problem stops it before anything runs, with exit status 2 and the field
 named (the CLI maps `ConfigError` to status 2).
 """
@@ -13,7 +13,7 @@ from typing import Any, Optional
 
 import typer
 
-from bridge.config import MissionPlan, checks, load_and_resolve
+from bridge.mission import MissionPlan, checks, load_and_resolve
 from bridge.errors import ConfigError
 
 __all__ = ["register", "mission_metadata", "run_simulate", "run_montecarlo"]
@@ -126,8 +126,8 @@ def run_simulate(
     mission: Path, out: Path, *, no_avoidance: bool = False, max_steps: int | None = None
 ) -> dict[str, Any]:
     """Simulate a mission offline and write summary.json, trajectory.csv, trajectories.png."""
-    from bridge.outputs import write_json, write_trajectory_csv
-    from bridge.plots import plot_stages, plot_trajectories
+    from bridge.apps.outputs import write_json, write_trajectory_csv
+    from bridge.apps.plots import plot_stages, plot_trajectories
     from planner.sim import simulate
 
     plan = load_and_resolve(mission)
@@ -217,13 +217,13 @@ def run_montecarlo(
 
     The runs execute serially (`workers` 1), on `workers` local processes, or on the Dask
     cluster at `scheduler` (``tcp://HOST:PORT``), with the same rows whatever the executor
-    (`bridge.campaign`). A malformed address stops the command with a `ConfigError` (exit 2);
+    (`bridge.apps.campaign`). A malformed address stops the command with a `ConfigError` (exit 2);
     a scheduler that does not answer, or has no worker, within `connect_timeout_s` each with a
     `LinkTimeoutError` (exit 1); both before any run starts. `progress`: a bar on stderr
     (None: on a terminal only).
     """
-    from bridge.campaign import connect_scheduler, parse_scheduler_address, progress_bar, run_rows
-    from bridge.outputs import write_json, write_runs_csv
+    from bridge.apps.campaign import connect_scheduler, parse_scheduler_address, progress_bar, run_rows
+    from bridge.apps.outputs import write_json, write_runs_csv
     from planner.montecarlo import starts_for_run, summarise_runs
 
     plan = load_and_resolve(mission)
@@ -265,7 +265,7 @@ def run_montecarlo(
     summary["files"] = {"runs_csv": "runs.csv"}
     write_runs_csv(out / "runs.csv", rows)
     if starts_figure:
-        from bridge.plots import plot_monte_carlo_starts
+        from bridge.apps.plots import plot_monte_carlo_starts
 
         starts = [starts_for_run(r, seed, setup) for r in range(runs)]
         plot_monte_carlo_starts(

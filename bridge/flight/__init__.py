@@ -1,0 +1,1 @@
+"""The flight controller of one swarm (`controller.SwarmFlight`), its foreign tracks and filters."""

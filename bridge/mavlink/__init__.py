@@ -1,0 +1,1 @@
+"""MAVLink: the one link module (pymavlink), pure codecs, signing keys."""
