@@ -29,7 +29,7 @@ from bridge.autopilots.ardupilot import (
 from bridge.mavlink.codecs import Heartbeat, MavCmd, MavModeFlag
 from bridge.mission import load_and_resolve
 from bridge.errors import ConfigError
-from bridge.flight.controller import _choose_autopilot
+from bridge.flight.startup import _choose_autopilot
 from bridge.backends.common import port_free
 
 

@@ -1,4 +1,4 @@
-"""The speed margin's response-time fit (`bridge.flight.controller._LagEstimate`) on a first-order follower:
+"""The speed margin's response-time fit (`bridge.flight.response.LagEstimate`) on a first-order follower:
 it finds the time constant through telemetry noise, and keeps the prior without manoeuvres."""
 
 from __future__ import annotations
@@ -6,12 +6,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from bridge.flight.controller import _LagEstimate
+from bridge.flight.response import LagEstimate
 
 
-def _fly(time_constant_s: float, *, noise_m_s: float, steps: int = 3000, seed: int = 0) -> _LagEstimate:
+def _fly(time_constant_s: float, *, noise_m_s: float, steps: int = 3000, seed: int = 0) -> LagEstimate:
     rng = np.random.default_rng(seed)
-    est = _LagEstimate()
+    est = LagEstimate()
     vel = np.zeros(2)
     dt_s = 0.1
     for k in range(steps):
@@ -29,7 +29,7 @@ def test_fit_finds_the_response_time_through_telemetry_noise(time_constant_s: fl
 
 
 def test_fit_keeps_the_prior_while_nothing_manoeuvres() -> None:
-    est = _LagEstimate()
+    est = LagEstimate()
     for k in range(200):
         est.update("v", k * 0.1, np.zeros(2), np.zeros(2))
     assert est.time_constant_s(prior_s=0.7) == 0.7

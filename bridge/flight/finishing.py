@@ -1,0 +1,165 @@
+"""The end of a flight: hold, land, the emergency hold after an error, closing the links and
+recording their statistics in the report."""
+
+from __future__ import annotations
+
+
+import numpy as np
+
+from bridge.mavlink.codecs import MavLandedState
+from bridge.errors import CommandRejectedError, LinkTimeoutError
+from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
+    PLANNER_CHECK_ROUNDS,
+    UNUSED_STREAMS,
+    FlightSettings,
+    SwarmMission,
+    VehicleTarget,
+    margin_model_from_spec,
+    swarm_mission_from_plan,
+    vehicle_name,
+)
+from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
+    ALT_FILTER,
+    OWN_FILTER,
+    FlightReport,
+    FlightStatus,
+    OwnVehicle,
+    VehicleState,
+    VehicleStatus,
+)
+
+
+class Finishing:
+    """`SwarmFlight`'s end (a part of it: it uses the flight's own vehicles and links)."""
+
+    # --- finishing -----------------------------------------------------------------------
+    def _finish(self, *, land: bool) -> None:
+        self._phase = "holding"
+        self._hold_all()
+        if land:
+            self._land_all()
+        self._phase = "done"
+
+    def _hold_all(self) -> None:
+        """HOLD every own vehicle in the air; its setpoints stream until the HOLD is accepted."""
+        def hold(own: OwnVehicle) -> None:
+            if own.state in (VehicleState.LANDED, VehicleState.FAILED, VehicleState.CONNECTING, VehicleState.READY):
+                return
+            try:
+                own.link.command_checked(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
+                                         retries=self.settings.command_retries, what="HOLD")
+                own.state = VehicleState.HOLD
+            except (CommandRejectedError, LinkTimeoutError) as exc:
+                self._event("error", f"{own.target.name}: HOLD failed: {exc}")
+            finally:
+                own.link.set_stream_setpoint(None)
+
+        self._for_each(hold, raise_errors=False)
+        self._event("info", "swarm holding")
+
+    def _land_all(self) -> None:
+        self._phase = "landing"
+
+        def land(own: OwnVehicle) -> None:
+            if own.state != VehicleState.HOLD:
+                return
+            own.link.command_checked(own.autopilot.land(), timeout_s=self.settings.command_timeout_s,
+                                     retries=self.settings.command_retries, what="LAND")
+            own.state = VehicleState.LANDING
+
+            def landed() -> bool:
+                ext = own.link.latest("ext_state")
+                return ext is not None and ext.value.landed_state == MavLandedState.ON_GROUND
+            own.link.wait_until(landed, what="landing", timeout_s=self.settings.land_timeout_s)
+            own.state = VehicleState.LANDED
+            hb = own.link.latest("heartbeat")
+            if hb is not None and hb.value.armed:
+                try:
+                    own.link.command_checked(own.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
+                                             retries=self.settings.command_retries, what="disarm")
+                except CommandRejectedError:
+                    pass  # PX4 auto-disarms after landing; a refusal here is harmless
+
+        self._for_each(land, raise_errors=False)
+        self._event("info", "swarm landed")
+
+    def _emergency_hold(self) -> None:
+        """After an error: airborne vehicles HOLD, armed vehicles on the ground disarm."""
+        def secure(own: OwnVehicle) -> None:
+            try:
+                if own.state in (VehicleState.ARMED, VehicleState.ARMING):
+                    own.link.command(own.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
+                                     retries=1, what="disarm")
+                    if own.offboard_on_ground:
+                        # Not left in OFFBOARD once its setpoints stop (disarmed on the ground).
+                        own.link.command(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
+                                         retries=1, what="HOLD")
+                elif own.state not in (VehicleState.CONNECTING, VehicleState.READY, VehicleState.LANDED,
+                                       VehicleState.HOLD, VehicleState.FAILED):
+                    own.link.command(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
+                                     retries=self.settings.command_retries, what="HOLD")
+                    own.state = VehicleState.HOLD
+            except LinkTimeoutError as exc:
+                self._event("error", f"{own.target.name}: could not be secured: {exc}")
+            finally:
+                own.link.set_stream_setpoint(None)
+
+        if self._own:
+            self._for_each(secure, raise_errors=False)
+
+    def _close(self) -> None:
+        if self._streamer is not None:
+            self._streamer.stop()
+        for own in self._own:
+            self._record_link(own)
+            own.link.close()
+        for observer in self._observers:
+            observer.close()
+            self.report.observers[observer.name] = {"received": observer.stats.received, "sent": observer.stats.sent}
+        if self._tracking_samples:
+            errs = np.array(self._tracking_samples)
+            self.report.tracking_error_m_s = {"median": float(np.median(errs)), "p95": float(np.percentile(errs, 95)),
+                                              "max": float(errs.max()), "samples": int(errs.size)}
+        if self._plan_times_s:
+            times = np.array(self._plan_times_s) * 1000.0
+            self.report.plan_time_mean_ms = float(times.mean())
+            self.report.plan_time_max_ms = float(times.max())
+        for own in self._own:
+            if own.last_pos_enu_m is not None:
+                self.report.final_positions_enu_m[own.target.name] = [float(x) for x in own.last_pos_enu_m]
+        with self._tracks_lock:
+            self.report.traffic_gated = self.tracks.reports_gated + self._own_tracks.reports_gated
+        self._status_stop.set()
+        self._publish()
+
+    def _record_link(self, own: OwnVehicle) -> None:
+        s = own.link.stats
+        self.report.setpoints_expired += s.setpoints_expired
+        rate = None
+        if s.first_setpoint_s is not None and s.last_setpoint_s is not None and s.setpoints_sent > 1:
+            span = s.last_setpoint_s - s.first_setpoint_s
+            rate = (s.setpoints_sent - 1) / span if span > 0 else None
+        if rate is not None:
+            self.report.setpoint_rate_hz[own.target.name] = rate
+        self.report.links[own.target.name] = {
+            "url": own.target.url,
+            "system_id": own.target.system_id,
+            "received": s.received,
+            "received_by_type": dict(s.received_by_type or {}),
+            "sent": s.sent,
+            "setpoints_sent": s.setpoints_sent,
+            "setpoints_expired": s.setpoints_expired,
+            "setpoint_rate_hz": rate,
+            "commands_sent": s.commands_sent,
+            "command_retries": s.command_retries,
+            "commands_rejected": s.commands_rejected,
+            "foreign_system_ignored": s.foreign_system,
+            "foreign_by_system": {str(k): v for k, v in (s.foreign_by_system or {}).items()},
+            "signing_rejected": s.signing_rejected,
+            "foreign_address_ignored": s.foreign_address,
+            "bad_data": s.bad_data,
+            "handler_errors": s.handler_errors,
+            "sequence_lost": own.link.sequence_lost(),
+            "final_state": own.state.value,
+            "events": own.events,
+        }

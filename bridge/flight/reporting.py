@@ -1,0 +1,115 @@
+"""What a flight shows while it flies: the status the live view and the status file read, the
+periodic status record in the log, and the per-step figures of the report."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from typing import Any
+
+import numpy as np
+
+from bridge.flight.constants import (
+    STATUS_LOG_PERIOD_S,
+)
+from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
+    PLANNER_CHECK_ROUNDS,
+    UNUSED_STREAMS,
+    FlightSettings,
+    SwarmMission,
+    VehicleTarget,
+    margin_model_from_spec,
+    swarm_mission_from_plan,
+    vehicle_name,
+)
+from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
+    ALT_FILTER,
+    OWN_FILTER,
+    FlightReport,
+    FlightStatus,
+    OwnVehicle,
+    VehicleState,
+    VehicleStatus,
+)
+
+
+LOG = logging.getLogger(__name__)
+
+
+class StatusReporting:
+    """`SwarmFlight`'s status (a part of it)."""
+
+    def _note_step(self, now_s: float, *, step: Any, positions: np.ndarray, clearance: float | None) -> None:
+        """Keep the figures the status shows; the coverage cost only a few times a second."""
+        self._last_clearance = clearance
+        if now_s - self._last_cost_s >= 0.25:
+            self._last_cost_s = now_s
+            try:
+                from planner.voronoi import coverage_cost
+
+                self._last_cost = float(coverage_cost(positions, step.tessellations[0], self.mission.density))
+            except Exception:  # noqa: BLE001 - the live view must never stop a flight
+                self._last_cost = None
+
+    def _status_loop(self) -> None:
+        last_log_s = -math.inf
+        while not self._status_stop.wait(0.25):
+            self._publish()
+            now_s = self.clock()
+            if now_s - last_log_s >= STATUS_LOG_PERIOD_S:
+                last_log_s = now_s
+                try:
+                    status = self.status()
+                except Exception:  # noqa: BLE001
+                    continue
+                LOG.info("[%s] %s: %d steps, clearance %s m, cost %s", self.mission.own, status.phase,
+                         status.steps, _fmt_opt(status.min_clearance_m), _fmt_opt(status.coverage_cost),
+                         extra={"swarm": self.mission.own, "status": dataclasses.asdict(status)})
+
+    def status(self) -> FlightStatus:
+        """The swarm now (any thread)."""
+        now_s = self.clock()
+        vehicles = []
+        for own in list(self._own):
+            hb = own.link.latest("heartbeat")
+            gp = own.link.latest("global")
+            vel = own.last_vel_enu_m_s
+            pos = own.last_pos_enu_m
+            vehicles.append(VehicleStatus(
+                name=own.target.name,
+                state=own.state.value,
+                mode=own.autopilot.mode_name(hb.value) if hb and own.autopilot else "-",
+                armed=bool(hb.value.armed) if hb else False,
+                link_age_s=own.link.link_age_s(),
+                pos_enu_m=None if pos is None else (float(pos[0]), float(pos[1])),
+                alt_m=None if gp is None else gp.value.alt_amsl_m - self.mission.frame.origin.alt_amsl_m,
+                speed_m_s=None if vel is None else float(np.linalg.norm(vel)),
+            ))
+        with self._tracks_lock:
+            views = self.tracks.views(now_s)
+        return FlightStatus(
+            swarm=self.mission.own,
+            phase=self._phase,
+            elapsed_s=now_s - self._start_s,
+            steps=self.report.steps,
+            vehicles=tuple(vehicles),
+            tracks=len(views),
+            stale_tracks=sum(1 for v in views if v.stale),
+            min_clearance_m=self._last_clearance,
+            coverage_cost=self._last_cost,
+        )
+
+    def _publish(self) -> None:
+        if self.on_status is None:
+            return
+        try:
+            self.on_status(self.status())
+        except Exception:  # noqa: BLE001 - the live view must never stop a flight
+            LOG.exception("status callback failed")
+
+
+def _fmt_opt(value: float | None) -> str:
+    return "-" if value is None else f"{value:.4g}"
+
+

@@ -1,0 +1,174 @@
+"""The state of a flight: each own vehicle's (`VehicleState`, `OwnVehicle` with its link, filters
+and frame), what the live view shows (`VehicleStatus`, `FlightStatus`) and the report
+(`FlightReport`)."""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+from bridge.flight.estimation import CvFilter, FilterParams
+from bridge.flight.mission import VehicleTarget
+from bridge.mavlink.link import VehicleLink
+from bridge.mission.geo import VehicleFrame
+
+#: The own vehicles' telemetry filter: the prior noise is a GNSS/EKF estimate's, measured within
+#: a second or two of 10 Hz telemetry (the window), so the margin at takeoff is not the prior's.
+OWN_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20)
+#: The own vehicles' altitude filter (the altitude hold and the convergence check fly on it, not
+#: on the raw reports, so GNSS noise is not turned into vertical velocity commands).
+ALT_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20, axes=1)
+
+
+class VehicleState(str, Enum):
+    """Where one own vehicle is in the sequence."""
+
+    CONNECTING = "connecting"
+    READY = "ready"
+    ARMING = "arming"
+    ARMED = "armed"
+    TAKING_OFF = "taking off"
+    WARMING = "warming"
+    ACTIVE = "active"
+    STALE = "stale"
+    REJOINING = "rejoining"
+    HOLD = "hold"
+    LANDING = "landing"
+    LANDED = "landed"
+    FAILED = "failed"
+
+
+@dataclass(frozen=True)
+class VehicleStatus:
+    """One own vehicle at one instant, for the live view and the report."""
+
+    name: str
+    state: str
+    mode: str
+    armed: bool
+    link_age_s: float | None
+    pos_enu_m: tuple[float, float] | None
+    alt_m: float | None
+    """Altitude above the mission origin."""
+    speed_m_s: float | None
+
+
+@dataclass(frozen=True)
+class FlightStatus:
+    """The swarm at one instant."""
+
+    swarm: str
+    phase: str
+    elapsed_s: float
+    steps: int
+    vehicles: tuple[VehicleStatus, ...]
+    tracks: int
+    stale_tracks: int
+    min_clearance_m: float | None
+    """Smallest disc clearance seen this step among own vehicles and tracks (telemetry, not truth)."""
+    coverage_cost: float | None
+
+
+@dataclass
+class OwnVehicle:
+    """Per-vehicle bookkeeping of the controller (mutable, owned by the control thread)."""
+
+    target: VehicleTarget
+    link: VehicleLink
+    state: VehicleState = VehicleState.CONNECTING
+    frame: VehicleFrame | None = None
+    last_pos_enu_m: np.ndarray | None = None
+    last_vel_enu_m_s: np.ndarray | None = None
+    last_cmd_enu_m_s: np.ndarray | None = None
+    """The horizontal velocity last commanded by the planner (mission ENU, m/s)."""
+    last_fresh_s: float | None = None
+    stale_since_s: float | None = None
+    fresh_since_s: float | None = None
+    hold_sent_s: float | None = None
+    streaming_since_s: float | None = None
+    airborne_at_start: bool = False
+    active_since_s: float | None = None
+    """When it last became ACTIVE (planned and commanded in OFFBOARD)."""
+    offboard_on_ground: bool = False
+    """Switched to OFFBOARD on the ground (the OFFBOARD takeoff): secured by disarm, then HOLD."""
+    autopilot: Any = None
+    """Its firmware's strategy (`bridge.autopilots`), chosen from its first heartbeat."""
+    events: list[str] = field(default_factory=list)
+    job: threading.Thread | None = None
+    """A command sequence running for it off the control thread (`SwarmFlight._submit`)."""
+    kf: CvFilter = field(default_factory=lambda: CvFilter(OWN_FILTER))
+    """Kalman filter of its telemetry (LOCAL_POSITION_NED, mission ENU): what the planner uses."""
+    last_sample_s: float | None = None
+    """Receive time of the last telemetry sample given to the filter (taken or gated)."""
+    alt_kf: CvFilter = field(default_factory=lambda: CvFilter(ALT_FILTER))
+    """Kalman filter of its altitude (GLOBAL_POSITION_INT, AMSL): the altitude hold's input."""
+    last_alt_sample_s: float | None = None
+
+
+@dataclass
+class FlightReport:
+    """What a swarm process did (JSON-ready through `as_dict`)."""
+
+    swarm: str
+    outcome: str = "not started"
+    converged: bool = False
+    converged_after_s: float | None = None
+    steps: int = 0
+    flight_s: float = 0.0
+    plan_time_mean_ms: float | None = None
+    plan_time_max_ms: float | None = None
+    warmup_s: float | None = None
+    """Time to warm the planner before arming (numba compiling, or loading its disk cache), s."""
+    warmup_step_ms: list[float] = field(default_factory=list)
+    """Steps of the mission's size timed after the warm-up, ms (their median fits the period)."""
+    setpoint_life_s: float | None = None
+    """How long each velocity setpoint lived before the streamer held instead, s."""
+    setpoints_expired: int = 0
+    """Streamer periods, over the own vehicles, in which a setpoint had expired and a hold was sent."""
+    setpoint_rate_hz: dict[str, float] = field(default_factory=dict)
+    links: dict[str, dict[str, Any]] = field(default_factory=dict)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    final_positions_enu_m: dict[str, list[float]] = field(default_factory=dict)
+    min_clearance_telemetry_m: float | None = None
+    infeasible_steps: int = 0
+    safety_limited_steps: int = 0
+    planner_errors: int = 0
+    tracks_seen: int = 0
+    traffic_reports: dict[str, int] = field(default_factory=dict)
+    """ADSB_VEHICLE reports taken in, per link (own vehicles and `observe:` feeds)."""
+    start_monotonic_s: float | None = None
+    """The process's monotonic clock when events' ``t_s`` was 0 (CLOCK_MONOTONIC is system-wide)."""
+    margin_max_m: float | None = None
+    """Largest avoidance margin the own swarm was planned with (fixed plus automatic), metres."""
+    tracking_margin_max_m: float | None = None
+    """Largest speed margin (speed x response time) added to a swarm's radius, metres."""
+    response_time_s: float | None = None
+    """The own vehicles' velocity response time the speed margin last used (fitted, or the prior), s."""
+    tracking_error_m_s: dict[str, float] = field(default_factory=dict)
+    """|achieved - commanded| horizontal velocity of the own vehicles in OFFBOARD: median, p95, max."""
+    refused: list[str] = field(default_factory=list)
+    """Vehicles left out after a refused command (``on_command_refused: continue``)."""
+    position_noise_m: dict[str, float] = field(default_factory=dict)
+    """Measured noise (1 sigma per axis) of each own vehicle's reported position, metres."""
+    filter_sigma_max_m: float | None = None
+    """Largest filter position uncertainty (1 sigma) the own swarm's margin used, metres."""
+    link_latency_s: float | None = None
+    """Largest one-way link latency measured (half a TIMESYNC round trip), s."""
+    telemetry_gated: int = 0
+    """Own position samples refused by their filter's innovation gate."""
+    filter_resets: int = 0
+    """Own filters restarted after a jump their noise could not explain (an EKF reset)."""
+    traffic_gated: int = 0
+    """Traffic reports refused by their track's innovation gate."""
+    observers: dict[str, dict[str, int]] = field(default_factory=dict)
+    """Per read-only `observe:` feed: messages received and sent (always 0: it never sends)."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """Plain types for JSON."""
+        return dict(self.__dict__)
+
+
