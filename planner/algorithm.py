@@ -52,7 +52,7 @@ Two paths compute the same step (`tests/planner/test_algorithm.py`, to 1e-9):
   safety pass over candidate pairs only (`planner.safety`). It keeps every area edge for every
   vehicle (the reference drops the edges that cannot bind: the same permitted set);
 - the reference path (`plan_step(..., fast=False)`): per-swarm `tessellate`, one `_vehicle_lp`
-  per vehicle against all others, the all-pairs safety pass. `plan_step_reference` is the
+  per vehicle against all others, the all-pairs safety pass. `planner.reference.plan_step_reference` is the
   literal per-agent loop of the paper.
 
 With a free space F (`free_space=`; None keeps every result above bit for bit):
@@ -104,7 +104,7 @@ from planner.orca import (
     orca_halfplanes_batch,
     solve_velocity,
 )
-from planner.freecells import FreeTessellation, tessellate_free, tessellate_free_many
+from planner.freecells import FreeTessellation, tessellate_free_many
 from planner.freepath import free_waypoints, roadmap, zone_limit
 from planner.obstacles import Obstacles, obstacle_halfplanes
 from planner.safety import safety_pass
@@ -497,7 +497,6 @@ def _boundary_can_bind(
     """
     reach_m = swarm.max_speed_m_s * params.edge_horizon_s
     return bool(area.boundary_distance_m(pos_enu_m) <= reach_m * (1.0 + 1e-9) + 1e-12)
-
 
 
 def _vehicle_lp(
@@ -984,222 +983,3 @@ def _obstacles_of(free_space: FreeSpace) -> Obstacles:
 # --- the literal per-agent loop (for tests) -----------------------------------------------
 
 
-def plan_step_reference(
-    positions_enu_m: Sequence[ArrayLike],
-    velocities_enu_m_s: Sequence[ArrayLike],
-    swarms: Sequence[SwarmParams],
-    area: ConvexArea,
-    *,
-    density: Density,
-    params: AvoidanceParams,
-    plan_for: Sequence[int | str] | None = None,
-    free_space: FreeSpace | None = None,
-) -> StepResult:
-    """Algorithm 1 written line by line for each vehicle, tessellations recomputed in the loop.
-
-    Slow on purpose: the oracle `plan_step` is tested against. Vehicle `(i, j)` (vehicle i of
-    swarm j) runs lines 1-17 itself, one half-plane at a time, and hands its half-planes to the LP
-    nearest vehicle first (the module docstring's constraint order); "safe" mode then applies the same
-    radius buffer and safety pass as `plan_step` (the pass is not part of the paper). In "safe"
-    mode a planner swarm also runs the loop for the other swarms' vehicles, with its own view of
-    the gains, exactly as `plan_step` documents. `free_space` as in `plan_step`: lines 3-5 and
-    8-10 take the free cells and the free path's next point, the hard lines are the obstacles'.
-    """
-    scene = _scene(positions_enu_m, velocities_enu_m_s, swarms)
-    obstacles = None if free_space is None else _obstacles_of(free_space)
-    path_radius = _orca_radii(swarms, params) if params.enabled else _contact_radii(swarms)
-
-    def cell_target(
-        x_swarm: NDArray[np.float64], s: int, i: int
-    ) -> tuple[Tessellation | FreeTessellation, NDArray[np.float64], NDArray[np.float64]]:
-        """Lines 3-4 (and 8-9): swarm s's tessellation, vehicle i's centroid and goal."""
-        if free_space is None:
-            tess = tessellate(x_swarm, area, density)
-            cm = np.asarray(tess.centroids_enu_m)[i]
-            return tess, cm, cm
-        free_tess = tessellate_free(x_swarm, area, free_space, density)
-        goals = free_waypoints(x_swarm, free_tess, roadmap(free_space, path_clearance_m(path_radius[s])))[1]
-        return free_tess, np.asarray(free_tess.centroids_enu_m)[i], goals[i]
-
-    planners = _plan_indices(plan_for, swarms)
-    n_swarms = len(swarms)
-    X = scene.positions  # line 1: X <- update(X), as given
-    orca_radius = _orca_radii(swarms, params)
-    contact = _contact_radii(swarms)
-
-    def desired_velocity(
-        goal: NDArray[np.float64], cm: NDArray[np.float64], x: NDArray[np.float64], c: float, s: int
-    ) -> NDArray[np.float64]:  # line 5 / line 10
-        u: NDArray[np.float64] = lloyd_velocity(x[None, :], cm[None, :], goals_enu_m=goal[None, :], gain=c,
-                                                max_speed_m_s=swarms[s].max_speed_m_s,
-                                                deadband_m=lloyd_deadband_m(params, swarms[s]))[0]
-        return u
-
-    def algorithm_1(
-        i: int, j: int, gains: Sequence[float], objective: NDArray[np.float64] | None = None
-    ) -> LPResult:
-        x_ij = X[j][i]  # line 2
-        _, cm_ij, goal_ij = cell_target(X[j], j, i)  # lines 3-4
-        v_pref = desired_velocity(goal_ij, cm_ij, x_ij, gains[j], j)  # line 5
-        v_ref = v_pref if params.reference == "preferred" else scene.velocities[j][i]
-        planes: list[HalfPlanes] = []
-        n_hard = 0
-        if obstacles is not None:
-            hard = obstacle_halfplanes(
-                x_ij, v_ref, orca_radius[j], obstacles,
-                tau_obst_s=params.obstacle_horizon_s, max_speed_m_s=swarms[j].max_speed_m_s,
-            )
-            planes.append(hard)
-            n_hard = len(hard.points)
-        elif params.boundary and _boundary_can_bind(x_ij, area, swarms[j], params):
-            hard = boundary_halfplanes(
-                x_ij, area.edge_normals, area.edge_offsets,
-                dt_s=params.edge_horizon_s, max_speed_m_s=swarms[j].max_speed_m_s, margin_m=0.0,
-            )
-            planes.append(hard)
-            n_hard = len(hard.points)
-        vehicle_planes: list[HalfPlanes] = []
-        centre_dist_sq: list[float] = []
-        for l in range(n_swarms):  # line 6
-            for k in range(X[l].shape[0]):  # line 7
-                if (k, l) == (i, j):
-                    continue
-                _, cm_kl, goal_kl = cell_target(X[l], l, k)  # lines 8-9
-                v_hat = desired_velocity(goal_kl, cm_kl, X[l][k], gains[l], l)  # line 10
-                other_ref = v_hat if params.reference == "preferred" else scene.velocities[l][k]
-                share = OWN_SWARM_RESPONSIBILITY if l == j else params.foreign_responsibility
-                d = X[l][k] - x_ij
-                centre_dist_sq.append(float(d[0] * d[0] + d[1] * d[1]))
-                vehicle_planes.append(  # lines 11-12: VO and its ORCA half-plane
-                    orca_halfplanes(
-                        x_ij, v_ref, orca_radius[j],
-                        X[l][k][None, :], other_ref[None, :], np.array([orca_radius[l]]),
-                        tau_s=params.tau_s, dt_s=params.dt_s, responsibility=np.array([share]),
-                    )
-                )
-        # The intersection (line 14) is order-free; the LP sees the vehicles nearest first, ties
-        # in loop order (the module docstring's constraint order).
-        planes.extend(vehicle_planes[q] for q in np.argsort(centre_dist_sq, kind="stable"))
-        # lines 14, 16, 17: intersect with the speed disc and pick the closest to v_pref.
-        # The deadlock resolution's sidestep: the same half-planes, another objective.
-        target = v_pref if objective is None else objective
-        return solve_velocity(HalfPlanes.concatenate(*planes), target, swarms[j].max_speed_m_s, n_hard=n_hard)
-
-    own_prefs = []
-    centroids = []
-    goals = []
-    tessellations = []
-    for s in range(n_swarms):
-        per = [cell_target(X[s], s, i) for i in range(X[s].shape[0])]
-        tessellations.append(per[0][0])
-        centroids.append(np.array([p[1] for p in per], dtype=float))
-        goals.append(np.array([p[2] for p in per], dtype=float))
-        own_prefs.append(
-            np.array([
-                desired_velocity(goals[s][i], centroids[s][i], X[s][i], swarms[s].gain, s)
-                for i in range(X[s].shape[0])
-            ])
-        )
-
-    none: list[NDArray[Any] | None] = [None] * n_swarms
-    vel, lp_vel, infeas, viol, lim, stop, side, held = (list(none) for _ in range(8))
-    zoned = list(none)
-    fallback = False
-    for p in planners:
-        if not params.enabled:
-            v = own_prefs[p].copy()
-            zoned[p] = np.zeros(len(v), dtype=bool)
-            vel[p], lp_vel[p] = v, v.copy()
-            infeas[p] = np.zeros(len(v), dtype=bool)
-            viol[p] = np.zeros(len(v))
-            lim[p] = np.zeros(len(v), dtype=bool)
-            stop[p] = np.zeros(len(v), dtype=bool)
-            side[p] = np.zeros(len(v), dtype=bool)
-            held[p] = np.zeros(len(v), dtype=bool)
-            continue
-        gains = _view_gains(p, swarms, params)
-        who = range(n_swarms) if _runs_pass(params) else [p]
-        results = {
-            (i, j): algorithm_1(i, j, gains) for j in who for i in range(X[j].shape[0])
-        }
-        keys = [(i, j) for j in range(n_swarms) for i in range(X[j].shape[0])]
-        hold_all = np.zeros(len(keys), dtype=bool)
-        side_all = np.zeros(len(keys), dtype=bool)
-        if _resolves_deadlocks(params):
-            # planner.deadlock on this planner's view: every vehicle's LP (safe mode) is known.
-            view_pref = np.array([
-                desired_velocity(goals[j][i], centroids[j][i], X[j][i], gains[j], j) for (i, j) in keys
-            ])
-            rule = params.deadlock_rule
-            lp_now = np.array([
-                results[key].velocity_enu_m_s if key in results else np.zeros(2) for key in keys
-            ])
-            is_target = np.array([key in results for key in keys])
-            blocked = blocked_vehicles(view_pref, lp_now, rule=rule) & is_target
-            side_all, objective = sidestep_objectives(
-                scene.pos_all, view_pref, np.concatenate(goals), blocked,
-                orca_radius[scene.swarm_of], tau_s=params.tau_s, rule=rule,
-            )
-            for q in np.flatnonzero(side_all):
-                results[keys[q]] = algorithm_1(*keys[q], gains, objective=objective[q])
-            lp_now = np.array([
-                results[key].velocity_enu_m_s if key in results else np.zeros(2) for key in keys
-            ])
-            hold_all = holding_vehicles(lp_now, view_pref, blocked, tau_s=params.tau_s, rule=rule)
-
-        def lp_velocity(i: int, j: int) -> NDArray[np.float64]:
-            k = int(scene.offsets[j]) + i
-            return np.zeros(2) if hold_all[k] else results[(i, j)].velocity_enu_m_s
-
-        limit_zones = free_space is not None and params.mode == "safe"
-        sl = slice(scene.offsets[p], scene.offsets[p + 1])
-        if _runs_pass(params):
-            lp_all = np.array([lp_velocity(i, j) for (i, j) in keys])
-            # As plan_step: the disc's step kept in F, then the pairs' pass.
-            if limit_zones and free_space is not None:
-                lp_all, zoned_all = zone_limit(
-                    scene.pos_all, lp_all, contact[scene.swarm_of], free_space, dt_s=params.dt_s
-                )
-                zoned[p] = zoned_all[sl].copy()
-            view_of = planner_groups(swarms, params)
-            safe = safety_pass(
-                scene.pos_all, lp_all, contact[scene.swarm_of], dt_s=params.dt_s,
-                min_clearance_m=clearance_floor_m(swarms, params), pairs="all",
-                groups=None if view_of is None else view_of[scene.swarm_of],
-            )
-            fallback = fallback or safe.fallback
-            v_final, l_mask, s_mask = safe.velocities_enu_m_s[sl], safe.limited[sl], safe.stopped[sl]
-        else:
-            v_final = np.array([lp_velocity(i, p) for i in range(X[p].shape[0])])
-            if limit_zones and free_space is not None:
-                v_final, zoned[p] = zone_limit(
-                    X[p], v_final, contact[p], free_space, dt_s=params.dt_s
-                )
-            l_mask = s_mask = np.zeros(X[p].shape[0], dtype=bool)
-        vel[p] = np.array(v_final)
-        lp_vel[p] = np.array([lp_velocity(i, p) for i in range(X[p].shape[0])])
-        own = slice(scene.offsets[p], scene.offsets[p + 1])
-        side[p], held[p] = side_all[own].copy(), hold_all[own].copy()
-        infeas[p] = np.array([not results[(i, p)].feasible for i in range(X[p].shape[0])])
-        viol[p] = np.array([results[(i, p)].max_violation_m_s for i in range(X[p].shape[0])])
-        lim[p], stop[p] = np.array(l_mask), np.array(s_mask)
-
-    extra: dict[str, tuple[Any, ...]] = (
-        {} if free_space is None else {"waypoints_enu_m": tuple(goals), "zone_limited": tuple(zoned)}
-    )
-    return StepResult(
-        planned=tuple(s in planners for s in range(n_swarms)),
-        velocities_enu_m_s=tuple(vel),
-        lp_velocities_enu_m_s=tuple(lp_vel),
-        preferred_enu_m_s=tuple(own_prefs),
-        centroids_enu_m=tuple(centroids),
-        tessellations=tuple(tessellations),
-        infeasible=tuple(infeas),
-        max_violation_m_s=tuple(viol),
-        safety_limited=tuple(lim),
-        safety_stopped=tuple(stop),
-        safety_fallback=fallback,
-        sidestepped=tuple(side),
-        held=tuple(held),
-        **extra,
-    )

@@ -270,3 +270,14 @@ class ConvexArea:
     def __repr__(self) -> str:
         pts = ", ".join(_fmt(p) for p in self.vertices_enu_m)
         return f"ConvexArea([{pts}])"
+
+
+def csr_next_index(indptr: np.ndarray) -> np.ndarray:
+    """For polygons stored vertex after vertex, polygon after polygon (CSR `indptr`), the index of
+    each vertex's successor around its own polygon (the last one's is its polygon's first)."""
+    total = int(indptr[-1])
+    nxt = np.arange(1, total + 1)
+    counts = np.diff(indptr)
+    nonempty = counts > 0
+    nxt[indptr[1:][nonempty] - 1] = indptr[:-1][nonempty]
+    return nxt

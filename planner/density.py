@@ -36,6 +36,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import special
 
+from planner.area import csr_next_index
 from planner.errors import PlannerInputError
 
 __all__ = [
@@ -104,16 +105,6 @@ def _about_point(about_enu_m: ArrayLike | None) -> np.ndarray:
     return a
 
 
-def _next_index(indptr: np.ndarray) -> np.ndarray:
-    """For vertices stored cell after cell (CSR `indptr`), the index of each vertex's successor."""
-    total = int(indptr[-1])
-    nxt = np.arange(1, total + 1)
-    counts = np.diff(indptr)
-    nonempty = counts > 0
-    nxt[indptr[1:][nonempty] - 1] = indptr[:-1][nonempty]
-    return nxt
-
-
 def _cell_ids(indptr: np.ndarray) -> np.ndarray:
     return np.repeat(np.arange(len(indptr) - 1), np.diff(indptr))
 
@@ -130,7 +121,7 @@ def clip_polygons_batch(
     counts = np.diff(indptr)
     cell = np.repeat(np.arange(len(counts)), counts)
     d = vertices[:, 0] * normals[cell, 0] + vertices[:, 1] * normals[cell, 1] - offsets[cell]
-    nxt = _next_index(indptr)
+    nxt = csr_next_index(indptr)
     dn = d[nxt]
     keep = d <= 0.0
     cross = d * dn < 0.0
@@ -161,7 +152,7 @@ def polygon_moments_batch(
     n = len(indptr) - 1
     cell = _cell_ids(indptr)
     p = vertices_enu_m - about_enu_m[cell]
-    q = p[_next_index(indptr)]
+    q = p[csr_next_index(indptr)]
     px, py, qx, qy = p[:, 0], p[:, 1], q[:, 0], q[:, 1]
     cross = px * qy - qx * py
     area = np.bincount(cell, cross, minlength=n) * 0.5
@@ -261,7 +252,7 @@ def _std_normal_moments_batch(
     n_cells = len(indptr) - 1
     cell = _cell_ids(indptr)
     a = z
-    b = z[_next_index(indptr)]
+    b = z[csr_next_index(indptr)]
     e = b - a
     length = np.hypot(e[:, 0], e[:, 1])
     ok = length > 0.0
@@ -294,7 +285,7 @@ def _std_normal_moments_batch(
 def _nearest_distance(z: np.ndarray, indptr: np.ndarray, cells: np.ndarray) -> np.ndarray:
     """Distance from the origin to each listed polygon's boundary `(len(cells),)` (origin outside)."""
     out = np.empty(len(cells))
-    nxt = _next_index(indptr)
+    nxt = csr_next_index(indptr)
     for k, c in enumerate(cells.tolist()):
         a = z[indptr[c] : indptr[c + 1]]
         e = z[nxt[indptr[c] : indptr[c + 1]]] - a

@@ -13,7 +13,7 @@ kernel), no per-step Python allocation.
 What the kernel computes, stage by stage, each following the reference it names (the results
 equal `plan_step`'s, fast or reference path, to 1e-9; `tests/planner/test_fast_step.py`):
 
-1. each swarm's bounded Voronoi cells (`planner.voronoi.tessellate_reference`'s definition:
+1. each swarm's bounded Voronoi cells (`planner.reference.tessellate_reference`'s definition:
    the area clipped by the bisectors of the other generators, Sutherland-Hodgman, nearest
    generators first, stopping when the next bisector lies beyond the cell's farthest vertex,
    which cannot cut it), their uniform-density moments about the generator

@@ -43,7 +43,6 @@ __all__ = [
     "boundary_halfplanes",
     "orca_halfplanes",
     "orca_halfplanes_batch",
-    "orca_halfplanes_reference",
     "solve_velocity",
 ]
 
@@ -121,7 +120,7 @@ def orca_halfplanes(
     paper's and RVO2's reciprocal share, 1.0 full responsibility (traffic that may not avoid).
 
     Vectorised over the m others (one pass, a mask per geometric case); see
-    `orca_halfplanes_reference` for the same thing written per agent.
+    `planner.reference.orca_halfplanes_reference` for the same thing written per agent.
     """
     pos, vel, radius, other_pos, other_vel, other_radius, tau, dt, share = _validate_orca_inputs(
         pos_enu_m, vel_ref_enu_m_s, radius_m, other_pos_enu_m, other_vel_ref_enu_m_s,
@@ -295,76 +294,6 @@ def _overlap_fallback_direction(rel_pos: np.ndarray) -> np.ndarray:
     away = -rel_pos / np.where(norm > 0.0, norm, 1.0)[:, None]
     east = np.broadcast_to(np.array([1.0, 0.0]), rel_pos.shape)
     return np.where((norm > 0.0)[:, None], away, east)
-
-
-def orca_halfplanes_reference(
-    pos_enu_m: object,
-    vel_ref_enu_m_s: object,
-    radius_m: float,
-    other_pos_enu_m: object,
-    other_vel_ref_enu_m_s: object,
-    other_radius_m: object,
-    *,
-    tau_s: float,
-    dt_s: float,
-    responsibility: object = 0.5,
-) -> HalfPlanes:
-    """The same half-planes as `orca_halfplanes`, one agent at a time in plain floats,
-    following RVO2's control flow line by line; for tests of the vectorised version."""
-    pos, vel, radius, other_pos, other_vel, other_radius, tau, dt, share = _validate_orca_inputs(
-        pos_enu_m, vel_ref_enu_m_s, radius_m, other_pos_enu_m, other_vel_ref_enu_m_s,
-        other_radius_m, tau_s, dt_s, responsibility,
-    )
-    points, directions = [], []
-    inv_tau = 1.0 / tau
-    for k in range(len(other_pos)):
-        rpx, rpy = float(other_pos[k, 0] - pos[0]), float(other_pos[k, 1] - pos[1])
-        rvx, rvy = float(vel[0] - other_vel[k, 0]), float(vel[1] - other_vel[k, 1])
-        dist_sq = rpx * rpx + rpy * rpy
-        r = radius + float(other_radius[k])
-        r_sq = r * r
-        if dist_sq > r_sq:
-            wx, wy = rvx - inv_tau * rpx, rvy - inv_tau * rpy
-            w_len_sq = wx * wx + wy * wy
-            dot1 = wx * rpx + wy * rpy
-            if dot1 < 0.0 and dot1 * dot1 > r_sq * w_len_sq:
-                # Cut-off circle.
-                w_len = math.sqrt(w_len_sq)
-                ux, uy = wx / w_len, wy / w_len
-                dx, dy = uy, -ux
-                scale = r * inv_tau - w_len
-                ux, uy = scale * ux, scale * uy
-            else:
-                leg = math.sqrt(dist_sq - r_sq)
-                if rpx * wy - rpy * wx > 0.0:
-                    # Left leg.
-                    dx = (rpx * leg - rpy * r) / dist_sq
-                    dy = (rpx * r + rpy * leg) / dist_sq
-                else:
-                    # Right leg.
-                    dx = -(rpx * leg + rpy * r) / dist_sq
-                    dy = -(-rpx * r + rpy * leg) / dist_sq
-                proj = rvx * dx + rvy * dy
-                ux, uy = proj * dx - rvx, proj * dy - rvy
-        else:
-            # Overlap: the cut-off disc of one time step.
-            inv_dt = 1.0 / dt
-            wx, wy = rvx - inv_dt * rpx, rvy - inv_dt * rpy
-            w_len = math.hypot(wx, wy)
-            if w_len <= _DEGENERATE_W * r * inv_dt:
-                fx, fy = _overlap_fallback_direction(np.array([[rpx, rpy]]))[0]
-                ex, ey, w_len = float(fx), float(fy), 0.0
-            else:
-                ex, ey = wx / w_len, wy / w_len
-            dx, dy = ey, -ex
-            scale = r * inv_dt - w_len
-            ux, uy = scale * ex, scale * ey
-        s = float(share[k])
-        points.append((float(vel[0]) + s * ux, float(vel[1]) + s * uy))
-        directions.append((dx, dy))
-    if not points:
-        return HalfPlanes.empty()
-    return HalfPlanes(np.array(points), np.array(directions))  # validated: independent path
 
 
 def boundary_halfplanes(

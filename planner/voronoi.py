@@ -37,7 +37,7 @@ How it is computed (`tessellate`, all numpy, no Python loop over cells):
 5. Masses and centres from the density's batched moments, about each generator.
 
 If qhull fails or returns a degenerate triangulation, a robust path clips the area by every other
-generator's bisector, all cells at once. `tessellate_reference` is the plain definition (each cell
+generator's bisector, all cells at once. `planner.reference.tessellate_reference` is the plain definition (each cell
 clipped by every other generator's bisector in a Python loop); the tests hold them together to 1e-9.
 """
 
@@ -54,7 +54,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import Delaunay, QhullError, cKDTree
 
-from planner.area import ConvexArea
+from planner.area import ConvexArea, csr_next_index
 from planner.density import Density, UniformDensity, clip_polygons_batch
 from planner.errors import PlannerInputError
 
@@ -62,7 +62,6 @@ __all__ = [
     "Tessellation",
     "tessellate",
     "tessellate_many",
-    "tessellate_reference",
     "coverage_cost",
     "DEFAULT_COINCIDENT_TOL_M",
 ]
@@ -187,14 +186,6 @@ def _representatives(x: np.ndarray, tol: float) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------- clipping
-def _next_index(indptr: np.ndarray) -> np.ndarray:
-    total = int(indptr[-1])
-    nxt = np.arange(1, total + 1)
-    nonempty = indptr[1:] > indptr[:-1]
-    nxt[indptr[1:][nonempty] - 1] = indptr[:-1][nonempty]
-    return nxt
-
-
 def _phantoms(reach: float) -> np.ndarray:
     """Three points at 10x `reach` around the origin: they keep qhull well posed (one, two or collinear
     generators) and own no point within `reach` of the origin (any such point is within 2 reach of
@@ -220,7 +211,7 @@ def _clip_labelled(state: np.ndarray, indptr: np.ndarray, clip: np.ndarray) -> t
     """
     cn0, cn1, co = float(clip[0]), float(clip[1]), float(clip[2])
     d = state[:, 0] * cn0 + state[:, 1] * cn1 - co
-    nxt = _next_index(indptr)
+    nxt = csr_next_index(indptr)
     dn = d[nxt]
     keep = d <= 0.0
     cross = d * dn < 0.0
@@ -501,7 +492,7 @@ def _tidy(vertices: np.ndarray, indptr: np.ndarray, tol: float) -> tuple[np.ndar
     m = len(indptr) - 1
     if len(vertices) == 0:
         return vertices, indptr
-    nxt = _next_index(indptr)
+    nxt = csr_next_index(indptr)
     step = vertices[nxt] - vertices
     dup = (np.abs(step[:, 0]) <= tol) & (np.abs(step[:, 1]) <= tol)
     counts = np.diff(indptr)
@@ -738,39 +729,6 @@ def _clip_polygon(poly: np.ndarray, normal: np.ndarray, offset: float) -> np.nda
         if da * db < 0.0:
             out.append(a + (da / (da - db)) * (b - a))
     return np.array(out) if out else np.zeros((0, 2))
-
-
-def tessellate_reference(
-    positions_enu_m: ArrayLike,
-    area: ConvexArea,
-    density: Density | None = None,
-    *,
-    coincident_tol_m: float = DEFAULT_COINCIDENT_TOL_M,
-) -> Tessellation:
-    """The plain O(n^2) tessellation: each cell is the area clipped by every other generator's bisector.
-
-    Same conventions as `tessellate`; for tests and as the obviously-correct definition.
-    """
-    x = _validated_positions(positions_enu_m)
-    area = _validated_area(area)
-    density = _validated_density(density)
-    rep = _representatives(x, _validated_tol(coincident_tol_m))
-    uniq = np.flatnonzero(rep == np.arange(len(x)))
-    origin = area.centroid_enu_m
-    g = x[uniq] - origin
-    polys = []
-    for i in range(len(g)):
-        poly = area.vertices_enu_m - origin
-        for j in range(len(g)):
-            if j == i or len(poly) == 0:
-                continue
-            normal = g[j] - g[i]
-            poly = _clip_polygon(poly, normal, float(normal @ (0.5 * (g[i] + g[j]))))
-        polys.append(poly if len(poly) >= 3 else np.zeros((0, 2)))
-    counts = np.array([len(p) for p in polys], dtype=np.int64)
-    indptr = np.concatenate([[0], np.cumsum(counts)])
-    vertices = np.concatenate(polys) + origin
-    return _assemble(x, rep, uniq, vertices, indptr, density)
 
 
 # ---------------------------------------------------------------------------- cost

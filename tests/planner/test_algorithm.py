@@ -10,13 +10,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import planner.algorithm as algorithm
-from planner.algorithm import (
-    AvoidanceParams,
-    SwarmParams,
-    lloyd_velocity,
-    plan_step,
-    plan_step_reference,
-)
+from planner.algorithm import AvoidanceParams, SwarmParams, lloyd_velocity, plan_step
+from planner.reference import plan_step_reference
 from planner.area import ConvexArea
 from planner.density import UniformDensity
 from planner.errors import PlannerInputError

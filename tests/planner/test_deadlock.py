@@ -8,13 +8,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from planner.algorithm import (
-    AvoidanceParams,
-    SwarmParams,
-    clearance_floor_m,
-    plan_step,
-    plan_step_reference,
-)
+from planner.algorithm import AvoidanceParams, SwarmParams, clearance_floor_m, plan_step
+from planner.reference import plan_step_reference
 from planner.area import ConvexArea
 from planner.deadlock import (
     DeadlockRule,

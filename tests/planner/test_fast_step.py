@@ -300,7 +300,8 @@ def test_lloyd_dead_band_zeroes_the_same_vehicles_in_every_path() -> None:
     """A vehicle closer to its centroid than the dead band (1.5 % of r = 3 mm) is given u = 0 by
     plan_step (both paths), plan_step_reference and the compiled step, in "safe" mode with the
     deadlock resolution; "paper" mode keeps Lloyd's law as written."""
-    from planner.algorithm import lloyd_deadband_m, plan_step_reference
+    from planner.algorithm import lloyd_deadband_m
+    from planner.reference import plan_step_reference
 
     swarms = _swarms()
     pos = [S1_START.copy(), S2_START.copy()]

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 import shapely
 
-from planner.algorithm import AvoidanceParams, SwarmParams, plan_step, plan_step_reference
+from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
+from planner.reference import plan_step_reference
 from planner.area import ConvexArea
 from planner.density import UniformDensity
 from planner.freespace import FreeSpace
