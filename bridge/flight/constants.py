@@ -41,3 +41,10 @@ MIN_SETPOINT_LIFE_PERIODS = 1.5
 EDGE_HORIZON_PER_RESPONSE = 4.0
 #: How long the preflight waits for a vehicle's STATUSTEXT after asking why its pre-arm fails, s.
 PREARM_REASON_WAIT_S = 1.5
+#: The estimator-inconsistency margin (`Margins._inconsistency_margin_m`): the largest
+#: inconsistency over this window, s, ...
+INCONSISTENCY_MARGIN_WINDOW_S = 3.0
+#: ... times this many response times (the error is flown until the correction has taken), ...
+INCONSISTENCY_HORIZON_RESPONSES = 2.0
+#: ... counted from this size up, m/s (a GNSS position's noise over one second is a few cm/s).
+INCONSISTENCY_FLOOR_M_S = 0.2

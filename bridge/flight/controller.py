@@ -68,7 +68,8 @@ from bridge.flight.constants import (
     TIMESYNC_PERIOD_S,
     TRACK_FILTER,
 )
-from bridge.mavlink.link import SetpointStreamer, Stamped, VehicleLink
+from bridge.mavlink.link import Stamped, VehicleLink
+from bridge.mavlink.streamer import SetpointStreamer
 from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
     PLANNER_CHECK_ROUNDS,
     UNUSED_STREAMS,
@@ -119,6 +120,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         tlog_dir: Path | None = None,
         on_status: Callable[[FlightStatus], None] | None = None,
         autopilot: Autopilot | None = None,
+        link_factory: Callable[..., VehicleLink] = VehicleLink,
     ) -> None:
         self.mission = mission
         self.settings = settings or FlightSettings()
@@ -130,6 +132,9 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self.on_status = on_status
         self.autopilot: Any = autopilot
         """A strategy forced on every vehicle, or None: each vehicle's from its heartbeat."""
+        self._link_factory = link_factory
+        """Builds every link (own and observe), called as `VehicleLink(name, url, system_id=...,
+        clock=..., signing=...)` is; tests give one that returns fake links (no sockets)."""
         self.report = FlightReport(swarm=mission.own)
         self.period_s = 1.0 / mission.rate_hz
         # The safety pass checks one control period ahead: in flight that is 1 / rate_hz (the
@@ -383,6 +388,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         pos = own.frame.local_ned_to_mission_enu(np.array(local.value.pos_ned_m))[:2]
         vel = own.frame.local_ned_vel_to_mission_enu(np.array(local.value.vel_ned_m_s))[:2]
         own.last_sample_s = t_s
+        own.samples.append((t_s, pos, vel))
         resets = own.kf.resets
         if not own.kf.update(t_s, pos, vel):
             self.report.telemetry_gated += 1
@@ -467,8 +473,10 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         sigma_m = max(e.pos_sigma_m for e in estimates)
         self.report.filter_sigma_max_m = max(self.report.filter_sigma_max_m or 0.0, sigma_m)
         own_speed_m_s = max(float(np.linalg.norm(e.vel_m_s)) for e in estimates)
+        inconsistency_m_s = max(o.velocity_inconsistency_m_s() for o in active)
         own_params = replace(self.mission.own_params, safety_margin_m=self._margin_m(
-            self.mission.own, now_s, age_s, speed_m_s=own_speed_m_s, sigma_m=sigma_m))
+            self.mission.own, now_s, age_s, speed_m_s=own_speed_m_s, sigma_m=sigma_m)
+            + self._inconsistency_margin_m(now_s, inconsistency_m_s))
         prev_margin = self.report.margin_max_m
         self.report.margin_max_m = max(prev_margin or 0.0, own_params.safety_margin_m)
         # Where the vehicles are now, by their filters (predicted past the telemetry's age).

@@ -9,6 +9,9 @@ from dataclasses import replace
 
 
 from bridge.flight.constants import (
+    INCONSISTENCY_FLOOR_M_S,
+    INCONSISTENCY_HORIZON_RESPONSES,
+    INCONSISTENCY_MARGIN_WINDOW_S,
     EDGE_HORIZON_PER_RESPONSE,
     MARGIN_AGE_WINDOW_S,
     SPEED_MARGIN_WINDOW_S,
@@ -87,6 +90,25 @@ class Margins:
         margin = t_s * window.update(now_s, float(speed_m_s))
         self.report.tracking_margin_max_m = max(self.report.tracking_margin_max_m or 0.0, margin)
         return margin
+
+    def _inconsistency_margin_m(self, now_s: float, inconsistency_m_s: float) -> float:
+        """The room an own vehicle needs when its autopilot's velocity estimate is off: the largest
+        gap between reported velocities and the positions' motion (`OwnVehicle.
+        velocity_inconsistency_m_s`) over the last INCONSISTENCY_MARGIN_WINDOW_S, times
+        INCONSISTENCY_HORIZON_RESPONSES response times. The autopilot flies its setpoint plus
+        that error until the planner, seeing the positions, has corrected it. Consistent
+        estimators (the built-in simulator, ArduCopter's EKF3, PX4 most of the time) keep it
+        near zero; it is not counted below INCONSISTENCY_FLOOR_M_S (GNSS noise over the window)."""
+        if self.mission.tracking_time_s <= 0.0:
+            return 0.0
+        self.report.velocity_inconsistency_max_m_s = max(self.report.velocity_inconsistency_max_m_s or 0.0,
+                                                         inconsistency_m_s)
+        window = self._recent_speed.setdefault("inconsistency", RecentMax(INCONSISTENCY_MARGIN_WINDOW_S))
+        worst = window.update(now_s, inconsistency_m_s)
+        if worst < INCONSISTENCY_FLOOR_M_S:
+            return 0.0
+        t_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
+        return INCONSISTENCY_HORIZON_RESPONSES * t_s * worst
 
     def _step_params(self) -> AvoidanceParams:
         """The planner's parameters for this step: the area edges' horizon grown to

@@ -20,7 +20,8 @@ from bridge.flight.constants import (
     UNSIGNED_EVIDENCE,
 )
 from bridge.mission.geo import VehicleFrame
-from bridge.mavlink.link import SetpointStreamer, VehicleLink
+from bridge.mavlink.link import VehicleLink
+from bridge.mavlink.streamer import SetpointStreamer
 from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
     PLANNER_CHECK_ROUNDS,
     UNUSED_STREAMS,
@@ -55,16 +56,16 @@ class StartupSequence:
         self._phase = "connecting"
         for target in self.mission.own_vehicles:
             tlog = None if self.tlog_dir is None else self.tlog_dir / f"{target.name}.tlog"
-            link = VehicleLink(target.name, target.url, system_id=target.system_id, clock=self.clock,
-                               tlog_path=tlog, signing=self.mission.signing)
+            link = self._link_factory(target.name, target.url, system_id=target.system_id, clock=self.clock,
+                                      tlog_path=tlog, signing=self.mission.signing)
             link.add_traffic_listener(self._on_traffic)
             self._own.append(OwnVehicle(target=target, link=link))
             link.open()
         for url in self.mission.observe:
             # An observe feed is read-only: it never sends (no streamer, no commands), and
             # its traffic reports are taken from whichever system sends them.
-            observer = VehicleLink(f"observe:{url}", url, system_id=-1, clock=self.clock,
-                                   signing=self.mission.signing)
+            observer = self._link_factory(f"observe:{url}", url, system_id=-1, clock=self.clock,
+                                          signing=self.mission.signing)
             observer.accept_any_system = True
             observer.add_traffic_listener(self._on_traffic)
             self._observers.append(observer.open())
@@ -167,9 +168,9 @@ class StartupSequence:
             return []
         while self.clock() < asked_s + PREARM_REASON_WAIT_S:
             reasons = _arming_reasons(own.link.statustexts(since_s=asked_s))
-            if reasons:
+            if reasons or self.stop_event.is_set():
                 break
-            time.sleep(0.05)
+            self._sleep(0.05)  # through stop_event: a stop ends the wait, a test clock can follow it
         return reasons
 
     def _preflight(self) -> None:

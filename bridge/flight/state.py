@@ -5,6 +5,7 @@ and frame), what the live view shows (`VehicleStatus`, `FlightStatus`) and the r
 from __future__ import annotations
 
 import threading
+from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any
@@ -19,6 +20,10 @@ from bridge.mission.geo import VehicleFrame
 #: The own vehicles' telemetry filter: the prior noise is a GNSS/EKF estimate's, measured within
 #: a second or two of 10 Hz telemetry (the window), so the margin at takeoff is not the prior's.
 OWN_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20)
+#: Telemetry samples each own vehicle keeps for its estimator's consistency (3 s at 10 Hz), and
+#: the window the consistency is judged over, s.
+INCONSISTENCY_SAMPLES = 40
+INCONSISTENCY_WINDOW_S = 1.0
 #: The own vehicles' altitude filter (the altitude hold and the convergence check fly on it, not
 #: on the raw reports, so GNSS noise is not turned into vertical velocity commands).
 ALT_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20, axes=1)
@@ -107,6 +112,27 @@ class OwnVehicle:
     alt_kf: CvFilter = field(default_factory=lambda: CvFilter(ALT_FILTER))
     """Kalman filter of its altitude (GLOBAL_POSITION_INT, AMSL): the altitude hold's input."""
     last_alt_sample_s: float | None = None
+    samples: deque[tuple[float, np.ndarray, np.ndarray]] = field(
+        default_factory=lambda: deque(maxlen=INCONSISTENCY_SAMPLES))
+    """Its last telemetry samples as reported (time, position, velocity; mission ENU): their
+    positions' own motion against their velocities is the estimator's consistency."""
+
+    def velocity_inconsistency_m_s(self, *, window_s: float = INCONSISTENCY_WINDOW_S) -> float:
+        """How far the velocity its autopilot reports is from the motion of the positions it
+        reports, over the last `window_s` (m/s; 0 with too few samples). A GNSS-corrected
+        position that moves faster than the estimator's velocity says is a velocity estimate in
+        error, which the autopilot's velocity loop follows: the vehicle then flies that far off
+        its setpoint (PX4 SIH's EKF2 was seen 0.85 m/s off for seconds, and a contact followed)."""
+        if len(self.samples) < 2:
+            return 0.0
+        t_end, p_end, _ = self.samples[-1]
+        first = next((k for k, (t, _, _) in enumerate(self.samples) if t >= t_end - window_s), None)
+        if first is None or t_end - self.samples[first][0] < 0.5 * window_s:
+            return 0.0
+        t0, p0, _ = self.samples[first]
+        moved = (p_end - p0) / (t_end - t0)
+        reported = np.mean([v for t, _, v in list(self.samples)[first:]], axis=0)
+        return float(np.hypot(*(moved - reported)))
 
 
 @dataclass
@@ -145,6 +171,8 @@ class FlightReport:
     margin_max_m: float | None = None
     """Largest avoidance margin the own swarm was planned with (fixed plus automatic), metres."""
     tracking_margin_max_m: float | None = None
+    velocity_inconsistency_max_m_s: float | None = None
+    """Largest gap between an own vehicle's reported velocity and its positions' motion."""
     """Largest speed margin (speed x response time) added to a swarm's radius, metres."""
     response_time_s: float | None = None
     """The own vehicles' velocity response time the speed margin last used (fitted, or the prior), s."""

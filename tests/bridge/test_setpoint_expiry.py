@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from bridge.mavlink import codecs
-from bridge.mavlink.link import SetpointStreamer, VehicleLink, hold_setpoint
+from bridge.mavlink.link import VehicleLink
+from bridge.mavlink.streamer import SetpointStreamer, hold_setpoint
 
 
 class FakeClock:

@@ -13,7 +13,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink import codecs
 from bridge.errors import CommandRejectedError, LinkTimeoutError
-from bridge.mavlink.link import SetpointStreamer, VehicleLink
+from bridge.mavlink.link import VehicleLink
+from bridge.mavlink.streamer import SetpointStreamer
 
 
 class FakeVehicle:

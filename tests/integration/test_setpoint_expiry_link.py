@@ -12,7 +12,7 @@ import time
 import numpy as np
 
 from bridge.mavlink import codecs
-from bridge.mavlink.link import SetpointStreamer
+from bridge.mavlink.streamer import SetpointStreamer
 from tests.integration.test_fly_link import link_and_vehicle  # noqa: F401 - the fixture
 
 
