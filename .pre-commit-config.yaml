@@ -1,0 +1,16 @@
+# `pip install pre-commit && pre-commit install`: the checks CI runs before the tests
+# (.ci/run), on every commit. Local hooks, so they use the project's own ruff and mypy pins.
+repos:
+  - repo: local
+    hooks:
+      - id: ruff
+        name: ruff check (pyproject.toml [tool.ruff])
+        entry: python -m ruff check
+        language: system
+        types: [python]
+      - id: mypy
+        name: mypy (pyproject.toml [tool.mypy]: strict on planner/)
+        entry: python -m mypy
+        language: system
+        types: [python]
+        pass_filenames: false
