@@ -52,12 +52,12 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from bridge.mission import load_and_resolve  # noqa: E402
 from bridge.apps.demo import read_ground_truth  # noqa: E402
+from bridge.apps.netports import free_udp_port_block  # noqa: E402
 from bridge.apps.supervise import supervise_swarms  # noqa: E402
 from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest  # noqa: E402
+from bridge.mission import load_and_resolve  # noqa: E402
 from planner.metrics import min_clearance_m  # noqa: E402
-from bridge.apps.netports import free_udp_port_block  # noqa: E402
 
 #: PX4 leaves OFFBOARD when no setpoint arrives for this long (COM_OF_LOSS_T default), s.
 OFFBOARD_LOSS_S = 0.5

@@ -34,7 +34,6 @@ from planner.area import ConvexArea  # noqa: E402
 from planner.density import UniformDensity  # noqa: E402
 from planner.montecarlo import CampaignSetup, run_one, summarise_runs  # noqa: E402
 
-
 PENTAGON = ConvexArea.from_vertices([(1, 0), (6, 0), (8, 5), (5, 8), (0, 4)])
 DT_S = 0.1
 PAPER_REGIONS = (

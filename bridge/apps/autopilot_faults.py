@@ -128,8 +128,8 @@ def _fly(mission: Path, swarm: str, out: Path, tag: str = "", *, duration_s: flo
 def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | None = None,
              ardupilot_path: str | None = None, timeout_s: float = 300.0) -> CaseResult:
     """Fly one case on real PX4 or ArduCopter (see the module docstring)."""
-    from bridge.mission import load_and_resolve
     from bridge.apps.demo import Backend
+    from bridge.mission import load_and_resolve
 
     if case not in CASES:
         raise ConfigError("--case", f"unknown case {case!r}; known: {', '.join(CASES)}")

@@ -891,8 +891,8 @@ def paper_campaign_setup(*, compiled: bool = True):
     """The `montecarlo` row's campaign: `MONTECARLO_MISSION` as `swarmcover montecarlo` sets it
     up (its own max_steps, the no-avoidance baseline flight per run)."""
     from bridge.apps.commands.offline import _campaign_setup
-    from bridge.mission.resolve import load_and_resolve
     from bridge.apps.resources import shipped_config
+    from bridge.mission.resolve import load_and_resolve
 
     plan = load_and_resolve(shipped_config(MONTECARLO_MISSION))
     setup = _campaign_setup(plan, max_steps=plan.max_steps, baseline=True)

@@ -28,9 +28,9 @@ from typing import Any
 
 import numpy as np
 
+from bridge.apps.resources import shipped_config
 from bridge.apps.supervise import supervise_swarms
 from bridge.errors import ConfigError, SwarmcoverError
-from bridge.apps.resources import shipped_config
 
 LOG = logging.getLogger(__name__)
 
@@ -90,9 +90,9 @@ def offboard_window(truth: dict[str, Any]) -> slice:
 
 def truth_result(plan: Any, truth: dict[str, Any], window: slice, *, converged: bool) -> Any:
     """A `planner.sim.SimResult` built from ground truth, so its `summary()` gives simulate's keys."""
+    from planner.freecells import coverage_cost_free, tessellate_free_many
     from planner.metrics import settle_step
     from planner.sim import SimResult
-    from planner.freecells import coverage_cost_free, tessellate_free_many
     from planner.voronoi import coverage_cost, tessellate
 
     pos = truth["pos_enu_m"][window][..., :2]
@@ -498,9 +498,9 @@ def run_demo(
     ardupilot_path: str | None = None,
 ) -> dict[str, Any]:
     """Fly `mission_path` end to end on `autopilot`'s vehicles; returns the summary (also written)."""
-    from bridge.mission import load_and_resolve
     from bridge.apps.outputs import write_json, write_trajectory_csv
     from bridge.apps.plots import plot_trajectories
+    from bridge.mission import load_and_resolve
 
     t0 = time.monotonic()
     mission_path = Path(mission_path)

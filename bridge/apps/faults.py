@@ -42,9 +42,9 @@ from typing import Any
 import numpy as np
 import yaml
 
+from bridge.apps.resources import configs_dir
 from bridge.errors import ConfigError
 from bridge.procs import SUPERVISOR_PID_ENV
-from bridge.apps.resources import configs_dir
 
 CONFIGS = configs_dir()
 #: PX4's offboard-loss timeout as the simulator is configured (its default, `docs/SITL.md`).
@@ -283,8 +283,8 @@ def _schedule_fault(sim: Any, system_id: int, knobs: tuple[tuple[str, float], ..
 def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeout_s: float = 360.0,
              say: Callable[[str], None] | None = None) -> CaseResult:
     """Fly `case` once (see the module docstring); writes its files under `out`."""
-    from bridge.mission import load_and_resolve
     from bridge.backends.builtin import build_manifest, in_process_simulator
+    from bridge.mission import load_and_resolve
 
     say = say or (lambda text: None)
     t0 = time.monotonic()

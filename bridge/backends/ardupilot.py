@@ -54,9 +54,6 @@ from pathlib import Path
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
 from bridge.autopilots.ardupilot import CopterMode
-from bridge.errors import ConfigError, LinkTimeoutError
-from bridge.procs import popen_child, stop_child
-from bridge.mavlink.signing import LinkSigning, signing_timestamp
 from bridge.backends.common import (
     ARMED_FLAG,
     DEFAULT_ADSB_RANGE_M,
@@ -78,6 +75,9 @@ from bridge.backends.common import (
     locate_build,
     port_free,
 )
+from bridge.errors import ConfigError, LinkTimeoutError
+from bridge.mavlink.signing import LinkSigning, signing_timestamp
+from bridge.procs import popen_child, stop_child
 
 LOG = logging.getLogger(__name__)
 

@@ -56,8 +56,6 @@ from pathlib import Path
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.autopilots.px4 import decode_custom_mode
-from bridge.errors import ConfigError, LinkTimeoutError
-from bridge.procs import popen_child, stop_child
 from bridge.backends.common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_message, ... stay importable from here
     ADSB_FLAGS,
     ARMED_FLAG,
@@ -81,6 +79,8 @@ from bridge.backends.common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_mess
     locate_build,
     north_east_m,
 )
+from bridge.errors import ConfigError, LinkTimeoutError
+from bridge.procs import popen_child, stop_child
 
 LOG = logging.getLogger(__name__)
 

@@ -62,14 +62,15 @@ import numpy as np
 
 from bridge.autopilots import Autopilot
 from bridge.errors import CommandRejectedError, LinkTimeoutError, PreflightError, SwarmcoverError
+from bridge.flight.commanding import Commanding
 from bridge.flight.constants import (
     AUTOPILOT_MODE_GRACE_S,
     MIN_SETPOINT_LIFE_PERIODS,
     TIMESYNC_PERIOD_S,
     TRACK_FILTER,
 )
-from bridge.mavlink.link import Stamped, VehicleLink
-from bridge.mavlink.streamer import SetpointStreamer
+from bridge.flight.finishing import Finishing
+from bridge.flight.margins import Margins
 from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
     PLANNER_CHECK_ROUNDS,
     UNUSED_STREAMS,
@@ -80,7 +81,9 @@ from bridge.flight.mission import (  # noqa: F401 - the flight's types stay impo
     swarm_mission_from_plan,
     vehicle_name,
 )
+from bridge.flight.reporting import StatusReporting
 from bridge.flight.response import LagEstimate, RecentMax
+from bridge.flight.startup import StartupSequence
 from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
     ALT_FILTER,
     OWN_FILTER,
@@ -91,14 +94,10 @@ from bridge.flight.state import (  # noqa: F401 - the flight's types stay import
     VehicleStatus,
 )
 from bridge.flight.tracking import TrackingParams, TrackTable
-from planner.algorithm import SwarmParams, plan_step
-
-from bridge.flight.commanding import Commanding
-from bridge.flight.finishing import Finishing
-from bridge.flight.margins import Margins
-from bridge.flight.reporting import StatusReporting
-from bridge.flight.startup import StartupSequence
 from bridge.flight.traffic import TrafficIntake
+from bridge.mavlink.link import Stamped, VehicleLink
+from bridge.mavlink.streamer import SetpointStreamer
+from planner.algorithm import SwarmParams, plan_step
 
 LOG = logging.getLogger(__name__)
 

@@ -3,30 +3,14 @@ recording their statistics in the report."""
 
 from __future__ import annotations
 
-
 import numpy as np
 
-from bridge.mavlink.codecs import MavLandedState
 from bridge.errors import CommandRejectedError, LinkTimeoutError
-from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
-    PLANNER_CHECK_ROUNDS,
-    UNUSED_STREAMS,
-    FlightSettings,
-    SwarmMission,
-    VehicleTarget,
-    margin_model_from_spec,
-    swarm_mission_from_plan,
-    vehicle_name,
-)
-from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
-    ALT_FILTER,
-    OWN_FILTER,
-    FlightReport,
-    FlightStatus,
+from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
-    VehicleStatus,
 )
+from bridge.mavlink.codecs import MavLandedState
 
 
 class Finishing:

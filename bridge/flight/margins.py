@@ -7,37 +7,16 @@ from __future__ import annotations
 import logging
 from dataclasses import replace
 
-
 from bridge.flight.constants import (
+    EDGE_HORIZON_PER_RESPONSE,
     INCONSISTENCY_FLOOR_M_S,
     INCONSISTENCY_HORIZON_RESPONSES,
     INCONSISTENCY_MARGIN_WINDOW_S,
-    EDGE_HORIZON_PER_RESPONSE,
     MARGIN_AGE_WINDOW_S,
     SPEED_MARGIN_WINDOW_S,
 )
-from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
-    PLANNER_CHECK_ROUNDS,
-    UNUSED_STREAMS,
-    FlightSettings,
-    SwarmMission,
-    VehicleTarget,
-    margin_model_from_spec,
-    swarm_mission_from_plan,
-    vehicle_name,
-)
 from bridge.flight.response import RecentMax
-from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
-    ALT_FILTER,
-    OWN_FILTER,
-    FlightReport,
-    FlightStatus,
-    OwnVehicle,
-    VehicleState,
-    VehicleStatus,
-)
 from planner.algorithm import AvoidanceParams
-
 
 LOG = logging.getLogger(__name__)
 

@@ -13,26 +13,10 @@ import numpy as np
 from bridge.flight.constants import (
     STATUS_LOG_PERIOD_S,
 )
-from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
-    PLANNER_CHECK_ROUNDS,
-    UNUSED_STREAMS,
-    FlightSettings,
-    SwarmMission,
-    VehicleTarget,
-    margin_model_from_spec,
-    swarm_mission_from_plan,
-    vehicle_name,
-)
-from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
-    ALT_FILTER,
-    OWN_FILTER,
-    FlightReport,
+from bridge.flight.state import (
     FlightStatus,
-    OwnVehicle,
-    VehicleState,
     VehicleStatus,
 )
-
 
 LOG = logging.getLogger(__name__)
 

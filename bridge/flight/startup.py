@@ -10,40 +10,27 @@ from typing import Any
 
 import numpy as np
 
-from bridge.mavlink import codecs
 from bridge.autopilots import autopilot_for
-from bridge.mavlink.codecs import MavLandedState, MessageId
 from bridge.errors import LinkTimeoutError, PreflightError
 from bridge.flight.constants import (
     HOVER_SETPOINT_LIFE_S,
     PREARM_REASON_WAIT_S,
     UNSIGNED_EVIDENCE,
 )
-from bridge.mission.geo import VehicleFrame
-from bridge.mavlink.link import VehicleLink
-from bridge.mavlink.streamer import SetpointStreamer
-from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
+from bridge.flight.mission import (
     PLANNER_CHECK_ROUNDS,
-    UNUSED_STREAMS,
-    FlightSettings,
-    SwarmMission,
-    VehicleTarget,
-    margin_model_from_spec,
-    swarm_mission_from_plan,
-    vehicle_name,
 )
-from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
-    ALT_FILTER,
-    OWN_FILTER,
-    FlightReport,
-    FlightStatus,
+from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
-    VehicleStatus,
 )
+from bridge.mavlink import codecs
+from bridge.mavlink.codecs import MavLandedState, MessageId
+from bridge.mavlink.link import VehicleLink
+from bridge.mavlink.streamer import SetpointStreamer
+from bridge.mission.geo import VehicleFrame
 from planner.algorithm import plan_step
 from planner.warmup import timing_scene, warm_up
-
 
 LOG = logging.getLogger(__name__)
 

@@ -9,35 +9,19 @@ from dataclasses import replace
 
 import numpy as np
 
-from bridge.mavlink import codecs
 from bridge.flight.constants import (
     LANDED_TRACK_ALT_M,
     OBSTACLE_SPEED_M_S,
     TRAFFIC_ENU_MEMO,
 )
-from bridge.mavlink.link import Stamped, VehicleLink
-from bridge.flight.mission import (  # noqa: F401 - the flight's types stay importable from here
-    PLANNER_CHECK_ROUNDS,
-    UNUSED_STREAMS,
-    FlightSettings,
-    SwarmMission,
-    VehicleTarget,
-    margin_model_from_spec,
-    swarm_mission_from_plan,
-    vehicle_name,
-)
-from bridge.flight.state import (  # noqa: F401 - the flight's types stay importable from here
-    ALT_FILTER,
-    OWN_FILTER,
-    FlightReport,
-    FlightStatus,
+from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
-    VehicleStatus,
 )
 from bridge.flight.tracking import TrackReport, TrackView
+from bridge.mavlink import codecs
+from bridge.mavlink.link import Stamped, VehicleLink
 from planner.algorithm import SwarmParams
-
 
 LOG = logging.getLogger(__name__)
 

@@ -52,10 +52,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Generic, TypeVar
 
+from bridge.errors import CommandRejectedError, ConfigError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
-from bridge.errors import CommandRejectedError, ConfigError, LinkTimeoutError
 from bridge.mavlink.streamer import StreamSetpoint, hold_setpoint
 
 LOG = logging.getLogger(__name__)

@@ -16,8 +16,8 @@ from typing import Any
 import yaml
 from pydantic import BaseModel, ValidationError
 
-from bridge.mission.schema import UNION_TAGS, Mission
 from bridge.errors import ConfigError
+from bridge.mission.schema import UNION_TAGS, Mission
 
 __all__ = ["MissionErrors", "load_mission", "parse_mission", "format_loc"]
 

@@ -18,12 +18,12 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
-from bridge.mission.areafiles import FileZone, read_area_file
+from bridge.errors import ConfigError, GeographyError
 from bridge.mission import checks
+from bridge.mission.areafiles import FileZone, read_area_file
+from bridge.mission.geo import GeodeticPoint, MissionFrame, geodetic_centroid
 from bridge.mission.loading import MissionErrors, load_mission
 from bridge.mission.schema import DensityMapSpec, FaultSpec, Mission, SitlSpec
-from bridge.errors import ConfigError, GeographyError
-from bridge.mission.geo import GeodeticPoint, MissionFrame, geodetic_centroid
 
 if TYPE_CHECKING:
     from planner.algorithm import AvoidanceParams, SwarmParams

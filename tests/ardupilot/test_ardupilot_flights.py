@@ -46,8 +46,8 @@ def example2_on_free_ports(directory: Path, *, signing_key: Path | None = None) 
 
 def max_boundary_excess_m(summary: dict, out: Path, mission: Path) -> float:
     """How far (m) any vehicle's true centre went outside the area in the whole recording."""
-    from bridge.mission import load_and_resolve
     from bridge.apps.demo import read_ground_truth
+    from bridge.mission import load_and_resolve
     from planner.metrics import boundary_excess_m
 
     plan = load_and_resolve(mission)
@@ -161,9 +161,9 @@ def test_stalled_planner_step_holds_real_arducopter_vehicles(tmp_path: Path, ard
     the vehicles stop within life + brake time, not after GUID_TIMEOUT of flying the last velocity
     on; and unsigned or wrongly signed LAND, DISARM and setpoints from someone else on the planner
     links change nothing on real ArduCopter (which obeys them unsigned when no key is set)."""
-    from bridge.mission import load_and_resolve
     from bridge.apps.demo import Backend, read_ground_truth
     from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
     from bridge.procs import popen_child
 
     key = tmp_path / "key.hex"

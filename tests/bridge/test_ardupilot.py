@@ -9,6 +9,13 @@ from pathlib import Path
 
 import pytest
 
+from bridge.autopilots import autopilot_for
+from bridge.autopilots.ardupilot import (
+    GUID_TIMEOUT_MAX_S,
+    ArduPilotAutopilot,
+    CopterMode,
+    guid_timeout_s,
+)
 from bridge.backends.ardupilot import (
     ARDUPILOT_ENV,
     HOW_TO_GET_ARDUPILOT,
@@ -19,18 +26,11 @@ from bridge.backends.ardupilot import (
     instance_ports,
     truth_mode_name,
 )
-from bridge.autopilots import autopilot_for
-from bridge.autopilots.ardupilot import (
-    GUID_TIMEOUT_MAX_S,
-    ArduPilotAutopilot,
-    CopterMode,
-    guid_timeout_s,
-)
-from bridge.mavlink.codecs import Heartbeat, MavCmd, MavModeFlag
-from bridge.mission import load_and_resolve
+from bridge.backends.common import port_free
 from bridge.errors import ConfigError
 from bridge.flight.startup import _choose_autopilot
-from bridge.backends.common import port_free
+from bridge.mavlink.codecs import Heartbeat, MavCmd, MavModeFlag
+from bridge.mission import load_and_resolve
 
 
 def _hb(custom_mode: int, *, base_mode: int = 1 | 128, autopilot: int = 3) -> Heartbeat:

@@ -10,8 +10,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bridge.mission.areafiles import read_area_file, read_geojson_area, read_plan_area
 from bridge.errors import ConfigError
+from bridge.mission.areafiles import read_area_file, read_geojson_area, read_plan_area
 
 ROOT = Path(__file__).resolve().parents[2]
 RING_LATLON = [[45.4997, -73.6005], [45.4997, -73.5995], [45.5003, -73.5995], [45.5003, -73.6005]]

@@ -21,8 +21,8 @@ import pytest
 from bridge.apps.campaign import parse_scheduler_address, run_rows
 from bridge.apps.cli import main
 from bridge.apps.commands.offline import _campaign_setup
-from bridge.mission import load_and_resolve
 from bridge.errors import ConfigError
+from bridge.mission import load_and_resolve
 from planner.errors import PlannerInputError
 from tests.support.config_helpers import paper_mission, write_yaml
 

@@ -6,8 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge.mission import MissionErrors, load_and_resolve
 from bridge.flight.controller import swarm_mission_from_plan
+from bridge.mission import MissionErrors, load_and_resolve
 from planner.algorithm import clearance_floor_m
 from tests.support.config_helpers import paper_mission, write_yaml
 

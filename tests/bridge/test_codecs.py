@@ -11,6 +11,8 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
 from bridge.mavlink import codecs
+
+
 def _mav() -> mavlink.MAVLink:
     mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
     mav.robust_parsing = False

@@ -13,16 +13,16 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import ConvexHull
 
+from bridge.errors import ConfigError
 from bridge.mission import (
     MissionErrors,
     MissionPlan,
+    checks,
     load_and_resolve,
     load_mission,
     parse_mission,
     resolve_mission,
 )
-from bridge.mission import checks
-from bridge.errors import ConfigError
 from bridge.mission.geo import MissionFrame
 from planner.density import GaussianMixtureDensity, RasterDensity, UniformDensity
 from tests.support.config_helpers import PENTAGON, paper_mission, write_yaml

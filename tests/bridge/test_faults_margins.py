@@ -15,9 +15,9 @@ import pytest
 import yaml
 
 from bridge.apps.cli import main
-from bridge.mission import load_and_resolve
 from bridge.flight.controller import SITL_ICAO_BASE, SwarmFlight, swarm_mission_from_plan
 from bridge.flight.tracking import MarginModel, TrackReport
+from bridge.mission import load_and_resolve
 
 ROOT = Path(__file__).resolve().parents[2]
 AUTO = {"k_sigma": 3.0, "pos_noise_m": 0.5, "latency_s": 0.1, "max_m": 2.5}

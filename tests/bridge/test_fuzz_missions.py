@@ -25,8 +25,8 @@ from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 
 from bridge.apps.cli import main
-from tests.support.config_helpers import paper_mission
 from tests.bridge.test_validate_cli import geo_mission
+from tests.support.config_helpers import paper_mission
 
 Path_ = tuple[str | int, ...]
 

@@ -10,10 +10,10 @@ from pathlib import Path
 
 import pytest
 
-from bridge.mission import load_and_resolve
 from bridge.apps.demo import Backend, autopilots_of_vehicles, read_ground_truth
-from bridge.errors import ConfigError
 from bridge.backends.common import LinkCutRelay, TrafficPeers, TruthRecorder, TruthRow, TruthSample, heard_vehicles
+from bridge.errors import ConfigError
+from bridge.mission import load_and_resolve
 from tests.bridge.test_ardupilot import _fake_build as fake_ardupilot_build
 from tests.bridge.test_px4_sitl import _fake_build as fake_px4_build
 

@@ -8,8 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from bridge.autopilots import autopilot_for
-from bridge.autopilots import px4
+from bridge.autopilots import autopilot_for, px4
 from bridge.mavlink.codecs import Heartbeat, MavCmd
 
 

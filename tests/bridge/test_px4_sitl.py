@@ -10,9 +10,6 @@ from pathlib import Path
 
 import pytest
 
-from bridge.mavlink import codecs
-from bridge.mission import load_and_resolve
-from bridge.errors import ConfigError
 from bridge.backends.px4 import (
     HOW_TO_GET_PX4,
     PX4_ENV,
@@ -23,6 +20,9 @@ from bridge.backends.px4 import (
     find_px4,
     fleet_from_plan,
 )
+from bridge.errors import ConfigError
+from bridge.mavlink import codecs
+from bridge.mission import load_and_resolve
 
 MISSION = """\
 name: px4-map

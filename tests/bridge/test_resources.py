@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import fnmatch
-import tomllib
 from pathlib import Path
+
+import tomllib
 
 from bridge.apps.demo import DEFAULT_DEMO_MISSION
 from bridge.apps.resources import configs_dir, shipped_config

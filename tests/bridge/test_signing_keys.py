@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from bridge.apps.cli import main
-from bridge.mission import load_and_resolve
+from bridge.backends.builtin import build_manifest
 from bridge.errors import ConfigError
 from bridge.mavlink.signing import (
     LinkSigning,
@@ -25,7 +25,7 @@ from bridge.mavlink.signing import (
     read_key_file,
     signing_timestamp,
 )
-from bridge.backends.builtin import build_manifest
+from bridge.mission import load_and_resolve
 from tests.integration.test_fly_mission_files import mission_variant
 
 KEY = bytes(range(32))

@@ -431,8 +431,8 @@ def test_plan_with_a_no_fly_zone_is_listed_by_validate_and_refused_by_fly(tmp_pa
     code, out, err = run_validate(mission, capsys)
     assert code == 0, err
     assert "zone plains_of_abraham.plan: geoFence.circles[0]: circle, 706.86 m^2" in out
-    from bridge.mission import load_and_resolve
     from bridge.flight.controller import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
 
     free_space = swarm_mission_from_plan(load_and_resolve(mission), "red").free_space
     assert free_space is not None and len(free_space.holes_enu_m) == 1

@@ -11,8 +11,8 @@ from typing import Any
 
 import pytest
 
-from tests.support.config_helpers import paper_mission, write_yaml
 from tests.bridge.test_validate_cli import expect_error, run_validate
+from tests.support.config_helpers import paper_mission, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
 SQUARE = [[0, 0], [10, 0], [10, 10], [0, 10]]
@@ -166,8 +166,8 @@ def _geo_pentagon_disc(tmp_path: Path) -> Path:
 
 def test_the_flight_mission_carries_the_free_space(tmp_path: Path) -> None:
     """What each `fly --swarm` process plans in: F itself, zones and all, never the hull alone."""
-    from bridge.mission import load_and_resolve
     from bridge.flight.controller import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(_geo_pentagon_disc(tmp_path))
     for swarm in ("S1", "S2"):
@@ -178,8 +178,8 @@ def test_the_flight_mission_carries_the_free_space(tmp_path: Path) -> None:
 
 
 def test_a_non_convex_area_reaches_the_flight_mission_as_free_space(tmp_path: Path) -> None:
-    from bridge.mission import load_and_resolve
     from bridge.flight.controller import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
 
     data = _square_mission([])
     data["origin"] = {"lat_deg": 46.8, "lon_deg": -71.2}
@@ -194,8 +194,8 @@ def test_the_fault_campaign_refuses_zones_before_anything_is_commanded(
     tmp_path: Path, nothing_commanded: list[str]
 ) -> None:
     """Its cases and bounds are written for convex areas: a mission with zones is refused."""
-    from bridge.mission import load_and_resolve
     from bridge.errors import ConfigError
+    from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(_geo_pentagon_disc(tmp_path))
     with pytest.raises(ConfigError, match="not supported") as info:

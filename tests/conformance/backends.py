@@ -19,8 +19,8 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from bridge.apps.netports import free_udp_port_block
-from bridge.backends.px4 import Px4Fleet, Px4Install, Px4VehicleSpec, socket_path
 from bridge.backends.common import ned_from_home_m
+from bridge.backends.px4 import Px4Fleet, Px4Install, Px4VehicleSpec, socket_path
 from sitl.geodesy import GeodeticPoint
 from sitl.manifest import AdsbConfig, manifest_for_count
 from sitl.simulator import SimulatorHandle

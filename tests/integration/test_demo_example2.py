@@ -17,8 +17,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge.mission import load_and_resolve
 from bridge.apps.demo import check_tlog
+from bridge.mission import load_and_resolve
 from planner.sim import simulate
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
 

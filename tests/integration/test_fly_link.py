@@ -11,8 +11,8 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from bridge.mavlink import codecs
 from bridge.errors import CommandRejectedError, LinkTimeoutError
+from bridge.mavlink import codecs
 from bridge.mavlink.link import VehicleLink
 from bridge.mavlink.streamer import SetpointStreamer
 
@@ -137,8 +137,8 @@ def test_streamer_sends_velocity_setpoints_at_the_rate_and_heartbeats(link_and_v
 
 
 def _local_mission(tmp_path, base_port: int):
-    from bridge.mission import load_and_resolve
     from bridge.flight.controller import swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
     from tests.integration.test_fly_mission_files import mission_variant
 
     plan = load_and_resolve(mission_variant(tmp_path, base_port))

@@ -19,9 +19,9 @@ import numpy as np
 import pytest
 import yaml
 
-from bridge.mission import load_and_resolve
-from bridge.errors import ConfigError
 from bridge.backends.builtin import build_manifest
+from bridge.errors import ConfigError
+from bridge.mission import load_and_resolve
 
 ROOT = Path(__file__).resolve().parents[2]
 CONFIGS = ROOT / "configs"

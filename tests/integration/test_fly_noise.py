@@ -15,8 +15,8 @@ from pathlib import Path
 
 import yaml
 
-from bridge.mission import load_and_resolve
 from bridge.apps.netports import free_udp_port_block
+from bridge.mission import load_and_resolve
 from planner.algorithm import clearance_floor_m
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
 

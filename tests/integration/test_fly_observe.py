@@ -18,8 +18,8 @@ from pathlib import Path
 import yaml
 from pymavlink import mavutil
 
-from bridge.mission import load_and_resolve
 from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest
+from bridge.mission import load_and_resolve
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
 
 LOOPBACK = "127.0.0.1"

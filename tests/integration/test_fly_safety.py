@@ -20,10 +20,10 @@ from pathlib import Path
 import pytest
 
 from bridge.autopilots import px4
-from bridge.mission import load_and_resolve
+from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest
 from bridge.errors import CommandRejectedError
 from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
-from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest
+from bridge.mission import load_and_resolve
 from tests.integration.test_fly_mission_files import (
     heartbeat_modes,
     mission_variant,

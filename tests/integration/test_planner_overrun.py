@@ -16,10 +16,10 @@ from pathlib import Path
 
 import pytest
 
-from bridge.mission import load_and_resolve
+from bridge.backends.builtin import build_manifest
 from bridge.errors import SwarmcoverError
 from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
-from bridge.backends.builtin import build_manifest
+from bridge.mission import load_and_resolve
 from sitl.manifest import manifest_from_dict
 from sitl.simulator import SimulatorHandle
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count

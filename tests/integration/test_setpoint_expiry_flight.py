@@ -22,9 +22,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.mission import load_and_resolve
-from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
 from bridge.backends.builtin import build_manifest
+from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
+from bridge.mission import load_and_resolve
 from sitl.manifest import manifest_from_dict
 from sitl.simulator import SimulatorHandle
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count

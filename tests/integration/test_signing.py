@@ -27,8 +27,8 @@ import yaml
 from bridge.autopilots.px4 import Px4Autopilot
 from bridge.mavlink.codecs import MavResult, velocity_setpoint
 from bridge.mavlink.link import VehicleLink
-from bridge.mavlink.streamer import SetpointStreamer
 from bridge.mavlink.signing import LinkSigning, SigningKey
+from bridge.mavlink.streamer import SetpointStreamer
 from sitl.geodesy import GeodeticPoint
 from sitl.manifest import manifest_for_count
 from sitl.simulator import SimulatorHandle

@@ -14,10 +14,10 @@ from pathlib import Path
 import pytest
 import yaml
 
-from bridge.mission import load_and_resolve
+from bridge.backends.builtin import build_manifest
 from bridge.errors import PreflightError
 from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
-from bridge.backends.builtin import build_manifest
+from bridge.mission import load_and_resolve
 from sitl.manifest import manifest_from_dict
 from sitl.simulator import SimulatorHandle
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count

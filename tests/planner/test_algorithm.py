@@ -11,10 +11,10 @@ from hypothesis import strategies as st
 
 import planner.algorithm as algorithm
 from planner.algorithm import AvoidanceParams, SwarmParams, lloyd_velocity, plan_step
-from planner.reference import plan_step_reference
 from planner.area import ConvexArea
 from planner.density import UniformDensity
 from planner.errors import PlannerInputError
+from planner.reference import plan_step_reference
 from planner.safety import unsafe_pairs
 
 PENTAGON = ConvexArea.from_vertices([(1, 0), (6, 0), (8, 5), (5, 8), (0, 4)])

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from planner.algorithm import AvoidanceParams, SwarmParams, clearance_floor_m, plan_step
-from planner.reference import plan_step_reference
 from planner.area import ConvexArea
 from planner.deadlock import (
     DeadlockRule,
@@ -22,6 +21,7 @@ from planner.density import UniformDensity
 from planner.errors import PlannerInputError
 from planner.metrics import min_clearance_m
 from planner.montecarlo import run_generator, sample_starts
+from planner.reference import plan_step_reference
 from planner.sim import simulate
 
 DENSITY = UniformDensity()

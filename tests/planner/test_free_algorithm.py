@@ -10,11 +10,11 @@ import pytest
 import shapely
 
 from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
-from planner.reference import plan_step_reference
 from planner.area import ConvexArea
 from planner.density import UniformDensity
 from planner.freespace import FreeSpace
 from planner.metrics import zone_clearance_m, zone_violations
+from planner.reference import plan_step_reference
 from planner.sim import simulate
 
 L_SHAPE = [(0, 0), (40, 0), (40, 15), (15, 15), (15, 40), (0, 40)]

@@ -16,10 +16,9 @@ scenes before the tolerance was fixed are stated in the tests.
 from __future__ import annotations
 
 import numpy as np
+import pyrvo
 import pytest
 import shapely
-
-import pyrvo
 
 from planner.obstacles import Obstacles, obstacle_halfplanes
 from planner.orca import HalfPlanes, orca_halfplanes, solve_velocity

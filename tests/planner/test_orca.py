@@ -15,7 +15,14 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from planner.errors import PlannerInputError
-from planner.orca import FEASIBILITY_TOL, HalfPlanes, boundary_halfplanes, orca_halfplanes, orca_halfplanes_batch, solve_velocity
+from planner.orca import (
+    FEASIBILITY_TOL,
+    HalfPlanes,
+    boundary_halfplanes,
+    orca_halfplanes,
+    orca_halfplanes_batch,
+    solve_velocity,
+)
 from planner.reference import orca_halfplanes_reference
 
 R = 0.5  # agent radius in the named cases, m

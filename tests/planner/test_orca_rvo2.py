@@ -30,9 +30,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import pytest
-
 import pyrvo  # test-only reference (`pip install --no-deps pyrvo`, as .ci/run does)
+import pytest
 
 from planner.orca import orca_halfplanes, solve_velocity
 

@@ -13,8 +13,8 @@ import planner.voronoi as voronoi
 from planner.area import ConvexArea
 from planner.density import GaussianMixtureDensity, RasterDensity, UniformDensity
 from planner.errors import PlannerInputError
-from planner.voronoi import Tessellation, coverage_cost, tessellate, tessellate_many
 from planner.reference import tessellate_reference
+from planner.voronoi import Tessellation, coverage_cost, tessellate, tessellate_many
 
 PENTAGON = ConvexArea.from_vertices([(1, 0), (6, 0), (8, 5), (5, 8), (0, 4)])
 RECT = ConvexArea.from_vertices([(0, 0), (4, 0), (4, 2), (0, 2)])

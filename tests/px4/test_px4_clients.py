@@ -13,9 +13,9 @@ from pathlib import Path
 
 import pytest
 
-from bridge.mission import load_and_resolve
-from bridge.apps.demo import Backend, read_ground_truth
 from bridge.apps.autopilot_faults import write_case_mission
+from bridge.apps.demo import Backend, read_ground_truth
+from bridge.mission import load_and_resolve
 
 mavsdk = pytest.importorskip("mavsdk")
 

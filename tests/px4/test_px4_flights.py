@@ -66,9 +66,9 @@ def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path)
 
 
 def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path) -> None:
-    from bridge.mission import load_and_resolve
-    from bridge.apps.demo import Backend, read_ground_truth
     from bridge.apps.autopilot_faults import write_case_mission
+    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.mission import load_and_resolve
 
     key = tmp_path / "key.hex"
     key.write_text("ab" * 32 + "\n")
@@ -141,11 +141,11 @@ def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
     """The setpoint expiry on real PX4: a planner step hung for 3 s mid-flight. The streamed setpoints
     expire into holds, so PX4 brakes to a hover instead of flying on at the last velocity."""
 
-    from bridge.mission import load_and_resolve
+    from bridge.apps.autopilot_faults import write_case_mission
     from bridge.apps.demo import Backend, read_ground_truth
     from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
     from bridge.procs import popen_child
-    from bridge.apps.autopilot_faults import write_case_mission
 
     mission = write_case_mission("stall", tmp_path)
     plan = load_and_resolve(mission)

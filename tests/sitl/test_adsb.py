@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import statistics
+
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 

@@ -127,9 +127,9 @@ def fly_one_swarm(
     live: bool = True,
 ) -> dict[str, Any]:
     """Fly one swarm of a mission in this process; returns its report (also written to `report_path`)."""
-    from bridge.mission import load_and_resolve
-    from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
     from bridge.apps.liveview import LiveView, write_status_file
+    from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
+    from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(mission_path)
     mission = swarm_mission_from_plan(plan, swarm)
@@ -229,8 +229,8 @@ def register(app: typer.Typer) -> None:
             fly_one_swarm(mission, swarm, duration_s=duration, land_at_end=land_at_end, tlog_dir=tlog_dir,
                           report_path=report, status_path=status_file, live=not no_live)
             return
-        from bridge.mission import load_and_resolve
         from bridge.apps.supervise import supervise_swarms
+        from bridge.mission import load_and_resolve
 
         plan = load_and_resolve(mission)  # config errors stop here, before any process starts
         supervise_swarms(

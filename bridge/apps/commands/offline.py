@@ -13,8 +13,8 @@ from typing import Any, Optional
 
 import typer
 
-from bridge.mission import MissionPlan, checks, load_and_resolve
 from bridge.errors import ConfigError
+from bridge.mission import MissionPlan, checks, load_and_resolve
 
 __all__ = ["register", "mission_metadata", "run_simulate", "run_montecarlo"]
 

@@ -65,8 +65,8 @@ def register(app: typer.Typer) -> None:
         else:
             if any(a in ("--count", "--home", "--manifest") for a in extra):
                 raise ConfigError("--count", "give either a mission or --count/--home, not both")
-            from bridge.mission import load_and_resolve
             from bridge.backends.builtin import build_manifest, write_manifest
+            from bridge.mission import load_and_resolve
 
             plan = load_and_resolve(mission)
             manifest = build_manifest(plan, ground_truth_csv=ground_truth, gcs_port=DEFAULT_GCS_PORT)
@@ -97,8 +97,8 @@ def _run_px4(mission: Path | None, *, autopilot: str, px4_path: str | None, grou
     """`sitl --autopilot px4|ardupilot MISSION`: real instances for every vehicle until Ctrl-C/SIGTERM."""
     import threading
 
-    from bridge.mission import load_and_resolve
     from bridge.apps.demo import Backend
+    from bridge.mission import load_and_resolve
 
     if mission is None:
         raise ConfigError("MISSION", f"--autopilot {autopilot} needs a mission file (its vehicles are the instances)")
