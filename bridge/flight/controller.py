@@ -65,6 +65,7 @@ from bridge.errors import CommandRejectedError, LinkTimeoutError, PreflightError
 from bridge.flight.commanding import Commanding
 from bridge.flight.constants import (
     AUTOPILOT_MODE_GRACE_S,
+    INCONSISTENCY_MARGIN_WINDOW_S,
     MIN_SETPOINT_LIFE_PERIODS,
     TIMESYNC_PERIOD_S,
     TRACK_FILTER,
@@ -179,6 +180,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self._recent_age: dict[str, RecentMax] = {}
         self._settle_history: dict[str, deque[tuple[float, np.ndarray]]] = {}
         self._recent_speed: dict[str, RecentMax] = {}
+        self._recent_inconsistency = RecentMax(INCONSISTENCY_MARGIN_WINDOW_S)
+        """The own vehicles' largest estimator inconsistency over its window (`_inconsistency_margin_m`)."""
         self._lag = LagEstimate()
         self._last_timesync_s = -math.inf
         self._outside_warned: set[str] = set()

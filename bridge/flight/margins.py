@@ -11,7 +11,6 @@ from bridge.flight.constants import (
     EDGE_HORIZON_PER_RESPONSE,
     INCONSISTENCY_FLOOR_M_S,
     INCONSISTENCY_HORIZON_RESPONSES,
-    INCONSISTENCY_MARGIN_WINDOW_S,
     MARGIN_AGE_WINDOW_S,
     SPEED_MARGIN_WINDOW_S,
 )
@@ -82,8 +81,7 @@ class Margins:
             return 0.0
         self.report.velocity_inconsistency_max_m_s = max(self.report.velocity_inconsistency_max_m_s or 0.0,
                                                          inconsistency_m_s)
-        window = self._recent_speed.setdefault("inconsistency", RecentMax(INCONSISTENCY_MARGIN_WINDOW_S))
-        worst = window.update(now_s, inconsistency_m_s)
+        worst = self._recent_inconsistency.update(now_s, inconsistency_m_s)
         if worst < INCONSISTENCY_FLOOR_M_S:
             return 0.0
         t_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
