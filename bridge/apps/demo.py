@@ -135,6 +135,15 @@ def agreement_with_simulate(plan: Any, flown: Any) -> dict[str, Any]:
     offline = simulate(plan.starts_enu_m, plan.swarm_params, plan.area, density=plan.density,
                        params=plan.avoidance, max_steps=plan.max_steps, free_space=plan.free_space)
     d = np.linalg.norm(flown.positions_enu_m[-1] - offline.positions_enu_m[-1], axis=1)
+    # Which equilibrium a swarm settles in depends on its path, so vehicle by vehicle the two can
+    # part by metres. A swarm's mean position does not: at a Lloyd equilibrium every vehicle sits
+    # on its cell's centroid, so the swarm's mass-weighted mean is the area's (density) centroid.
+    names = [s.name for s in plan.swarms]
+    centroid_error_m = {
+        names[k]: float(np.linalg.norm(flown.positions_enu_m[-1][flown.swarm_of == k].mean(axis=0)
+                                       - offline.positions_enu_m[-1][offline.swarm_of == k].mean(axis=0)))
+        for k in range(len(names))
+    }
     cost_flown = float(flown.cost_history[-1].sum())
     cost_offline = float(offline.cost_history[-1].sum())
     return {
@@ -143,6 +152,7 @@ def agreement_with_simulate(plan: Any, flown: Any) -> dict[str, Any]:
         "offline_min_clearance_m": offline.summary()["min_clearance_m"],
         "final_position_error_m": {"max": float(d.max()), "mean": float(d.mean()),
                                    "per_vehicle": [float(x) for x in d]},
+        "swarm_centroid_error_m": centroid_error_m,
         "total_final_cost": {"flown": cost_flown, "offline": cost_offline,
                              "relative_difference": abs(cost_flown - cost_offline) / max(abs(cost_offline), 1e-12)},
     }
@@ -638,9 +648,10 @@ def _print_report(summary: dict[str, Any], out: Path) -> None:
     agree = summary.get("agreement_with_simulate")
     if agree:
         err = agree["final_position_error_m"]
-        lines.append(f"agreement with offline simulate: final positions within {err['max']:.2f} m "
-                     f"(mean {err['mean']:.2f} m); total cost flown {agree['total_final_cost']['flown']:.4g} vs "
-                     f"offline {agree['total_final_cost']['offline']:.4g}")
+        centroid_m = max(agree["swarm_centroid_error_m"].values(), default=0.0)
+        lines.append(f"agreement with offline simulate: total cost flown {agree['total_final_cost']['flown']:.4g} vs "
+                     f"offline {agree['total_final_cost']['offline']:.4g}; swarm centroids within "
+                     f"{centroid_m:.2f} m; final positions within {err['max']:.2f} m (mean {err['mean']:.2f} m)")
     for name, rep in summary.get("swarm_reports", {}).items():
         rates = rep.get("setpoint_rate_hz") or {}
         rate = f"{min(rates.values()):.2f} Hz" if rates else "-"

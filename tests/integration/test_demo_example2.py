@@ -5,8 +5,8 @@ area, swarms and starts; 5 m altitude so takeoff and landing are short; vehicles
 ports): the simulator flies every vehicle over real UDP, one `fly --swarm` process per swarm
 plans from its own telemetry and the ADS-B traffic its vehicles relay. Checked on the
 simulator's ground truth: no contact, no boundary violation, both swarms converged, the final
-coverage cost within `COST_TOL_RELATIVE` of the offline `simulate` of the same mission (final
-positions within `AGREEMENT_TOL_M`), every vehicle landed and disarmed, and the files an
+coverage cost within `COST_TOL_RELATIVE` of the offline `simulate` of the same mission (each
+swarm's mean final position within `CENTROID_TOL_M`), every vehicle landed and disarmed, and the files an
 operator gets.
 """
 
@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bridge.apps.demo import check_tlog
@@ -29,9 +30,13 @@ from tests.integration.test_fly_mission_files import mission_variant, swarmcover
 #: offline cost (five demo runs of this variant). A planner that covers worse (a wrong gain, a
 #: swarm stuck in a stand-off, a density read in the wrong frame) moves the cost by more.
 COST_TOL_RELATIVE = 0.02
-#: Final positions against offline: only a gross frame or axis check now (a swapped axis or a
-#: wrong origin puts vehicles tens of metres off across the 260 m area).
-AGREEMENT_TOL_M = 15.0
+#: Final positions against offline, swarm by swarm: a swarm's mean final position. Vehicle by
+#: vehicle the equilibria part by up to 17 m (a CI run: S2 settled in its 2 x 2 grid turned by
+#: about 45 degrees, at 0.35 % of the offline cost); the mean stays put, because at a Lloyd
+#: equilibrium the swarm's mass-weighted mean is the area's centroid, (40.1, 34.5), up to the
+#: stand-offs of competing pairs. Measured 0.9-2.7 m (three runs); swapped axes put that
+#: centroid 7.9 m away, a wrong origin by its offset.
+CENTROID_TOL_M = 6.0
 
 
 @pytest.fixture(scope="module")
@@ -69,7 +74,7 @@ def test_demo_final_positions_agree_with_offline_simulate(demo_run) -> None:
     agreement = summary["agreement_with_simulate"]
     assert agreement["offline_converged"]
     assert agreement["total_final_cost"]["relative_difference"] < COST_TOL_RELATIVE, agreement
-    assert agreement["final_position_error_m"]["max"] < AGREEMENT_TOL_M, agreement
+    assert max(agreement["swarm_centroid_error_m"].values()) < CENTROID_TOL_M, agreement
     # Independent of the demo's own comparison: simulate here and compare with flight.csv's end.
     plan = load_and_resolve(mission)
     offline = simulate(plan.starts_enu_m, plan.swarm_params, plan.area, density=plan.density,
@@ -79,10 +84,11 @@ def test_demo_final_positions_agree_with_offline_simulate(demo_run) -> None:
         step, _, swarm, vehicle, e, n, _, _ = line.split(",")
         flown[(swarm, int(vehicle))] = (float(e), float(n))
     names = [s.name for s in plan.swarms]
-    for k, (s, v) in enumerate(zip(offline.swarm_of, offline.vehicle_of)):
-        e, n = flown[(names[s], int(v))]
-        de, dn = offline.positions_enu_m[-1, k] - (e, n)
-        assert (de * de + dn * dn) ** 0.5 < AGREEMENT_TOL_M
+    assert len(flown) == len(offline.swarm_of)
+    for s, name in enumerate(names):
+        flown_mean = np.mean([p for (swarm, _), p in flown.items() if swarm == name], axis=0)
+        offline_mean = offline.positions_enu_m[-1][offline.swarm_of == s].mean(axis=0)
+        assert np.linalg.norm(flown_mean - offline_mean) < CENTROID_TOL_M, (name, flown_mean, offline_mean)
 
 
 def test_demo_summary_has_every_simulate_key_and_link_statistics(demo_run) -> None:

@@ -76,9 +76,10 @@ def check_soak(out: Path, duration_s: float) -> dict:
     assert {"demo", "sitl", "fly-S1", "fly-S2"} <= set(roles), roles.keys()
     start, end = result["planning_window_s"]
     assert end - start > 0.8 * duration_s - 10.0  # the swarms planned for (nearly) the whole duration
-    for role, f in roles.items():
-        assert f["slope_mb_min"] is not None, role
-        assert f["slope_mb_min"] <= soak.DEFAULT_MAX_SLOPE_MB_MIN, (role, f)
+    for role in ("demo", "sitl", "fly-S1", "fly-S2"):  # these live the whole flight: each has a trend
+        assert roles[role]["slope_mb_min"] is not None, role
+    for role, f in roles.items():  # any other process long enough to have a trend is judged too
+        assert f["slope_mb_min"] is None or f["slope_mb_min"] <= soak.DEFAULT_MAX_SLOPE_MB_MIN, (role, f)
     assert result["flight"]["min_clearance_m"] >= 0.0 and result["flight"]["boundary_violations"] == 0
     assert result["flight"]["lowest_setpoint_rate_hz"] > 9.0
     assert result["passed"], result["problems"]

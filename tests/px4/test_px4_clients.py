@@ -4,6 +4,7 @@ velocity legs, stop, land) flies one of them."""
 
 from __future__ import annotations
 
+import os
 import selectors
 import shutil
 import subprocess
@@ -55,22 +56,29 @@ def test_mavproxy_sees_every_px4_vehicle_on_the_watch_port(px4_pair) -> None:
         pytest.skip("MAVProxy is not installed")
     plan, _, tmp_path = px4_pair
     expected = [f"Detected vehicle {v.system_id}:1" for v in plan.vehicles]
+    # MAVProxy unbuffered, and its pipe read raw: lines a buffered readline() leaves behind are
+    # ones the selector never announces (likely how a CI run missed "Detected vehicle 2:1").
     proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{WATCH_PORT}", "--non-interactive",
                              f"--state-basedir={tmp_path}", "--default-modules="],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
-                            cwd=tmp_path)
-    seen: list[str] = []
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                            cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    output = b""
+
+    def seen() -> list[str]:
+        return [line.strip() for line in output.decode(errors="replace").splitlines()]
+
     try:
         assert proc.stdout is not None
+        fd = proc.stdout.fileno()
         sel = selectors.DefaultSelector()
-        sel.register(proc.stdout, selectors.EVENT_READ)
+        sel.register(fd, selectors.EVENT_READ)
         end = time.monotonic() + 30.0
-        while time.monotonic() < end and not all(any(e in line for line in seen) for e in expected):
+        while time.monotonic() < end and not all(any(e in line for line in seen()) for e in expected):
             if sel.select(timeout=0.5):
-                line = proc.stdout.readline()
-                if not line:
+                chunk = os.read(fd, 65536)
+                if not chunk:
                     break
-                seen.append(line.strip())
+                output += chunk
         sel.close()
     finally:
         proc.terminate()
@@ -78,8 +86,10 @@ def test_mavproxy_sees_every_px4_vehicle_on_the_watch_port(px4_pair) -> None:
             proc.wait(timeout=5)
         except subprocess.TimeoutExpired:
             proc.kill()
+            proc.wait()
+    lines = seen()
     for line in expected:
-        assert any(line in s for s in seen), (line, seen[-20:])
+        assert any(line in s for s in lines), (line, lines[-20:])
 
 
 def test_mavsdk_offboard_example_flow_flies_a_px4_instance(px4_pair) -> None:
