@@ -11,6 +11,7 @@ JSON, written by the bridge from a mission (`swarmcover sitl MISSION.yaml`) or b
                    "max_speed_h_m_s": 12, "max_speed_v_m_s": 3,
                    "params": {"COM_OF_LOSS_T": 1.0},
                    "faults": {"loss_in": 0, "loss_out": 0, "latency_s": 0, "pos_noise_m": 0,
+                              "vel_estimate_error_m_s": 0, "vel_estimate_tau_s": 2,
                               "link_cut_at_s": null, "silent_at_s": null, "refuse_arm": false,
                               "reboot_at_s": null, "refuse_modes_after_s": null},
                    "signing_key_hex": null}]}
@@ -56,6 +57,13 @@ class Faults:
     """Added one-way delay (s) in each direction."""
     pos_noise_m: float = 0.0
     """Standard deviation (m) of the Gaussian noise on each reported position axis."""
+    vel_estimate_error_m_s: float = 0.0
+    """Standard deviation (m/s) of the error of the vehicle's own horizontal velocity estimate,
+    per axis: a first-order Gauss-Markov process of correlation time `vel_estimate_tau_s`. The
+    velocity loop tracks the estimate, as PX4's tracks its EKF2's, so the vehicle truly flies
+    the setpoint minus the error, and reports the estimate (0 = the estimate is the truth)."""
+    vel_estimate_tau_s: float = 2.0
+    """Correlation time (s) of that error."""
     link_cut_at_s: float | None = None
     """Simulation time (s) at which the link is cut in both directions (the vehicle flies on)."""
     link_cut_for_s: float | None = None
@@ -202,6 +210,8 @@ def validate(manifest: Manifest) -> None:
         _check_prob(f"{p}.faults.loss_out", f.loss_out)
         _check_nonneg(f"{p}.faults.latency_s", f.latency_s)
         _check_nonneg(f"{p}.faults.pos_noise_m", f.pos_noise_m)
+        _check_nonneg(f"{p}.faults.vel_estimate_error_m_s", f.vel_estimate_error_m_s)
+        _check_positive(f"{p}.faults.vel_estimate_tau_s", f.vel_estimate_tau_s)
         for name in ("link_cut_at_s", "link_cut_for_s", "silent_at_s", "reboot_at_s",
                      "refuse_modes_after_s"):
             _check_nonneg(f"{p}.faults.{name}", getattr(f, name), allow_none=True)

@@ -244,7 +244,7 @@ class Simulator:
                     noise = (float(n[0]), float(n[1]), float(n[2]))
                 reports.append(adsb_report(
                     system_id=other.system_id, name=self.vehicles[j].config.name, point=_geo(other),
-                    vel_ned_m_s=other.vel_ned_m_s, frame=receiver.frame, noise_ned_m=noise,
+                    vel_ned_m_s=self.vehicles[j].reported_vel_ned_m_s(), frame=receiver.frame, noise_ned_m=noise,
                 ))
             out[i] = reports
         return out

@@ -144,6 +144,8 @@ class SimVehicle:
         self.time_s = start_s
         self.battery_frac = 1.0
         self._noise_ned_m: Vec3 = (0.0, 0.0, 0.0)
+        self._vel_error_ne_m_s: tuple[float, float] = (0.0, 0.0)
+        """Horizontal error of the velocity estimate (north, east; m/s): reported minus true."""
         self._geo_cache: tuple[float, GeodeticPoint] | None = None
         telemetry_interval_s = 1.0 / telemetry_rate_hz
         # Streams and their default intervals (s); MAV_CMD_SET_MESSAGE_INTERVAL changes them.
@@ -328,9 +330,39 @@ class SimVehicle:
         self.time_s = now_s
         self._apply_timed_faults(now_s)
         self._check_offboard_loss(now_s)
-        self.state = step(self.state, self._command(), dt_s, self.kin)
+        if self.config.faults.vel_estimate_error_m_s > 0.0:
+            self.state = self._step_on_estimate(dt_s)
+        else:
+            self.state = step(self.state, self._command(), dt_s, self.kin)
         self._advance_mode(now_s)
         self._drain_battery(dt_s)
+
+    def _step_on_estimate(self, dt_s: float) -> VehicleState:
+        """One kinematic step whose velocity loop sees the estimate (truth plus the estimate's
+        error), as PX4's velocity loop flies its EKF2's estimate: the true motion is the
+        estimate's minus the error. On the ground the error is zero (PX4 fuses zero velocity)."""
+        en, ee = self._vel_error_ne_m_s
+        s = self.state
+        seen = replace(s, vel_ned_m_s=(s.vel_ned_m_s[0] + en, s.vel_ned_m_s[1] + ee, s.vel_ned_m_s[2]))
+        nxt = step(seen, self._command(), dt_s, self.kin)
+        if nxt.landed:
+            self._vel_error_ne_m_s = (0.0, 0.0)
+            return nxt
+        f = self.config.faults
+        decay = math.exp(-dt_s / f.vel_estimate_tau_s)
+        kick = f.vel_estimate_error_m_s * math.sqrt(1.0 - decay * decay)
+        dn, de = self._rng.normal(0.0, kick, 2)
+        self._vel_error_ne_m_s = (decay * en + float(dn), decay * ee + float(de))
+        new_en, new_ee = self._vel_error_ne_m_s
+        p, v = nxt.pos_ned_m, nxt.vel_ned_m_s
+        return replace(nxt, pos_ned_m=(p[0] - en * dt_s, p[1] - ee * dt_s, p[2]),
+                       vel_ned_m_s=(v[0] - new_en, v[1] - new_ee, v[2]))
+
+    def reported_vel_ned_m_s(self) -> Vec3:
+        """The velocity the vehicle reports: its estimate (the truth plus the estimate's error)."""
+        v = self.state.vel_ned_m_s
+        en, ee = self._vel_error_ne_m_s
+        return (v[0] + en, v[1] + ee, v[2])
 
     def _apply_timed_faults(self, now_s: float) -> None:
         f = self.config.faults
@@ -878,12 +910,12 @@ class SimVehicle:
 
     def _local_position_ned(self) -> Message:
         return messages.local_position_ned(self.time_boot_ms, pos_ned_m=self._reported_ned(),
-                                           vel_ned_m_s=self.state.vel_ned_m_s)
+                                           vel_ned_m_s=self.reported_vel_ned_m_s())
 
     def _global_position_int(self) -> Message:
         return messages.global_position_int(
             self.time_boot_ms, point=self._reported_geo(), home_alt_amsl_m=self.home.alt_amsl_m,
-            vel_ned_m_s=self.state.vel_ned_m_s, yaw_rad=self.state.yaw_rad,
+            vel_ned_m_s=self.reported_vel_ned_m_s(), yaw_rad=self.state.yaw_rad,
         )
 
     def _gps_raw_int(self) -> Message:
@@ -909,7 +941,7 @@ class SimVehicle:
         return messages.system_time(self.time_boot_ms)
 
     def _vfr_hud(self) -> Message:
-        return messages.vfr_hud(vel_ned_m_s=self.state.vel_ned_m_s, yaw_rad=self.state.yaw_rad,
+        return messages.vfr_hud(vel_ned_m_s=self.reported_vel_ned_m_s(), yaw_rad=self.state.yaw_rad,
                                 alt_amsl_m=self._geodetic_now().alt_amsl_m, armed=self.armed)
 
 

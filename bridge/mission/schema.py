@@ -291,6 +291,11 @@ class FaultSpec(_Spec):
     """Probability that a message from the vehicle is dropped."""
     latency_s: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=10.0)] | None = None
     pos_noise_m: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=100.0)] | None = None
+    vel_estimate_error_m_s: Annotated[float, Strict(), Field(allow_inf_nan=False, ge=0.0, le=10.0)] | None = None
+    """Standard deviation (m/s, per horizontal axis) of the vehicle's velocity-estimate error, which
+    its velocity loop flies on (PX4 SIH's EKF2 wanders by about that much from the truth)."""
+    vel_estimate_tau_s: Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=600.0)] | None = None
+    """Correlation time (s) of that error (default 2 s)."""
     link_cut_at_s: NonNegativeFloat | None = None
     """Simulation time at which the vehicle's link goes dead both ways."""
     link_cut_for_s: Seconds | None = None
