@@ -476,10 +476,9 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         sigma_m = max(e.pos_sigma_m for e in estimates)
         self.report.filter_sigma_max_m = max(self.report.filter_sigma_max_m or 0.0, sigma_m)
         own_speed_m_s = max(float(np.linalg.norm(e.vel_m_s)) for e in estimates)
-        # Beyond what the positions' own noise makes of a 1-s difference (3 sigma of it), so a
-        # noisy GNSS is left to the filter's margin and only an estimator in error counts.
-        inconsistency_m_s = max(max(0.0, o.velocity_inconsistency_m_s() - 3.0 * math.sqrt(2.0) * o.kf.pos_noise_m
-                                    / INCONSISTENCY_WINDOW_S) for o in active)
+        # Beyond what the positions' own noise makes of a 1-s difference, so a noisy GNSS is left
+        # to the filter's margin and only an estimator in error counts.
+        inconsistency_m_s = max(o.estimator_error_m_s() for o in active)
         own_params = replace(self.mission.own_params, safety_margin_m=self._margin_m(
             self.mission.own, now_s, age_s, speed_m_s=own_speed_m_s, sigma_m=sigma_m)
             + self._inconsistency_margin_m(now_s, inconsistency_m_s))

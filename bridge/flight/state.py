@@ -4,6 +4,8 @@ and frame), what the live view shows (`VehicleStatus`, `FlightStatus`) and the r
 
 from __future__ import annotations
 
+import math
+
 import threading
 from collections import deque
 from dataclasses import dataclass, field
@@ -24,6 +26,12 @@ OWN_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_
 #: the window the consistency is judged over, s.
 INCONSISTENCY_SAMPLES = 40
 INCONSISTENCY_WINDOW_S = 1.0
+#: How many sigmas of what the positions' own noise makes of a window's difference an
+#: inconsistency must exceed to count (`OwnVehicle.estimator_error_m_s`). The difference is a
+#: 2-D magnitude, checked every control step on every vehicle: 4.3 sigma leaves a 1e-4 chance per
+#: check (exp(-4.3^2 / 2)) for noise alone; at 3 sigma (1.1 %), a swarm of eight with 1 m of GNSS
+#: noise always had one vehicle over it, and its margins took 233 s instead of ~100 s to converge.
+INCONSISTENCY_NOISE_SIGMAS = 4.3
 #: The own vehicles' altitude filter (the altitude hold and the convergence check fly on it, not
 #: on the raw reports, so GNSS noise is not turned into vertical velocity commands).
 ALT_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20, axes=1)
@@ -123,16 +131,51 @@ class OwnVehicle:
         position that moves faster than the estimator's velocity says is a velocity estimate in
         error, which the autopilot's velocity loop follows: the vehicle then flies that far off
         its setpoint (PX4 SIH's EKF2 was seen 0.85 m/s off for seconds, and a contact followed)."""
+        return float(np.hypot(*self.velocity_error_enu_m_s(window_s=window_s)))
+
+    def velocity_error_enu_m_s(self, *, window_s: float = INCONSISTENCY_WINDOW_S) -> np.ndarray:
+        """The reported velocity minus its positions' motion over the last `window_s` (mission
+        ENU, m/s; zero with too few samples): the velocity estimate's error, if the positions
+        are right."""
         if len(self.samples) < 2:
-            return 0.0
+            return np.zeros(2)
         t_end, p_end, _ = self.samples[-1]
         first = next((k for k, (t, _, _) in enumerate(self.samples) if t >= t_end - window_s), None)
         if first is None or t_end - self.samples[first][0] < 0.5 * window_s:
-            return 0.0
+            return np.zeros(2)
         t0, p0, _ = self.samples[first]
         moved = (p_end - p0) / (t_end - t0)
         reported = np.mean([v for t, _, v in list(self.samples)[first:]], axis=0)
-        return float(np.hypot(*(moved - reported)))
+        return np.asarray(reported - moved, dtype=float)[:2]
+
+    def estimator_error_m_s(self) -> float:
+        """The velocity inconsistency beyond what its positions' noise explains
+        (`INCONSISTENCY_NOISE_SIGMAS` of a window's difference): an estimator in error, not GNSS
+        noise (m/s; 0 when the noise explains it)."""
+        noise_m_s = INCONSISTENCY_NOISE_SIGMAS * math.sqrt(2.0) * self.position_noise_m() / INCONSISTENCY_WINDOW_S
+        return max(0.0, self.velocity_inconsistency_m_s() - noise_m_s)
+
+    def position_noise_m(self) -> float:
+        """The reported positions' own noise (1 sigma per axis, m; 0 with too few samples), from
+        how far each is off the straight line through its neighbours. The positions alone: the
+        Kalman filter's measured noise (`kf.pos_noise_m`) also grows when the reported velocity
+        is the one in error (its predictions then miss the positions), and subtracting that from
+        the inconsistency would cancel the very margin the inconsistency calls for (sitl/ with a
+        PX4-like velocity-estimate error: 5.9 m "noise" from 0.05 m positions, and a contact)."""
+        if len(self.samples) < 3:
+            return 0.0
+        t = np.array([s[0] for s in self.samples])
+        p = np.array([s[1] for s in self.samples])
+        span = t[2:] - t[:-2]
+        ok = span > 0.0
+        if not ok.any():
+            return 0.0
+        w_before = (t[2:] - t[1:-1])[ok] / span[ok]
+        w_after = 1.0 - w_before
+        residual = p[1:-1][ok] - (w_before[:, None] * p[:-2][ok] + w_after[:, None] * p[2:][ok])
+        # var(residual) = sigma^2 (1 + w_before^2 + w_after^2) per axis for white position noise.
+        scaled = residual ** 2 / (1.0 + w_before ** 2 + w_after ** 2)[:, None]
+        return float(math.sqrt(float(np.mean(scaled))))
 
 
 @dataclass

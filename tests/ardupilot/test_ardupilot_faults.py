@@ -16,6 +16,7 @@ import pytest
 from bridge.apps.autopilot_faults import AP_STOP_BOUND_S, run_case
 
 
+@pytest.mark.long
 def test_cut_link_arducopter_stops_in_guided_and_the_others_avoid_it(tmp_path: Path) -> None:
     result = run_case("link_cut", tmp_path / "link_cut", autopilot="ardupilot")
     assert result.ok, (result.problems, result.figures, result.modes)
@@ -26,6 +27,7 @@ def test_cut_link_arducopter_stops_in_guided_and_the_others_avoid_it(tmp_path: P
     assert result.contacts == 0 and result.min_clearance_m is not None and result.min_clearance_m > 0.0
 
 
+@pytest.mark.long
 def test_a_real_arducopter_prearm_failure_stops_its_swarm_with_ardupilots_reason(tmp_path: Path) -> None:
     result = run_case("refused_arm", tmp_path / "refused_arm", autopilot="ardupilot")
     assert result.ok, (result.problems, result.figures, result.modes)

@@ -56,6 +56,7 @@ def max_boundary_excess_m(summary: dict, out: Path, mission: Path) -> float:
     return float(excess.max())
 
 
+@pytest.mark.long
 def test_demo_example2_on_eight_real_arducopter_instances(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     mission = example2_on_free_ports(tmp_path)

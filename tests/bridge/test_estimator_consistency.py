@@ -36,3 +36,27 @@ def test_a_consistent_estimator_measures_about_nothing_even_with_gnss_noise() ->
 
 def test_too_few_samples_measure_nothing() -> None:
     assert _vehicle(1.15, 0.35, seconds=0.3).velocity_inconsistency_m_s() == 0.0
+
+
+def test_the_position_noise_comes_from_the_positions_alone() -> None:
+    # White noise on the positions is measured whatever the velocity reports say...
+    for noise_m in (0.05, 1.0):
+        for moving, reported in ((1.0, 1.0), (1.15, 0.35)):
+            measured = np.mean([_vehicle(moving, reported, noise_m=noise_m, seed=s).position_noise_m()
+                                for s in range(10)])
+            assert measured == pytest.approx(noise_m, rel=0.15), (noise_m, moving, reported)
+    # ...and an estimate in error is not noise: it leaves the inconsistency beyond the noise floor.
+    clean = _vehicle(1.15, 0.35)
+    assert clean.position_noise_m() == pytest.approx(0.0, abs=1e-9)
+    assert clean.velocity_error_enu_m_s() == pytest.approx([-0.80, 0.0], abs=1e-9)
+
+
+def test_the_position_noise_needs_three_samples() -> None:
+    assert _vehicle(1.0, 1.0, seconds=0.1).position_noise_m() == 0.0
+
+
+def test_gnss_noise_alone_is_not_an_estimator_error_and_a_biased_estimate_is() -> None:
+    # 1 m of white position noise: 200 one-second windows, none counted (at 3 sigma, ~1 % were).
+    assert max(_vehicle(1.0, 1.0, noise_m=1.0, seed=s).estimator_error_m_s() for s in range(200)) == 0.0
+    # PX4 SIH's EKF2 case: 0.8 m/s off with 5 cm of noise counts nearly whole.
+    assert _vehicle(1.15, 0.35, noise_m=0.05).estimator_error_m_s() == pytest.approx(0.8, abs=0.35)

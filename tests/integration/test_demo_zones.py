@@ -19,6 +19,8 @@ import pytest
 
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
 
+pytestmark = pytest.mark.long
+
 SOURCE = "paper_example2_geo_disc.yaml"
 #: As tests/integration/test_demo_example2.py: flown and offline settle in nearby equilibria.
 COST_TOL_RELATIVE = 0.02

@@ -30,6 +30,7 @@ def _fly(name: str, tmp_path: Path, free_udp_base_port):
     return result
 
 
+@pytest.mark.long
 def test_link_cut_vehicle_is_stale_held_and_avoided(tmp_path: Path, free_udp_base_port) -> None:
     result = _fly("link_cut", tmp_path, free_udp_base_port)
     assert result.ok, result.problems

@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import pytest
 import yaml
 
 from bridge.apps.netports import free_udp_port_block
@@ -23,6 +24,7 @@ from tests.integration.test_fly_mission_files import mission_variant, swarmcover
 NOISE_M = 1.0
 
 
+@pytest.mark.long
 def test_example2_with_1m_gps_noise_converges_with_measured_margins(tmp_path: Path) -> None:
     n = vehicle_count()
     mission = mission_variant(tmp_path, free_udp_port_block(n), faults={i: {"pos_noise_m": NOISE_M} for i in range(n)})

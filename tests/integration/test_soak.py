@@ -89,6 +89,7 @@ def check_soak(out: Path, duration_s: float) -> dict:
     return result
 
 
+@pytest.mark.long
 def test_two_minute_soak_has_no_memory_growth_trend(tmp_path: Path) -> None:
     check_soak(tmp_path / "soak", 120.0)
 

@@ -10,7 +10,11 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 from tests.ardupilot.test_ardupilot_flights import example2_on_free_ports, max_boundary_excess_m
+
+pytestmark = pytest.mark.long
 
 REPO = Path(__file__).resolve().parents[2]
 
