@@ -1,5 +1,5 @@
 """The import rules of STYLE.md, enforced: planner is pure, sitl stands alone, nothing imports bridge;
-bridge/ is layers (mission, mavlink, autopilots, flight, backends) under its applications (apps)."""
+bridge/ is layers (mission, mavlink, autopilots, flight, backends, web) under its applications (apps)."""
 
 from __future__ import annotations
 
@@ -64,7 +64,7 @@ def _imported_modules(path: Path) -> set[str]:
     return names
 
 
-BRIDGE_LAYERS = ("apps", "autopilots", "backends", "flight", "mavlink", "mission")
+BRIDGE_LAYERS = ("apps", "autopilots", "backends", "flight", "mavlink", "mission", "web")
 #: bridge/'s top level holds only what every layer shares.
 BRIDGE_TOP_LEVEL = {"__init__.py", "errors.py", "procs.py"}
 
@@ -109,4 +109,18 @@ def test_the_planner_layer_rules_hold_for_the_lower_bridge_layers() -> None:
                    if any(m == f"bridge.{up}" or m.startswith(f"bridge.{up}.") for up in ("flight", "backends", "apps"))}
             if bad:
                 offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")
+    assert not offenders, "\n".join(offenders)
+
+
+def test_the_web_view_holds_no_link_and_no_command_path() -> None:
+    """bridge/web/ (the `--web` page) only reads published statuses: it imports no link, codec,
+    autopilot, flight, backend or application module, and not pymavlink."""
+    offenders = []
+    for path in sorted((ROOT / "bridge" / "web").rglob("*.py")):
+        bad = {m for m in _imported_modules(path)
+               if any(m == f"bridge.{layer}" or m.startswith(f"bridge.{layer}.")
+                      for layer in ("mavlink", "autopilots", "flight", "backends", "apps", "mission"))}
+        bad |= _imported_top_levels(path) & {"pymavlink", "mavsdk", "sitl", "planner", "socket", "subprocess"}
+        if bad:
+            offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")
     assert not offenders, "\n".join(offenders)

@@ -506,8 +506,11 @@ def run_demo(
     autopilot: str = "builtin",
     px4_path: str | None = None,
     ardupilot_path: str | None = None,
+    web: Any = None,
 ) -> dict[str, Any]:
-    """Fly `mission_path` end to end on `autopilot`'s vehicles; returns the summary (also written)."""
+    """Fly `mission_path` end to end on `autopilot`'s vehicles; returns the summary (also written).
+
+    `web` (a `bridge.web.address.WebAddress`) serves the live web view there while the swarms fly."""
     from bridge.apps.outputs import write_json, write_trajectory_csv
     from bridge.apps.plots import plot_trajectories
     from bridge.mission import load_and_resolve
@@ -525,8 +528,18 @@ def run_demo(
     truth_csv = backend.truth_csv
     _say(f"demo: {plan.name}: {len(plan.vehicles)} vehicles in {len(plan.swarms)} swarms "
          f"({', '.join(s.name for s in plan.swarms)}) on {backend.description}")
+    web_view = None
+    if web is not None:
+        from bridge.apps.webview import WebView
+
+        web_view = WebView(web, plan).start()  # a port in use stops here, before any vehicle starts
     cpu = CpuSampler().start()
-    backend.start()
+    try:
+        backend.start()
+    except BaseException:
+        if web_view is not None:
+            web_view.stop()
+        raise
     failure: SwarmcoverError | None = None
     try:
         _say(f"demo: {backend.label} ready; starting one planner process per swarm")
@@ -535,6 +548,7 @@ def run_demo(
                 mission_path, [s.name for s in plan.swarms], duration_s=duration_s, land_at_end=True,
                 log_level=log_level, log_dir=out / "logs", tlog_dir=out / "tlogs", report_dir=out,
                 live=live, timeout_s=timeout_s, child_console_level="WARNING",
+                on_statuses=None if web_view is None else web_view.update,
             )
         except SwarmcoverError as exc:
             failure = exc
@@ -543,6 +557,8 @@ def run_demo(
     finally:
         backend.stop()
         cpu_use = cpu.stop()
+        if web_view is not None:
+            web_view.stop()
     _say(f"demo: flights ended after {time.monotonic() - t0:.0f} s; writing the report to {out}")
 
     truth = read_ground_truth(truth_csv, plan)

@@ -16,7 +16,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -54,8 +54,12 @@ def supervise_swarms(
     live: bool = True,
     timeout_s: float | None = None,
     child_console_level: str | None = None,
+    on_statuses: Callable[[list[dict[str, Any]]], None] | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Run one `fly --swarm` process per swarm until all exit; returns each swarm's report.
+
+    `on_statuses` is given the swarms' latest statuses every time they are read (4 times a
+    second, and once more when all have exited): the web view's feed.
 
     Raises SwarmcoverError naming the swarms that failed (after stopping the others).
     """
@@ -114,6 +118,8 @@ def supervise_swarms(
                 time.sleep(0.25)
                 now_s = time.monotonic()
                 statuses = [s for s in (read_status_file(c.status_path) for c in children) if s]
+                if on_statuses is not None:
+                    on_statuses(statuses)
                 if use_live:
                     for s in statuses:
                         view.update(s)
@@ -134,6 +140,8 @@ def supervise_swarms(
                     for c in children:
                         if c.process.poll() is None:
                             c.process.send_signal(signal.SIGTERM)
+        if on_statuses is not None:  # the swarms' last words (landed, disarmed)
+            on_statuses([s for s in (read_status_file(c.status_path) for c in children) if s])
         for c in children:
             if c.pump is not None:
                 c.pump.join(timeout=2.0)

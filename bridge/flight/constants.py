@@ -23,6 +23,10 @@ AUTOPILOT_MODE_GRACE_S = 2.5
 UNSIGNED_EVIDENCE = 5
 #: Period of the status record in the log (the live view refreshes faster).
 STATUS_LOG_PERIOD_S = 5.0
+#: Flight events each status carries (the latest; the live views keep their own log).
+STATUS_EVENTS = 20
+#: Seconds between two refreshes of the coverage cost, the cells and the targets the status shows.
+STATUS_PLAN_PERIOD_S = 0.25
 #: The automatic margin uses the largest telemetry age seen over this window, so it does not
 #: follow the saw-tooth of report ages step by step (a radius that jitters every period slows
 #: convergence; a steady upper bound is just as safe).

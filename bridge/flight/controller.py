@@ -173,6 +173,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self._last_clearance: float | None = None
         self._last_cost: float | None = None
         self._last_cost_s = -math.inf
+        self._last_cells: tuple[tuple[str, ...], tuple[Any, ...], tuple[Any, ...]] = ((), (), ())
+        """The vehicles, cells and targets of the status (`StatusReporting._note_step`)."""
         self._status_stop = threading.Event()
         self._planner_failures = 0
         self._rejoin_refusal: CommandRejectedError | None = None
@@ -403,6 +405,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                                    f"{own.kf.params.reset_after} samples in a row; filter restarted there")
         est = own.kf.estimate(t_s)
         own.last_pos_enu_m = est.pos_m
+        own.last_pos_time_s = t_s
+        own.last_pos_time_boot_s = local.value.time_boot_s
         own.last_vel_enu_m_s = est.vel_m_s
         self.report.position_noise_m[own.target.name] = round(own.kf.pos_noise_m, 4)
         return pos, vel
@@ -553,7 +557,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         if clearance is not None:
             prev = self.report.min_clearance_telemetry_m
             self.report.min_clearance_telemetry_m = clearance if prev is None else min(prev, clearance)
-        self._note_step(now_s, step=step, positions=positions[0], clearance=clearance)
+        self._note_step(now_s, step=step, positions=positions[0], clearance=clearance,
+                        vehicles=[o.target.name for o in active])
         return self._converged(now_s)
 
     def _converged(self, now_s: float) -> bool:

@@ -6,15 +6,19 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from bridge.flight.constants import (
+    STATUS_EVENTS,
     STATUS_LOG_PERIOD_S,
+    STATUS_PLAN_PERIOD_S,
 )
 from bridge.flight.state import (
     FlightStatus,
+    StatusEvent,
     VehicleStatus,
 )
 
@@ -24,10 +28,12 @@ LOG = logging.getLogger(__name__)
 class StatusReporting:
     """`SwarmFlight`'s status (a part of it)."""
 
-    def _note_step(self, now_s: float, *, step: Any, positions: np.ndarray, clearance: float | None) -> None:
-        """Keep the figures the status shows; the coverage cost only a few times a second."""
+    def _note_step(self, now_s: float, *, step: Any, positions: np.ndarray, clearance: float | None,
+                   vehicles: Sequence[str] = ()) -> None:
+        """Keep the figures the status shows; the coverage cost, the cells and the targets only a
+        few times a second (`STATUS_PLAN_PERIOD_S`)."""
         self._last_clearance = clearance
-        if now_s - self._last_cost_s >= 0.25:
+        if now_s - self._last_cost_s >= STATUS_PLAN_PERIOD_S:
             self._last_cost_s = now_s
             try:
                 from planner.voronoi import coverage_cost
@@ -35,6 +41,10 @@ class StatusReporting:
                 self._last_cost = float(coverage_cost(positions, step.tessellations[0], self.mission.density))
             except Exception:  # noqa: BLE001 - the live view must never stop a flight
                 self._last_cost = None
+            try:
+                self._last_cells = _cells_and_targets(vehicles, step)
+            except Exception:  # noqa: BLE001 - the live view must never stop a flight
+                self._last_cells = ((), (), ())
 
     def _status_loop(self) -> None:
         last_log_s = -math.inf
@@ -69,9 +79,12 @@ class StatusReporting:
                 pos_enu_m=None if pos is None else (float(pos[0]), float(pos[1])),
                 alt_m=None if gp is None else gp.value.alt_amsl_m - self.mission.frame.origin.alt_amsl_m,
                 speed_m_s=None if vel is None else float(np.linalg.norm(vel)),
+                pos_time_s=own.last_pos_time_s,
+                pos_time_boot_s=own.last_pos_time_boot_s,
             ))
         with self._tracks_lock:
             views = self.tracks.views(now_s)
+        cell_vehicles, cells, targets = self._last_cells
         return FlightStatus(
             swarm=self.mission.own,
             phase=self._phase,
@@ -82,6 +95,15 @@ class StatusReporting:
             stale_tracks=sum(1 for v in views if v.stale),
             min_clearance_m=self._last_clearance,
             coverage_cost=self._last_cost,
+            monotonic_s=now_s,
+            converged=self.report.converged,
+            calm_s=None if self._calm_since_s is None else max(0.0, now_s - self._calm_since_s),
+            converge_hold_s=self.settings.converge_hold_s,
+            cell_vehicles=cell_vehicles,
+            cells_enu_m=cells,
+            targets_enu_m=targets,
+            events=tuple(StatusEvent(t_s=float(e["t_s"]), level=str(e["level"]), text=str(e["text"]))
+                         for e in list(self.report.events)[-STATUS_EVENTS:]),
         )
 
     def _publish(self) -> None:
@@ -91,6 +113,23 @@ class StatusReporting:
             self.on_status(self.status())
         except Exception:  # noqa: BLE001 - the live view must never stop a flight
             LOG.exception("status callback failed")
+
+
+#: Cells and targets are shown to the centimetre (the status is JSON, written 4 times a second).
+_STATUS_DECIMALS = 2
+
+
+def _cells_and_targets(vehicles: Sequence[str], step: Any) -> tuple[tuple[str, ...], tuple[Any, ...], tuple[Any, ...]]:
+    """The own swarm's cells (`(k_i, 2)` each) and targets (`(n, 2)`) of a planner step as plain
+    tuples, in `vehicles` order; empty when the step does not match the vehicles."""
+    tess = step.tessellations[0]
+    cells = tess.cells
+    targets = np.asarray(step.centroids_enu_m[0], dtype=float).reshape(-1, 2)
+    if len(cells) != len(vehicles) or targets.shape[0] != len(vehicles):
+        return (), (), ()
+    as_tuples = tuple(tuple((float(x), float(y)) for x, y in np.round(c, _STATUS_DECIMALS).tolist()) for c in cells)
+    target_tuples = tuple((float(x), float(y)) for x, y in np.round(targets, _STATUS_DECIMALS).tolist())
+    return tuple(vehicles), as_tuples, target_tuples
 
 
 def _fmt_opt(value: float | None) -> str:

@@ -199,6 +199,8 @@ class StartupSequence:
             pos = own.frame.local_ned_to_mission_enu(np.array(local.pos_ned_m))
             own.last_pos_enu_m = pos[:2]
             own.last_fresh_s = own.link.latest("local").received_s
+            own.last_pos_time_s = own.last_fresh_s
+            own.last_pos_time_boot_s = local.time_boot_s
             inside = self.mission.area.contains(pos[None, :2], tol_m=self.settings.area_tol_m)
             if not bool(np.asarray(inside).reshape(-1)[0]):
                 problems.append(f"{name}: at ENU ({pos[0]:.1f}, {pos[1]:.1f}) m, outside the area")

@@ -60,6 +60,22 @@ class VehicleStatus:
     alt_m: float | None
     """Altitude above the mission origin."""
     speed_m_s: float | None
+    pos_time_s: float | None = None
+    """When `pos_enu_m` held: the receive time (this host's monotonic clock, system-wide) of the
+    telemetry sample the filter estimate is for, s."""
+    pos_time_boot_s: float | None = None
+    """The same sample's own timestamp (the autopilot's time since boot), s: ground truth is
+    compared at this instant."""
+
+
+@dataclass(frozen=True)
+class StatusEvent:
+    """One entry of the flight's event log (`FlightReport.events`), for the live views."""
+
+    t_s: float
+    """Since the swarm process started, s."""
+    level: str
+    text: str
 
 
 @dataclass(frozen=True)
@@ -76,6 +92,22 @@ class FlightStatus:
     min_clearance_m: float | None
     """Smallest disc clearance seen this step among own vehicles and tracks (telemetry, not truth)."""
     coverage_cost: float | None
+    monotonic_s: float | None = None
+    """When this status was built (this host's monotonic clock, system-wide), s: a reader in
+    another process ages `link_age_s` by the time since."""
+    converged: bool = False
+    calm_s: float | None = None
+    """How long every vehicle has stayed put (None: not calm now), s; converged after `converge_hold_s`."""
+    converge_hold_s: float | None = None
+    cell_vehicles: tuple[str, ...] = ()
+    """The own vehicles the cells and targets below belong to, in their order (the last planned step's)."""
+    cells_enu_m: tuple[tuple[tuple[float, float], ...], ...] = ()
+    """Each of those vehicles' Voronoi cell, its vertices (mission ENU, m) counter-clockwise;
+    refreshed a few times a second, not every step."""
+    targets_enu_m: tuple[tuple[float, float], ...] = ()
+    """Each of those vehicles' target: its cell's centroid (mission ENU, m)."""
+    events: tuple[StatusEvent, ...] = ()
+    """The flight's latest events (the last `STATUS_EVENTS`)."""
 
 
 @dataclass
@@ -87,6 +119,10 @@ class OwnVehicle:
     state: VehicleState = VehicleState.CONNECTING
     frame: VehicleFrame | None = None
     last_pos_enu_m: np.ndarray | None = None
+    last_pos_time_s: float | None = None
+    """Receive time of the telemetry sample `last_pos_enu_m` is the estimate for (monotonic), s."""
+    last_pos_time_boot_s: float | None = None
+    """That sample's own timestamp (the autopilot's time since boot), s."""
     last_vel_enu_m_s: np.ndarray | None = None
     last_cmd_enu_m_s: np.ndarray | None = None
     """The horizontal velocity last commanded by the planner (mission ENU, m/s)."""

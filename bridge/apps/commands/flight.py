@@ -16,6 +16,8 @@ import logging
 import signal
 import sys
 import threading
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
 from typing import Any, Optional
@@ -204,6 +206,22 @@ def _print_swarm_report(report: dict[str, Any]) -> None:
     )
 
 
+WEB_HELP = ("Serve a live, read-only web view of the flight at HOST:PORT (PORT or :PORT: 127.0.0.1 only; "
+            "another address exposes the page to whoever reaches it).")
+
+
+@contextmanager
+def _web_view(address: Any, plan: Any) -> Iterator[Any]:
+    """The started `bridge.apps.webview.WebView` for `address`, or None without `--web`."""
+    if address is None:
+        yield None
+        return
+    from bridge.apps.webview import WebView
+
+    with WebView(address, plan) as view:
+        yield view
+
+
 def register(app: typer.Typer) -> None:
     """Add `fly` and `demo` to the CLI."""
 
@@ -222,8 +240,12 @@ def register(app: typer.Typer) -> None:
                                               "(several swarms: report-NAME.json in the same directory)."),
         status_file: Optional[Path] = typer.Option(None, "--status-file", hidden=True),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
+        web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
     ) -> None:
         """Fly a mission's swarms: one planner process per swarm, over MAVLink."""
+        from bridge.apps.webview import web_address_option
+
+        web_address = web_address_option(web, swarm=swarm)  # exit 2 before anything starts
         setup_logging(log_level, log_file)
         if swarm is not None:
             fly_one_swarm(mission, swarm, duration_s=duration, land_at_end=land_at_end, tlog_dir=tlog_dir,
@@ -233,11 +255,13 @@ def register(app: typer.Typer) -> None:
         from bridge.mission import load_and_resolve
 
         plan = load_and_resolve(mission)  # config errors stop here, before any process starts
-        supervise_swarms(
-            mission, [s.name for s in plan.swarms], duration_s=duration, land_at_end=land_at_end,
-            log_level=log_level, log_dir=None if log_file is None else log_file.parent,
-            tlog_dir=tlog_dir, report_dir=None if report is None else report.parent, live=not no_live,
-        )
+        with _web_view(web_address, plan) as web_view:
+            supervise_swarms(
+                mission, [s.name for s in plan.swarms], duration_s=duration, land_at_end=land_at_end,
+                log_level=log_level, log_dir=None if log_file is None else log_file.parent,
+                tlog_dir=tlog_dir, report_dir=None if report is None else report.parent, live=not no_live,
+                on_statuses=None if web_view is None else web_view.update,
+            )
 
     @app.command("demo")
     def demo(
@@ -258,11 +282,14 @@ def register(app: typer.Typer) -> None:
         ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder (arducopter and "
                                                 "copter.parm) or tarball (default: $SWARMCOVER_ARDUPILOT_SITL, else "
                                                 "../shared/ardupilot-sitl).", show_default=False),
+        web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
     ) -> None:
         """Fly a mission end to end (built-in simulator, real PX4 or real ArduCopter) and write the report."""
         from bridge.apps.demo import DEFAULT_DEMO_MISSION, run_demo
+        from bridge.apps.webview import web_address_option
 
+        web_address = web_address_option(web)  # exit 2 before anything starts
         setup_logging(log_level, None)
         run_demo(mission or DEFAULT_DEMO_MISSION, out, duration_s=duration, timeout_s=timeout,
                  log_level=log_level, live=not no_live, autopilot=autopilot, px4_path=px4,
-                 ardupilot_path=ardupilot)
+                 ardupilot_path=ardupilot, web=web_address)
