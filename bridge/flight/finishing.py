@@ -108,6 +108,7 @@ class Finishing:
             times = np.array(self._plan_times_s) * 1000.0
             self.report.plan_time_mean_ms = float(times.mean())
             self.report.plan_time_max_ms = float(times.max())
+            self.report.plan_time_p99_ms = float(np.percentile(times, 99))
         for own in self._own:
             if own.last_pos_enu_m is not None:
                 self.report.final_positions_enu_m[own.target.name] = [float(x) for x in own.last_pos_enu_m]

@@ -183,6 +183,8 @@ class FlightReport:
     flight_s: float = 0.0
     plan_time_mean_ms: float | None = None
     plan_time_max_ms: float | None = None
+    plan_time_p99_ms: float | None = None
+    """99th percentile of the planner steps' times, ms."""
     warmup_s: float | None = None
     """Time to warm the planner before arming (numba compiling, or loading its disk cache), s."""
     warmup_step_ms: list[float] = field(default_factory=list)
