@@ -198,7 +198,9 @@ function drawTable(state) {
     row.className = v.stale ? "stale" : "";
     row.dataset.vehicle = v.name;
     const age = v.link_age_s === null ? "-" : `${v.link_age_s.toFixed(1)} s`;
-    for (const text of [v.name, v.stale ? `${v.state} (stale)` : v.state, v.mode, v.armed ? "yes" : "no", age]) {
+    const state = v.stale && v.state !== "stale" ? `${v.state} (link silent)` : v.state;
+    const mode = v.stale && v.pos_enu_m ? `${v.mode} (last heard)` : v.mode;
+    for (const text of [v.name, state, mode, v.armed ? "yes" : "no", age]) {
       const cell = document.createElement("td");
       cell.textContent = text;
       row.append(cell);
