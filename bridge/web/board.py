@@ -194,7 +194,9 @@ class StateBoard:
     def _build(self, now_s: float, *, seq: int) -> Snapshot:
         t_s = round(now_s - self._start_s, 3)
         vehicles = vehicle_entries(self.scene, self._statuses, now_s)
-        for v in vehicles:  # a link going silent, or back, as the page shows it
+        for v in vehicles:  # a link going silent, or back, as the page shows it (not before it is first heard)
+            if v["state"] == "unknown":
+                continue
             if self._stale.get(v["name"]) is not None and self._stale[v["name"]] != v["stale"]:
                 age = v["link_age_s"]
                 text = (f"{v['name']}: no telemetry for {age:.1f} s" if v["stale"] and age is not None

@@ -108,6 +108,7 @@ def test_event_log_tells_phase_state_arming_silence_and_flight_events_once() -> 
                          phase="flying", events=(refused,))])
     texts = [e["text"] for e in board.snapshot().state["events"]]
     assert texts[:2] == ["S1: preflight", "S1-0: ready"]
+    assert not any("telemetry again" in t for t in texts)  # first heard is not "again"
     for expected in ("S1: arming", "S1-0: armed", "S1-0: armed (OFFBOARD)", "S1: flying", "S1-0: stale",
                      "S1-0: no telemetry for 1.5 s"):
         assert expected in texts, (expected, texts)
