@@ -13,6 +13,7 @@ import urllib.request
 from collections.abc import Iterator
 from typing import Any
 
+import numpy as np
 import pytest
 
 from bridge.errors import ConfigError
@@ -139,17 +140,19 @@ def test_a_browser_that_stops_reading_is_dropped_and_holds_up_nobody(served) -> 
     stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stuck.sendall(b"GET /api/stream HTTP/1.1\r\nHost: x\r\n\r\n")  # and never reads
     try:
-        worst_update_s = 0.0
+        update_s: list[float] = []
         deadline_s = time.monotonic() + 10.0
         k = 0
         while server.dropped_streams == 0 and time.monotonic() < deadline_s:
             k += 1
             t0 = time.perf_counter()
             feed(board, k, cells=20)  # ~100 kB a state: the stuck socket's buffers fill fast
-            worst_update_s = max(worst_update_s, time.perf_counter() - t0)
+            update_s.append(time.perf_counter() - t0)
             time.sleep(0.02)
         assert server.dropped_streams >= 1, "the stuck browser was never dropped"
-        assert worst_update_s < 0.1  # the board never waited for it
+        # The board never waited for it: waiting would take the send timeout (0.5 s) or forever;
+        # what is left is encoding ~100 kB of JSON on a machine maybe busy with other work.
+        assert float(np.median(update_s)) < 0.05 and max(update_s) < 0.8 * server.send_timeout_s, update_s
         fresh = sse_events(server.url + "api/stream", 1)
         assert fresh[0]["seq"] == board.snapshot().seq
     finally:

@@ -65,7 +65,7 @@ function drawScene(scene) {
       svg("text", { class: "id", "text-anchor": "middle", y: -(s.radius_m + 0.3 * view.font),
                     "font-size": view.font }, g).textContent = name;
       svg("text", { class: "detail", "text-anchor": "middle", y: s.radius_m + 1.0 * view.font,
-                    "font-size": 0.75 * view.font }, g);
+                    "font-size": 0.65 * view.font }, g);
       svg("title", {}, g);
       view.vehicles[name] = g;
     }
