@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import logging
 import socket
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -13,6 +15,16 @@ from bridge.web.address import WebAddress, parse_web_address
 
 ROOT = Path(__file__).resolve().parents[2]
 MISSION = ROOT / "configs" / "paper_example2_geo.yaml"
+
+
+@pytest.fixture(autouse=True)
+def _root_logger_kept() -> Iterator[None]:
+    """`main` sets up logging as the CLI does: undo it, so later tests' logs stay theirs."""
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    yield
+    root.handlers[:] = handlers
+    root.setLevel(level)
 
 
 @pytest.mark.parametrize(("text", "host", "port"), [
