@@ -5,7 +5,6 @@ and frame), what the live view shows (`VehicleStatus`, `FlightStatus`) and the r
 from __future__ import annotations
 
 import math
-
 import threading
 from collections import deque
 from dataclasses import dataclass, field

@@ -33,7 +33,7 @@ from bridge.mission import load_and_resolve
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count
 from tests.web.chromium import Chromium, find_chromium
 
-pytestmark = pytest.mark.timeout(300)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.long]
 
 #: Simulator time of the link cut of vehicle 0 (S1-0): some seconds into OFFBOARD with a 5 m
 #: takeoff, with seconds of flight left after it.
