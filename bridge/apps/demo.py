@@ -471,19 +471,26 @@ class CpuSampler:
                         self._first[proc.pid] = (now_s, used)
                     self._last[proc.pid] = (now_s, used)
                     # Named from its latest command line: a child seen between fork and exec
-                    # still carries its parent's.
-                    self._labels[proc.pid] = _process_label(proc)
+                    # still carries its parent's. One on its way out has none left (a CI run
+                    # lost a PX4 instance's name so): it keeps the name it had.
+                    label = _process_label(proc)
+                    if label is not None or proc.pid not in self._labels:
+                        self._labels[proc.pid] = label if label is not None else str(proc.pid)
                 except self._psutil.Error:
                     continue
             if self._stop.wait(self.period_s):
                 return
 
 
-def _process_label(proc: Any) -> str:
+def _process_label(proc: Any) -> str | None:
+    """A process's name in the CPU table, from its command line (None when it has none: it
+    just ended, or is a zombie)."""
     try:
         cmd = proc.cmdline()
     except Exception:  # noqa: BLE001 - a process that just ended
-        return str(proc.pid)
+        return None
+    if not cmd:
+        return None
     if "--swarm" in cmd:
         return f"planner {cmd[cmd.index('--swarm') + 1]}"
     if cmd and cmd[0].endswith("/px4") and "-i" in cmd:

@@ -107,8 +107,10 @@ def test_turn_old_axis_decays_like_px4(conformance_results) -> None:
 # --- offboard loss, RTL, land, auto-disarm ----------------------------------------------------
 #: Time from the last setpoint to the first heartbeat out of OFFBOARD (s), on each autopilot's
 #: own clock (scripts.autopilot_clock_s); PX4: 1.10-1.21 s (COM_OF_LOSS_T 1.0 plus its ~0.1 s of
-#: latency), heartbeats polled at 10 Hz.
-LOSS_TIME_TOL_S = 0.3
+#: latency), heartbeats polled at 10 Hz, and once 1.56 s (a CI run, default action, against
+#: `sitl/`'s 1.07): PX4's own spread, so the tolerance covers it. A wrong timer (2 s, or none)
+#: still fails.
+LOSS_TIME_TOL_S = 0.5
 
 
 @pytest.mark.parametrize(("script", "key"), ((GROUND, "loss_hold"), (GROUND, "loss_land"), (TELEMETRY, "loss_default")))
