@@ -23,12 +23,23 @@ from tests.support.stall import check_stalled_planner_held
 
 REPO = Path(__file__).resolve().parents[2]
 SWARMCOVER = [sys.executable, "-m", "bridge.apps.cli"]
+#: The preflight refusal of a planner that cannot keep up (bridge/flight/startup.py).
+PLANNER_TOO_SLOW = "the planner cannot keep up on this machine"
 
 
 def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
     out = tmp_path / "demo"
-    proc = subprocess.run([*SWARMCOVER, "demo", "--autopilot", "px4", "--out", str(out), "--no-live",
-                           "--timeout", "420"], cwd=REPO, capture_output=True, text=True, timeout=600)
+
+    def fly() -> subprocess.CompletedProcess[str]:
+        return subprocess.run([*SWARMCOVER, "demo", "--autopilot", "px4", "--out", str(out), "--no-live",
+                               "--timeout", "420"], cwd=REPO, capture_output=True, text=True, timeout=600)
+
+    proc = fly()
+    if proc.returncode != 0 and PLANNER_TOO_SLOW in proc.stderr + proc.stdout:
+        # The planner's preflight refused, rightly, on a machine starved at that moment (a CI
+        # run timed its steps at 109 ms, 20 times the usual, beside eight booting PX4s): the
+        # refusal is tested elsewhere (tests/integration/test_warmup_preflight.py); fly again.
+        proc = fly()
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["autopilot"] == "px4"
