@@ -206,9 +206,10 @@ def run_soak(*, duration_s: float, out: Path, mission: Path = DEFAULT_MISSION, p
             p = tracked[p.pid]  # the object whose previous cpu_percent call starts this period
             try:
                 with p.oneshot():
-                    if p.status() == psutil.STATUS_ZOMBIE or not p.cmdline():
+                    cmdline = p.cmdline()
+                    if p.status() == psutil.STATUS_ZOMBIE or not cmdline:
                         continue  # exited, not yet reaped: no command line to name it by, no memory
-                    samples.append(Sample(t_s=now_s, pid=p.pid, role=role_of(p.cmdline()),
+                    samples.append(Sample(t_s=now_s, pid=p.pid, role=role_of(cmdline),
                                           rss_mb=p.memory_info().rss / MB, cpu_percent=p.cpu_percent(None)))
             except psutil.Error:
                 continue  # it exited between the listing and the reading
