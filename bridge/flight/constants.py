@@ -4,6 +4,13 @@ from __future__ import annotations
 
 from bridge.flight.estimation import FilterParams
 
+#: The bias the own and traffic filters allow in a reported velocity (`FilterParams.
+#: vel_bias_sigma_m_s`, `vel_bias_tau_s`): an autopilot reports its estimator's velocity, and PX4
+#: SIH's EKF2 was measured 0.18-0.23 m/s off per axis (1 sigma), 1/e after 2-3.5 s
+#: (`python -m tests.conformance.run px4`, docs/SITL.md); a little above, as a bound should be.
+VEL_BIAS_SIGMA_M_S = 0.3
+VEL_BIAS_TAU_S = 3.0
+
 #: Planner stand-in parameters of an obstacle (a stale vehicle or an unidentified track): its
 #: own Lloyd motion is capped at this speed, i.e. the planner assumes it stays put.
 OBSTACLE_SPEED_M_S = 1e-4
@@ -12,7 +19,8 @@ SPEED_MARGIN_WINDOW_S = 1.0
 #: A foreign track reported below this altitude above the origin is on the ground, m.
 LANDED_TRACK_ALT_M = 1.0
 #: Traffic reports' filter: a transponder's GNSS position, noise measured over the same window.
-TRACK_FILTER = FilterParams(prior_pos_sigma_m=1.0, prior_vel_sigma_m_s=0.5, noise_window=20)
+TRACK_FILTER = FilterParams(prior_pos_sigma_m=1.0, prior_vel_sigma_m_s=0.5, noise_window=20,
+                            vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S, vel_bias_tau_s=VEL_BIAS_TAU_S)
 #: Traffic positions remembered (`SwarmFlight._traffic_enu_m`): a few ticks of every aircraft.
 TRAFFIC_ENU_MEMO = 256
 #: Each own vehicle is asked for a TIMESYNC round trip this often (the link latency), s.

@@ -12,6 +12,16 @@ own or foreign, gets one `CvFilter`:
   Both axes share one covariance (isotropic noise), so a filter is a few 2x2 operations.
 - Measurements: position, and velocity where the message carries it (LOCAL_POSITION_NED and
   ADSB_VEHICLE do).
+- The reported velocity may be biased (`FilterParams.vel_bias_sigma_m_s` > 0): an autopilot's
+  velocity is its own estimator's, and PX4 SIH's EKF2 wanders 0.2 m/s (1 sigma per axis, 1/e
+  after 2-3.5 s) from the truth while its GNSS-corrected position stays within centimetres, and
+  its velocity loop flies that estimate. The state then carries that error as a first-order
+  Gauss-Markov bias ``b`` per axis (Brown and Hwang, *Introduction to Random Signals and Applied
+  Kalman Filtering*, 4th ed., 2012, section 2.9), ``z_v = v + b``, observable through the
+  positions: the filter's velocity is the one the positions show, not the one reported. Without
+  it, a biased velocity made the positions' innovations look like noise, covariance matching
+  measured 5.5 m of "noise" from 0.05-m positions, the filter dead-reckoned on the wrong
+  velocity, and the planner placed a vehicle 1.3 m from where it was: a contact it did not see.
 - Measurement noise is not configured but measured: covariance matching on the innovations
   (Mehra, "Approaches to adaptive filtering", IEEE TAC 17(5), 1972): over a window, the mean
   squared position innovation minus the predicted state variance estimates ``R``; the same
@@ -69,12 +79,18 @@ class FilterParams:
     """Rejections in a row after which the filter restarts at the measurement."""
     axes: int = 2
     """Independent axes with one shared covariance: 2 (horizontal), 1 (altitude)."""
+    vel_bias_sigma_m_s: float = 0.0
+    """Stationary 1 sigma (per axis) of the reported velocity's bias, m/s; 0: no bias state."""
+    vel_bias_tau_s: float = 3.0
+    """Correlation time of that bias, s."""
 
     def __post_init__(self) -> None:
         positive = (self.accel_psd_m2_s3, self.prior_pos_sigma_m, self.prior_vel_sigma_m_s,
-                    self.min_pos_sigma_m, self.min_vel_sigma_m_s)
+                    self.min_pos_sigma_m, self.min_vel_sigma_m_s, self.vel_bias_tau_s)
         if not all(v > 0.0 and math.isfinite(v) for v in positive):
             raise ValueError("filter noise parameters must be positive and finite")
+        if not (self.vel_bias_sigma_m_s >= 0.0 and math.isfinite(self.vel_bias_sigma_m_s)):
+            raise ValueError("vel_bias_sigma_m_s must be >= 0 and finite")
         if self.noise_window < 5 or self.reset_after < 1 or self.axes not in CHI2_999:
             raise ValueError("noise_window must be >= 5 and reset_after >= 1")
         if self.gate_fraction != 0.999:
@@ -100,9 +116,9 @@ class CvFilter:
     t_s: float | None = None
     """Time of the last accepted sample (None before the first)."""
     x: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
-    """State, one row per axis: (position, velocity)."""
+    """State, one row per axis: (position, velocity[, reported velocity's bias])."""
     P: NDArray[np.float64] = field(default_factory=lambda: np.zeros((2, 2)))
-    """Covariance of (position, velocity), shared by both axes."""
+    """Covariance of the state, shared by both axes."""
     accepted: int = 0
     rejected: int = 0
     resets: int = 0
@@ -111,9 +127,13 @@ class CvFilter:
     _vel_innov: deque[float] = field(default_factory=deque)
     _r_pos: float = 0.0
     _r_vel: float = 0.0
+    _dim: int = field(init=False, default=2)
+    """State size per axis: 2, or 3 with the reported velocity's bias."""
 
     def __post_init__(self) -> None:
-        self.x = np.zeros((self.params.axes, 2))
+        self._dim = 3 if self.params.vel_bias_sigma_m_s > 0.0 else 2
+        self.x = np.zeros((self.params.axes, self._dim))
+        self.P = np.zeros((self._dim, self._dim))
         self._r_pos = self.params.prior_pos_sigma_m ** 2
         self._r_vel = self.params.prior_vel_sigma_m_s ** 2
 
@@ -131,6 +151,13 @@ class CvFilter:
     def vel_noise_m_s(self) -> float:
         return math.sqrt(self._r_vel)
 
+    @property
+    def vel_bias_m_s(self) -> NDArray[np.float64]:
+        """The reported velocity's estimated bias (axes,), m/s: zeros without the bias state."""
+        if self._dim == 2:
+            return np.zeros(self.params.axes)
+        return self.x[:, 2].copy()
+
     def update(self, t_s: float, pos_m: NDArray[np.float64] | tuple[float, ...] | float,
                vel_m_s: NDArray[np.float64] | tuple[float, ...] | float | None = None) -> bool:
         """Take one sample measured at `t_s`; False when the gate rejected it (or it is older
@@ -147,12 +174,13 @@ class CvFilter:
         if t_s < self.t_s:
             return False  # reordered by the link: the filter has moved past it
         x, P = self._predicted(t_s)
+        h_pos = [1.0, 0.0, 0.0][:self._dim]
         if z_v is None:
-            H = np.array([[1.0, 0.0]])
+            H = np.array([h_pos])
             R = np.array([[self._r_pos]])
             z = z_p[:, None]
         else:
-            H = np.eye(2)
+            H = np.array([h_pos, [0.0, 1.0, 1.0][:self._dim]])  # z_v = v (+ b)
             R = np.diag([self._r_pos, self._r_vel])
             z = np.stack([z_p, z_v], axis=1)
         S = H @ P @ H.T + R
@@ -172,7 +200,7 @@ class CvFilter:
         self._rejected_in_row = 0
         K = P @ H.T @ S_inv
         self.x = x + nu @ K.T
-        self.P = (np.eye(2) - K @ H) @ P
+        self.P = (np.eye(self._dim) - K @ H) @ P
         self.P = 0.5 * (self.P + self.P.T)
         self.t_s = t_s
         self.accepted += 1
@@ -182,9 +210,19 @@ class CvFilter:
     def _start(self, t_s: float, z_p: NDArray[np.float64], z_v: NDArray[np.float64] | None, *,
                keep_noise: bool = False) -> None:
         self.t_s = t_s
-        self.x = np.stack([z_p, z_v if z_v is not None else np.zeros_like(z_p)], axis=1)
+        columns = [z_p, z_v if z_v is not None else np.zeros_like(z_p)]
         vel_var = self._r_vel if z_v is not None else 25.0  # unknown velocity: +-5 m/s
-        self.P = np.diag([self._r_pos, vel_var])
+        if self._dim == 2:
+            self.P = np.diag([self._r_pos, vel_var])
+        else:
+            # v = z_v - b with b unknown (its stationary variance): v and b anti-correlated.
+            bias_var = self.params.vel_bias_sigma_m_s ** 2
+            columns.append(np.zeros_like(z_p))
+            cross = -bias_var if z_v is not None else 0.0
+            self.P = np.array([[self._r_pos, 0.0, 0.0],
+                               [0.0, vel_var + (bias_var if z_v is not None else 0.0), cross],
+                               [0.0, cross, bias_var]])
+        self.x = np.stack(columns, axis=1)
         self._rejected_in_row = 0
         self.accepted += 1
         if not keep_noise:
@@ -194,25 +232,33 @@ class CvFilter:
     def _match_noise(self, nu: NDArray[np.float64], P_prior: NDArray[np.float64], H: NDArray[np.float64]) -> None:
         """Covariance matching: R ~ E[nu nu^T] - H P^- H^T, per measured quantity."""
         window = self.params.noise_window
+        predicted = np.einsum("ij,jk,ik->i", H, P_prior, H)  # diag(H P^- H^T)
         self._pos_innov.append(float(np.mean(nu[:, 0] ** 2)))
         if len(self._pos_innov) > window:
             self._pos_innov.popleft()
         if len(self._pos_innov) >= window // 2:
-            self._r_pos = _matched(self._pos_innov, float(P_prior[0, 0]), self.params.min_pos_sigma_m)
+            self._r_pos = _matched(self._pos_innov, float(predicted[0]), self.params.min_pos_sigma_m)
         if H.shape[0] == 2:
             self._vel_innov.append(float(np.mean(nu[:, 1] ** 2)))
             if len(self._vel_innov) > window:
                 self._vel_innov.popleft()
             if len(self._vel_innov) >= window // 2:
-                self._r_vel = _matched(self._vel_innov, float(P_prior[1, 1]), self.params.min_vel_sigma_m_s)
+                self._r_vel = _matched(self._vel_innov, float(predicted[1]), self.params.min_vel_sigma_m_s)
 
     # --- prediction ----------------------------------------------------------------------------
     def _predicted(self, t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         assert self.t_s is not None
         dt = max(0.0, t_s - self.t_s)
-        F = np.array([[1.0, dt], [0.0, 1.0]])
         q = self.params.accel_psd_m2_s3
-        Q = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        if self._dim == 2:
+            F = np.array([[1.0, dt], [0.0, 1.0]])
+            Q = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+        else:
+            phi = math.exp(-dt / self.params.vel_bias_tau_s)
+            F = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, phi]])
+            Q = np.zeros((3, 3))
+            Q[:2, :2] = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+            Q[2, 2] = self.params.vel_bias_sigma_m_s ** 2 * (1.0 - phi * phi)
         return self.x @ F.T, F @ self.P @ F.T + Q
 
     def estimate(self, t_s: float) -> FilterEstimate:

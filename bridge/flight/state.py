@@ -13,6 +13,7 @@ from typing import Any
 
 import numpy as np
 
+from bridge.flight.constants import VEL_BIAS_SIGMA_M_S, VEL_BIAS_TAU_S
 from bridge.flight.estimation import CvFilter, FilterParams
 from bridge.flight.mission import VehicleTarget
 from bridge.mavlink.link import VehicleLink
@@ -20,7 +21,9 @@ from bridge.mission.geo import VehicleFrame
 
 #: The own vehicles' telemetry filter: the prior noise is a GNSS/EKF estimate's, measured within
 #: a second or two of 10 Hz telemetry (the window), so the margin at takeoff is not the prior's.
-OWN_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20)
+#: The reported velocity is the autopilot's estimate and may be biased (`VEL_BIAS_SIGMA_M_S`).
+OWN_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20,
+                          vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S, vel_bias_tau_s=VEL_BIAS_TAU_S)
 #: Telemetry samples each own vehicle keeps for its estimator's consistency (3 s at 10 Hz), and
 #: the window the consistency is judged over, s.
 INCONSISTENCY_SAMPLES = 40

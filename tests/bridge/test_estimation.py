@@ -101,3 +101,63 @@ def test_reordered_and_non_finite_samples_are_ignored() -> None:
         CvFilter().estimate(0.0)
     with pytest.raises(ValueError):
         FilterParams(accel_psd_m2_s3=0.0)
+
+
+def _biased_track(seconds: float, *, bias_sigma_m_s: float, tau_s: float, pos_sigma_m: float, seed: int):
+    """A vehicle that flies east and back at up to 1 m/s whose reported velocity carries a
+    Gauss-Markov bias (PX4 SIH's EKF2: its GNSS-corrected position right, its velocity off by
+    tenths)."""
+    rng = np.random.default_rng(seed)
+    dt = 1.0 / RATE_HZ
+    t = np.arange(0.0, seconds, dt)
+    vel = np.zeros((t.size, 2))
+    vel[:, 0] = np.cos(2.0 * np.pi * t / 16.0)
+    pos = np.cumsum(vel, axis=0) * dt
+    phi = np.exp(-dt / tau_s)
+    bias = np.zeros((t.size, 2))
+    for k in range(1, t.size):
+        bias[k] = phi * bias[k - 1] + rng.normal(0.0, bias_sigma_m_s * np.sqrt(1 - phi * phi), 2)
+    return t, pos, vel, pos + rng.normal(0.0, pos_sigma_m, pos.shape), vel + bias
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_biased_reported_velocity_does_not_move_the_position_estimate(seed: int) -> None:
+    # sitl/'s PX4-like estimate error (sigma 0.25 m/s, tau 2.5 s) with 5-cm positions. Without
+    # the bias state the filter took the positions' innovations for noise and dead-reckoned on
+    # the reported velocity: the planner then saw a pair 1 m apart that was in contact.
+    t, pos, vel, z_p, z_v = _biased_track(60.0, bias_sigma_m_s=0.25, tau_s=2.5, pos_sigma_m=0.05, seed=seed)
+    errors = {}
+    for name, params in (("plain", FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20)),
+                         ("bias", FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20,
+                                               vel_bias_sigma_m_s=0.3, vel_bias_tau_s=3.0))):
+        kf = CvFilter(params)
+        pos_err, vel_err = [], []
+        for k in range(t.size):
+            kf.update(t[k], z_p[k], z_v[k])
+            if t[k] > 10.0:
+                est = kf.estimate(t[k] + 0.1)  # predicted one control period ahead, as flown
+                pos_err.append(np.linalg.norm(est.pos_m - (pos[k] + 0.1 * vel[k])))
+                vel_err.append(np.linalg.norm(est.vel_m_s - vel[k]))
+        errors[name] = (max(pos_err), float(np.sqrt(np.mean(np.square(vel_err)))), kf.pos_noise_m)
+    bias_pos, bias_vel, bias_noise = errors["bias"]
+    plain_pos, plain_vel, _ = errors["plain"]
+    assert bias_pos < 0.25, errors  # within a few position-noise sigmas of the truth
+    assert bias_noise < 0.15, errors  # the positions' noise is measured as what it is
+    assert bias_vel < 0.6 * plain_vel, errors  # the velocity the positions show, not the one reported
+    assert plain_pos > 2.0 * bias_pos, errors  # the failure the bias state exists for
+
+
+def test_the_bias_state_costs_little_on_an_unbiased_noisy_track() -> None:
+    # 1 m of GNSS noise, an honest velocity: with the bias state the filter leans more on the
+    # positions, so it smooths less (0.26 m against 0.12 m here), still to a third of the noise.
+    t, pos, vel, z_p, z_v = _track(40.0, pos_sigma_m=1.0, vel_sigma_m_s=0.1, turn_at_s=20.0)
+    rms = {}
+    for name, sigma in (("plain", 0.0), ("bias", 0.3)):
+        kf = CvFilter(FilterParams(vel_bias_sigma_m_s=sigma))
+        err = []
+        for k in range(t.size):
+            kf.update(t[k], z_p[k], z_v[k])
+            if t[k] > 10.0:
+                err.append(kf.estimate(t[k]).pos_m - pos[k])
+        rms[name] = float(np.sqrt(np.mean(np.square(err))))
+    assert rms["bias"] < 0.35 and rms["plain"] < rms["bias"], rms

@@ -2,7 +2,7 @@
 
 `swarmcover demo` on a faster variant of the shipped `configs/paper_example2_geo.yaml` (same
 area, swarms and starts; 5 m altitude so takeoff and landing are short; vehicles on free
-ports): the simulator flies every vehicle over real UDP, one `fly --swarm` process per swarm
+ports; every vehicle's velocity estimate wandering as PX4's does): the simulator flies every vehicle over real UDP, one `fly --swarm` process per swarm
 plans from its own telemetry and the ADS-B traffic its vehicles relay. Checked on the
 simulator's ground truth: no contact, no boundary violation, both swarms converged, the final
 coverage cost within `COST_TOL_RELATIVE` of the offline `simulate` of the same mission (each
@@ -37,6 +37,13 @@ COST_TOL_RELATIVE = 0.02
 #: stand-offs of competing pairs. Measured 0.9-2.7 m (three runs); swapped axes put that
 #: centroid 7.9 m away, a wrong origin by its offset.
 CENTROID_TOL_M = 6.0
+#: Every vehicle flies a velocity estimate in error as PX4 SIH's EKF2 does (sitl/'s model fitted to
+#: the conformance run: docs/SITL.md): the reported velocities are off by tenths of a m/s for
+#: seconds while the positions are right. Before the flight's filters carried that bias, the
+#: planner dead-reckoned on the wrong velocities and this flight touched in each of five runs
+#: (-0.23 to -0.55 m, always the cross-swarm pair S1-0 / S2-0); with it: 0.998 m
+#: minimum, the start spacing, in four runs.
+PX4_VELOCITY_ESTIMATE = {"vel_estimate_error_m_s": 0.25, "vel_estimate_tau_s": 2.5}
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +51,8 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, obje
     from bridge.apps.netports import free_udp_port_block
 
     tmp = tmp_path_factory.mktemp("demo")
-    mission = mission_variant(tmp, free_udp_port_block(vehicle_count()))
+    n = vehicle_count()
+    mission = mission_variant(tmp, free_udp_port_block(n), faults={i: dict(PX4_VELOCITY_ESTIMATE) for i in range(n)})
     out = tmp / "out"
     result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240",
                         timeout_s=330)
