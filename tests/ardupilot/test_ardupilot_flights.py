@@ -157,6 +157,7 @@ class PlannerLinkAttacker:
         self.window_s = (start_s, time.monotonic())
 
 
+@pytest.mark.long
 def test_stalled_planner_step_holds_real_arducopter_vehicles(tmp_path: Path, ardupilot_install: object) -> None:
     """Signed: a planner step hung for 3 s mid-flight: the streamed setpoints expire into holds, so
     the vehicles stop within life + brake time, not after GUID_TIMEOUT of flying the last velocity

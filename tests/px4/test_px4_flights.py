@@ -57,6 +57,7 @@ def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
     assert all(t["messages_read_back"] > 0 for t in summary["tlogs"].values())
 
 
+@pytest.mark.long
 def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -> None:
     from bridge.apps.autopilot_faults import run_case
 
