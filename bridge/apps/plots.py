@@ -27,6 +27,8 @@ from matplotlib.lines import Line2D
 from matplotlib.patches import Circle, Patch, Polygon
 from numpy.typing import NDArray
 
+from bridge.web.scene import colour_of
+
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
 
@@ -36,7 +38,6 @@ if TYPE_CHECKING:
     from planner.sim import SimResult
 
 __all__ = [
-    "SWARM_COLOURS",
     "SwarmTracks",
     "swarm_colour",
     "plot_tracks",
@@ -45,17 +46,13 @@ __all__ = [
     "plot_monte_carlo_starts",
 ]
 
-#: The paper draws swarm 1 in red and swarm 2 in blue; further swarms follow matplotlib's tab10.
-SWARM_COLOURS = (
-    "tab:red", "tab:blue", "tab:green", "tab:orange", "tab:purple",
-    "tab:brown", "tab:pink", "tab:olive", "tab:cyan", "tab:gray",
-)
 DPI = 150
 
 
 def swarm_colour(index: int) -> str:
-    """The colour of swarm `index` (cycling after ten swarms)."""
-    return SWARM_COLOURS[index % len(SWARM_COLOURS)]
+    """The colour of swarm `index`: the live web view's (Okabe-Ito, `bridge.web.scene`), so a swarm
+    has one colour on the page and in the PNGs an operator compares it with."""
+    return colour_of(index)
 
 
 @dataclass(frozen=True)

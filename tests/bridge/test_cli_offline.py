@@ -13,6 +13,7 @@ from matplotlib.image import imread
 from bridge.apps import cli
 from bridge.apps.cli import main
 from bridge.apps.outputs import TRAJECTORY_COLUMNS, read_trajectory_csv
+from bridge.web.scene import colour_of
 from tests.support.config_helpers import paper_mission, write_yaml
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -91,11 +92,11 @@ def test_simulate_writes_summary_trajectory_and_png(tmp_path: Path, capsys: pyte
     assert png.read_bytes()[:8] == PNG_MAGIC
     image = imread(png)
     assert image.shape[0] > 400 and image.shape[1] > 400
-    # Not a blank canvas: the swarms' red and blue are drawn.
+    # Not a blank canvas: each swarm is drawn in its web-view colour (S1 blue, S2 vermilion).
     rgb = image[..., :3]
-    reddish = (rgb[..., 0] > 0.7) & (rgb[..., 1] < 0.35) & (rgb[..., 2] < 0.35)
-    bluish = (rgb[..., 2] > 0.6) & (rgb[..., 0] < 0.35)
-    assert reddish.sum() > 100 and bluish.sum() > 100
+    for colour in colour_of(0), colour_of(1):
+        want = np.array([int(colour[k:k + 2], 16) / 255.0 for k in (1, 3, 5)])
+        assert (np.abs(rgb - want).max(axis=-1) < 0.08).sum() > 100, colour
     stages = imread(out / "stages.png")
     assert stages.shape[1] > 2 * stages.shape[0]  # three panels side by side
 
