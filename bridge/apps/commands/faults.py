@@ -10,9 +10,11 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Optional
+from typing import Annotated, Optional
 
 import typer
+
+from bridge.apps.commands.options import AUTOPILOT_KINDS_HELP, ArduPilotPathOption, Px4PathOption, autopilot_option
 
 
 def register(app: typer.Typer) -> None:
@@ -25,14 +27,10 @@ def register(app: typer.Typer) -> None:
         runs: int = typer.Option(1, "--runs", min=1, help="Runs per case (seeds 0..runs-1)."),
         case: Optional[list[str]] = typer.Option(None, "--case", help="Fly only this case (repeatable)."),
         base_port: int = typer.Option(15400, "--base-port", help="First UDP port on 127.0.0.1 for the vehicles."),
-        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
-                                      "(real PX4 SITL) or ardupilot (real ArduCopter SITL); on the real ones the "
-                                      "cases are link_cut, planner_kill, refused_arm."),
-        px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
-                                          "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
-        ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder or tarball "
-                                                "(default: $SWARMCOVER_ARDUPILOT_SITL, else ../shared/ardupilot-sitl).",
-                                                show_default=False),
+        autopilot: Annotated[str, autopilot_option(
+            f"{AUTOPILOT_KINDS_HELP}; on the real ones the cases are link_cut, planner_kill, refused_arm.")] = "builtin",
+        px4: Px4PathOption = None,
+        ardupilot: ArduPilotPathOption = None,
     ) -> None:
         """Fly the fault campaign (built-in simulator, real PX4 or real ArduCopter) and print its summary table."""
         if autopilot != "builtin":

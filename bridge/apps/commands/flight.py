@@ -24,6 +24,7 @@ from typing import Any, Optional
 
 import typer
 
+from bridge.apps.commands.options import ArduPilotPathOption, AutopilotMixOption, Px4PathOption
 from bridge.errors import ConfigError
 
 __all__ = ["register", "setup_logging"]
@@ -273,15 +274,9 @@ def register(app: typer.Typer) -> None:
         timeout: float = typer.Option(600.0, "--timeout", help="Give up after this many seconds in all."),
         log_level: str = typer.Option("INFO", "--log-level", help="DEBUG, INFO, WARNING or ERROR."),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
-        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
-                                      "(one real PX4 SITL instance per vehicle), ardupilot (one real ArduCopter "
-                                      "SITL instance per vehicle), or a mix of the real ones by swarm or vehicle: "
-                                      "S1=px4,S2=ardupilot."),
-        px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
-                                          "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
-        ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder (arducopter and "
-                                                "copter.parm) or tarball (default: $SWARMCOVER_ARDUPILOT_SITL, else "
-                                                "../shared/ardupilot-sitl).", show_default=False),
+        autopilot: AutopilotMixOption = "builtin",
+        px4: Px4PathOption = None,
+        ardupilot: ArduPilotPathOption = None,
         web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
     ) -> None:
         """Fly a mission end to end (built-in simulator, real PX4 or real ArduCopter) and write the report."""

@@ -16,6 +16,7 @@ from typing import Optional
 
 import typer
 
+from bridge.apps.commands.options import ArduPilotPathOption, AutopilotMixOption, Px4PathOption
 from bridge.errors import ConfigError
 
 __all__ = ["register"]
@@ -39,14 +40,9 @@ def register(app: typer.Typer) -> None:
         manifest_out: Optional[Path] = typer.Option(None, "--manifest-out", help="Where to write the "
                                                     "manifest (default: a temporary file)."),
         ground_truth: Optional[Path] = typer.Option(None, "--ground-truth", help="Write ground truth CSV here."),
-        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
-                                      "or ardupilot (one real PX4 / ArduCopter SITL instance per mission vehicle), "
-                                      "or a mix of the real ones by swarm or vehicle: S1=px4,S2=ardupilot."),
-        px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
-                                          "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
-        ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder or tarball "
-                                                "(default: $SWARMCOVER_ARDUPILOT_SITL, else ../shared/ardupilot-sitl).",
-                                                show_default=False),
+        autopilot: AutopilotMixOption = "builtin",
+        px4: Px4PathOption = None,
+        ardupilot: ArduPilotPathOption = None,
     ) -> None:
         """Simulate every vehicle of a mission (or --count N --home LAT,LON,ALT) until Ctrl-C."""
         extra = list(ctx.args)
