@@ -194,7 +194,7 @@ def _wait_all_offboard(backend: Any, plan: Any, deadline_s: float, *, mode: str)
         time.sleep(0.5)
         try:
             truth = read_ground_truth(backend.truth_csv, plan)
-        except Exception:  # noqa: BLE001 - the file is still being written
+        except Exception:  # the file is still being written
             continue
         if (truth["mode"][-1] == mode).all() and (truth["pos_enu_m"][-1, :, 2] > 5.0).all():
             return time.monotonic()

@@ -207,7 +207,7 @@ def _result(future: Any, run_index: int, where: str) -> dict[str, Any]:
         return future.result()
     except SwarmcoverError:
         raise
-    except Exception as exc:  # noqa: BLE001 - re-raised with the run named
+    except Exception as exc:  # re-raised with the run named
         raise SwarmcoverError(f"run {run_index} failed on {where}: {type(exc).__name__}: {exc}") from exc
 
 

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from bridge.apps.resources import shipped_config
-from bridge.apps.supervise import supervise_swarms
+from bridge.apps.supervise import SwarmProcessError, supervise_swarms
 from bridge.errors import ConfigError, SwarmcoverError
 
 LOG = logging.getLogger(__name__)
@@ -487,7 +487,7 @@ def _process_label(proc: Any) -> str | None:
     just ended, or is a zombie)."""
     try:
         cmd = proc.cmdline()
-    except Exception:  # noqa: BLE001 - a process that just ended
+    except Exception:  # a process that just ended
         return None
     if not cmd:
         return None
@@ -559,7 +559,7 @@ def run_demo(
             )
         except SwarmcoverError as exc:
             failure = exc
-            reports = getattr(exc, "reports", {})
+            reports = exc.reports if isinstance(exc, SwarmProcessError) else {}
         backend.wait_disarmed()
     finally:
         backend.stop()

@@ -314,28 +314,30 @@ def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeo
             started[name] = time.monotonic()
         deadline = time.monotonic() + timeout_s
         fault_sid = system_ids[case.fault_vehicle] if case.fault_vehicle is not None else None
-        kill_sids = [int(v.system_id) for v in plan.vehicles if v.swarm == case.kill_swarm]
+        kill_swarm = case.kill_swarm
+        kill_sids = [int(v.system_id) for v in plan.vehicles if v.swarm == kill_swarm]
         while time.monotonic() < deadline:
             now_sim = sim.truth(system_ids[0]).time_s
             if fault_sid is not None and fault_s is None and fault_sid in monitor.offboard_since_s:
                 fault_s = monitor.offboard_since_s[fault_sid] + case.fault_delay_s
                 _schedule_fault(sim, fault_sid, case.timed_fault, fault_s)
                 say(f"  {case.name}: fault on {names[fault_sid]} scheduled at t={fault_s:.1f} s")
-            if kill_sids and kill_s is None and all(s in monitor.offboard_since_s for s in kill_sids):
+            if kill_swarm is not None and kill_sids and kill_s is None and all(
+                    s in monitor.offboard_since_s for s in kill_sids):
                 start = max(monitor.offboard_since_s[s] for s in kill_sids)
                 if now_sim >= start + case.fault_delay_s:
-                    procs[case.kill_swarm].send_signal(signal.SIGKILL)  # type: ignore[index]
-                    procs[case.kill_swarm].wait(timeout=10)  # type: ignore[index]
+                    procs[kill_swarm].send_signal(signal.SIGKILL)
+                    procs[kill_swarm].wait(timeout=10)
                     kill_s = now_sim
                     fault_s = kill_s
-                    say(f"  {case.name}: {case.kill_swarm}'s planner SIGKILLed at t={kill_s:.1f} s")
-            if kill_s is not None and restarted is None:
+                    say(f"  {case.name}: {kill_swarm}'s planner SIGKILLed at t={kill_s:.1f} s")
+            if kill_swarm is not None and kill_s is not None and restarted is None:
                 held = all(monitor.first_mode_after(s, "AUTO.LOITER", kill_s) is not None for s in kill_sids)
                 if held or now_sim > kill_s + 10.0:
-                    restarted = _start_fly(mission, case.kill_swarm, out, tag="-restarted")  # type: ignore[arg-type]
-                    procs[f"{case.kill_swarm}(restarted)"] = restarted
-                    started[f"{case.kill_swarm}(restarted)"] = time.monotonic()
-                    say(f"  {case.name}: {case.kill_swarm}'s planner restarted at t={now_sim:.1f} s")
+                    restarted = _start_fly(mission, kill_swarm, out, tag="-restarted")
+                    procs[f"{kill_swarm}(restarted)"] = restarted
+                    started[f"{kill_swarm}(restarted)"] = time.monotonic()
+                    say(f"  {case.name}: {kill_swarm}'s planner restarted at t={now_sim:.1f} s")
             for k, p in procs.items():
                 if p.poll() is None and time.monotonic() - started[k] > FLIGHT_CAP_S and k not in capped:
                     capped.add(k)
@@ -420,7 +422,8 @@ def _result(case: FaultCase, seed: int, out: Path, *, plan: Any, monitor: _Monit
     if kill_s is not None:
         times = [monitor.first_mode_after(int(v.system_id), "AUTO.LOITER", kill_s)
                  for v in plan.vehicles if v.swarm == case.kill_swarm]
-        hold_s = None if any(t is None for t in times) else max(times) - kill_s  # type: ignore[operator]
+        held_s = [t for t in times if t is not None]
+        hold_s = max(held_s) - kill_s if len(held_s) == len(times) else None
     if hold_s is None and (kill_s is not None or "link_cut_at_s" in dict(case.timed_fault)
                            or "silent_at_s" in dict(case.timed_fault)):
         problems.append("the vehicle(s) no longer commanded never went to HOLD")
@@ -428,20 +431,21 @@ def _result(case: FaultCase, seed: int, out: Path, *, plan: Any, monitor: _Monit
         problems.append(f"in HOLD {hold_s:.2f} s after the fault > COM_OF_LOSS_T + {HOLD_MARGIN_S} s")
 
     rearmed = None
-    if kill_s is not None:
-        killed = {int(v.system_id) for v in plan.vehicles if v.swarm == case.kill_swarm}
+    if kill_s is not None and case.kill_swarm is not None:  # kill_s is set only when a swarm was killed
+        kill_swarm = case.kill_swarm
+        killed = {int(v.system_id) for v in plan.vehicles if v.swarm == kill_swarm}
         changes = [(t, s, a) for t, s, a in monitor.armed_changes if s in killed and t > kill_s]
         # The only arming change allowed after the kill is the disarm after the final landing.
         rearmed = any(a for _t, _s, a in changes)
         landed_disarm = all(truths[s].landed for s in killed)
         if rearmed or (changes and not landed_disarm):
             problems.append("a vehicle of the killed swarm was disarmed or re-armed across the restart")
-        restarted_out = out / f"fly-{case.kill_swarm}-restarted.out"
+        restarted_out = out / f"fly-{kill_swarm}-restarted.out"
         text = restarted_out.read_text(encoding="utf-8", errors="replace") if restarted_out.exists() else ""
         taken = text.count("already airborne")
         if taken < len(killed):
             # The message is logged at INFO; the report's events have it too.
-            events = reports.get(case.kill_swarm, {}).get("events", [])  # type: ignore[arg-type]
+            events = reports.get(kill_swarm, {}).get("events", [])
             taken = sum(1 for e in events if "already airborne" in e["text"])
         if taken != len(killed):
             problems.append(f"restarted planner took over {taken} of {len(killed)} airborne vehicles")

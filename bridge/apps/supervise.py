@@ -30,6 +30,15 @@ LOG = logging.getLogger(__name__)
 PROGRESS_PERIOD_S = 5.0
 
 
+class SwarmProcessError(SwarmcoverError):
+    """A swarm process of `supervise_swarms` failed; `reports` holds every swarm's report as far
+    as it got (the failed ones' ``outcome``, ``error`` and ``exit_status``), keyed by swarm name."""
+
+    def __init__(self, message: str, reports: dict[str, dict[str, Any]]) -> None:
+        super().__init__(message)
+        self.reports = reports
+
+
 # --- the swarm processes -------------------------------------------------------------------
 @dataclass
 class _Child:
@@ -61,7 +70,8 @@ def supervise_swarms(
     `on_statuses` is given the swarms' latest statuses every time they are read (4 times a
     second, and once more when all have exited): the web view's feed.
 
-    Raises SwarmcoverError naming the swarms that failed (after stopping the others).
+    Raises SwarmProcessError naming the swarms that failed (after stopping the others), with
+    every swarm's report.
     """
     from bridge.apps.liveview import LiveView, progress_line, read_status_file
 
@@ -155,7 +165,7 @@ def supervise_swarms(
                     c.process.kill()
         for sig, old in old_handlers.items():
             signal.signal(sig, old)
-    reports = {}
+    reports: dict[str, dict[str, Any]] = {}
     for c in children:
         try:
             reports[c.swarm] = json.loads(c.report_path.read_text(encoding="utf-8"))
@@ -165,9 +175,7 @@ def supervise_swarms(
     bad = [c for c in children if c.process.returncode != 0]
     if bad:
         reasons = "; ".join(f"{c.swarm} (exit {c.process.returncode}): {_last_error(c)}" for c in bad)
-        err = SwarmcoverError(f"swarm process failed: {reasons}")
-        err.reports = reports  # type: ignore[attr-defined]
-        raise err
+        raise SwarmProcessError(f"swarm process failed: {reasons}", reports)
     return reports
 
 

@@ -68,7 +68,7 @@ class WebView:
         """Give the board the swarms' latest statuses (never raises: the page must not stop a flight)."""
         try:
             self.board.update(statuses)
-        except Exception:  # noqa: BLE001
+        except Exception:  # logged: the page must never stop a flight
             LOG.exception("web view: status update failed")
 
     def stop(self) -> None:

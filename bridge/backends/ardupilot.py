@@ -50,6 +50,7 @@ import time
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
@@ -78,6 +79,9 @@ from bridge.backends.common import (
 from bridge.errors import ConfigError, LinkTimeoutError
 from bridge.mavlink.signing import LinkSigning, signing_timestamp
 from bridge.procs import popen_child, stop_child
+
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
 
 LOG = logging.getLogger(__name__)
 
@@ -343,7 +347,8 @@ class _Watched:
     truth: TruthSample | None = None
     estimate: TruthSample | None = None
     """The vehicle's own navigation solution (GLOBAL_POSITION_INT), what its transponder sends."""
-    heartbeat: object | None = None
+    heartbeat: Any = None
+    """The instance's latest HEARTBEAT (a pymavlink message), None before the first."""
     gps_fix: int = 0
     home: bool = False
     ekf_flags: int = 0
@@ -507,7 +512,7 @@ class ArduPilotMonitor:
                     next_traffic_s += 1.0 / self.traffic.rate_hz
                     if now_s - next_traffic_s > 1.0:
                         next_traffic_s = now_s
-        except Exception:  # noqa: BLE001 - a truth bug must be seen, but never kill the flight
+        except Exception:  # a truth bug must be seen, but never kill the flight
             LOG.exception("ArduPilot monitor failed")
         finally:
             sel.close()
@@ -529,7 +534,7 @@ class ArduPilotMonitor:
                     pass
             try:
                 messages = w.parser.parse_buffer(data) or []
-            except Exception:  # noqa: BLE001 - a damaged datagram is dropped
+            except Exception:  # a damaged datagram is dropped
                 continue
             now_s = time.monotonic()
             with self._lock:
@@ -537,27 +542,27 @@ class ArduPilotMonitor:
                     self._take(w, msg, now_s)
 
     @staticmethod
-    def _take(w: _Watched, msg: object, now_s: float) -> None:
-        kind = msg.get_type()  # type: ignore[attr-defined]
+    def _take(w: _Watched, msg: Any, now_s: float) -> None:
+        kind = msg.get_type()
         if kind == "SIM_STATE":
             # lat/lon floats carry degE7 in float32 (7 digits: ~1 m); lat_int/lon_int are exact.
-            w.truth = TruthSample(received_s=now_s, lat_deg=msg.lat_int / E7, lon_deg=msg.lon_int / E7,  # type: ignore[attr-defined]
-                                  alt_amsl_m=float(msg.alt),  # type: ignore[attr-defined]
-                                  vel_ned_m_s=(float(msg.vn), float(msg.ve), float(msg.vd)))  # type: ignore[attr-defined]
+            w.truth = TruthSample(received_s=now_s, lat_deg=msg.lat_int / E7, lon_deg=msg.lon_int / E7,
+                                  alt_amsl_m=float(msg.alt),
+                                  vel_ned_m_s=(float(msg.vn), float(msg.ve), float(msg.vd)))
         elif kind == "GLOBAL_POSITION_INT":
-            w.estimate = TruthSample(received_s=now_s, lat_deg=msg.lat / E7, lon_deg=msg.lon / E7,  # type: ignore[attr-defined]
-                                     alt_amsl_m=msg.alt / 1000.0,  # type: ignore[attr-defined]
-                                     vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))  # type: ignore[attr-defined]
-        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:  # type: ignore[attr-defined]
+            w.estimate = TruthSample(received_s=now_s, lat_deg=msg.lat / E7, lon_deg=msg.lon / E7,
+                                     alt_amsl_m=msg.alt / 1000.0,
+                                     vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+        elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             w.heartbeat = msg
         elif kind == "GPS_RAW_INT":
-            w.gps_fix = int(msg.fix_type)  # type: ignore[attr-defined]
+            w.gps_fix = int(msg.fix_type)
         elif kind == "HOME_POSITION":
             w.home = True
         elif kind == "EKF_STATUS_REPORT":
-            w.ekf_flags = int(msg.flags)  # type: ignore[attr-defined]
+            w.ekf_flags = int(msg.flags)
         elif kind == "SYS_STATUS":
-            w.prearm_ok = bool(msg.onboard_control_sensors_health & PREARM_CHECK_BIT)  # type: ignore[attr-defined]
+            w.prearm_ok = bool(msg.onboard_control_sensors_health & PREARM_CHECK_BIT)
 
     def _request_streams(self, now_s: float) -> None:
         """Ask each instance's SERIAL0 for its streams until they flow (its rates start at zero)."""
@@ -603,8 +608,8 @@ class ArduPilotMonitor:
                     continue
                 mode, armed = "UNKNOWN", False
                 if w.heartbeat is not None:
-                    mode = truth_mode_name(int(w.heartbeat.custom_mode))  # type: ignore[attr-defined]
-                    armed = bool(w.heartbeat.base_mode & ARMED_FLAG)  # type: ignore[attr-defined]
+                    mode = truth_mode_name(int(w.heartbeat.custom_mode))
+                    armed = bool(w.heartbeat.base_mode & ARMED_FLAG)
                 rows.append(TruthRow(w.spec.system_id, tr, mode, armed,
                                      (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m)))
         return rows
@@ -648,7 +653,7 @@ def truth_mode_name(custom_mode: int) -> str:
 
 
 # --- a mission's fleet --------------------------------------------------------------------------
-def fleet_from_plan(plan: object, install: ArduPilotInstall, *, truth_csv: Path | None, log_dir: Path | None,
+def fleet_from_plan(plan: MissionPlan, install: ArduPilotInstall, *, truth_csv: Path | None, log_dir: Path | None,
                     gcs_port: int | None = None, relayed: frozenset[str] = frozenset(),
                     names: Collection[str] | None = None) -> tuple[ArduPilotFleet, list[LinkCutRelay]]:
     """The `ArduPilotFleet` of every vehicle of a resolved mission, and the link relays its
@@ -660,15 +665,15 @@ def fleet_from_plan(plan: object, install: ArduPilotInstall, *, truth_csv: Path 
     Raises ConfigError naming the field when the mission asks what ArduCopter SITL cannot be: a
     non-``udpin:127.0.0.1`` url, a fault knob of the built-in simulator only.
     """
-    frame = getattr(plan, "frame", None)
+    frame = plan.frame
     if frame is None:
         raise ConfigError("origin", "ArduPilot needs a geographic mission: give origin, or the area in latlon_deg "
                                     "or a file")
-    swarm_names = [s.name for s in plan.swarms]  # type: ignore[attr-defined]
-    knobs = dict(plan.sitl)  # type: ignore[attr-defined]
+    swarm_names = [s.name for s in plan.swarms]
+    knobs = dict(plan.sitl)
     specs: list[ArduPilotVehicleSpec] = []
     relays: list[LinkCutRelay] = []
-    for v in plan.vehicles:  # type: ignore[attr-defined]
+    for v in plan.vehicles:
         if names is not None and f"{v.swarm}-{v.index}" not in names:
             continue  # another autopilot's vehicle (a mixed mission)
         base = f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]"

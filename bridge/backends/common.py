@@ -304,11 +304,12 @@ class LinkCutRelay:
         try:
             while not self._stop.is_set():
                 for key, _ in sel.select(timeout=0.05):
+                    from_autopilot = key.fileobj is self._autopilot_side
+                    sock = self._autopilot_side if from_autopilot else self._planner_side
                     try:
-                        data, sender = key.fileobj.recvfrom(65535)  # type: ignore[union-attr]
+                        data, sender = sock.recvfrom(65535)
                     except OSError:
                         continue
-                    from_autopilot = key.fileobj is self._autopilot_side
                     if from_autopilot and self.autopilot_address is None:
                         self.autopilot_address = sender
                     if self.cut(time.monotonic()):

@@ -52,18 +52,17 @@ import time
 from collections.abc import Collection, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.autopilots.px4 import decode_custom_mode
-from bridge.backends.common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_message, ... stay importable from here
-    ADSB_FLAGS,
+from bridge.backends.common import (
     ARMED_FLAG,
     DEFAULT_ADSB_RANGE_M,
     DEFAULT_ADSB_RATE_HZ,
     E7,
     GROUND_TRUTH_RATE_HZ,
-    TRUTH_CSV_HEADER,
     TRUTH_MAX_AGE_S,
     BuildKind,
     LinkCutRelay,
@@ -77,10 +76,12 @@ from bridge.backends.common import (  # noqa: F401 - TRUTH_CSV_HEADER, adsb_mess
     heard_vehicles,
     heartbeats_disarmed,
     locate_build,
-    north_east_m,
 )
 from bridge.errors import ConfigError, LinkTimeoutError
 from bridge.procs import popen_child, stop_child
+
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
 
 LOG = logging.getLogger(__name__)
 
@@ -383,7 +384,8 @@ class _Watched:
     truth: TruthSample | None = None
     estimate: TruthSample | None = None
     """The vehicle's own navigation solution (GLOBAL_POSITION_INT), what its transponder sends."""
-    heartbeat: object | None = None
+    heartbeat: Any = None
+    """The instance's latest HEARTBEAT (a pymavlink message), None before the first."""
     gps_fix: int = 0
     home: bool = False
     last_request_s: float = -math.inf
@@ -485,7 +487,7 @@ class TruthMonitor:
                     if now_s - next_row_s > 1.0:
                         next_row_s = now_s  # starved: do not write a burst of identical rows
                     csv_out.maybe_flush(now_s)
-        except Exception:  # noqa: BLE001 - a truth bug must be seen, but never kill the flight
+        except Exception:  # a truth bug must be seen, but never kill the flight
             LOG.exception("PX4 ground-truth monitor failed")
         finally:
             sel.close()
@@ -499,7 +501,7 @@ class TruthMonitor:
                 return
             try:
                 messages = w.parser.parse_buffer(data) or []
-            except Exception:  # noqa: BLE001 - a damaged datagram is dropped
+            except Exception:  # a damaged datagram is dropped
                 continue
             now_s = time.monotonic()
             with self._lock:
@@ -633,7 +635,7 @@ class TrafficSource:
                         packet = adsb_message(other, there).pack(self._packer)
                         self._sock.sendto(packet, ("127.0.0.1", PAYLOAD_LOCAL_BASE + receiver.instance))
                         self.sent += 1
-            except Exception:  # noqa: BLE001 - logged, and the receivers go on
+            except Exception:  # logged, and the receivers go on
                 LOG.exception("PX4 traffic source failed one round")
 
     def _drain(self) -> None:
@@ -654,7 +656,7 @@ PX4_FAULTS = {
 }
 
 
-def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None, log_dir: Path | None,
+def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path | None, log_dir: Path | None,
                     gcs_port: int | None = 14550,
                     relayed: frozenset[str] = frozenset(),
                     names: Collection[str] | None = None) -> tuple[Px4Fleet, list[LinkCutRelay]]:
@@ -667,13 +669,13 @@ def fleet_from_plan(plan: object, install: Px4Install, *, truth_csv: Path | None
     Raises ConfigError naming the field when the mission asks what PX4 SITL cannot be: a system
     id other than instance + 1, a non-``udpin:127.0.0.1`` url, a built-in-only fault knob.
     """
-    frame = getattr(plan, "frame", None)
+    frame = plan.frame
     if frame is None:
         raise ConfigError("origin", "PX4 needs a geographic mission: give origin, or the area in latlon_deg or a file")
-    swarm_names = [s.name for s in plan.swarms]  # type: ignore[attr-defined]
-    knobs = dict(plan.sitl)  # type: ignore[attr-defined]
+    swarm_names = [s.name for s in plan.swarms]
+    knobs = dict(plan.sitl)
     specs, relays = [], []
-    for v in plan.vehicles:  # type: ignore[attr-defined]
+    for v in plan.vehicles:
         if names is not None and f"{v.swarm}-{v.index}" not in names:
             continue  # another autopilot's vehicle (a mixed mission)
         base = f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]"

@@ -215,8 +215,8 @@ class CommandLong:
         """Build from up to seven params; the rest are 0."""
         if len(params) > 7:
             raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
-        padded = tuple(float(p) for p in params) + (0.0,) * (7 - len(params))
-        return CommandLong(command=command, params=padded)  # type: ignore[arg-type]
+        p = [float(x) for x in params] + [0.0] * (7 - len(params))
+        return CommandLong(command=command, params=(p[0], p[1], p[2], p[3], p[4], p[5], p[6]))
 
 
 @dataclass(frozen=True)

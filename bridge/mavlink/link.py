@@ -280,7 +280,7 @@ class VehicleLink:
                 self.log.warning("receive failed: %s", exc)
                 time.sleep(READ_POLL_S)
                 continue
-            except Exception:  # noqa: BLE001 - a corrupt frame must never kill the reader
+            except Exception:  # a corrupt frame must never kill the reader
                 self.stats.bad_data += 1
                 self.log.exception("pymavlink failed to parse a frame")
                 continue
@@ -315,7 +315,7 @@ class VehicleLink:
         mav = self._conn.mav
         try:
             msgs = mav.parse_buffer(datagram) or []
-        except Exception:  # noqa: BLE001 - pymavlink raises on some input even when robust
+        except Exception:  # pymavlink raises on some input even when robust
             self.stats.bad_data += 1
             _reset_parser(mav)
             return []
@@ -385,7 +385,7 @@ class VehicleLink:
             return True
         try:
             handler(msg, now_s)
-        except Exception:  # noqa: BLE001 - a failing handler is logged and the loop goes on
+        except Exception:  # a failing handler is logged and the loop goes on
             self.stats.handler_errors += 1
             self.log.exception("handler for %s failed", msg_type)
         return True
@@ -657,7 +657,7 @@ class VehicleLink:
         if entry.hold is not None:
             try:
                 held = entry.hold()
-            except Exception:  # noqa: BLE001 - a failing hold must not stop the stream
+            except Exception:  # a failing hold must not stop the stream
                 if not self._hold_failed:
                     self._hold_failed = True
                     self.log.exception("hold setpoint builder failed (noted once): the setpoint's own vz is used")

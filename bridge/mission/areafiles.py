@@ -307,7 +307,7 @@ def _plan_circle(item: Any, *, where: str, path: Path, field: str) -> tuple[NDAr
 
 def _inscribed_ring(centre_latlon_deg: NDArray[np.float64], radius_m: float) -> list[list[float]]:
     """`INCLUSION_CIRCLE_SIDES` [lat, lon] points on the circle (geodesic distance on WGS84)."""
-    from pyproj import Geod  # noqa: PLC0415 - only plans with an inclusion circle need it
+    from pyproj import Geod  # imported here: only plans with an inclusion circle need it
 
     k = INCLUSION_CIRCLE_SIDES
     az = np.arange(k) * 360.0 / k
@@ -340,7 +340,7 @@ def _plan_zones(doc: dict[str, Any], *, path: Path, field: str) -> tuple[FileZon
 def _survey_inside_fence(ring: NDArray[np.float64], fences: list[tuple[str, Any]], *, where: str,
                          path: Path, field: str) -> None:
     """A survey polygon flown inside a plan whose inclusion fence it leaves would cross the fence."""
-    from shapely.geometry import Polygon  # noqa: PLC0415 - only plans with a fence and a survey need it
+    from shapely.geometry import Polygon  # imported here: only plans with a fence and a survey need it
 
     survey = Polygon(ring)
     for fence_where, points in fences:
@@ -432,7 +432,7 @@ def read_kml_area(path: str | Path, *, index: int | None = 0, field: str = "area
         raise ConfigError(field, f"{path.name} is not well-formed XML ({exc})") from None
     try:
         doc = kml.KML.from_string(data)
-    except Exception as exc:  # noqa: BLE001 - fastkml raises several kinds for a malformed document
+    except Exception as exc:  # fastkml raises several kinds for a malformed document
         raise ConfigError(field, f"{path.name} is not a KML document fastkml reads ({type(exc).__name__}: "
                                  f"{str(exc)[:80]})") from None
     placemarks: list[tuple[str, Any]] = []

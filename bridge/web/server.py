@@ -108,7 +108,7 @@ class WebServer:
         self._loop = loop
         try:
             loop.run_until_complete(self._serve())
-        except BaseException as exc:  # noqa: BLE001 - reported to start(), or logged after it
+        except BaseException as exc:  # reported to start(), or logged after it
             if not self._ready.is_set():
                 self._error = exc
                 self._ready.set()

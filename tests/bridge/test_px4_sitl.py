@@ -187,7 +187,7 @@ def test_traffic_report_decodes_to_where_the_vehicle_is() -> None:
 
 
 def test_truth_csv_columns_are_the_built_in_simulators() -> None:
-    from bridge.backends.px4 import TRUTH_CSV_HEADER
+    from bridge.backends.common import TRUTH_CSV_HEADER
     from sitl.simulator import TRUTH_CSV_HEADER as SITL_HEADER
 
     assert TRUTH_CSV_HEADER == SITL_HEADER

@@ -32,20 +32,21 @@ def _fmt(value: float | None, spec: str) -> str:
 
 def print_table(report, *, file=None) -> None:
     """The report as a rich table (plain text when not on a terminal), then the exponents."""
-    from rich.console import Console
+    from rich.console import Console, JustifyMethod
     from rich.table import Table
 
     console = Console(file=file or sys.stdout, width=200)
     table = Table(title="swarmcover bench: medians (ours / baseline; ratio < 1: ours faster)")
-    for name, justify in (
+    columns: tuple[tuple[str, JustifyMethod], ...] = (
         ("stage", "left"), ("scene", "left"), ("size", "right"), ("n", "right"),
         ("ours ms", "right"), ("us/veh", "right"), ("reps", "right"), ("baseline", "left"),
         ("base ms", "right"), ("base us/veh", "right"), ("ratio", "right"),
         ("do_step ms", "right"), ("ratio do_step", "right"), ("plan_step ms", "right"),
         ("ratio plan_step", "right"), ("runs/min", "right"), ("max |diff|", "right"),
         ("target", "left"), ("met", "left"),
-    ):
-        table.add_column(name, justify=justify)  # type: ignore[arg-type]
+    )
+    for name, justify in columns:
+        table.add_column(name, justify=justify)
     for row in report.rows:
         table.add_row(
             row.stage, row.scene, f"{row.swarms}x{row.vehicles_per_swarm}", str(row.vehicles),

@@ -60,13 +60,18 @@ class _CurrentStderrHandler(logging.StreamHandler):
     def __init__(self) -> None:
         super().__init__(sys.stderr)
 
-    @property  # type: ignore[override]
+    @property
     def stream(self) -> Any:
         return sys.stderr
 
     @stream.setter
     def stream(self, value: Any) -> None:
         pass
+
+
+class _JsonLinesFileHandler(logging.FileHandler):
+    """The log file's handler; its own class so `setup_logging` replaces it, and only it, when
+    called again."""
 
 
 def setup_logging(level: str, log_file: Path | None) -> None:
@@ -76,20 +81,18 @@ def setup_logging(level: str, log_file: Path | None) -> None:
         raise ConfigError("--log-level", f"must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
     root = logging.getLogger()
     for handler in list(root.handlers):
-        if getattr(handler, "_swarmcover", False):
+        if isinstance(handler, (_CurrentStderrHandler, _JsonLinesFileHandler)):
             root.removeHandler(handler)
     console = _CurrentStderrHandler()
     console.setLevel(name)
     console.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s", "%H:%M:%S"))
-    console._swarmcover = True  # type: ignore[attr-defined]
     root.addHandler(console)
     if log_file is not None:
         log_file.parent.mkdir(parents=True, exist_ok=True)
-        file_handler = logging.FileHandler(log_file, encoding="utf-8")
+        file_handler = _JsonLinesFileHandler(log_file, encoding="utf-8")
         # The file keeps INFO even when the console is quieter: it is the record of the flight.
         file_handler.setLevel(min(logging.getLevelName(name), logging.INFO))
         file_handler.setFormatter(_JsonLines())
-        file_handler._swarmcover = True  # type: ignore[attr-defined]
         root.addHandler(file_handler)
     root.setLevel(min(logging.getLevelName(name), logging.INFO) if log_file else name)
 
