@@ -9,7 +9,7 @@ repos:
         language: system
         types: [python]
       - id: mypy
-        name: mypy (pyproject.toml [tool.mypy]: strict on planner/)
+        name: mypy (pyproject.toml [tool.mypy]: strict on planner/ and bridge/)
         entry: python -m mypy
         language: system
         types: [python]

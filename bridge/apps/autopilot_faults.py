@@ -33,12 +33,16 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bridge.errors import ConfigError
+from bridge.errors import ConfigError, SwarmcoverError
 from bridge.procs import popen_child, stop_child
+
+if TYPE_CHECKING:
+    from bridge.apps.demo import Backend
+    from bridge.mission import MissionPlan
 
 #: The cases, in the order they fly.
 CASES = ("link_cut", "planner_kill", "refused_arm")
@@ -180,12 +184,14 @@ def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | No
                 stop_child(proc, name=f"fly {name}", signals=(signal.SIGTERM, signal.SIGKILL), timeout_s=20.0)
         backend.stop()
     result.wall_s = time.monotonic() - t0
+    if truth_t0_s is None:  # a started real-autopilot backend always has its ground truth's clock
+        raise SwarmcoverError(f"{autopilot} backend started without a ground-truth monitor")
     _judge(result, plan, out, truth_t0_s=truth_t0_s)
     (out / "result.json").write_text(json.dumps(result.__dict__, indent=2, default=str) + "\n", encoding="utf-8")
     return result
 
 
-def _wait_all_offboard(backend: Any, plan: Any, deadline_s: float, *, mode: str) -> float:
+def _wait_all_offboard(backend: Backend, plan: MissionPlan, deadline_s: float, *, mode: str) -> float:
     """Block until the ground truth shows every vehicle in `mode` and airborne (ArduCopter is in
     GUIDED from before its takeoff); returns that monotonic time."""
     from bridge.apps.demo import read_ground_truth
@@ -201,7 +207,7 @@ def _wait_all_offboard(backend: Any, plan: Any, deadline_s: float, *, mode: str)
     raise TimeoutError(f"not every vehicle reached {mode} in the air in time")
 
 
-def _judge(result: CaseResult, plan: Any, out: Path, *, truth_t0_s: float) -> None:
+def _judge(result: CaseResult, plan: MissionPlan, out: Path, *, truth_t0_s: float) -> None:
     from bridge.apps.demo import read_ground_truth
     from planner.metrics import min_clearance_m
 

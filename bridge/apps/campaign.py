@@ -184,7 +184,8 @@ def _run_dask(
     setup_future = client.scatter(setup, broadcast=True, hash=False)
     futures = client.map(run_one, range(runs), seed=seed, setup=setup_future, pure=False)
     index = {fut.key: r for r, fut in enumerate(futures)}
-    where = f"the Dask cluster at {client.scheduler.address}"
+    scheduler = client.scheduler  # None only on a client that never connected
+    where = f"the Dask cluster at {'?' if scheduler is None else scheduler.address}"
     rows: list[dict[str, Any]] = []
     try:
         # The client's own loop: this client is not the process's default one (set_as_default=False).
@@ -204,7 +205,8 @@ def _result(future: Any, run_index: int, where: str) -> dict[str, Any]:
     """A run's row; a failure that is not already one of ours names the run and where it ran
     (a remote worker without this package, say), instead of a bare traceback."""
     try:
-        return future.result()
+        row: dict[str, Any] = future.result()
+        return row
     except SwarmcoverError:
         raise
     except Exception as exc:  # re-raised with the run named

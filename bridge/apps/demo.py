@@ -24,13 +24,24 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from bridge.apps.resources import shipped_config
 from bridge.apps.supervise import SwarmProcessError, supervise_swarms
 from bridge.errors import ConfigError, SwarmcoverError
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from bridge.backends.ardupilot import ArduPilotFleet, ArduPilotMonitor
+    from bridge.backends.builtin import SimulatorProcess
+    from bridge.backends.common import LinkCutRelay, TruthRecorder, TruthRow, TruthSample
+    from bridge.backends.px4 import Px4Fleet, TruthMonitor
+    from bridge.mission import MissionPlan
+    from bridge.web.address import WebAddress
+    from planner.sim import SimResult
 
 LOG = logging.getLogger(__name__)
 
@@ -41,7 +52,7 @@ DEFAULT_DEMO_MISSION = shipped_config("paper_example2_geo.yaml")
 FLIGHT_SETTLE_SPEED_M_S = 0.05
 FLIGHT_SETTLE_WINDOW_STEPS = 10
 # --- ground truth -> the simulate summary ---------------------------------------------------
-def read_ground_truth(path: Path, plan: Any) -> dict[str, Any]:
+def read_ground_truth(path: Path, plan: MissionPlan) -> dict[str, Any]:
     """The simulator's truth CSV as arrays in the mission frame, vehicles in mission order.
 
     Returns ``time_s (k,)``, ``pos_enu_m (k, n, 3)``, ``vel_enu_m_s (k, n, 3)``, ``mode (k, n)``,
@@ -63,7 +74,7 @@ def read_ground_truth(path: Path, plan: Any) -> dict[str, Any]:
     alt = np.array([[float(rows[t][i]["alt_amsl_m"]) for i in range(n)] for t in times])
     vel_ned = np.array([[[float(rows[t][i][k]) for k in ("vn_m_s", "ve_m_s", "vd_m_s")] for i in range(n)]
                         for t in times])
-    pos = plan.frame.geodetic_to_enu(lat, lon, alt)
+    pos = plan.require_frame("read its ground truth").geodetic_to_enu(lat, lon, alt)
     return {
         "time_s": np.array([float(t) for t in times]),
         "pos_enu_m": pos,
@@ -88,12 +99,12 @@ def offboard_window(truth: dict[str, Any]) -> slice:
     return slice(int(idx[0]), int(idx[-1]) + 1)
 
 
-def truth_result(plan: Any, truth: dict[str, Any], window: slice, *, converged: bool) -> Any:
+def truth_result(plan: MissionPlan, truth: dict[str, Any], window: slice, *, converged: bool) -> SimResult:
     """A `planner.sim.SimResult` built from ground truth, so its `summary()` gives simulate's keys."""
-    from planner.freecells import coverage_cost_free, tessellate_free_many
+    from planner.freecells import FreeTessellation, coverage_cost_free, tessellate_free_many
     from planner.metrics import settle_step
     from planner.sim import SimResult
-    from planner.voronoi import coverage_cost, tessellate
+    from planner.voronoi import Tessellation, coverage_cost, tessellate
 
     pos = truth["pos_enu_m"][window][..., :2]
     vel = truth["vel_enu_m_s"][window][..., :2]
@@ -106,12 +117,15 @@ def truth_result(plan: Any, truth: dict[str, Any], window: slice, *, converged: 
     vehicle_of = np.concatenate([np.arange(c) for c in counts])
     final = pos[-1]
     finals = [final[swarm_of == s] for s in range(len(counts))]
+    tess: tuple[Tessellation | FreeTessellation, ...]
     if plan.free_space is None:
-        tess = tuple(tessellate(f, plan.area, plan.density) for f in finals)
-        cost = np.array([[coverage_cost(finals[s], tess[s], plan.density) for s in range(len(counts))]])
+        convex_tess = tuple(tessellate(f, plan.area, plan.density) for f in finals)
+        cost = np.array([[coverage_cost(finals[s], convex_tess[s], plan.density) for s in range(len(counts))]])
+        tess = convex_tess
     else:  # cells and cost over F, as simulate's
-        tess = tessellate_free_many(finals, plan.area, plan.free_space, plan.density)
-        cost = np.array([[coverage_cost_free(t) for t in tess]])
+        free_tess = tessellate_free_many(finals, plan.area, plan.free_space, plan.density)
+        cost = np.array([[coverage_cost_free(t) for t in free_tess]])
+        tess = free_tess
     settled = settle_step(vel[1:], speed_threshold_m_s=FLIGHT_SETTLE_SPEED_M_S,
                           window_steps=FLIGHT_SETTLE_WINDOW_STEPS)
     steps = pos.shape[0] - 1
@@ -128,7 +142,7 @@ def truth_result(plan: Any, truth: dict[str, Any], window: slice, *, converged: 
     )
 
 
-def agreement_with_simulate(plan: Any, flown: Any) -> dict[str, Any]:
+def agreement_with_simulate(plan: MissionPlan, flown: SimResult) -> dict[str, Any]:
     """Offline `simulate` of the same mission, and how far the flown final positions are from it."""
     from planner.sim import simulate
 
@@ -158,19 +172,19 @@ def agreement_with_simulate(plan: Any, flown: Any) -> dict[str, Any]:
     }
 
 
-def _lonlat_ring(plan: Any, ring_enu_m: np.ndarray, *, ccw: bool) -> list[list[float]]:
+def _lonlat_ring(plan: MissionPlan, ring_enu_m: np.ndarray, *, ccw: bool) -> list[list[float]]:
     """A closed GeoJSON ring (lon, lat) of a mission-ENU ring, wound as RFC 7946 asks
     (exterior counter-clockwise, holes clockwise)."""
     ring = np.asarray(ring_enu_m, dtype=float)
     x, y = ring[:, 0], ring[:, 1]
     if (float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) > 0) != ccw:
         ring = ring[::-1]
-    geo = plan.frame.enu_to_geodetic(ring)
+    geo = plan.require_frame("write GeoJSON").enu_to_geodetic(ring)
     out = [[float(p[1]), float(p[0])] for p in geo]
     return out + [out[0]]
 
 
-def write_geojson(path: Path, plan: Any, truth: dict[str, Any], window: slice) -> Path:
+def write_geojson(path: Path, plan: MissionPlan, truth: dict[str, Any], window: slice) -> Path:
     """Area polygon (F: its outer ring with the no-fly zones as holes), each no-fly zone as a
     feature of its own, and one LineString per vehicle (lon, lat, alt AMSL), GeoJSON order."""
     fs = plan.free_space
@@ -183,7 +197,7 @@ def write_geojson(path: Path, plan: Any, truth: dict[str, Any], window: slice) -
                  "geometry": {"type": "Polygon", "coordinates": rings}}]
     if fs is not None:
         for zone, hole in zip(plan.zones, fs.holes_enu_m):
-            props = {"kind": "no_fly_zone", "source": zone.source, "shape": zone.kind}
+            props: dict[str, str | float | None] = {"kind": "no_fly_zone", "source": zone.source, "shape": zone.kind}
             if zone.kind == "circle":
                 props["radius_m"] = zone.radius_m
             features.append({"type": "Feature", "properties": props,
@@ -223,7 +237,7 @@ _LABELS = {"px4": "real PX4 v1.17 SITL (SIH)", "ardupilot": "real ArduCopter 4.6
 _PROCESS_PREFIX = {"px4": "px4", "ardupilot": "arducopter"}
 
 
-def autopilots_of_vehicles(plan: Any, autopilot: str) -> dict[str, str]:
+def autopilots_of_vehicles(plan: MissionPlan, autopilot: str) -> dict[str, str]:
     """Which backend flies each vehicle (``S1-0`` -> ``px4``), from ``--autopilot``.
 
     `autopilot` is one backend for every vehicle (``builtin``, ``px4``, ``ardupilot``), or a
@@ -256,10 +270,10 @@ def autopilots_of_vehicles(plan: Any, autopilot: str) -> dict[str, str]:
         table[key] = kind
     out = {}
     for v, name in zip(plan.vehicles, names):
-        kind = by_vehicle.get(name) or by_swarm.get(v.swarm)
-        if kind is None:
+        chosen = by_vehicle.get(name) or by_swarm.get(v.swarm)
+        if chosen is None:
             raise ConfigError("--autopilot", f"vehicle {name} has no autopilot: name its swarm {v.swarm} or the vehicle")
-        out[name] = kind
+        out[name] = chosen
     return out
 
 
@@ -267,7 +281,7 @@ class Backend:
     """The vehicles a demo flies: the built-in simulator, or real PX4 and/or ArduCopter instances
     (a mixed mission runs both kinds, each hearing the other's traffic, into one ground truth)."""
 
-    def __init__(self, plan: Any, autopilot: str, out: Path, *, px4_path: str | None = None,
+    def __init__(self, plan: MissionPlan, autopilot: str, out: Path, *, px4_path: str | None = None,
                  gcs_port: int | None = None, truth_csv: Path | None = None,
                  relayed: frozenset[str] = frozenset(), ardupilot_path: str | None = None) -> None:
         kinds = autopilots_of_vehicles(plan, autopilot)
@@ -278,10 +292,10 @@ class Backend:
         """The backend of each vehicle, by name (``S1-0`` -> ``px4``)."""
         self.out = out
         self.truth_csv = truth_csv or out / "truth.csv"
-        self._sim: Any = None
-        self._fleets: dict[str, Any] = {}
-        self._relays: list[Any] = []
-        self._recorder: Any = None
+        self._sim: SimulatorProcess | None = None
+        self._fleets: dict[str, Px4Fleet | ArduPilotFleet] = {}
+        self._relays: list[LinkCutRelay] = []
+        self._recorder: TruthRecorder | None = None
         mixed = len(used) > 1
         own_truth = None if mixed else self.truth_csv  # a mix writes one CSV from both (TruthRecorder)
         descriptions = []
@@ -324,7 +338,8 @@ class Backend:
             self._cross_feed()
 
     def _port_range(self, names: set[str]) -> str:
-        ports = [int(v.port) for v in self.plan.vehicles if f"{v.swarm}-{v.index}" in names]
+        # A real autopilot's vehicle always has a port (fleet_from_plan refused any other url).
+        ports = [v.port for v in self.plan.vehicles if f"{v.swarm}-{v.index}" in names and v.port is not None]
         return f"{min(ports)}-{max(ports)}"
 
     def _cross_feed(self) -> None:
@@ -333,15 +348,17 @@ class Backend:
         from bridge.backends.common import TrafficPeers, TruthRecorder
 
         fleets = list(self._fleets.values())
+
+        def estimates_of(fleet: Px4Fleet | ArduPilotFleet) -> Callable[[], dict[str, TruthSample]]:
+            return lambda: fleet.monitor.latest_estimates() if fleet.monitor else {}
+
+        def rows_of(fleet: Px4Fleet | ArduPilotFleet) -> Callable[[float], list[TruthRow]]:
+            return lambda now_s: fleet.monitor.truth_rows(now_s) if fleet.monitor is not None else []
+
         for fleet in fleets:
             for other in fleets:
                 if other is not fleet:
-                    fleet.traffic_peers.append(TrafficPeers(
-                        vehicles=other.vehicles,
-                        estimates=lambda other=other: other.monitor.latest_estimates() if other.monitor else {}))
-
-        def rows_of(fleet: Any) -> Any:
-            return lambda now_s: fleet.monitor.truth_rows(now_s) if fleet.monitor is not None else []
+                    fleet.traffic_peers.append(TrafficPeers(vehicles=other.vehicles, estimates=estimates_of(other)))
 
         self._recorder = TruthRecorder(self.truth_csv, [rows_of(f) for f in fleets])
 
@@ -368,7 +385,7 @@ class Backend:
             raise
         return self
 
-    def _monitors(self) -> list[Any]:
+    def _monitors(self) -> list[TruthMonitor | ArduPilotMonitor]:
         return [f.monitor for f in self._fleets.values() if f.monitor is not None]
 
     def wait_disarmed(self, *, timeout_s: float = 5.0) -> bool:
@@ -405,7 +422,7 @@ class Backend:
         monitors = self._monitors()
         return float(monitors[0].t0_s) if monitors else None
 
-    def relay(self, name: str) -> Any:
+    def relay(self, name: str) -> LinkCutRelay:
         """The link relay of vehicle `name` (``S1-0``); KeyError when it has none."""
         return next(r for r in self._relays if r.name == name)
 
@@ -513,7 +530,7 @@ def run_demo(
     autopilot: str = "builtin",
     px4_path: str | None = None,
     ardupilot_path: str | None = None,
-    web: Any = None,
+    web: WebAddress | None = None,
 ) -> dict[str, Any]:
     """Fly `mission_path` end to end on `autopilot`'s vehicles; returns the summary (also written).
 

@@ -37,7 +37,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -45,6 +45,9 @@ import yaml
 from bridge.apps.resources import configs_dir
 from bridge.errors import ConfigError
 from bridge.procs import SUPERVISOR_PID_ENV
+
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
 
 CONFIGS = configs_dir()
 #: PX4's offboard-loss timeout as the simulator is configured (its default, `docs/SITL.md`).
@@ -199,7 +202,7 @@ class _Monitor:
     """Samples the simulator's truth at the physics rate (runs on its own thread)."""
 
     sim: Any
-    plan: Any
+    plan: MissionPlan
     system_ids: list[int]
     radii_m: np.ndarray
     min_clearance_m: float = math.inf
@@ -234,7 +237,8 @@ class _Monitor:
                 lat = np.array([t.lat_deg for t in truths])
                 lon = np.array([t.lon_deg for t in truths])
                 alt = np.array([t.alt_amsl_m for t in truths])
-                enu = np.asarray(self.plan.frame.geodetic_to_enu(lat, lon, alt))[:, :2]
+                frame = self.plan.require_frame("judge the ground truth")
+                enu = np.asarray(frame.geodetic_to_enu(lat, lon, alt))[:, :2]
                 clearance = np.linalg.norm(enu[i] - enu[j], axis=1) - self.radii_m[i] - self.radii_m[j]
                 low = float(clearance.min())
                 self.min_clearance_m = min(self.min_clearance_m, low)
@@ -374,7 +378,7 @@ def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeo
                    problems=problems, wall_s=time.monotonic() - t0)
 
 
-def _result(case: FaultCase, seed: int, out: Path, *, plan: Any, monitor: _Monitor, truths: dict[int, Any],
+def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor: _Monitor, truths: dict[int, Any],
             names: dict[int, str], procs: dict[str, subprocess.Popen[bytes]], failsafes: int, rebooted: set[int],
             fault_s: float | None, kill_s: float | None, sim_start_mono: float, problems: list[str],
             wall_s: float) -> CaseResult:

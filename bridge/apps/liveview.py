@@ -14,20 +14,23 @@ import os
 import threading
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from rich.console import Console, Group
 from rich.live import Live
 from rich.table import Table
 from rich.text import Text
 
+if TYPE_CHECKING:
+    from bridge.flight.state import FlightStatus
 
-def status_dict(status: Any) -> dict[str, Any]:
+
+def status_dict(status: FlightStatus | dict[str, Any]) -> dict[str, Any]:
     """A FlightStatus (or an already plain dict) as a JSON-ready dict."""
     return status if isinstance(status, dict) else dataclasses.asdict(status)
 
 
-def write_status_file(path: Path, status: Any) -> None:
+def write_status_file(path: Path, status: FlightStatus | dict[str, Any]) -> None:
     """Write one swarm's status atomically (readers never see half a file)."""
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(status_dict(status)), encoding="utf-8")
@@ -37,9 +40,10 @@ def write_status_file(path: Path, status: Any) -> None:
 def read_status_file(path: Path) -> dict[str, Any] | None:
     """A swarm's latest status, or None when not written yet (or mid-replace)."""
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
+        status: dict[str, Any] = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None
+    return status
 
 
 def _fmt(value: float | None, spec: str, unit: str = "") -> str:
@@ -108,7 +112,7 @@ class LiveView:
             self._live.__exit__(None, None, None)
             self._live = None
 
-    def update(self, status: Any) -> None:
+    def update(self, status: FlightStatus | dict[str, Any]) -> None:
         """Take a swarm's latest status (thread-safe)."""
         data = status_dict(status)
         with self._lock:

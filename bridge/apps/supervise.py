@@ -19,10 +19,13 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bridge.errors import SwarmcoverError
 from bridge.procs import SUPERVISOR_PID_ENV, popen_child
+
+if TYPE_CHECKING:
+    from bridge.apps.liveview import LiveView
 
 LOG = logging.getLogger(__name__)
 
@@ -187,7 +190,7 @@ class _Null:
         return None
 
 
-def _pump_output(child: _Child, view: Any) -> None:
+def _pump_output(child: _Child, view: LiveView | None) -> None:
     assert child.process.stdout is not None
     for raw in child.process.stdout:
         line = raw.decode("utf-8", "replace").rstrip()

@@ -10,7 +10,7 @@ from __future__ import annotations
 import logging
 import sys
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bridge.errors import ConfigError
 from bridge.flight.mission import vehicle_name
@@ -18,6 +18,9 @@ from bridge.web.address import OPTION, WebAddress, parse_web_address
 from bridge.web.board import StateBoard
 from bridge.web.scene import Scene, build_scene
 from bridge.web.server import WebServer
+
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
 
 LOG = logging.getLogger(__name__)
 
@@ -35,7 +38,7 @@ def web_address_option(value: str | None, *, swarm: str | None = None) -> WebAdd
     return address
 
 
-def scene_from_plan(plan: Any) -> Scene:
+def scene_from_plan(plan: MissionPlan) -> Scene:
     """The page's scene of a resolved mission (`bridge.mission.MissionPlan`)."""
     fs = plan.free_space
     area = plan.area.vertices_enu_m if fs is None else fs.outer_enu_m
@@ -48,7 +51,7 @@ class WebView:
     """The board and its server for one flight: `with WebView(address, plan) as web:` then
     `web.update(statuses)` from the supervisor's loop."""
 
-    def __init__(self, address: WebAddress, plan: Any) -> None:
+    def __init__(self, address: WebAddress, plan: MissionPlan) -> None:
         self.board = StateBoard(scene_from_plan(plan))
         self.server = WebServer(self.board, address)
 

@@ -8,9 +8,12 @@ within a swarm: each vehicle gets its own firmware's modes, takeoff and failsafe
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 from bridge.mavlink.codecs import CommandLong, Heartbeat
+
+if TYPE_CHECKING:
+    from bridge.autopilots.px4 import ParamRequest
 
 
 class Autopilot(Protocol):
@@ -70,7 +73,7 @@ class Autopilot(Protocol):
         ...
 
     def failsafe_params(self, *, offboard_loss_action: str, offboard_loss_timeout_s: float,
-                        control_period_s: float | None = None) -> tuple:
+                        control_period_s: float = ...) -> tuple[ParamRequest, ...]:
         """`ParamRequest`s that make the mission's failsafe policy the vehicle's own (a setpoint
         timeout may be sized from the control period)."""
         ...

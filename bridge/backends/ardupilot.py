@@ -458,7 +458,8 @@ class ArduPilotMonitor:
 
     def port_of(self, name: str) -> int:
         """The UDP port vehicle `name`'s SERIAL0 must send to."""
-        return next(w.sock.getsockname()[1] for w in self._watched if w.spec.name == name)
+        port: int = next(w.sock.getsockname()[1] for w in self._watched if w.spec.name == name)
+        return port
 
     def not_ready(self) -> list[str]:
         """Instances not ready to arm yet, with what is missing."""

@@ -25,10 +25,13 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bridge.errors import ConfigError, LinkTimeoutError
-from bridge.flight.controller import vehicle_name
+from bridge.flight.mission import vehicle_name
+
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
 
 LOG = logging.getLogger(__name__)
 
@@ -39,7 +42,7 @@ DEFAULT_ADSB_RATE_HZ = 10.0
 DEFAULT_ADSB_RANGE_M = 2000.0
 
 
-def build_manifest(plan: Any, *, ground_truth_csv: Path | None = None, gcs_port: int | None = None,
+def build_manifest(plan: MissionPlan, *, ground_truth_csv: Path | None = None, gcs_port: int | None = None,
                    seed: int = 0, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     """The simulator manifest (a JSON-ready dict) for every vehicle of a resolved mission.
 

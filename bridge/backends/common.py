@@ -72,8 +72,11 @@ class TruthRow:
 class VehicleLike(Protocol):
     """What the traffic reports need of a vehicle spec."""
 
-    name: str
-    icao_address: int
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def icao_address(self) -> int: ...
 
     @property
     def system_id(self) -> int: ...

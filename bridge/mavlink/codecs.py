@@ -578,7 +578,8 @@ def encode_param_value(value: float, param_type: MavParamType) -> float:
     a float32 (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE), not converted.
     """
     if param_type == MavParamType.INT32:
-        return struct.unpack("<f", struct.pack("<i", int(value)))[0]
+        (as_float,) = struct.unpack("<f", struct.pack("<i", int(value)))
+        return float(as_float)
     return float(value)
 
 

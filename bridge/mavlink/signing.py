@@ -27,9 +27,12 @@ import stat
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from bridge.errors import ConfigError
+
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
 
 #: A MAVLink 2 signing secret is 32 bytes.
 SIGNING_KEY_BYTES = 32
@@ -160,9 +163,9 @@ def configure_connection(conn: Any, signing: LinkSigning, *, initial_timestamp: 
     )
 
 
-def link_signing_from_plan(plan: Any) -> LinkSigning | None:
+def link_signing_from_plan(plan: MissionPlan) -> LinkSigning | None:
     """The `LinkSigning` of a resolved mission (`MissionPlan`), or None when it signs nothing."""
-    key_hex = getattr(plan, "signing_key_hex", None)
+    key_hex = plan.signing_key_hex
     if key_hex is None:
         return None
     return LinkSigning(key=SigningKey(bytes.fromhex(key_hex)), require=bool(plan.signing_required))

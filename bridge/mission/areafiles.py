@@ -29,7 +29,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any, Literal, TypeGuard
 
 import numpy as np
 from numpy.typing import NDArray
@@ -104,7 +104,7 @@ def _read_json(path: Path, field: str) -> Any:
         ) from None
 
 
-def _number(value: Any) -> bool:
+def _number(value: object) -> TypeGuard[int | float]:
     return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
 
 
@@ -431,7 +431,7 @@ def read_kml_area(path: str | Path, *, index: int | None = 0, field: str = "area
     except safe_xml.ParseError as exc:
         raise ConfigError(field, f"{path.name} is not well-formed XML ({exc})") from None
     try:
-        doc = kml.KML.from_string(data)
+        doc = kml.KML.from_string(data)  # type: ignore[arg-type]  # annotated str; bytes keep the file's own encoding declaration
     except Exception as exc:  # fastkml raises several kinds for a malformed document
         raise ConfigError(field, f"{path.name} is not a KML document fastkml reads ({type(exc).__name__}: "
                                  f"{str(exc)[:80]})") from None

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -133,7 +132,7 @@ class MissionFrame:
     """The mission's topocentric ENU frame at `origin` (WGS84)."""
 
     origin: GeodeticPoint
-    _transformer: Any = field(init=False, repr=False, compare=False)
+    _transformer: Transformer = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         # pyproj's Transformer is built once per frame; the dataclass stays a value
@@ -220,7 +219,8 @@ class VehicleFrame:
     def local_ned_to_mission_enu(self, pos_ned_m: ArrayLike) -> NDArray[np.float64]:
         """Local NED position(s) (..., 3) -> mission ENU metres (..., 3)."""
         local_enu = ned_to_enu(_as_points(pos_ned_m, 3, "pos_ned_m"))
-        return self.home_enu_m + local_enu @ self.rot_mission_from_local.T
+        pos_enu_m: NDArray[np.float64] = self.home_enu_m + local_enu @ self.rot_mission_from_local.T
+        return pos_enu_m
 
     def mission_enu_to_local_ned(self, pos_enu_m: ArrayLike) -> NDArray[np.float64]:
         """Mission ENU position(s) (..., 3) -> local NED metres (..., 3)."""
@@ -229,7 +229,8 @@ class VehicleFrame:
 
     def local_ned_vel_to_mission_enu(self, vel_ned_m_s: ArrayLike) -> NDArray[np.float64]:
         """Local NED velocity (..., 3) -> mission ENU velocity (..., 3), m/s (rotation only)."""
-        return ned_to_enu(_as_points(vel_ned_m_s, 3, "vel_ned_m_s")) @ self.rot_mission_from_local.T
+        vel_enu_m_s: NDArray[np.float64] = ned_to_enu(_as_points(vel_ned_m_s, 3, "vel_ned_m_s")) @ self.rot_mission_from_local.T
+        return vel_enu_m_s
 
     def mission_enu_vel_to_local_ned(self, vel_enu_m_s: ArrayLike) -> NDArray[np.float64]:
         """Mission ENU velocity (..., 3) -> local NED velocity (..., 3), m/s (rotation only)."""
@@ -275,5 +276,7 @@ def _polygon_centroid(xy: NDArray[np.float64]) -> NDArray[np.float64]:
     cross = x * yn - xn * y
     area2 = cross.sum()
     if abs(area2) < 1e-12:
-        return xy.mean(axis=0)
-    return np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (3.0 * area2)
+        mean: NDArray[np.float64] = xy.mean(axis=0)
+        return mean
+    centroid: NDArray[np.float64] = np.array([((x + xn) * cross).sum(), ((y + yn) * cross).sum()]) / (3.0 * area2)
+    return centroid

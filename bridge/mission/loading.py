@@ -15,6 +15,7 @@ from typing import Any
 
 import yaml
 from pydantic import BaseModel, ValidationError
+from pydantic_core import ErrorDetails
 
 from bridge.errors import ConfigError
 from bridge.mission.schema import UNION_TAGS, Mission
@@ -104,7 +105,7 @@ def _inner_model(annotation: Any) -> type[BaseModel] | None:
     return None
 
 
-def _reason(err: dict[str, Any]) -> str:
+def _reason(err: ErrorDetails) -> str:
     """A short, plain reason for one pydantic error."""
     kind = err["type"]
     ctx = err.get("ctx") or {}

@@ -96,6 +96,20 @@ class ZonePlan:
     """A circle's radius, metres; None for a polygon."""
 
     @property
+    def ring_enu_m(self) -> NDArray[np.float64]:
+        """A polygon's ring (k, 2), ENU metres; ValueError for a circle."""
+        if self.vertices_enu_m is None:
+            raise ValueError(f"{self.source} is a {self.kind}, it has no ring")
+        return self.vertices_enu_m
+
+    @property
+    def circle_enu_m(self) -> tuple[NDArray[np.float64], float]:
+        """A circle's (centre (2,) ENU metres, radius metres); ValueError for a polygon."""
+        if self.centre_enu_m is None or self.radius_m is None:
+            raise ValueError(f"{self.source} is a {self.kind}, not a circle")
+        return self.centre_enu_m, self.radius_m
+
+    @property
     def polygon(self) -> shapely.Polygon:
         """The zone as the planner sees it (a circle: its circumscribed polygon, which contains it)."""
         if self.kind == "circle":
@@ -615,8 +629,8 @@ def _build_free_space(area_enu: NDArray[np.float64], zones: list[ZonePlan], area
     ordered = tuple(polygons + circles)
     try:
         fs = FreeSpace.from_vertices(
-            area_enu, holes=[z.vertices_enu_m for z in polygons],
-            circles=[(z.centre_enu_m, z.radius_m) for z in circles],
+            area_enu, holes=[z.ring_enu_m for z in polygons],
+            circles=[z.circle_enu_m for z in circles],
         )
     except FreeSpaceError as exc:
         text = str(exc)

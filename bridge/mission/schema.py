@@ -53,20 +53,15 @@ StrictInt = Annotated[int, Strict()]
 StrictBool = Annotated[bool, Strict()]
 
 
-def _bounded(upper: float) -> object:
-    """A strict, finite float in (0, upper]: a physical quantity with a sane ceiling.
-
-    The ceilings are far beyond any multirotor (they only stop 1e308 and 2**64 from reaching
-    the planner, where they overflow or make every step meaningless).
-    """
-    return Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=upper)]
-
-
-Seconds = _bounded(3600.0)
-Metres = _bounded(100_000.0)
-Speed = _bounded(1000.0)
-Gain = _bounded(1000.0)
-RateHz = _bounded(1000.0)
+# Strict, finite floats in (0, ceiling]: physical quantities with a sane ceiling. The ceilings are
+# far beyond any multirotor (they only stop 1e308 and 2**64 from reaching the planner, where
+# they overflow or make every step meaningless). Written out, not built by a function, so that
+# type checkers see them as types.
+Seconds = Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=3600.0)]
+Metres = Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=100_000.0)]
+Speed = Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=1000.0)]
+Gain = Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=1000.0)]
+RateHz = Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=1000.0)]
 Port = Annotated[int, Strict(), Field(ge=1, le=65535)]
 SystemId = Annotated[int, Strict(), Field(ge=1, le=255)]
 

@@ -60,7 +60,7 @@ def vehicle_entries(scene: Scene, statuses: Mapping[str, Status], now_s: float) 
     """Every vehicle of the scene, in mission order, as `/api/state` lists it. Link ages are
     aged to `now_s` (a status is up to a quarter second old when read); a vehicle no status has
     reported yet is listed without a position, stale."""
-    out = []
+    out: list[dict[str, Any]] = []
     for swarm in scene.swarms:
         status = statuses.get(swarm.name)
         by_name = {v["name"]: v for v in status.get("vehicles", ())} if status else {}

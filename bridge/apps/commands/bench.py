@@ -12,10 +12,14 @@ from __future__ import annotations
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING, Any, TextIO
 
 import typer
 
 from bridge.errors import ConfigError
+
+if TYPE_CHECKING:
+    from bridge.apps.bench import BenchConfig, BenchReport
 
 
 def _csv(text: str, allowed: tuple[str, ...], option: str) -> tuple[str, ...]:
@@ -30,7 +34,7 @@ def _fmt(value: float | None, spec: str) -> str:
     return "-" if value is None else format(value, spec)
 
 
-def print_table(report, *, file=None) -> None:
+def print_table(report: BenchReport, *, file: TextIO | None = None) -> None:
     """The report as a rich table (plain text when not on a terminal), then the exponents."""
     from rich.console import Console, JustifyMethod
     from rich.table import Table
@@ -76,7 +80,7 @@ def print_table(report, *, file=None) -> None:
     )
 
 
-def write_json(report, config, path: Path) -> Path:
+def write_json(report: BenchReport, config: BenchConfig, path: Path) -> Path:
     """Rows to `path`, the rest to the `.meta.json` sidecar; returns the sidecar's path."""
     from dataclasses import asdict
 
@@ -124,7 +128,7 @@ def register(app: typer.Typer) -> None:
 
         from bridge.apps import bench as harness
         config = harness.BenchConfig.quick() if quick else harness.BenchConfig()
-        changes: dict = {
+        changes: dict[str, Any] = {
             "scenes": _csv(scenes, harness.SCENE_KINDS, "--scenes"),
             "seed": seed,
         }

@@ -20,7 +20,7 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional, TextIO
 
 import typer
 
@@ -53,7 +53,18 @@ class _JsonLines(logging.Formatter):
         return json.dumps(data)
 
 
-class _CurrentStderrHandler(logging.StreamHandler):
+if TYPE_CHECKING:
+    from bridge.apps.webview import WebView
+    from bridge.flight.state import FlightStatus
+    from bridge.mission import MissionPlan
+    from bridge.web.address import WebAddress
+
+    _TextStreamHandler = logging.StreamHandler[TextIO]
+else:  # StreamHandler is subscriptable at run time only from Python 3.11
+    _TextStreamHandler = logging.StreamHandler
+
+
+class _CurrentStderrHandler(_TextStreamHandler):
     """Writes to whatever `sys.stderr` is now, so rich's Live (which redirects it) keeps log
     lines above the live table instead of tearing it."""
 
@@ -134,7 +145,8 @@ def fly_one_swarm(
 ) -> dict[str, Any]:
     """Fly one swarm of a mission in this process; returns its report (also written to `report_path`)."""
     from bridge.apps.liveview import LiveView, write_status_file
-    from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
+    from bridge.flight.controller import SwarmFlight
+    from bridge.flight.mission import swarm_mission_from_plan
     from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(mission_path)
@@ -146,7 +158,7 @@ def fly_one_swarm(
     stop = threading.Event()
     view = LiveView()
 
-    def on_status(status: Any) -> None:
+    def on_status(status: FlightStatus) -> None:
         if status_path is not None:
             write_status_file(status_path, status)
         if live:
@@ -215,7 +227,7 @@ WEB_HELP = ("Serve a live, read-only web view of the flight at HOST:PORT (PORT o
 
 
 @contextmanager
-def _web_view(address: Any, plan: Any) -> Iterator[Any]:
+def _web_view(address: WebAddress | None, plan: MissionPlan) -> Iterator[WebView | None]:
     """The started `bridge.apps.webview.WebView` for `address`, or None without `--web`."""
     if address is None:
         yield None

@@ -9,12 +9,16 @@ from __future__ import annotations
 
 import dataclasses
 from pathlib import Path
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional
 
 import typer
 
 from bridge.errors import ConfigError
 from bridge.mission import MissionPlan, checks, load_and_resolve
+from bridge.mission.resolve import ZonePlan
+
+if TYPE_CHECKING:
+    from planner.montecarlo import CampaignSetup
 
 __all__ = ["register", "mission_metadata", "run_simulate", "run_montecarlo"]
 
@@ -28,6 +32,14 @@ def _version() -> str:
         return version("swarmcover")
     except Exception:  # not installed (running from a source tree)
         return "unknown"
+
+
+def _zone_shape(zone: ZonePlan) -> dict[str, Any]:
+    """A zone's geometry for the summary: a circle's centre and radius, or a polygon's ring."""
+    if zone.kind == "circle":
+        centre_enu_m, radius_m = zone.circle_enu_m
+        return {"center_enu_m": centre_enu_m.tolist(), "radius_m": radius_m}
+    return {"vertices_enu_m": zone.ring_enu_m.tolist()}
 
 
 def mission_metadata(plan: MissionPlan, mission_path: Path) -> dict[str, Any]:
@@ -53,9 +65,7 @@ def mission_metadata(plan: MissionPlan, mission_path: Path) -> dict[str, Any]:
         **({} if plan.free_space is None else {"free_space": {
             "area_m2": plan.free_space.area_m2,
             "outer_enu_m": plan.free_space.outer_enu_m.tolist(),
-            "zones": [{"source": z.source, "kind": z.kind, "area_m2": z.area_m2,
-                       **({"center_enu_m": z.centre_enu_m.tolist(), "radius_m": z.radius_m} if z.kind == "circle"
-                          else {"vertices_enu_m": z.vertices_enu_m.tolist()})}
+            "zones": [{"source": z.source, "kind": z.kind, "area_m2": z.area_m2, **_zone_shape(z)}
                       for z in plan.zones],
         }}),
     }
@@ -177,7 +187,7 @@ def run_simulate(
 
 
 # ------------------------------------------------------------------------------ montecarlo
-def _campaign_setup(plan: MissionPlan, *, max_steps: int, baseline: bool) -> Any:
+def _campaign_setup(plan: MissionPlan, *, max_steps: int, baseline: bool) -> CampaignSetup:
     from planner.montecarlo import CampaignSetup
 
     missing = [i for i, s in enumerate(plan.swarms) if s.start_region_enu_m is None]
@@ -189,7 +199,7 @@ def _campaign_setup(plan: MissionPlan, *, max_steps: int, baseline: bool) -> Any
     return CampaignSetup(
         swarms=plan.swarm_params,
         vehicle_counts=tuple(len(s.vehicles) for s in plan.swarms),
-        start_regions_enu_m=tuple(s.start_region_enu_m for s in plan.swarms),
+        start_regions_enu_m=tuple(r for r in (s.start_region_enu_m for s in plan.swarms) if r is not None),
         area=plan.area,
         density=plan.density,
         params=plan.avoidance,
@@ -270,7 +280,7 @@ def run_montecarlo(
         starts = [starts_for_run(r, seed, setup) for r in range(runs)]
         plot_monte_carlo_starts(
             plan.area, out / "starts.png",
-            regions_enu_m=[s.start_region_enu_m for s in plan.swarms], starts_per_run=starts,
+            regions_enu_m=setup.start_regions_enu_m, starts_per_run=starts,
             names=[s.name for s in plan.swarms], title=f"{plan.name}: starts of {runs} runs (seed {seed})",
         )
         summary["files"]["starts_png"] = "starts.png"
