@@ -11,14 +11,9 @@ naming the field and the reason.
 from __future__ import annotations
 
 from bridge.mission.loading import MissionErrors, load_mission, parse_mission
-from bridge.mission.resolve import (
-    PX4_SITL_BASE_PORT,
-    MissionPlan,
-    SwarmPlan,
-    VehiclePlan,
-    load_and_resolve,
-    resolve_mission,
-)
+from bridge.mission.connections import PX4_SITL_BASE_PORT
+from bridge.mission.plan import MissionPlan, SwarmPlan, VehiclePlan
+from bridge.mission.resolve import load_and_resolve, resolve_mission
 from bridge.mission.schema import Mission
 
 __all__ = [

@@ -15,7 +15,7 @@ import typer
 
 from bridge.errors import ConfigError
 from bridge.mission import MissionPlan, checks, load_and_resolve
-from bridge.mission.resolve import ZonePlan
+from bridge.mission.plan import ZonePlan
 
 if TYPE_CHECKING:
     from planner.montecarlo import CampaignSetup
