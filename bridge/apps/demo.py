@@ -35,10 +35,12 @@ from bridge.errors import ConfigError, SwarmcoverError
 if TYPE_CHECKING:
     from collections.abc import Callable
 
-    from bridge.backends.ardupilot import ArduPilotFleet, ArduPilotMonitor
+    from bridge.backends.ardupilot import ArduPilotFleet
+    from bridge.backends.ardupilot_monitor import ArduPilotMonitor
     from bridge.backends.builtin import SimulatorProcess
     from bridge.backends.common import LinkCutRelay, TruthRecorder, TruthRow, TruthSample
-    from bridge.backends.px4 import Px4Fleet, TruthMonitor
+    from bridge.backends.px4 import Px4Fleet
+    from bridge.backends.px4_links import TruthMonitor
     from bridge.mission import MissionPlan
     from bridge.web.address import WebAddress
     from planner.sim import SimResult

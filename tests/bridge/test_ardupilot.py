@@ -24,8 +24,8 @@ from bridge.backends.ardupilot import (
     fleet_from_plan,
     free_instances,
     instance_ports,
-    truth_mode_name,
 )
+from bridge.backends.ardupilot_monitor import truth_mode_name
 from bridge.backends.common import port_free
 from bridge.errors import ConfigError
 from bridge.flight.startup import _choose_autopilot

@@ -10,13 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from bridge.backends.common import TruthSample, adsb_message
 from bridge.backends.px4 import (
     HOW_TO_GET_PX4,
     PX4_ENV,
     Px4NotFoundError,
     Px4VehicleSpec,
-    TruthSample,
-    adsb_message,
     find_px4,
     fleet_from_plan,
 )

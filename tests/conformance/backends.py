@@ -2,7 +2,7 @@
 
 Both give the same thing: vehicles, each with the UDP port it sends to (where a `Client`
 listens) and a ground-truth reader independent of what the vehicle reports over MAVLink (PX4's
-SIH display link through `bridge.backends.px4.TruthMonitor`; the simulator's true state). PX4 is
+SIH display link through `bridge.backends.px4_links.TruthMonitor`; the simulator's true state). PX4 is
 started with `bridge.backends.px4.Px4Fleet` on instance numbers nobody else on the machine is using
 (free ports, no live daemon socket), with no traffic source and no GCS link, so the scenario's
 client is the only one talking to it.
