@@ -19,19 +19,8 @@ signing is required, unsigned or wrongly signed inbound messages are rejected an
 `VehicleLink.command` sends a COMMAND_LONG and waits for its COMMAND_ACK with a timeout and
 a bounded number of retries (the `confirmation` field counts them, as the protocol asks).
 
-`SetpointStreamer` is one thread per process that sends, at a steady rate, each link's
-current setpoint and, once a second, our own HEARTBEAT, independently of how long planning
-or a command wait takes, so a vehicle in OFFBOARD never starves while another is being
-commanded.
-
-Streamed setpoints expire: `set_stream_setpoint(setpoint, expires_s=...)`
-gives each one a monotonic deadline on the link's clock. Past it the streamer sends a hold in
-its place: zero horizontal velocity, and as vertical velocity either the caller's own hold
-(`hold=`, a function the streamer calls every expired period, e.g. a fresh altitude-hold
-correction) or, without one, the setpoint's own `vz` (the altitude-hold correction it carries).
-A slow, hung or crashed planner therefore never has an old velocity replayed: PX4 keeps seeing
-setpoints (so its offboard-loss failsafe does not fire) that hold the vehicle where it is.
-`LinkStats.setpoints_expired` counts the periods in which a hold was sent instead.
+Setpoints are streamed by `bridge.mavlink.streamer` (`SetpointStreamer`), at a steady rate and
+with an expiry; the link holds each one in a `StreamSlot`.
 
 Every wait uses the injected monotonic clock for deadlines. `.tlog` timestamps are wall-clock
 microseconds, because that is the format (and the only use of wall time here).
@@ -40,9 +29,7 @@ microseconds, because that is the format (and the only use of wall time here).
 from __future__ import annotations
 
 import logging
-import math
 import select
-import socket
 import struct
 import threading
 import time
@@ -52,11 +39,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, BinaryIO, Generic, TypeVar
 
-from bridge.errors import CommandRejectedError, ConfigError, LinkTimeoutError
+from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
-from bridge.mavlink.streamer import StreamSetpoint, hold_setpoint
+from bridge.mavlink.streamer import StreamSlot
+from bridge.mavlink.timesync import LATENCY_WINDOW_S, RoundTrips
+from bridge.mavlink.udp import check_udp_port_free
 
 LOG = logging.getLogger(__name__)
 
@@ -70,12 +59,6 @@ SOURCE_COMPONENT_ID = 190
 READ_POLL_S = 0.05
 #: How many of the vehicle's recent STATUSTEXT lines a link keeps (prearm reasons, warnings).
 STATUSTEXT_KEPT = 32
-#: TIMESYNC round trips kept, the largest recent one bounds the latency.
-ROUND_TRIPS_KEPT = 64
-#: A TIMESYNC request unanswered this long is forgotten, s.
-TIMESYNC_TIMEOUT_S = 5.0
-#: The latency estimate is the largest half round trip of this window, s.
-LATENCY_WINDOW_S = 10.0
 #: Wait before asking again after MAV_RESULT_TEMPORARILY_REJECTED.
 TEMPORARY_REJECTION_WAIT_S = 0.3
 #: A vehicle silent this long may speak again from another UDP address (reboot, new route).
@@ -86,6 +69,8 @@ UDP_MAX_DATAGRAM_BYTES = 65535
 _SIGNATURE_REJECT_REASON = "Invalid signature"
 #: MAVLink 2 incompat_flags bit of a signed frame.
 MAVLINK2_SIGNED_FLAG = 0x01
+#: Received but not needed by the controller: handled by doing nothing, off the "unknown" note.
+IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "AUTOPILOT_VERSION", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
 
 
 @dataclass(frozen=True)
@@ -179,12 +164,10 @@ class VehicleLink:
         self._unknown_types: set[str] = set()
         self._last_seq: dict[int, int] = {}
         self._traffic_listeners: list[Callable[[VehicleLink, Stamped[codecs.TrafficReport]], None]] = []
-        self._stream: StreamSetpoint | None = None
-        self._hold_failed = False
+        self._stream = StreamSlot(self.log)
         self._params: dict[str, Stamped[codecs.ParamValue]] = {}
         self._statustexts: deque[Stamped[str]] = deque(maxlen=STATUSTEXT_KEPT)
-        self._timesync_sent: dict[int, float] = {}
-        self._round_trips: deque[tuple[float, float]] = deque(maxlen=ROUND_TRIPS_KEPT)
+        self._round_trips = RoundTrips()
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "GLOBAL_POSITION_INT": self._store("global", codecs.decode_global_position),
@@ -195,17 +178,10 @@ class VehicleLink:
             "EXTENDED_SYS_STATE": self._store("ext_state", codecs.decode_extended_sys_state),
             "COMMAND_ACK": self._on_command_ack,
             "ADSB_VEHICLE": self._on_adsb,
-            # Received but not needed by the controller: kept off the "unknown" warning.
-            "ATTITUDE": _ignore,
-            "BATTERY_STATUS": _ignore,
-            "AUTOPILOT_VERSION": _ignore,
             "PARAM_VALUE": self._on_param_value,
             "STATUSTEXT": self._on_statustext,
             "TIMESYNC": self._on_timesync,
-            "ALTITUDE": _ignore,
-            "VFR_HUD": _ignore,
-            "PING": _ignore,
-            "SYSTEM_TIME": _ignore,
+            **dict.fromkeys(IGNORED_TYPES, _ignore),
         }
 
     # --- lifecycle ---------------------------------------------------------------------------
@@ -213,7 +189,7 @@ class VehicleLink:
         """Open the connection and start the reader thread; returns self."""
         from pymavlink import mavutil
 
-        _check_udp_port_free(self.url)
+        check_udp_port_free(self.url)
         self._conn = mavutil.mavlink_connection(
             self.url,
             source_system=self.source_system,
@@ -450,20 +426,14 @@ class VehicleLink:
         if int(msg.tc1) == 0:
             return
         with self._cond:
-            sent_s = self._timesync_sent.pop(int(msg.ts1), None)
-            if sent_s is None:
-                return  # not ours, or answered twice
-            self._round_trips.append((now_s, now_s - sent_s))
-            self.stats.timesync_answered += 1
+            if self._round_trips.answer(int(msg.ts1), now_s):  # else not ours, or answered twice
+                self.stats.timesync_answered += 1
 
     def send_timesync(self) -> None:
         """Ask for one TIMESYNC round trip (PX4 and the built-in simulator answer it)."""
         now_s = self.clock()
-        stamp_ns = max(1, int(now_s * 1e9))
         with self._cond:
-            for stale in [k for k, t in self._timesync_sent.items() if now_s - t > TIMESYNC_TIMEOUT_S]:
-                del self._timesync_sent[stale]
-            self._timesync_sent[stamp_ns] = now_s
+            stamp_ns = self._round_trips.request(now_s)
         self.stats.timesync_sent += 1
         self._send(lambda mav: mav.timesync_encode(0, stamp_ns))
 
@@ -473,8 +443,7 @@ class VehicleLink:
         old a message already is when it arrives."""
         now_s = self.clock()
         with self._cond:
-            recent = [rtt for t, rtt in self._round_trips if now_s - t <= window_s]
-        return None if not recent else 0.5 * max(recent)
+            return self._round_trips.latency_s(now_s, window_s=window_s)
 
     def statustexts(self, *, since_s: float | None = None) -> list[str]:
         """The vehicle's recent STATUSTEXT lines (the last STATUSTEXT_KEPT), oldest first."""
@@ -489,25 +458,24 @@ class VehicleLink:
         `name` came back. The caller compares the returned value with what it asked for.
         """
         encoded = codecs.encode_param_value(value, param_type)
-        for attempt in range(retries + 1):
-            sent_s = self.clock()
-            if attempt:
-                self.stats.command_retries += 1
-            self._send(lambda mav: mav.param_set_encode(self.system_id, self.component_id, name.encode("ascii"),
-                                                        encoded, int(param_type)))
-            got = self._wait_param(name, sent_s=sent_s, timeout_s=timeout_s)
-            if got is not None:
-                return got.value
-        raise LinkTimeoutError(f"PARAM_VALUE of {name} from {self.name}", timeout_s * (retries + 1))
+        return self._param_exchange(
+            name, lambda mav: mav.param_set_encode(self.system_id, self.component_id, name.encode("ascii"),
+                                                   encoded, int(param_type)), timeout_s=timeout_s, retries=retries)
 
     def param_get(self, name: str, *, timeout_s: float = 1.0, retries: int = 3) -> float:
         """PARAM_REQUEST_READ `name`; returns its value. Raises LinkTimeoutError on silence."""
+        return self._param_exchange(
+            name, lambda mav: mav.param_request_read_encode(self.system_id, self.component_id,
+                                                            name.encode("ascii"), -1), timeout_s=timeout_s,
+            retries=retries)
+
+    def _param_exchange(self, name: str, build: Callable[[Any], Any], *, timeout_s: float, retries: int) -> float:
+        """Send what `build` makes until a PARAM_VALUE of `name` comes back: its value."""
         for attempt in range(retries + 1):
             sent_s = self.clock()
             if attempt:
                 self.stats.command_retries += 1
-            self._send(lambda mav: mav.param_request_read_encode(self.system_id, self.component_id,
-                                                                 name.encode("ascii"), -1))
+            self._send(build)
             got = self._wait_param(name, sent_s=sent_s, timeout_s=timeout_s)
             if got is not None:
                 return got.value
@@ -611,34 +579,20 @@ class VehicleLink:
         expires_s: float | None = None,
         hold: Callable[[], PositionTargetLocalNed] | None = None,
     ) -> None:
-        """The setpoint the `SetpointStreamer` sends on every period (None: stop streaming).
-
-        `expires_s`: monotonic time on this link's clock after which a hold is sent instead
-        (the module docstring); None: never, only for a setpoint that is a hold already (zero
-        horizontal velocity) and for tests; the flight controller gives every setpoint one.
-        `hold`: builds the hold, called on the streamer's thread every expired period (fast,
-        thread-safe, no I/O); its horizontal velocity is zeroed whatever it returns. None: the
-        setpoint with its horizontal velocity zeroed, its `vz` kept.
-        """
-        if setpoint is None:
-            self._stream = None
-            return
-        expiry = math.inf if expires_s is None else float(expires_s)
-        if math.isnan(expiry):
-            raise ValueError("expires_s must be a time or None, got NaN")
-        # One assignment of a frozen value: the streamer thread sees the old entry or the new one.
-        self._stream = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold)
+        """The setpoint the `SetpointStreamer` sends on every period (None: stop streaming);
+        `StreamSlot.set` says what `expires_s` and `hold` do."""
+        self._stream.set(setpoint, expires_s=expires_s, hold=hold)
 
     @property
     def stream_setpoint(self) -> PositionTargetLocalNed | None:
         """The setpoint currently streamed (before its expiry), if any."""
-        entry = self._stream
+        entry = self._stream.entry
         return None if entry is None else entry.setpoint
 
     @property
     def stream_expires_s(self) -> float | None:
         """The current setpoint's expiry (monotonic, this link's clock), None when not streaming."""
-        entry = self._stream
+        entry = self._stream.entry
         return None if entry is None else entry.expires_s
 
     def setpoint_for_period(self, now_s: float) -> PositionTargetLocalNed | None:
@@ -647,21 +601,10 @@ class VehicleLink:
 
         Called once per period by `SetpointStreamer.tick`, so every call past the expiry counts.
         """
-        entry = self._stream
-        if entry is None:
-            return None
-        if now_s <= entry.expires_s:
-            return entry.setpoint
-        self.stats.setpoints_expired += 1
-        held = None
-        if entry.hold is not None:
-            try:
-                held = entry.hold()
-            except Exception:  # a failing hold must not stop the stream
-                if not self._hold_failed:
-                    self._hold_failed = True
-                    self.log.exception("hold setpoint builder failed (noted once): the setpoint's own vz is used")
-        return hold_setpoint(held if held is not None else entry.setpoint)
+        setpoint, expired = self._stream.for_period(now_s)
+        if expired:
+            self.stats.setpoints_expired += 1
+        return setpoint
 
     def send_command_long(self, cmd: CommandLong, *, confirmation: int = 0) -> None:
         """Send one COMMAND_LONG to the vehicle's autopilot, without waiting."""
@@ -741,25 +684,6 @@ def _reset_parser(mav: Any) -> None:
     mav.buf_index = 0
     mav.expected_length = 8  # HEADER_LEN_V1 + 2: pymavlink's initial expectation
     mav.have_prefix_error = False
-
-
-def _check_udp_port_free(url: str) -> None:
-    """Refuse a `udpin:` port somebody already listens on.
-
-    pymavlink binds with SO_REUSEADDR, with which Linux lets a second listener share the port
-    silently (and the two then split the vehicle's traffic); a probe bind without it fails.
-    """
-    parts = url.split(":")
-    if len(parts) != 3 or parts[0] not in ("udpin", "udp"):
-        return
-    probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    try:
-        probe.bind((parts[1], int(parts[2])))
-    except OSError as exc:
-        raise ConfigError(url, f"UDP port {parts[2]} is already in use ({exc.strerror}): another "
-                               "planner, GCS or MAVProxy is listening there") from None
-    finally:
-        probe.close()
 
 
 def _ignore(msg: Any, now_s: float) -> None:

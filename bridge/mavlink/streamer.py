@@ -1,9 +1,23 @@
-"""The setpoint stream: one thread per process that sends, at a steady rate, each link's current
-setpoint (or its hold, once the setpoint has expired) and our HEARTBEAT at 1 Hz
-(`bridge.mavlink.link`'s module docstring has the expiry rule)."""
+"""The setpoint stream of every `bridge.mavlink.link.VehicleLink`.
+
+`SetpointStreamer` is one thread per process that sends, at a steady rate, each link's
+current setpoint and, once a second, our own HEARTBEAT, independently of how long planning
+or a command wait takes, so a vehicle in OFFBOARD never starves while another is being
+commanded.
+
+Streamed setpoints expire: `set_stream_setpoint(setpoint, expires_s=...)`
+gives each one a monotonic deadline on the link's clock. Past it the streamer sends a hold in
+its place: zero horizontal velocity, and as vertical velocity either the caller's own hold
+(`hold=`, a function the streamer calls every expired period, e.g. a fresh altitude-hold
+correction) or, without one, the setpoint's own `vz` (the altitude-hold correction it carries).
+A slow, hung or crashed planner therefore never has an old velocity replayed: PX4 keeps seeing
+setpoints (so its offboard-loss failsafe does not fire) that hold the vehicle where it is.
+`LinkStats.setpoints_expired` counts the periods in which a hold was sent instead.
+"""
 
 from __future__ import annotations
 
+import logging
 import math
 import threading
 import time
@@ -36,6 +50,58 @@ class StreamSetpoint:
 def hold_setpoint(setpoint: PositionTargetLocalNed) -> PositionTargetLocalNed:
     """`setpoint` with zero horizontal velocity (north, east); its `vz` and everything else kept."""
     return replace(setpoint, vx=0.0, vy=0.0)
+
+
+class StreamSlot:
+    """One link's streamed setpoint: set by the flight's thread, read by the streamer's each period."""
+
+    def __init__(self, log: logging.Logger) -> None:
+        self._entry: StreamSetpoint | None = None
+        self._hold_failed = False
+        self._log = log
+
+    @property
+    def entry(self) -> StreamSetpoint | None:
+        """The current setpoint, its expiry and hold; None when not streaming."""
+        return self._entry
+
+    def set(self, setpoint: PositionTargetLocalNed | None, *, expires_s: float | None = None,
+            hold: Callable[[], PositionTargetLocalNed] | None = None) -> None:
+        """Stream `setpoint` (None: stop streaming).
+
+        `expires_s`: monotonic time on the link's clock after which a hold is sent instead
+        (the module docstring); None: never, only for a setpoint that is a hold already (zero
+        horizontal velocity) and for tests; the flight controller gives every setpoint one.
+        `hold`: builds the hold, called on the streamer's thread every expired period (fast,
+        thread-safe, no I/O); its horizontal velocity is zeroed whatever it returns. None: the
+        setpoint with its horizontal velocity zeroed, its `vz` kept.
+        """
+        if setpoint is None:
+            self._entry = None
+            return
+        expiry = math.inf if expires_s is None else float(expires_s)
+        if math.isnan(expiry):
+            raise ValueError("expires_s must be a time or None, got NaN")
+        # One assignment of a frozen value: the streamer thread sees the old entry or the new one.
+        self._entry = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold)
+
+    def for_period(self, now_s: float) -> tuple[PositionTargetLocalNed | None, bool]:
+        """What to send this period at `now_s`, and whether it is the hold of an expired setpoint:
+        the setpoint until its expiry, then its hold; (None, False) when not streaming."""
+        entry = self._entry
+        if entry is None:
+            return None, False
+        if now_s <= entry.expires_s:
+            return entry.setpoint, False
+        held = None
+        if entry.hold is not None:
+            try:
+                held = entry.hold()
+            except Exception:  # a failing hold must not stop the stream
+                if not self._hold_failed:
+                    self._hold_failed = True
+                    self._log.exception("hold setpoint builder failed (noted once): the setpoint's own vz is used")
+        return hold_setpoint(held if held is not None else entry.setpoint), True
 
 
 class SetpointStreamer:
