@@ -17,7 +17,6 @@ swarm to convergence with landing, and writes into the output directory:
 from __future__ import annotations
 
 import csv
-import json
 import logging
 import os
 import sys
@@ -172,47 +171,6 @@ def agreement_with_simulate(plan: MissionPlan, flown: SimResult) -> dict[str, An
         "total_final_cost": {"flown": cost_flown, "offline": cost_offline,
                              "relative_difference": abs(cost_flown - cost_offline) / max(abs(cost_offline), 1e-12)},
     }
-
-
-def _lonlat_ring(plan: MissionPlan, ring_enu_m: np.ndarray, *, ccw: bool) -> list[list[float]]:
-    """A closed GeoJSON ring (lon, lat) of a mission-ENU ring, wound as RFC 7946 asks
-    (exterior counter-clockwise, holes clockwise)."""
-    ring = np.asarray(ring_enu_m, dtype=float)
-    x, y = ring[:, 0], ring[:, 1]
-    if (float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) > 0) != ccw:
-        ring = ring[::-1]
-    geo = plan.require_frame("write GeoJSON").enu_to_geodetic(ring)
-    out = [[float(p[1]), float(p[0])] for p in geo]
-    return out + [out[0]]
-
-
-def write_geojson(path: Path, plan: MissionPlan, truth: dict[str, Any], window: slice) -> Path:
-    """Area polygon (F: its outer ring with the no-fly zones as holes), each no-fly zone as a
-    feature of its own, and one LineString per vehicle (lon, lat, alt AMSL), GeoJSON order."""
-    fs = plan.free_space
-    if fs is None:
-        rings = [_lonlat_ring(plan, plan.area.vertices_enu_m, ccw=True)]
-    else:
-        rings = [_lonlat_ring(plan, fs.outer_enu_m, ccw=True)] + [_lonlat_ring(plan, h, ccw=False)
-                                                                   for h in fs.holes_enu_m]
-    features = [{"type": "Feature", "properties": {"kind": "area", "mission": plan.name},
-                 "geometry": {"type": "Polygon", "coordinates": rings}}]
-    if fs is not None:
-        for zone, hole in zip(plan.zones, fs.holes_enu_m):
-            props: dict[str, str | float | None] = {"kind": "no_fly_zone", "source": zone.source, "shape": zone.kind}
-            if zone.kind == "circle":
-                props["radius_m"] = zone.radius_m
-            features.append({"type": "Feature", "properties": props,
-                             "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(plan, hole, ccw=True)]}})
-    lla = truth["latlon_alt"][window]
-    for i, v in enumerate(plan.vehicles):
-        coords = [[round(float(p[1]), 8), round(float(p[0]), 8), round(float(p[2]), 2)] for p in lla[:, i]]
-        features.append({"type": "Feature",
-                         "properties": {"kind": "trajectory", "swarm": v.swarm, "vehicle": v.index,
-                                        "system_id": v.system_id},
-                         "geometry": {"type": "LineString", "coordinates": coords}})
-    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n", encoding="utf-8")
-    return path
 
 
 def check_tlog(path: Path) -> int:
@@ -537,7 +495,7 @@ def run_demo(
     """Fly `mission_path` end to end on `autopilot`'s vehicles; returns the summary (also written).
 
     `web` (a `bridge.web.address.WebAddress`) serves the live web view there while the swarms fly."""
-    from bridge.apps.outputs import write_json, write_trajectory_csv
+    from bridge.apps.outputs import write_geojson, write_json, write_trajectory_csv
     from bridge.apps.plots import plot_trajectories
     from bridge.mission import load_and_resolve
 

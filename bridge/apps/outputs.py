@@ -1,4 +1,5 @@
-"""Files written by the offline commands: summary.json, trajectory.csv, runs.csv.
+"""Files written by the offline commands: summary.json, trajectory.csv, runs.csv; and the demo's
+flight.geojson (`write_geojson`: the area, its no-fly zones and every flown trajectory).
 
 Every file is written to a temporary name in the same directory and renamed into place,
 so a reader never sees half a file and an interrupted run leaves the previous one intact.
@@ -23,6 +24,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
     from planner.sim import SimResult
 
 __all__ = [
@@ -32,6 +34,7 @@ __all__ = [
     "write_trajectory_csv",
     "write_runs_csv",
     "read_trajectory_csv",
+    "write_geojson",
 ]
 
 TRAJECTORY_COLUMNS = ("step", "time", "swarm", "vehicle", "e", "n", "ve", "vn")
@@ -159,4 +162,45 @@ def write_runs_csv(path: str | Path, rows: Iterable[Mapping[str, Any]]) -> Path:
             w.writerow([_cell(r.get(c)) for c in columns])
 
     _atomic_write(path, write, newline="")
+    return path
+
+
+def _lonlat_ring(plan: MissionPlan, ring_enu_m: np.ndarray, *, ccw: bool) -> list[list[float]]:
+    """A closed GeoJSON ring (lon, lat) of a mission-ENU ring, wound as RFC 7946 asks
+    (exterior counter-clockwise, holes clockwise)."""
+    ring = np.asarray(ring_enu_m, dtype=float)
+    x, y = ring[:, 0], ring[:, 1]
+    if (float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y)) > 0) != ccw:
+        ring = ring[::-1]
+    geo = plan.require_frame("write GeoJSON").enu_to_geodetic(ring)
+    out = [[float(p[1]), float(p[0])] for p in geo]
+    return out + [out[0]]
+
+
+def write_geojson(path: Path, plan: MissionPlan, truth: dict[str, Any], window: slice) -> Path:
+    """Area polygon (F: its outer ring with the no-fly zones as holes), each no-fly zone as a
+    feature of its own, and one LineString per vehicle (lon, lat, alt AMSL), GeoJSON order."""
+    fs = plan.free_space
+    if fs is None:
+        rings = [_lonlat_ring(plan, plan.area.vertices_enu_m, ccw=True)]
+    else:
+        rings = [_lonlat_ring(plan, fs.outer_enu_m, ccw=True)] + [_lonlat_ring(plan, h, ccw=False)
+                                                                   for h in fs.holes_enu_m]
+    features = [{"type": "Feature", "properties": {"kind": "area", "mission": plan.name},
+                 "geometry": {"type": "Polygon", "coordinates": rings}}]
+    if fs is not None:
+        for zone, hole in zip(plan.zones, fs.holes_enu_m):
+            props: dict[str, str | float | None] = {"kind": "no_fly_zone", "source": zone.source, "shape": zone.kind}
+            if zone.kind == "circle":
+                props["radius_m"] = zone.radius_m
+            features.append({"type": "Feature", "properties": props,
+                             "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(plan, hole, ccw=True)]}})
+    lla = truth["latlon_alt"][window]
+    for i, v in enumerate(plan.vehicles):
+        coords = [[round(float(p[1]), 8), round(float(p[0]), 8), round(float(p[2]), 2)] for p in lla[:, i]]
+        features.append({"type": "Feature",
+                         "properties": {"kind": "trajectory", "swarm": v.swarm, "vehicle": v.index,
+                                        "system_id": v.system_id},
+                         "geometry": {"type": "LineString", "coordinates": coords}})
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n", encoding="utf-8")
     return path
