@@ -10,13 +10,12 @@ from pathlib import Path
 
 import pytest
 
+from bridge.backends.common import TruthSample, adsb_message
 from bridge.backends.px4 import (
     HOW_TO_GET_PX4,
     PX4_ENV,
     Px4NotFoundError,
     Px4VehicleSpec,
-    TruthSample,
-    adsb_message,
     find_px4,
     fleet_from_plan,
 )
@@ -187,7 +186,7 @@ def test_traffic_report_decodes_to_where_the_vehicle_is() -> None:
 
 
 def test_truth_csv_columns_are_the_built_in_simulators() -> None:
-    from bridge.backends.px4 import TRUTH_CSV_HEADER
+    from bridge.backends.common import TRUTH_CSV_HEADER
     from sitl.simulator import TRUTH_CSV_HEADER as SITL_HEADER
 
     assert TRUTH_CSV_HEADER == SITL_HEADER

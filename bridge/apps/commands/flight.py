@@ -20,10 +20,11 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from types import FrameType
-from typing import Any, Optional
+from typing import TYPE_CHECKING, Any, Optional, TextIO
 
 import typer
 
+from bridge.apps.commands.options import ArduPilotPathOption, AutopilotMixOption, Px4PathOption
 from bridge.errors import ConfigError
 
 __all__ = ["register", "setup_logging"]
@@ -52,20 +53,36 @@ class _JsonLines(logging.Formatter):
         return json.dumps(data)
 
 
-class _CurrentStderrHandler(logging.StreamHandler):
+if TYPE_CHECKING:
+    from bridge.apps.webview import WebView
+    from bridge.flight.state import FlightStatus
+    from bridge.mission import MissionPlan
+    from bridge.web.address import WebAddress
+
+    _TextStreamHandler = logging.StreamHandler[TextIO]
+else:  # StreamHandler is subscriptable at run time only from Python 3.11
+    _TextStreamHandler = logging.StreamHandler
+
+
+class _CurrentStderrHandler(_TextStreamHandler):
     """Writes to whatever `sys.stderr` is now, so rich's Live (which redirects it) keeps log
     lines above the live table instead of tearing it."""
 
     def __init__(self) -> None:
         super().__init__(sys.stderr)
 
-    @property  # type: ignore[override]
+    @property
     def stream(self) -> Any:
         return sys.stderr
 
     @stream.setter
     def stream(self, value: Any) -> None:
         pass
+
+
+class _JsonLinesFileHandler(logging.FileHandler):
+    """The log file's handler; its own class so `setup_logging` replaces it, and only it, when
+    called again."""
 
 
 def setup_logging(level: str, log_file: Path | None) -> None:
@@ -75,20 +92,18 @@ def setup_logging(level: str, log_file: Path | None) -> None:
         raise ConfigError("--log-level", f"must be one of {', '.join(LOG_LEVELS)}, got {level!r}")
     root = logging.getLogger()
     for handler in list(root.handlers):
-        if getattr(handler, "_swarmcover", False):
+        if isinstance(handler, (_CurrentStderrHandler, _JsonLinesFileHandler)):
             root.removeHandler(handler)
     console = _CurrentStderrHandler()
     console.setLevel(name)
     console.setFormatter(logging.Formatter("%(asctime)s %(levelname)-7s %(name)s: %(message)s", "%H:%M:%S"))
-    console._swarmcover = True  # type: ignore[attr-defined]
     root.addHandler(console)
     if log_file is not None:
         log_file.parent.mkdir(parents=True, exist_ok=True)
-        file_handler = logging.FileHandler(log_file, encoding="utf-8")
+        file_handler = _JsonLinesFileHandler(log_file, encoding="utf-8")
         # The file keeps INFO even when the console is quieter: it is the record of the flight.
         file_handler.setLevel(min(logging.getLevelName(name), logging.INFO))
         file_handler.setFormatter(_JsonLines())
-        file_handler._swarmcover = True  # type: ignore[attr-defined]
         root.addHandler(file_handler)
     root.setLevel(min(logging.getLevelName(name), logging.INFO) if log_file else name)
 
@@ -130,7 +145,8 @@ def fly_one_swarm(
 ) -> dict[str, Any]:
     """Fly one swarm of a mission in this process; returns its report (also written to `report_path`)."""
     from bridge.apps.liveview import LiveView, write_status_file
-    from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
+    from bridge.flight.controller import SwarmFlight
+    from bridge.flight.mission import swarm_mission_from_plan
     from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(mission_path)
@@ -142,7 +158,7 @@ def fly_one_swarm(
     stop = threading.Event()
     view = LiveView()
 
-    def on_status(status: Any) -> None:
+    def on_status(status: FlightStatus) -> None:
         if status_path is not None:
             write_status_file(status_path, status)
         if live:
@@ -211,7 +227,7 @@ WEB_HELP = ("Serve a live, read-only web view of the flight at HOST:PORT (PORT o
 
 
 @contextmanager
-def _web_view(address: Any, plan: Any) -> Iterator[Any]:
+def _web_view(address: WebAddress | None, plan: MissionPlan) -> Iterator[WebView | None]:
     """The started `bridge.apps.webview.WebView` for `address`, or None without `--web`."""
     if address is None:
         yield None
@@ -273,15 +289,9 @@ def register(app: typer.Typer) -> None:
         timeout: float = typer.Option(600.0, "--timeout", help="Give up after this many seconds in all."),
         log_level: str = typer.Option("INFO", "--log-level", help="DEBUG, INFO, WARNING or ERROR."),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
-        autopilot: str = typer.Option("builtin", "--autopilot", help="builtin (the kinematic simulator), px4 "
-                                      "(one real PX4 SITL instance per vehicle), ardupilot (one real ArduCopter "
-                                      "SITL instance per vehicle), or a mix of the real ones by swarm or vehicle: "
-                                      "S1=px4,S2=ardupilot."),
-        px4: Optional[str] = typer.Option(None, "--px4", help="PX4 SITL build folder or tarball (default: "
-                                          "$SWARMCOVER_PX4_SITL, else ../shared/px4-sitl).", show_default=False),
-        ardupilot: Optional[str] = typer.Option(None, "--ardupilot", help="ArduCopter SITL folder (arducopter and "
-                                                "copter.parm) or tarball (default: $SWARMCOVER_ARDUPILOT_SITL, else "
-                                                "../shared/ardupilot-sitl).", show_default=False),
+        autopilot: AutopilotMixOption = "builtin",
+        px4: Px4PathOption = None,
+        ardupilot: ArduPilotPathOption = None,
         web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
     ) -> None:
         """Fly a mission end to end (built-in simulator, real PX4 or real ArduCopter) and write the report."""
