@@ -295,9 +295,10 @@ class LinkCutRelay:
         self.cut_for_s = for_s
 
     def cut(self, now_s: float) -> bool:
-        """True while the link is down."""
-        t_s = now_s - self._t0_s
-        return t_s >= self.cut_at_s and (self.cut_for_s is None or t_s < self.cut_at_s + self.cut_for_s)
+        """True while the link is down (in absolute times: `now - t0 >= at` can round below `at`
+        at the very instant of the cut)."""
+        start_s = self._t0_s + self.cut_at_s
+        return now_s >= start_s and (self.cut_for_s is None or now_s < start_s + self.cut_for_s)
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
