@@ -41,6 +41,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+import numpy as np
+
 from bridge.backends.common import (
     DEFAULT_ADSB_RANGE_M,
     DEFAULT_ADSB_RATE_HZ,
@@ -353,6 +355,38 @@ PX4_FAULTS = {
 }
 
 
+def sih_start_enu_m(plan: MissionPlan, spec: Px4VehicleSpec) -> tuple[float, float]:
+    """Where PX4 SITL really starts a vehicle, mission ENU metres: `px4-rc.sihsim` sets
+    `SIH_LOC_LAT0` / `SIH_LOC_LON0` from `PX4_HOME_LAT` / `PX4_HOME_LON`, and they are float
+    parameters, so the home is rounded to float32 (up to 0.21 m north at 52.5 deg N; Example 2's
+    PX4 starts were measured off by exactly that, docs/SITL.md)."""
+    assert plan.frame is not None
+    e, n, _ = plan.frame.geodetic_to_enu(float(np.float32(spec.home_lat_deg)), float(np.float32(spec.home_lon_deg)),
+                                         spec.home_alt_amsl_m)
+    return float(e), float(n)
+
+
+def _check_sih_starts(plan: MissionPlan, specs: Sequence[Px4VehicleSpec]) -> None:
+    """Refuse a mission whose discs would overlap where PX4 SITL really starts them (the mission's
+    own starts are checked in `resolve`; float32 homes move them by up to a few decimetres)."""
+    radius_of = {s.name: s.radius_m for s in plan.swarm_params}
+    swarm_names = [s.name for s in plan.swarms]
+    by_name = {f"{v.swarm}-{v.index}": v for v in plan.vehicles}
+    placed = [(spec.name, np.array(sih_start_enu_m(plan, spec)), radius_of[by_name[spec.name].swarm]) for spec in specs]
+    for b in range(1, len(placed)):
+        name_b, pos_b, r_b = placed[b]
+        for a in range(b):
+            name_a, pos_a, r_a = placed[a]
+            d = float(np.linalg.norm(pos_a - pos_b))
+            if d < r_a + r_b:
+                v = by_name[name_b]
+                raise ConfigError(
+                    f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]",
+                    f"on PX4 SITL {name_b}'s disc would overlap {name_a}'s at the start: SIH keeps each "
+                    f"home in float32 (SIH_LOC_LAT0/LON0), which puts their centres {d:.3f} m apart "
+                    f"against a radii sum of {r_a + r_b:.3f} m; space the starts a few decimetres more")
+
+
 def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path | None, log_dir: Path | None,
                     gcs_port: int | None = 14550,
                     relayed: frozenset[str] = frozenset(),
@@ -407,6 +441,7 @@ def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path |
             home_alt_amsl_m=float(frame.origin.alt_amsl_m), offboard_remote_port=remote_port,
             icao_address=int(v.icao_address), params=params,
         ))
+    _check_sih_starts(plan, specs)
     traffic = TrafficSettings(range_m=float(knobs.get("adsb_range_m", DEFAULT_ADSB_RANGE_M)),
                               rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)))
     for knob in ("adsb_pos_noise_m", "adsb_loss", "physics_rate_hz", "telemetry_rate_hz", "seed", "faults"):

@@ -213,3 +213,35 @@ def test_px4_strategy_asks_for_hold_on_offboard_loss() -> None:
                                                                           offboard_loss_timeout_s=1.0)}
     assert requests == {"COM_OBL_RC_ACT": 5.0, "COM_OF_LOSS_T": 1.0}
     assert os.environ.get("PX4_PARAM_COM_OBL_RC_ACT") is None  # set over MAVLink, not at boot
+
+
+def _north_pair_mission(tmp_path: Path, north_a_m: float, north_b_m: float) -> object:
+    path = tmp_path / "pair.yaml"
+    path.write_text(MISSION.format(extra0="", extra1="").replace("[10, 10]", f"[10, {north_a_m}]")
+                    .replace("[20, 10]", f"[10, {north_b_m}]"))
+    return load_and_resolve(path)
+
+
+def test_starts_that_sih_float32_homes_would_overlap_are_refused_naming_the_vehicle(tmp_path: Path) -> None:
+    # PX4 SITL starts each vehicle at its home rounded to float32 (SIH_LOC_LAT0 is a float
+    # parameter): 3.8e-6 deg of latitude, 0.42 m, per step at 52.47 N. Find two starts 4.05 m
+    # apart (radii 2 m: 0.05 m of clearance in the mission) whose float32 latitudes are closer
+    # than 4 m, by that rounding alone, and a pair it keeps apart.
+    import numpy as np
+
+    lat0, m_per_deg = 52.4735, 111_250.0
+    def rounded_gap_m(north_m: float) -> float:
+        a = np.float32(lat0 + north_m / m_per_deg)
+        b = np.float32(lat0 + (north_m + 4.05) / m_per_deg)
+        return (float(b) - float(a)) * m_per_deg
+    norths = np.arange(5.0, 50.0, 0.037)
+    overlapping = next(n for n in norths if rounded_gap_m(n) < 3.9)
+    apart = next(n for n in norths if rounded_gap_m(n) > 4.1)
+    install = find_px4(_fake_build(tmp_path / "px4"), env={})
+    with pytest.raises(ConfigError) as err:
+        fleet_from_plan(_north_pair_mission(tmp_path, overlapping, overlapping + 4.05), install,
+                        truth_csv=None, log_dir=None)
+    assert err.value.field == "swarms[0].vehicles[1]"
+    assert "float32" in str(err.value) and "S1-0" in str(err.value)
+    fleet, _ = fleet_from_plan(_north_pair_mission(tmp_path, apart, apart + 4.05), install, truth_csv=None, log_dir=None)
+    assert len(fleet.vehicles) == 2
