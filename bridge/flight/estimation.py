@@ -9,7 +9,8 @@ own or foreign, gets one `CvFilter`:
   horizontal axes, or the altitude alone),
   state ``(p, v)``, process noise ``q * [[dt^3/3, dt^2/2], [dt^2/2, dt]]`` (Bar-Shalom, Li and
   Kirubarajan, *Estimation with Applications to Tracking and Navigation*, 2001, section 6.2.2).
-  Both axes share one covariance (isotropic noise), so a filter is a few 2x2 operations.
+  Both axes share one covariance (isotropic noise), so a filter is a few 2x2 operations
+  (3x3 with the bias below).
 - Measurements: position, and velocity where the message carries it (LOCAL_POSITION_NED and
   ADSB_VEHICLE do).
 - The reported velocity may be biased (`FilterParams.vel_bias_sigma_m_s` > 0): an autopilot's
@@ -150,13 +151,6 @@ class CvFilter:
     @property
     def vel_noise_m_s(self) -> float:
         return math.sqrt(self._r_vel)
-
-    @property
-    def vel_bias_m_s(self) -> NDArray[np.float64]:
-        """The reported velocity's estimated bias (axes,), m/s: zeros without the bias state."""
-        if self._dim == 2:
-            return np.zeros(self.params.axes)
-        return self.x[:, 2].copy()
 
     def update(self, t_s: float, pos_m: NDArray[np.float64] | tuple[float, ...] | float,
                vel_m_s: NDArray[np.float64] | tuple[float, ...] | float | None = None) -> bool:
