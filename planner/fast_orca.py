@@ -331,7 +331,16 @@ def _solve_velocity(
 ) -> tuple[float, float, bool, float]:
     """`planner.linear_program.solve_velocity` on `lines[:m]`, hard lines first:
     (vx, vy, feasible, max_violation)."""
-    tol = _tolerance(lines, m, radius)
+    return _solve_velocity_tol(lines, m, n_hard, pref_x, pref_y, radius, projected, _tolerance(lines, m, radius))
+
+
+@njit(cache=True)
+def _solve_velocity_tol(
+    lines: FloatArray, m: int, n_hard: int, pref_x: float, pref_y: float, radius: float, projected: FloatArray,
+    tol: float,
+) -> tuple[float, float, bool, float]:
+    """`_solve_velocity` with the tolerance given: the caller's `_tolerance` over a line set of
+    which `lines[:m]` keeps only the lines that can bind (`planner.fast_step._vehicle_lines`)."""
     fail, rx, ry = _linear_program2(lines, m, radius, pref_x, pref_y, False, tol)
     feasible = fail == m
     if not feasible:

@@ -21,13 +21,17 @@ equal `plan_step`'s, fast or reference path, to 1e-9; `tests/planner/test_fast_s
    empty- and negligible-cell rules, and each swarm's coverage cost (`coverage_cost`);
 2. Lloyd's law for the swarms' own gains and for each view of the gains (`lloyd_velocity`,
    `planner.algorithm._view_gains`);
-3. the neighbour table (`planner.neighbours.neighbour_limits` distance, `neighbour_table`'s
-   grid, the same compiled helpers) and every vehicle's ORCA lines and LP
-   (`planner.fast_orca._orca_batch`'s loop, the same compiled helpers);
-4. the deadlock resolution (`planner.deadlock`: blocked, head-on pairs from the neighbour rows,
-   which hold every pair close enough, sidestep LPs, holds);
+3. every vehicle's ORCA lines and LP (`planner.fast_orca._orca_batch`'s loop, the same
+   compiled helpers) over its neighbours within the `planner.neighbours.neighbour_limits`
+   distance, nearest first as `neighbour_table` orders them, found on a cell grid built once
+   per step; the lines that permit the whole max-speed disc (most of them: in the bench's
+   dense scene ~13 of ~75) are left out of the LP, which they cannot change
+   (`_vehicle_lines`), and the LP keeps the tolerance of the full set;
+4. the deadlock resolution (`planner.deadlock`: blocked, head-on pairs among the pairs close
+   enough to be head-on, sidestep LPs, holds);
 5. the safety pass over candidate pairs (`planner.safety.safety_pass`, `_pair_factors`),
-   with the half-gap caps between vehicles of different views (`planner_groups`) first.
+   with the half-gap caps between vehicles of different views (`planner_groups`) first; the
+   pairs come from a cell grid in no particular order (every rule is a minimum over pairs).
 
 Supported: a `UniformDensity` and no free space, any number of swarms, views and modes. A step
 the kernel does not take (coincident generators, whose shared cells `planner.voronoi` defines
@@ -70,8 +74,9 @@ from planner.algorithm import (
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
 from planner.errors import PlannerInputError
-from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity
-from planner.neighbours import DEFAULT_DIST_MARGIN_M, _counting_sort, _grid_count, _grid_fill
+from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity_tol
+from planner.linear_program import _REL_TOL
+from planner.neighbours import DEFAULT_DIST_MARGIN_M, _block, _counting_sort
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
 from planner.safety import _CANDIDATE_SLACK_REL, CONTACT_BUFFER_M, DEFAULT_MAX_ROUNDS
 from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, NEGLIGIBLE_AREA_REL, Tessellation, coverage_cost
@@ -347,8 +352,11 @@ def _lloyd(
 
 
 @njit(cache=True)
-def _neighbour_rows(pos: FloatArray, dist: float) -> IntArray:
-    """`planner.neighbours._grid_table(pos, dist, None)`'s table: (n, k) nearest first, -1 padded."""
+def _grid(pos: FloatArray, cell_m: float) -> tuple[int, IntArray, IntArray, IntArray, FloatArray, IntArray]:
+    """The vehicles binned in square cells at least `cell_m` wide, as `planner.neighbours.
+    _grid_table` bins them: (nx, order, cell_start, sorted_ids, sorted_pos, rank). `order[s]` is
+    the vehicle at sorted place s (cell by cell), `rank` its inverse; `cell_start` is empty when
+    the grid has too many cells for a table (`planner.neighbours._block` then bisects)."""
     n = pos.shape[0]
     lo_x = pos[0, 0]
     lo_y = pos[0, 1]
@@ -361,7 +369,7 @@ def _neighbour_rows(pos: FloatArray, dist: float) -> IntArray:
         hi_y = max(hi_y, pos[a, 1])
     ex = hi_x - lo_x
     ey = hi_y - lo_y
-    cell = max(dist, max(ex, ey) / 1.0e6)
+    cell = max(cell_m, max(ex, ey) / 1.0e6)
     nx = int(ex // cell) + 1
     ny = int(ey // cell) + 1
     ids = np.empty(n, dtype=np.int64)
@@ -374,57 +382,148 @@ def _neighbour_rows(pos: FloatArray, dist: float) -> IntArray:
         cell_start = np.zeros(0, dtype=np.int64)
     sorted_ids = np.empty(n, dtype=np.int64)
     sorted_pos = np.empty((n, 2))
-    for a in range(n):
-        sorted_ids[a] = ids[order[a]]
-        sorted_pos[a, 0] = pos[order[a], 0]
-        sorted_pos[a, 1] = pos[order[a], 1]
-    dist_sq = dist * dist
-    counts = _grid_count(sorted_pos, sorted_ids, cell_start, nx, dist_sq)
-    width = 0
-    for a in range(n):
-        width = max(width, counts[a])
-    table = np.full((n, width), -1, dtype=np.int64)
-    found = np.zeros(n, dtype=np.int64)
-    _grid_fill(sorted_pos, sorted_ids, cell_start, order, nx, dist_sq, table, found)
-    return table
+    rank = np.empty(n, dtype=np.int64)
+    for s in range(n):
+        sorted_ids[s] = ids[order[s]]
+        sorted_pos[s, 0] = pos[order[s], 0]
+        sorted_pos[s, 1] = pos[order[s], 1]
+        rank[order[s]] = s
+    return nx, order, cell_start, sorted_ids, sorted_pos, rank
 
 
 @njit(cache=True)
-def _vehicle_lp(
-    a: int, pos: FloatArray, vel_ref: FloatArray, objective: FloatArray, radius: FloatArray, max_speed: FloatArray,
-    swarm_of: IntArray, table: IntArray, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
-    offsets: FloatArray, fraction: float, lines: FloatArray, projected: FloatArray, area_lines: FloatArray,
-) -> tuple[int, float, float, bool, float]:
-    """Vehicle a's lines (area edges first, then its neighbours nearest first) and LP, as
-    `planner.fast_orca._orca_batch`'s loop body: (status, vx, vy, feasible, violation)."""
+def _pairs_within(pos: FloatArray, bound: float) -> IntArray:
+    """Every pair (i, j), i < j, of centres strictly closer than `bound`: (p, 2), in no
+    particular order (the callers take minima over pairs, which no order changes)."""
+    n = pos.shape[0]
+    lo_x = pos[0, 0]
+    lo_y = pos[0, 1]
+    hi_x = lo_x
+    hi_y = lo_y
+    for a in range(n):
+        lo_x = min(lo_x, pos[a, 0])
+        lo_y = min(lo_y, pos[a, 1])
+        hi_x = max(hi_x, pos[a, 0])
+        hi_y = max(hi_y, pos[a, 1])
+    # Cells of the bound at least (the 3 x 3 block then holds every pair), and of about one
+    # vehicle each at least, so that a small bound in a wide scene keeps the cell table small.
+    nx, order, cell_start, sorted_ids, sorted_pos, _ = _grid(
+        pos, max(bound, math.sqrt((hi_x - lo_x) * (hi_y - lo_y) / n))
+    )
+    bound_sq = bound * bound
+    count = 0
+    for rep in range(2):  # count, then fill
+        pairs = np.empty((count, 2), dtype=np.int64)
+        count = 0
+        for a in range(n):
+            px = sorted_pos[a, 0]
+            py = sorted_pos[a, 1]
+            for row_offset in range(-1, 2):
+                start, stop = _block(sorted_ids, cell_start, nx, a, row_offset)
+                # Cell adjacency is symmetric: each pair is met from its lower sorted place.
+                for s in range(max(start, a + 1), stop):
+                    rx = sorted_pos[s, 0] - px
+                    ry = sorted_pos[s, 1] - py
+                    if rx * rx + ry * ry < bound_sq:
+                        if rep == 1:
+                            i = order[a]
+                            j = order[s]
+                            pairs[count, 0] = min(i, j)
+                            pairs[count, 1] = max(i, j)
+                        count += 1
+    return pairs
+
+
+@njit(cache=True)
+def _vehicle_lines(
+    a: int, pos: FloatArray, vel_ref: FloatArray, radius: FloatArray, max_speed: FloatArray, swarm_of: IntArray,
+    nx: int, order: IntArray, cell_start: IntArray, sorted_ids: IntArray, sorted_pos: FloatArray, rank: IntArray,
+    dist_sq: float, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
+    offsets: FloatArray, fraction: float, lines: FloatArray, cand_key: FloatArray, cand_j: IntArray,
+    area_lines: FloatArray,
+) -> tuple[int, int, float]:
+    """Vehicle a's LP lines into `lines[:m]`: the area edges, then the ORCA lines of the others
+    strictly within the neighbour distance (`sqrt(dist_sq)`), nearest first, ties by index (the
+    order of `planner.neighbours.neighbour_table`'s rows), leaving out each line that permits
+    the whole max-speed disc with room to spare. `cand_key`, `cand_j`: (n,) scratch. Returns (status, m, tol): tol is `planner.fast_orca._tolerance`
+    over every line, those left out included, so the LP runs with the tolerance it had.
+
+    A line left out changes nothing (`planner.neighbours`' module docstring): linearProgram2
+    never finds it violated (every result lies within the disc, up to `tol` where a chord is
+    tangent), so linearProgram1 is never run on it, and the bound it puts on another line lies
+    beyond that line's chord, so min/max leave the chord as it was: linearProgram2 runs the
+    same operations on the same numbers. In linearProgram3 its bisector with a violated line
+    does not bind at the minimax point (whose worst violation is positive, its own negative),
+    so the fallback velocity equals the full set's up to rounding. It never is the largest
+    violation either. Most lines at the neighbour distance are such lines: in the bench's
+    dense scene 13 of the ~75 within it are kept."""
     n_edges = normals.shape[0]
     ax = pos[a, 0]
     ay = pos[a, 1]
     vx = vel_ref[a, 0]
     vy = vel_ref[a, 1]
+    speed = max_speed[a]
     if n_edges > 0:
-        if not _boundary_lines(ax, ay, normals, offsets, 0.0, dt, max_speed[a], fraction,
-                               lines, area_lines):
-            return _EMPTY_SHRUNK_AREA, 0.0, 0.0, False, 0.0
+        if not _boundary_lines(ax, ay, normals, offsets, 0.0, dt, speed, fraction, lines, area_lines):
+            return _EMPTY_SHRUNK_AREA, 0, 0.0
+    scale = max(1.0, speed)  # planner.fast_orca._tolerance's scale, over every line
+    for i in range(n_edges):
+        scale = max(scale, abs(lines[i, 0]), abs(lines[i, 1]))
+    here = rank[a]
+    hx = sorted_pos[here, 0]
+    hy = sorted_pos[here, 1]
+    # One pass: every line raises the scale; a line that may bind under the scale so far goes
+    # into the sorted rows (cand_key / cand_j hold their keys). The scale only grows, so the
+    # rows hold every line that binds under the final tolerance, and maybe a few more, which
+    # the second pass drops.
     m = n_edges
-    for j in range(table.shape[1]):
-        b = table[a, j]
-        if b < 0:
-            break
-        share = OWN_SWARM_RESPONSIBILITY if swarm_of[a] == swarm_of[b] else foreign
-        px, py, dx, dy = _orca_line(
-            pos[b, 0] - ax, pos[b, 1] - ay, vx - vel_ref[b, 0], vy - vel_ref[b, 1],
-            radius[a] + radius[b], share, vx, vy, inv_tau, inv_dt,
-        )
-        lines[m, 0] = px
-        lines[m, 1] = py
-        lines[m, 2] = dx
-        lines[m, 3] = dy
-        m += 1
-    rx, ry, feasible, worst = _solve_velocity(
-        lines, m, n_edges, objective[a, 0], objective[a, 1], max_speed[a], projected
-    )
-    return _OK, rx, ry, feasible, worst
+    for row_offset in range(-1, 2):
+        start, stop = _block(sorted_ids, cell_start, nx, here, row_offset)
+        for s in range(start, stop):
+            rx = sorted_pos[s, 0] - hx
+            ry = sorted_pos[s, 1] - hy
+            d_sq = rx * rx + ry * ry
+            if d_sq >= dist_sq or s == here:
+                continue
+            b = order[s]
+            share = OWN_SWARM_RESPONSIBILITY if swarm_of[a] == swarm_of[b] else foreign
+            px, py, dx, dy = _orca_line(
+                pos[b, 0] - ax, pos[b, 1] - ay, vx - vel_ref[b, 0], vy - vel_ref[b, 1],
+                radius[a] + radius[b], share, vx, vy, inv_tau, inv_dt,
+            )
+            scale = max(scale, abs(px), abs(py))
+            # Permitted: det(d, v - p) >= 0, so the whole disc |v| <= V (+ tol, where a chord
+            # is tangent) is when det(d, p) <= -(V + tol); one more tol keeps rounding clear.
+            if dx * py - dy * px < -(speed + 2.0 * _REL_TOL * scale):
+                continue
+            slot = m
+            while slot > n_edges and (
+                cand_key[slot - n_edges - 1] > d_sq
+                or (cand_key[slot - n_edges - 1] == d_sq and cand_j[slot - n_edges - 1] > b)
+            ):
+                for col in range(4):
+                    lines[slot, col] = lines[slot - 1, col]
+                cand_key[slot - n_edges] = cand_key[slot - n_edges - 1]
+                cand_j[slot - n_edges] = cand_j[slot - n_edges - 1]
+                slot -= 1
+            lines[slot, 0] = px
+            lines[slot, 1] = py
+            lines[slot, 2] = dx
+            lines[slot, 3] = dy
+            cand_key[slot - n_edges] = d_sq
+            cand_j[slot - n_edges] = b
+            m += 1
+    tol = _REL_TOL * scale
+    vacuous = -(speed + 2.0 * tol)
+    kept = n_edges
+    for q in range(n_edges, m):
+        if lines[q, 2] * lines[q, 1] - lines[q, 3] * lines[q, 0] < vacuous:
+            continue
+        if kept != q:
+            for col in range(4):
+                lines[kept, col] = lines[q, col]
+        kept += 1
+    return _OK, kept, tol
 
 
 # --------------------------------------------------------------------------- 5. safety pass
@@ -465,27 +564,22 @@ def _candidate_pairs(pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: fl
         reach_max = max(reach_max, reach[a])
     bound = 2.0 * reach_max + floor_m
     bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    # Every pair passing the exact test below lies strictly within `bound`: in the rows.
-    table = _neighbour_rows(pos, bound)
+    # Every pair passing the exact test below lies strictly within `bound` (each pair's bound
+    # is at most it: float sums and products are monotone), so among `_pairs_within`'s.
+    near = _pairs_within(pos, bound)
+    pairs = np.empty_like(near)
     count = 0
-    for a in range(n):
-        for c in range(table.shape[1]):
-            if table[a, c] > a:
-                count += 1
-    pairs = np.empty((count, 2), dtype=np.int64)
-    count = 0
-    for a in range(n):
-        for c in range(table.shape[1]):
-            b = table[a, c]
-            if b > a:
-                pair_bound = reach[a] + reach[b] + floor_m
-                pair_bound += _CANDIDATE_SLACK_REL * (1.0 + pair_bound)
-                dx = pos[b, 0] - pos[a, 0]
-                dy = pos[b, 1] - pos[a, 1]
-                if dx * dx + dy * dy < pair_bound * pair_bound:
-                    pairs[count, 0] = a
-                    pairs[count, 1] = b
-                    count += 1
+    for q in range(near.shape[0]):
+        a = near[q, 0]
+        b = near[q, 1]
+        pair_bound = reach[a] + reach[b] + floor_m
+        pair_bound += _CANDIDATE_SLACK_REL * (1.0 + pair_bound)
+        dx = pos[b, 0] - pos[a, 0]
+        dy = pos[b, 1] - pos[a, 1]
+        if dx * dx + dy * dy < pair_bound * pair_bound:
+            pairs[count, 0] = a
+            pairs[count, 1] = b
+            count += 1
     return pairs[:count]
 
 
@@ -529,29 +623,27 @@ def _group_caps(
         v_max = max(v_max, math.hypot(vel[a, 0], vel[a, 1]))
     bound = 2.0 * r_max + floor_m + 4.0 * v_max * dt
     bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    table = _neighbour_rows(pos, bound)
-    for i in range(n):
-        for c in range(table.shape[1]):
-            j = table[i, c]
-            if j < 0:
-                break
-            if j <= i or group[i] == group[j]:
-                continue
-            px = pos[j, 0] - pos[i, 0]
-            py = pos[j, 1] - pos[i, 1]
-            dist = math.hypot(px, py)
-            if not dist > 0.0:
-                continue
-            ux = px / dist
-            uy = py / dist
-            gap = dist - (radii[i] + radii[j] + floor_m)
-            budget = 0.5 * (gap - min(CONTACT_BUFFER_M, 0.5 * gap)) if gap > 0.0 else 0.0
-            closing = 1.0 * (vel[i, 0] * ux + vel[i, 1] * uy) * dt
-            if closing > budget:
-                scale[i] = min(scale[i], budget / closing)
-            closing = -1.0 * (vel[j, 0] * ux + vel[j, 1] * uy) * dt
-            if closing > budget:
-                scale[j] = min(scale[j], budget / closing)
+    near = _pairs_within(pos, bound)  # i < j; each vehicle takes a minimum over its pairs
+    for q in range(near.shape[0]):
+        i = near[q, 0]
+        j = near[q, 1]
+        if group[i] == group[j]:
+            continue
+        px = pos[j, 0] - pos[i, 0]
+        py = pos[j, 1] - pos[i, 1]
+        dist = math.hypot(px, py)
+        if not dist > 0.0:
+            continue
+        ux = px / dist
+        uy = py / dist
+        gap = dist - (radii[i] + radii[j] + floor_m)
+        budget = 0.5 * (gap - min(CONTACT_BUFFER_M, 0.5 * gap)) if gap > 0.0 else 0.0
+        closing = 1.0 * (vel[i, 0] * ux + vel[i, 1] * uy) * dt
+        if closing > budget:
+            scale[i] = min(scale[i], budget / closing)
+        closing = -1.0 * (vel[j, 0] * ux + vel[j, 1] * uy) * dt
+        if closing > budget:
+            scale[j] = min(scale[j], budget / closing)
 
 
 @njit(cache=True)
@@ -664,12 +756,20 @@ def _step_kernel(
         for a in range(n):
             w_max = max(w_max, math.hypot(vel[a, 0], vel[a, 1]))
     dist = 2.0 * r_max + tau * ((v_max + w_max) / fp[_F_MIN_SHARE] + 2.0 * w_max) + fp[_F_MARGIN]
-    table = _neighbour_rows(pos, dist)
+    # The vehicles on a grid of the neighbour distance, for every view's LPs; the pairs close
+    # enough to be head-on only for the deadlock resolution, found the first time a view has a
+    # blocked vehicle.
+    nx, order, cell_start, sorted_ids, sorted_pos, rank = _grid(pos, dist)
+    dist_sq = dist * dist
+    near = np.zeros((0, 2), dtype=np.int64)
+    have_pairs = False
     n_edges = normals.shape[0]
-    size = max(table.shape[1] + n_edges, 1)
+    size = n + n_edges
     lines = np.empty((size, 4))
     projected = np.empty((size, 4))
     area_lines = np.empty((max(n_edges, 1), 4))
+    cand_key = np.empty(n)
+    cand_j = np.empty(n, dtype=np.int64)
     pref = np.empty((n, 2))
     lp_v = np.empty((n, 2))
     objective = np.empty((n, 2))
@@ -698,12 +798,16 @@ def _step_kernel(
             side[a] = False
             hold[a] = False
             if view_target[view, a]:
-                st, rx, ry, ok, worst = _vehicle_lp(
-                    a, pos, vel_ref, pref, radius, max_speed, swarm_of, table, foreign,
-                    inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, projected, area_lines,
+                st, m, tol = _vehicle_lines(
+                    a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start, sorted_ids,
+                    sorted_pos, rank, dist_sq, foreign, inv_tau, inv_dt, edge_h, normals, offsets,
+                    fraction, lines, cand_key, cand_j, area_lines,
                 )
                 if st != _OK:
                     return st, False
+                rx, ry, ok, worst = _solve_velocity_tol(
+                    lines, m, n_edges, pref[a, 0], pref[a, 1], max_speed[a], projected, tol
+                )
                 lp_v[a, 0] = rx
                 lp_v[a, 1] = ry
                 infeasible[a] = not ok
@@ -720,31 +824,34 @@ def _step_kernel(
                               and progress < fp[_F_MAX_PROGRESS] * speed_sq)
                 any_blocked = any_blocked or blocked[a]
             if any_blocked:
+                if not have_pairs:
+                    # A head-on pair is close: d <= r_i + r_j + (|u_i| + |u_j|) tau, at most
+                    # 2 r_max + 2 v_max tau (|u| <= the max speed); the relative margin keeps
+                    # rounding inside.
+                    head_on = (2.0 * r_max + 2.0 * v_max * tau) * (1.0 + 1e-9) + 1e-9
+                    near = _pairs_within(pos, head_on)
+                    have_pairs = True
                 cos_min = fp[_F_COS_HEAD]
-                for i in range(n):
+                for q in range(near.shape[0]):
+                    i = near[q, 0]
+                    j = near[q, 1]
                     si = math.hypot(pref[i, 0], pref[i, 1])
-                    for c in range(table.shape[1]):
-                        j = table[i, c]
-                        if j < 0:
-                            break
-                        if j <= i:
-                            continue
-                        sj = math.hypot(pref[j, 0], pref[j, 1])
-                        dx = pos[j, 0] - pos[i, 0]
-                        dy = pos[j, 1] - pos[i, 1]
-                        d = math.hypot(dx, dy)
-                        close = d <= radius[i] + radius[j] + (si + sj) * tau
-                        faces_i = pref[i, 0] * dx + pref[i, 1] * dy > cos_min * si * d
-                        faces_j = -(pref[j, 0] * dx + pref[j, 1] * dy) > cos_min * sj * d
-                        gix = out_centroid[i, 0] - pos[i, 0]
-                        giy = out_centroid[i, 1] - pos[i, 1]
-                        gjx = out_centroid[j, 0] - pos[j, 0]
-                        gjy = out_centroid[j, 1] - pos[j, 1]
-                        beyond_i = gix * dx + giy * dy > d * d
-                        beyond_j = -(gjx * dx + gjy * dy) > d * d
-                        if close and faces_i and faces_j and beyond_i and beyond_j and d > 0.0:
-                            side[i] = True
-                            side[j] = True
+                    sj = math.hypot(pref[j, 0], pref[j, 1])
+                    dx = pos[j, 0] - pos[i, 0]
+                    dy = pos[j, 1] - pos[i, 1]
+                    d = math.hypot(dx, dy)
+                    close = d <= radius[i] + radius[j] + (si + sj) * tau
+                    faces_i = pref[i, 0] * dx + pref[i, 1] * dy > cos_min * si * d
+                    faces_j = -(pref[j, 0] * dx + pref[j, 1] * dy) > cos_min * sj * d
+                    gix = out_centroid[i, 0] - pos[i, 0]
+                    giy = out_centroid[i, 1] - pos[i, 1]
+                    gjx = out_centroid[j, 0] - pos[j, 0]
+                    gjy = out_centroid[j, 1] - pos[j, 1]
+                    beyond_i = gix * dx + giy * dy > d * d
+                    beyond_j = -(gjx * dx + gjy * dy) > d * d
+                    if close and faces_i and faces_j and beyond_i and beyond_j and d > 0.0:
+                        side[i] = True
+                        side[j] = True
                 turn_c = fp[_F_TURN_COS]
                 turn_s = fp[_F_TURN_SIN]
                 for a in range(n):
@@ -754,13 +861,17 @@ def _step_kernel(
                         uy = pref[a, 1]
                         objective[a, 0] = turn_c * ux + turn_s * uy
                         objective[a, 1] = -turn_s * ux + turn_c * uy
-                        st, rx, ry, ok, worst = _vehicle_lp(
-                            a, pos, vel_ref, objective, radius, max_speed, swarm_of, table,
-                            foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines,
-                            projected, area_lines,
+                        st, m, tol = _vehicle_lines(
+                            a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start,
+                            sorted_ids, sorted_pos, rank, dist_sq, foreign, inv_tau, inv_dt, edge_h,
+                            normals, offsets, fraction, lines, cand_key, cand_j, area_lines,
                         )
                         if st != _OK:
                             return st, False
+                        rx, ry, ok, worst = _solve_velocity_tol(
+                            lines, m, n_edges, objective[a, 0], objective[a, 1], max_speed[a],
+                            projected, tol,
+                        )
                         lp_v[a, 0] = rx
                         lp_v[a, 1] = ry
                         infeasible[a] = not ok
