@@ -152,7 +152,17 @@ def _cut(
     the buffer is too small."""
     if m == 0 or 0.25 * d_sq > far * (1.0 + 1e-6):
         return m, far
-    m = _clip(poly_a, m, bx, by, 0.5 * d_sq, poly_b)
+    # A bisector that keeps every vertex leaves the cell as it is (`_clip` would copy it
+    # unchanged): most of the generators near the far bound are such.
+    off = 0.5 * d_sq
+    cuts = False
+    for v in range(m):
+        if bx * poly_a[v, 0] + by * poly_a[v, 1] - off > 0.0:
+            cuts = True
+            break
+    if not cuts:
+        return m, far
+    m = _clip(poly_a, m, bx, by, off, poly_b)
     if m < 0:
         return m, far
     for v in range(m):
@@ -438,7 +448,7 @@ def _pairs_within(pos: FloatArray, bound: float) -> IntArray:
 def _vehicle_lines(
     a: int, pos: FloatArray, vel_ref: FloatArray, radius: FloatArray, max_speed: FloatArray, swarm_of: IntArray,
     nx: int, order: IntArray, cell_start: IntArray, sorted_ids: IntArray, sorted_pos: FloatArray, rank: IntArray,
-    dist_sq: float, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
+    sorted_vel: FloatArray, sorted_radius: FloatArray, sorted_swarm: IntArray, dist_sq: float, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
     offsets: FloatArray, fraction: float, lines: FloatArray, cand_key: FloatArray, cand_j: IntArray,
     area_lines: FloatArray,
 ) -> tuple[int, int, float]:
@@ -472,6 +482,8 @@ def _vehicle_lines(
     here = rank[a]
     hx = sorted_pos[here, 0]
     hy = sorted_pos[here, 1]
+    own_swarm = swarm_of[a]
+    own_radius = radius[a]
     # One pass: every line raises the scale; a line that may bind under the scale so far goes
     # into the sorted rows (cand_key / cand_j hold their keys). The scale only grows, so the
     # rows hold every line that binds under the final tolerance, and maybe a few more, which
@@ -485,17 +497,18 @@ def _vehicle_lines(
             d_sq = rx * rx + ry * ry
             if d_sq >= dist_sq or s == here:
                 continue
-            b = order[s]
-            share = OWN_SWARM_RESPONSIBILITY if swarm_of[a] == swarm_of[b] else foreign
+            # The sorted copies hold the same numbers: rp = p_b - p_a as before, bit for bit.
+            share = OWN_SWARM_RESPONSIBILITY if own_swarm == sorted_swarm[s] else foreign
             px, py, dx, dy = _orca_line(
-                pos[b, 0] - ax, pos[b, 1] - ay, vx - vel_ref[b, 0], vy - vel_ref[b, 1],
-                radius[a] + radius[b], share, vx, vy, inv_tau, inv_dt,
+                sorted_pos[s, 0] - ax, sorted_pos[s, 1] - ay, vx - sorted_vel[s, 0], vy - sorted_vel[s, 1],
+                own_radius + sorted_radius[s], share, vx, vy, inv_tau, inv_dt,
             )
             scale = max(scale, abs(px), abs(py))
             # Permitted: det(d, v - p) >= 0, so the whole disc |v| <= V (+ tol, where a chord
             # is tangent) is when det(d, p) <= -(V + tol); one more tol keeps rounding clear.
             if dx * py - dy * px < -(speed + 2.0 * _REL_TOL * scale):
                 continue
+            b = order[s]
             slot = m
             while slot > n_edges and (
                 cand_key[slot - n_edges - 1] > d_sq
@@ -761,6 +774,15 @@ def _step_kernel(
     # blocked vehicle.
     nx, order, cell_start, sorted_ids, sorted_pos, rank = _grid(pos, dist)
     dist_sq = dist * dist
+    # Per-vehicle values in the grid's order, so that a vehicle's neighbours are read from
+    # contiguous memory; the vehicles' LPs run in that order too (neighbouring vehicles share
+    # their candidates, which stay in cache). Each LP is independent of the others.
+    sorted_vel = np.empty((n, 2))
+    sorted_radius = np.empty(n)
+    sorted_swarm = np.empty(n, dtype=np.int64)
+    for q in range(n):
+        sorted_radius[q] = radius[order[q]]
+        sorted_swarm[q] = swarm_of[order[q]]
     near = np.zeros((0, 2), dtype=np.int64)
     have_pairs = False
     n_edges = normals.shape[0]
@@ -790,7 +812,11 @@ def _step_kernel(
     for view in range(view_gain.shape[0]):
         _lloyd(pos, out_centroid, view_gain[view], max_speed, deadband, pref)
         vel_ref = pref if preferred else vel
-        for a in range(n):
+        for q in range(n):
+            sorted_vel[q, 0] = vel_ref[order[q], 0]
+            sorted_vel[q, 1] = vel_ref[order[q], 1]
+        for q in range(n):
+            a = order[q]
             lp_v[a, 0] = 0.0
             lp_v[a, 1] = 0.0
             infeasible[a] = False
@@ -800,8 +826,9 @@ def _step_kernel(
             if view_target[view, a]:
                 st, m, tol = _vehicle_lines(
                     a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start, sorted_ids,
-                    sorted_pos, rank, dist_sq, foreign, inv_tau, inv_dt, edge_h, normals, offsets,
-                    fraction, lines, cand_key, cand_j, area_lines,
+                    sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm, dist_sq, foreign,
+                    inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, cand_key, cand_j,
+                    area_lines,
                 )
                 if st != _OK:
                     return st, False
@@ -863,8 +890,9 @@ def _step_kernel(
                         objective[a, 1] = -turn_s * ux + turn_c * uy
                         st, m, tol = _vehicle_lines(
                             a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start,
-                            sorted_ids, sorted_pos, rank, dist_sq, foreign, inv_tau, inv_dt, edge_h,
-                            normals, offsets, fraction, lines, cand_key, cand_j, area_lines,
+                            sorted_ids, sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm,
+                            dist_sq, foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction,
+                            lines, cand_key, cand_j, area_lines,
                         )
                         if st != _OK:
                             return st, False
