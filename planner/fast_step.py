@@ -402,6 +402,32 @@ def _grid(pos: FloatArray, cell_m: float) -> tuple[int, IntArray, IntArray, IntA
 
 
 @njit(cache=True)
+def _row_block(
+    sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int, reach: int,
+) -> tuple[int, int]:
+    """`planner.neighbours._block` over `2 reach + 1` cells: [start, stop) in the sorted arrays
+    of the cells of row `row_offset` (-reach .. reach) within `reach` columns of sorted vehicle
+    a's cell (clamped at the grid's edges; rows outside the grid are empty)."""
+    cid = sorted_ids[a]
+    cx = cid % nx
+    x_lo = max(cx - reach, 0)
+    x_hi = min(cx + reach, nx - 1)
+    base = cid - cx + row_offset * nx
+    if cell_start.shape[0] > 0:
+        if base < 0 or base >= cell_start.shape[0] - 1:
+            return 0, 0
+        return cell_start[base + x_lo], cell_start[base + x_hi + 1]
+    return (np.searchsorted(sorted_ids, base + x_lo, side="left"),
+            np.searchsorted(sorted_ids, base + x_hi, side="right"))
+
+
+_LP_CELLS_PER_DIST = 3
+"""The LP grid's cells are a third of the neighbour distance wide: the 7 x 7 cells around a
+vehicle cover 5.4 dist^2 of candidates where 3 x 3 cells of the distance cover 9 (the disc
+itself is 3.14); measured 8 % off a 10 x 1,000 dense step (a quarter: no better)."""
+
+
+@njit(cache=True)
 def _pairs_within(pos: FloatArray, bound: float) -> IntArray:
     """Every pair (i, j), i < j, of centres strictly closer than `bound`: (p, 2), in no
     particular order (the callers take minima over pairs, which no order changes)."""
@@ -489,8 +515,8 @@ def _vehicle_lines(
     # rows hold every line that binds under the final tolerance, and maybe a few more, which
     # the second pass drops.
     m = n_edges
-    for row_offset in range(-1, 2):
-        start, stop = _block(sorted_ids, cell_start, nx, here, row_offset)
+    for row_offset in range(-_LP_CELLS_PER_DIST, _LP_CELLS_PER_DIST + 1):
+        start, stop = _row_block(sorted_ids, cell_start, nx, here, row_offset, _LP_CELLS_PER_DIST)
         for s in range(start, stop):
             rx = sorted_pos[s, 0] - hx
             ry = sorted_pos[s, 1] - hy
@@ -772,7 +798,7 @@ def _step_kernel(
     # The vehicles on a grid of the neighbour distance, for every view's LPs; the pairs close
     # enough to be head-on only for the deadlock resolution, found the first time a view has a
     # blocked vehicle.
-    nx, order, cell_start, sorted_ids, sorted_pos, rank = _grid(pos, dist)
+    nx, order, cell_start, sorted_ids, sorted_pos, rank = _grid(pos, dist / _LP_CELLS_PER_DIST)
     dist_sq = dist * dist
     # Per-vehicle values in the grid's order, so that a vehicle's neighbours are read from
     # contiguous memory; the vehicles' LPs run in that order too (neighbouring vehicles share
