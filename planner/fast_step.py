@@ -795,9 +795,8 @@ def _step_kernel(
         for a in range(n):
             w_max = max(w_max, math.hypot(vel[a, 0], vel[a, 1]))
     dist = 2.0 * r_max + tau * ((v_max + w_max) / fp[_F_MIN_SHARE] + 2.0 * w_max) + fp[_F_MARGIN]
-    # The vehicles on a grid of the neighbour distance, for every view's LPs; the pairs close
-    # enough to be head-on only for the deadlock resolution, found the first time a view has a
-    # blocked vehicle.
+    # The vehicles on a grid of a third of the neighbour distance, for every view's LPs and
+    # the deadlock resolution's head-on pairs.
     nx, order, cell_start, sorted_ids, sorted_pos, rank = _grid(pos, dist / _LP_CELLS_PER_DIST)
     dist_sq = dist * dist
     # Per-vehicle values in the grid's order, so that a vehicle's neighbours are read from
@@ -809,8 +808,6 @@ def _step_kernel(
     for q in range(n):
         sorted_radius[q] = radius[order[q]]
         sorted_swarm[q] = swarm_of[order[q]]
-    near = np.zeros((0, 2), dtype=np.int64)
-    have_pairs = False
     n_edges = normals.shape[0]
     size = n + n_edges
     lines = np.empty((size, 4))
@@ -877,34 +874,48 @@ def _step_kernel(
                               and progress < fp[_F_MAX_PROGRESS] * speed_sq)
                 any_blocked = any_blocked or blocked[a]
             if any_blocked:
-                if not have_pairs:
-                    # A head-on pair is close: d <= r_i + r_j + (|u_i| + |u_j|) tau, at most
-                    # 2 r_max + 2 v_max tau (|u| <= the max speed); the relative margin keeps
-                    # rounding inside.
-                    head_on = (2.0 * r_max + 2.0 * v_max * tau) * (1.0 + 1e-9) + 1e-9
-                    near = _pairs_within(pos, head_on)
-                    have_pairs = True
+                # A head-on pair is close: d <= r_i + r_j + (|u_i| + |u_j|) tau, at most
+                # 2 r_max + 2 v_max tau (|u| <= the max speed; the relative margin keeps
+                # rounding inside), within the LP grid's block (the neighbour distance is
+                # larger). Only a pair with a blocked vehicle can sidestep one (`side` is
+                # masked by `blocked` below), so only the blocked vehicles' blocks are read;
+                # each pair is evaluated lower index first, as planner.deadlock does.
+                head_on = (2.0 * r_max + 2.0 * v_max * tau) * (1.0 + 1e-9) + 1e-9
+                head_on_sq = head_on * head_on
                 cos_min = fp[_F_COS_HEAD]
-                for q in range(near.shape[0]):
-                    i = near[q, 0]
-                    j = near[q, 1]
-                    si = math.hypot(pref[i, 0], pref[i, 1])
-                    sj = math.hypot(pref[j, 0], pref[j, 1])
-                    dx = pos[j, 0] - pos[i, 0]
-                    dy = pos[j, 1] - pos[i, 1]
-                    d = math.hypot(dx, dy)
-                    close = d <= radius[i] + radius[j] + (si + sj) * tau
-                    faces_i = pref[i, 0] * dx + pref[i, 1] * dy > cos_min * si * d
-                    faces_j = -(pref[j, 0] * dx + pref[j, 1] * dy) > cos_min * sj * d
-                    gix = out_centroid[i, 0] - pos[i, 0]
-                    giy = out_centroid[i, 1] - pos[i, 1]
-                    gjx = out_centroid[j, 0] - pos[j, 0]
-                    gjy = out_centroid[j, 1] - pos[j, 1]
-                    beyond_i = gix * dx + giy * dy > d * d
-                    beyond_j = -(gjx * dx + gjy * dy) > d * d
-                    if close and faces_i and faces_j and beyond_i and beyond_j and d > 0.0:
-                        side[i] = True
-                        side[j] = True
+                for first in range(n):
+                    if not blocked[first]:
+                        continue
+                    here = rank[first]
+                    hx = sorted_pos[here, 0]
+                    hy = sorted_pos[here, 1]
+                    for row_offset in range(-_LP_CELLS_PER_DIST, _LP_CELLS_PER_DIST + 1):
+                        start, stop = _row_block(sorted_ids, cell_start, nx, here, row_offset,
+                                                 _LP_CELLS_PER_DIST)
+                        for t in range(start, stop):
+                            ox = sorted_pos[t, 0] - hx
+                            oy = sorted_pos[t, 1] - hy
+                            if t == here or ox * ox + oy * oy >= head_on_sq:
+                                continue
+                            i = min(first, order[t])
+                            j = max(first, order[t])
+                            si = math.hypot(pref[i, 0], pref[i, 1])
+                            sj = math.hypot(pref[j, 0], pref[j, 1])
+                            dx = pos[j, 0] - pos[i, 0]
+                            dy = pos[j, 1] - pos[i, 1]
+                            d = math.hypot(dx, dy)
+                            close = d <= radius[i] + radius[j] + (si + sj) * tau
+                            faces_i = pref[i, 0] * dx + pref[i, 1] * dy > cos_min * si * d
+                            faces_j = -(pref[j, 0] * dx + pref[j, 1] * dy) > cos_min * sj * d
+                            gix = out_centroid[i, 0] - pos[i, 0]
+                            giy = out_centroid[i, 1] - pos[i, 1]
+                            gjx = out_centroid[j, 0] - pos[j, 0]
+                            gjy = out_centroid[j, 1] - pos[j, 1]
+                            beyond_i = gix * dx + giy * dy > d * d
+                            beyond_j = -(gjx * dx + gjy * dy) > d * d
+                            if close and faces_i and faces_j and beyond_i and beyond_j and d > 0.0:
+                                side[i] = True
+                                side[j] = True
                 turn_c = fp[_F_TURN_COS]
                 turn_s = fp[_F_TURN_SIN]
                 for a in range(n):
