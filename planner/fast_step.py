@@ -474,14 +474,16 @@ def _pairs_within(pos: FloatArray, bound: float) -> IntArray:
 def _vehicle_lines(
     a: int, pos: FloatArray, vel_ref: FloatArray, radius: FloatArray, max_speed: FloatArray, swarm_of: IntArray,
     nx: int, order: IntArray, cell_start: IntArray, sorted_ids: IntArray, sorted_pos: FloatArray, rank: IntArray,
-    sorted_vel: FloatArray, sorted_radius: FloatArray, sorted_swarm: IntArray, dist_sq: float, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
-    offsets: FloatArray, fraction: float, lines: FloatArray, cand_key: FloatArray, cand_j: IntArray,
-    area_lines: FloatArray,
+    sorted_vel: FloatArray, sorted_radius: FloatArray, sorted_swarm: IntArray, dist_sq: float, limits: FloatArray,
+    foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray, offsets: FloatArray,
+    fraction: float, lines: FloatArray, cand_key: FloatArray, cand_j: IntArray, area_lines: FloatArray,
 ) -> tuple[int, int, float]:
     """Vehicle a's LP lines into `lines[:m]`: the area edges, then the ORCA lines of the others
     strictly within the neighbour distance (`sqrt(dist_sq)`), nearest first, ties by index (the
     order of `planner.neighbours.neighbour_table`'s rows), leaving out each line that permits
-    the whole max-speed disc with room to spare. `cand_key`, `cand_j`: (n,) scratch. Returns (status, m, tol): tol is `planner.fast_orca._tolerance`
+    the whole max-speed disc with room to spare. `limits`: (max |v_ref| over the vehicles,
+    largest radius, neighbour distance, smallest share, largest share). `cand_key`, `cand_j`:
+    (n,) scratch. Returns (status, m, tol): tol is `planner.fast_orca._tolerance`
     over every line, those left out included, so the LP runs with the tolerance it had.
 
     A line left out changes nothing (`planner.neighbours`' module docstring): linearProgram2
@@ -510,6 +512,21 @@ def _vehicle_lines(
     hy = sorted_pos[here, 1]
     own_swarm = swarm_of[a]
     own_radius = radius[a]
+    # Beyond `far` no line can cut the disc (planner.neighbours' docstring bound, with this
+    # vehicle's own reference speed w_a: s |u| >= s ((d - R) / tau - |v_a - v_b|) >= `need`,
+    # with `need` the margin the second pass below asks for), so such lines need not be
+    # computed, provided none of them could have raised the tolerance's scale: true when the
+    # area edges alone set it (edges far away: b / dt is large), as no ORCA line's point then
+    # reaches it: |p| <= |v_a| + s |u|, |u| <= |v_a - v_b| + max((R + d) / tau, 2 R / dt)
+    # (legs: |u| <= |v_a - v_b|; the cut-off disc: |u| <= |w| + R / t; overlap: d <= R, t = dt).
+    # Otherwise every line within the distance is computed. Either way the result is the same.
+    w_a = math.hypot(vx, vy)
+    w_max = limits[0]
+    r_pair = own_radius + limits[1]
+    point_max = w_a + limits[4] * (w_a + w_max + max((r_pair + limits[2]) * inv_tau, 2.0 * r_pair * inv_dt))
+    need = speed + w_a + 2.0 * _REL_TOL * scale + 1e-9 * (1.0 + speed + point_max)
+    far = r_pair + (need / limits[3] + w_a + w_max) / inv_tau
+    far_sq = min(far * far, dist_sq) if scale > point_max * (1.0 + 1e-9) else dist_sq
     # One pass: every line raises the scale; a line that may bind under the scale so far goes
     # into the sorted rows (cand_key / cand_j hold their keys). The scale only grows, so the
     # rows hold every line that binds under the final tolerance, and maybe a few more, which
@@ -521,7 +538,7 @@ def _vehicle_lines(
             rx = sorted_pos[s, 0] - hx
             ry = sorted_pos[s, 1] - hy
             d_sq = rx * rx + ry * ry
-            if d_sq >= dist_sq or s == here:
+            if d_sq >= far_sq or s == here:
                 continue
             # The sorted copies hold the same numbers: rp = p_b - p_a as before, bit for bit.
             share = OWN_SWARM_RESPONSIBILITY if own_swarm == sorted_swarm[s] else foreign
@@ -805,6 +822,7 @@ def _step_kernel(
     sorted_vel = np.empty((n, 2))
     sorted_radius = np.empty(n)
     sorted_swarm = np.empty(n, dtype=np.int64)
+    limits = np.array([0.0, r_max, dist, fp[_F_MIN_SHARE], max(OWN_SWARM_RESPONSIBILITY, fp[_F_FOREIGN])])
     for q in range(n):
         sorted_radius[q] = radius[order[q]]
         sorted_swarm[q] = swarm_of[order[q]]
@@ -835,9 +853,12 @@ def _step_kernel(
     for view in range(view_gain.shape[0]):
         _lloyd(pos, out_centroid, view_gain[view], max_speed, deadband, pref)
         vel_ref = pref if preferred else vel
+        ref_max = 0.0
         for q in range(n):
             sorted_vel[q, 0] = vel_ref[order[q], 0]
             sorted_vel[q, 1] = vel_ref[order[q], 1]
+            ref_max = max(ref_max, math.hypot(sorted_vel[q, 0], sorted_vel[q, 1]))
+        limits[0] = ref_max
         for q in range(n):
             a = order[q]
             lp_v[a, 0] = 0.0
@@ -849,7 +870,7 @@ def _step_kernel(
             if view_target[view, a]:
                 st, m, tol = _vehicle_lines(
                     a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start, sorted_ids,
-                    sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm, dist_sq, foreign,
+                    sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm, dist_sq, limits, foreign,
                     inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, cand_key, cand_j,
                     area_lines,
                 )
@@ -928,7 +949,7 @@ def _step_kernel(
                         st, m, tol = _vehicle_lines(
                             a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start,
                             sorted_ids, sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm,
-                            dist_sq, foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction,
+                            dist_sq, limits, foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction,
                             lines, cand_key, cand_j, area_lines,
                         )
                         if st != _OK:
