@@ -323,3 +323,32 @@ def test_lloyd_dead_band_zeroes_the_same_vehicles_in_every_path() -> None:
             assert (np.linalg.norm(u[0]) == 0.0) == zeroed, params
             assert (np.linalg.norm(u[1:], axis=1) > 0.1).all()  # the others far from their centroids
         _assert_matches(planner, fast, steps[0], pos)
+
+
+@pytest.mark.parametrize("params", [AvoidanceParams(), AvoidanceParams(reference="current", tau_s=1.0),
+                                    AvoidanceParams(mode="paper", boundary=False)],
+                         ids=["safe", "current-tau-1", "paper-no-boundary"])
+def test_spread_out_and_collinear_scenes_equal_plan_step(params: AvoidanceParams) -> None:
+    # The step's cell grids (a third of the neighbour distance for the LPs, about one vehicle a
+    # cell for the safety pass): clusters 130 m apart give more cells than vehicles (the
+    # grids then find cells by bisection), a swarm on one line gives a grid one cell high.
+    rng = np.random.default_rng(7)
+    area = ConvexArea.from_vertices([(-5, -5), (100, -5), (100, 100), (-5, 100)])
+    cluster = [rng.uniform(0.0, 3.0, (6, 2)) + offset for offset in ((0.0, 0.0), (92.0, 90.0))]
+    line = np.column_stack([np.linspace(50.0, 54.0, 9), np.full(9, 20.0)])
+    pos = [np.concatenate(cluster), line]
+    vel = [rng.uniform(-1.0, 1.0, (12, 2)), rng.uniform(-1.0, 1.0, (9, 2))]
+    swarms = _swarms(2, radius_m=0.15)
+    planner, fast = _fast(pos, vel, swarms, area, params)
+    assert fast.compiled
+    step = plan_step(pos, vel, swarms, area, density=DENSITY, params=params)
+    _assert_matches(planner, fast, step, pos)
+
+
+def test_a_lone_vehicle_equals_plan_step() -> None:
+    pos, vel = [np.array([[3.0, 2.0]])], [np.array([[0.4, -0.2]])]
+    swarms = _swarms(1)
+    planner, fast = _fast(pos, vel, swarms, PENTAGON, AvoidanceParams())
+    assert fast.compiled
+    step = plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=AvoidanceParams())
+    _assert_matches(planner, fast, step, pos)
