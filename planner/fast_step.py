@@ -38,9 +38,10 @@ the kernel does not take (coincident generators, whose shared cells `planner.vor
 its own way) runs through `plan_step` instead, into the same buffers, and says so
 (`FastStep.compiled`). Other densities and free spaces: use `plan_step` (`StepPlanner.supports`).
 
-Single-threaded on purpose, as `planner.fast_orca`. The kernel calls `planner.fast_orca`'s and
-`planner.neighbours`' compiled helpers; numba's disk cache (`cache=True`) is keyed on this
-file's own source only, so after an edit to those helpers touch this file (or clear its
+Single-threaded on purpose, as `planner.fast_orca`. The kernel calls the compiled helpers of
+`planner.fast_cells` (stage 1), `planner.fast_safety` (the cell grids, stage 5),
+`planner.fast_orca` and `planner.neighbours`; numba's disk cache (`cache=True`) is keyed on
+this file's own source only, so after an edit to those helpers touch this file (or clear its
 `__pycache__`), or the kernel keeps the old helpers' machine code.
 """
 
@@ -74,22 +75,22 @@ from planner.algorithm import (
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
 from planner.errors import PlannerInputError
+from planner.fast_cells import _cells
 from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity_tol
+from planner.fast_safety import _grid, _row_block, _safety
 from planner.linear_program import _REL_TOL
-from planner.neighbours import DEFAULT_DIST_MARGIN_M, _block, _counting_sort
+from planner.neighbours import DEFAULT_DIST_MARGIN_M
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
-from planner.safety import _CANDIDATE_SLACK_REL, CONTACT_BUFFER_M, DEFAULT_MAX_ROUNDS
-from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, NEGLIGIBLE_AREA_REL, Tessellation, coverage_cost
+from planner.safety import DEFAULT_MAX_ROUNDS
+from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, Tessellation, coverage_cost
 
 if TYPE_CHECKING:
     from planner._types import BoolArray, FloatArray, IntArray
 
 __all__ = ["FastStep", "StepPlanner"]
 
-# Kernel status codes beyond planner.fast_orca's.
-_COINCIDENT = 2
+# Kernel status codes beyond planner.fast_orca's (and planner.fast_cells').
 _NOT_FINITE = 3
-_DEGENERATE = 4
 
 # Indices into the kernel's scalar parameter array.
 (_F_TAU, _F_DT, _F_FOREIGN, _F_FLOOR, _F_DENSITY, _F_TOL, _F_MIN_SHARE, _F_MARGIN,
@@ -101,234 +102,7 @@ _DEGENERATE = 4
 _INFEASIBLE, _LIMITED, _STOPPED, _SIDESTEP, _HELD, _N_FLAGS = range(6)
 
 
-# --------------------------------------------------------------------------- 1. cells
-
-
-@njit(cache=True)
-def _clip(src: FloatArray, n_src: int, nx: float, ny: float, off: float, dst: FloatArray) -> int:
-    """`planner.voronoi._clip_polygon`: the part of the convex polygon `src[:n_src]` where
-    `(nx, ny) . q <= off`, into `dst`; returns its vertex count, or -1 when `dst` is too small
-    (rounding made the polygon non-convex: the step goes through `plan_step`)."""
-    n_out = 0
-    room = dst.shape[0]
-    for i in range(n_src):
-        if n_out + 2 > room:
-            return -1
-        ax = src[i, 0]
-        ay = src[i, 1]
-        j = i + 1 if i + 1 < n_src else 0
-        bx = src[j, 0]
-        by = src[j, 1]
-        da = nx * ax + ny * ay - off
-        db = nx * bx + ny * by - off
-        if da <= 0.0:
-            dst[n_out, 0] = ax
-            dst[n_out, 1] = ay
-            n_out += 1
-        if da * db < 0.0:
-            t = da / (da - db)
-            dst[n_out, 0] = ax + t * (bx - ax)
-            dst[n_out, 1] = ay + t * (by - ay)
-            n_out += 1
-    return n_out
-
-
-@njit(cache=True)
-def _far_sq(poly: FloatArray, m: int) -> float:
-    """Largest squared distance of the polygon's vertices from the origin (the generator)."""
-    r = 0.0
-    for i in range(m):
-        r = max(r, poly[i, 0] * poly[i, 0] + poly[i, 1] * poly[i, 1])
-    return r
-
-
-@njit(cache=True)
-def _cut(
-    poly_a: FloatArray, poly_b: FloatArray, m: int, far: float, bx: float, by: float, d_sq: float,
-) -> tuple[int, float]:
-    """Clip the cell `poly_a[:m]` (relative to its generator) by the bisector with the generator
-    at `(bx, by)` (relative, `d_sq` its squared distance), unless that bisector lies beyond the
-    cell's farthest vertex (`far`, squared), where it cannot cut it. Returns (m, far); m -1:
-    the buffer is too small."""
-    if m == 0 or 0.25 * d_sq > far * (1.0 + 1e-6):
-        return m, far
-    # A bisector that keeps every vertex leaves the cell as it is (`_clip` would copy it
-    # unchanged): most of the generators near the far bound are such.
-    off = 0.5 * d_sq
-    cuts = False
-    for v in range(m):
-        if bx * poly_a[v, 0] + by * poly_a[v, 1] - off > 0.0:
-            cuts = True
-            break
-    if not cuts:
-        return m, far
-    m = _clip(poly_a, m, bx, by, off, poly_b)
-    if m < 0:
-        return m, far
-    for v in range(m):
-        poly_a[v, 0] = poly_b[v, 0]
-        poly_a[v, 1] = poly_b[v, 1]
-    return m, _far_sq(poly_a, m)
-
-
-_GRID_FROM = 32
-"""Swarms larger than this find each cell's generators ring by ring on a grid (O(n)); smaller
-ones pick them nearest first from the whole swarm (O(n^2), cheaper at that size)."""
-
-
-@njit(cache=True)
-def _swarm_grid(pos: FloatArray, lo: int, hi: int) -> tuple[float, float, float, int, int, IntArray, IntArray]:
-    """A grid of swarm [lo, hi)'s generators: (x0, y0, h, gx, gy, order, cell_start), cells of
-    about one generator each, `order` the swarm's generators (local indices) cell by cell."""
-    m = hi - lo
-    x0 = pos[lo, 0]
-    y0 = pos[lo, 1]
-    x1 = x0
-    y1 = y0
-    for a in range(lo, hi):
-        x0 = min(x0, pos[a, 0])
-        y0 = min(y0, pos[a, 1])
-        x1 = max(x1, pos[a, 0])
-        y1 = max(y1, pos[a, 1])
-    ex = x1 - x0
-    ey = y1 - y0
-    h = max(math.sqrt(ex * ey / m), max(ex, ey) / m)
-    if not h > 0.0:
-        h = 1.0
-    gx = min(int(ex / h) + 1, 4 * m)
-    gy = min(int(ey / h) + 1, 4 * m)
-    ids = np.empty(m, dtype=np.int64)
-    for a in range(lo, hi):
-        ix = min(int((pos[a, 0] - x0) / h), gx - 1)
-        iy = min(int((pos[a, 1] - y0) / h), gy - 1)
-        ids[a - lo] = iy * gx + ix
-    order, cell_start = _counting_sort(ids, gx * gy)
-    return x0, y0, h, gx, gy, order, cell_start
-
-
-@njit(cache=True)
-def _cells(
-    pos: FloatArray, swarm_start: IntArray, area_vertices: FloatArray, density_value: float, tol: float,
-    masses: FloatArray, centroids: FloatArray, costs: FloatArray, cell_buf: FloatArray, cell_count: IntArray,
-    poly_a: FloatArray, poly_b: FloatArray, d_sq: FloatArray, done: BoolArray, cell_area: FloatArray,
-) -> int:
-    """Each swarm's cells (relative to their generators, in `cell_buf[a, :cell_count[a]]`),
-    masses `(n,)`, centroids `(n, 2)` and costs `(n_swarms,)`. Returns _OK, or _COINCIDENT /
-    _DEGENERATE for a step the kernel leaves to `plan_step`.
-
-    The cell is the area clipped by the other generators' bisectors; a bisector at more than the
-    cell's farthest vertex from the generator cannot cut it (every vertex is nearer this one),
-    so the generators are taken nearest first, or ring of grid cells by ring, until the rest
-    are all that far. The clipping order changes rounding only."""
-    n_swarms = swarm_start.shape[0] - 1
-    k = area_vertices.shape[0]
-    tol_sq = tol * tol
-    for s in range(n_swarms):
-        lo = swarm_start[s]
-        hi = swarm_start[s + 1]
-        area_sum = 0.0
-        gridded = hi - lo > _GRID_FROM
-        x0, y0, h, gx, gy = 0.0, 0.0, 1.0, 1, 1
-        order = np.zeros(0, dtype=np.int64)
-        cell_start = np.zeros(2, dtype=np.int64)
-        if gridded:
-            x0, y0, h, gx, gy, order, cell_start = _swarm_grid(pos, lo, hi)
-        for a in range(lo, hi):
-            ax = pos[a, 0]
-            ay = pos[a, 1]
-            for v in range(k):
-                poly_a[v, 0] = area_vertices[v, 0] - ax
-                poly_a[v, 1] = area_vertices[v, 1] - ay
-            m = k
-            far = _far_sq(poly_a, m)
-            if gridded:
-                cx = min(int((ax - x0) / h), gx - 1)
-                cy = min(int((ay - y0) / h), gy - 1)
-                reach = max(max(cx, gx - 1 - cx), max(cy, gy - 1 - cy))
-                for r in range(reach + 1):
-                    # Generators of ring r and beyond are at least (r - 1) h away; rings 0
-                    # and 1 always run (they hold any coincident generator).
-                    if r >= 2 and 0.25 * ((r - 1) * h) ** 2 > far * (1.0 + 1e-6):
-                        break
-                    for iy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
-                        edge_row = iy == cy - r or iy == cy + r
-                        step = 1 if edge_row else 2 * r
-                        ix = cx - r
-                        while ix <= cx + r:
-                            if 0 <= ix < gx:
-                                c = iy * gx + ix
-                                for q in range(cell_start[c], cell_start[c + 1]):
-                                    b = lo + order[q]
-                                    if b == a:
-                                        continue
-                                    bx = pos[b, 0] - ax
-                                    by = pos[b, 1] - ay
-                                    dist_sq = bx * bx + by * by
-                                    if dist_sq <= tol_sq:
-                                        return _COINCIDENT
-                                    m, far = _cut(poly_a, poly_b, m, far, bx, by, dist_sq)
-                                    if m < 0:
-                                        return _DEGENERATE
-                            ix += step if r > 0 else 1
-            else:
-                for b in range(lo, hi):
-                    dx = pos[b, 0] - ax
-                    dy = pos[b, 1] - ay
-                    d_sq[b] = dx * dx + dy * dy
-                    done[b] = b == a
-                    if b != a and d_sq[b] <= tol_sq:
-                        return _COINCIDENT
-                while m > 0:
-                    best = -1
-                    best_d = math.inf
-                    for b in range(lo, hi):
-                        if not done[b] and d_sq[b] < best_d:
-                            best = b
-                            best_d = d_sq[b]
-                    if best < 0 or 0.25 * best_d > far * (1.0 + 1e-6):
-                        break
-                    done[best] = True
-                    m, far = _cut(poly_a, poly_b, m, far, pos[best, 0] - ax, pos[best, 1] - ay, best_d)
-                    if m < 0:
-                        return _DEGENERATE
-            if m < 3:
-                m = 0
-            # Uniform moments about the generator (polygon_moments_batch's sums).
-            area2 = 0.0
-            fx = 0.0
-            fy = 0.0
-            polar = 0.0
-            for v in range(m):
-                w = v + 1 if v + 1 < m else 0
-                px = poly_a[v, 0]
-                py = poly_a[v, 1]
-                qx = poly_a[w, 0]
-                qy = poly_a[w, 1]
-                cross = px * qy - qx * py
-                area2 += cross
-                fx += (px + qx) * cross
-                fy += (py + qy) * cross
-                polar += (px * px + px * qx + qx * qx + py * py + py * qy + qy * qy) * cross
-                cell_buf[a, v, 0] = px
-                cell_buf[a, v, 1] = py
-            cell_count[a] = m
-            masses[a] = area2 * 0.5 * density_value
-            centroids[a, 0] = fx / 6.0 * density_value
-            centroids[a, 1] = fy / 6.0 * density_value
-            costs[s] += polar / 12.0 * density_value
-            cell_area[a] = abs(0.5 * area2)
-            area_sum += cell_area[a]
-        # planner.voronoi._assemble: a cell of no mass, or of a rounding residue of the area,
-        # keeps its generator still; the others' centre is the generator plus first / mass.
-        for a in range(lo, hi):
-            if masses[a] > 0.0 and cell_area[a] > NEGLIGIBLE_AREA_REL * area_sum:
-                centroids[a, 0] = pos[a, 0] + centroids[a, 0] / masses[a]
-                centroids[a, 1] = pos[a, 1] + centroids[a, 1] / masses[a]
-            else:
-                masses[a] = 0.0
-                centroids[a, 0] = pos[a, 0]
-                centroids[a, 1] = pos[a, 1]
-    return _OK
+# --------------------------------------------------------------------------- 1. cells: planner.fast_cells
 
 
 # --------------------------------------------------------------------------- 2. Lloyd's law
@@ -361,113 +135,10 @@ def _lloyd(
 # --------------------------------------------------------------------------- 3. neighbours, LPs
 
 
-@njit(cache=True)
-def _grid(pos: FloatArray, cell_m: float) -> tuple[int, IntArray, IntArray, IntArray, FloatArray, IntArray]:
-    """The vehicles binned in square cells at least `cell_m` wide, as `planner.neighbours.
-    _grid_table` bins them: (nx, order, cell_start, sorted_ids, sorted_pos, rank). `order[s]` is
-    the vehicle at sorted place s (cell by cell), `rank` its inverse; `cell_start` is empty when
-    the grid has too many cells for a table (`planner.neighbours._block` then bisects)."""
-    n = pos.shape[0]
-    lo_x = pos[0, 0]
-    lo_y = pos[0, 1]
-    hi_x = lo_x
-    hi_y = lo_y
-    for a in range(n):
-        lo_x = min(lo_x, pos[a, 0])
-        lo_y = min(lo_y, pos[a, 1])
-        hi_x = max(hi_x, pos[a, 0])
-        hi_y = max(hi_y, pos[a, 1])
-    ex = hi_x - lo_x
-    ey = hi_y - lo_y
-    cell = max(cell_m, max(ex, ey) / 1.0e6)
-    nx = int(ex // cell) + 1
-    ny = int(ey // cell) + 1
-    ids = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        ids[a] = np.int64((pos[a, 1] - lo_y) // cell) * nx + np.int64((pos[a, 0] - lo_x) // cell)
-    if nx * ny <= 4 * n + 1024:
-        order, cell_start = _counting_sort(ids, nx * ny)
-    else:
-        order = np.argsort(ids, kind="mergesort").astype(np.int64)
-        cell_start = np.zeros(0, dtype=np.int64)
-    sorted_ids = np.empty(n, dtype=np.int64)
-    sorted_pos = np.empty((n, 2))
-    rank = np.empty(n, dtype=np.int64)
-    for s in range(n):
-        sorted_ids[s] = ids[order[s]]
-        sorted_pos[s, 0] = pos[order[s], 0]
-        sorted_pos[s, 1] = pos[order[s], 1]
-        rank[order[s]] = s
-    return nx, order, cell_start, sorted_ids, sorted_pos, rank
-
-
-@njit(cache=True)
-def _row_block(
-    sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int, reach: int,
-) -> tuple[int, int]:
-    """`planner.neighbours._block` over `2 reach + 1` cells: [start, stop) in the sorted arrays
-    of the cells of row `row_offset` (-reach .. reach) within `reach` columns of sorted vehicle
-    a's cell (clamped at the grid's edges; rows outside the grid are empty)."""
-    cid = sorted_ids[a]
-    cx = cid % nx
-    x_lo = max(cx - reach, 0)
-    x_hi = min(cx + reach, nx - 1)
-    base = cid - cx + row_offset * nx
-    if cell_start.shape[0] > 0:
-        if base < 0 or base >= cell_start.shape[0] - 1:
-            return 0, 0
-        return cell_start[base + x_lo], cell_start[base + x_hi + 1]
-    return (np.searchsorted(sorted_ids, base + x_lo, side="left"),
-            np.searchsorted(sorted_ids, base + x_hi, side="right"))
-
-
 _LP_CELLS_PER_DIST = 3
 """The LP grid's cells are a third of the neighbour distance wide: the 7 x 7 cells around a
 vehicle cover 5.4 dist^2 of candidates where 3 x 3 cells of the distance cover 9 (the disc
 itself is 3.14); measured 8 % off a 10 x 1,000 dense step (a quarter: no better)."""
-
-
-@njit(cache=True)
-def _pairs_within(pos: FloatArray, bound: float) -> IntArray:
-    """Every pair (i, j), i < j, of centres strictly closer than `bound`: (p, 2), in no
-    particular order (the callers take minima over pairs, which no order changes)."""
-    n = pos.shape[0]
-    lo_x = pos[0, 0]
-    lo_y = pos[0, 1]
-    hi_x = lo_x
-    hi_y = lo_y
-    for a in range(n):
-        lo_x = min(lo_x, pos[a, 0])
-        lo_y = min(lo_y, pos[a, 1])
-        hi_x = max(hi_x, pos[a, 0])
-        hi_y = max(hi_y, pos[a, 1])
-    # Cells of the bound at least (the 3 x 3 block then holds every pair), and of about one
-    # vehicle each at least, so that a small bound in a wide scene keeps the cell table small.
-    nx, order, cell_start, sorted_ids, sorted_pos, _ = _grid(
-        pos, max(bound, math.sqrt((hi_x - lo_x) * (hi_y - lo_y) / n))
-    )
-    bound_sq = bound * bound
-    count = 0
-    for rep in range(2):  # count, then fill
-        pairs = np.empty((count, 2), dtype=np.int64)
-        count = 0
-        for a in range(n):
-            px = sorted_pos[a, 0]
-            py = sorted_pos[a, 1]
-            for row_offset in range(-1, 2):
-                start, stop = _block(sorted_ids, cell_start, nx, a, row_offset)
-                # Cell adjacency is symmetric: each pair is met from its lower sorted place.
-                for s in range(max(start, a + 1), stop):
-                    rx = sorted_pos[s, 0] - px
-                    ry = sorted_pos[s, 1] - py
-                    if rx * rx + ry * ry < bound_sq:
-                        if rep == 1:
-                            i = order[a]
-                            j = order[s]
-                            pairs[count, 0] = min(i, j)
-                            pairs[count, 1] = max(i, j)
-                        count += 1
-    return pairs
 
 
 @njit(cache=True)
@@ -582,173 +253,7 @@ def _vehicle_lines(
     return _OK, kept, tol
 
 
-# --------------------------------------------------------------------------- 5. safety pass
-
-
-@njit(cache=True)
-def _pair_factor(rpx: float, rpy: float, dpx: float, dpy: float, contact: float) -> float:
-    """`planner.safety._pair_factors` for one pair: rel. position x_j - x_i, rel. displacement
-    (v_j - v_i) dt, contact distance r_i + r_j + f."""
-    dist_sq = rpx * rpx + rpy * rpy
-    disp_sq = dpx * dpx + dpy * dpy
-    b = rpx * dpx + rpy * dpy
-    contact_sq = contact * contact
-    if dist_sq < contact_sq:
-        return 0.0 if b < 0.0 else 1.0
-    if not (b < 0.0 and disp_sq > 0.0):
-        return 1.0
-    s_star = min(max(-b / disp_sq, 0.0), 1.0)
-    closest_sq = dist_sq + 2.0 * s_star * b + s_star * s_star * disp_sq
-    if not closest_sq < contact_sq:
-        return 1.0
-    gap = math.sqrt(dist_sq) - contact
-    target = contact + min(CONTACT_BUFFER_M, 0.5 * gap)
-    c = dist_sq - target * target
-    disc = max(b * b - disp_sq * c, 0.0)
-    first_touch = c / (-b + math.sqrt(disc))
-    return min(max(first_touch, 0.0), 1.0)
-
-
-@njit(cache=True)
-def _candidate_pairs(pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float) -> IntArray:
-    """`planner.safety._candidates`: pairs (i < j) that can touch within the step, (p, 2)."""
-    n = pos.shape[0]
-    reach = np.empty(n)
-    reach_max = 0.0
-    for a in range(n):
-        reach[a] = radii[a] + math.hypot(vel[a, 0], vel[a, 1]) * dt
-        reach_max = max(reach_max, reach[a])
-    bound = 2.0 * reach_max + floor_m
-    bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    # Every pair passing the exact test below lies strictly within `bound` (each pair's bound
-    # is at most it: float sums and products are monotone), so among `_pairs_within`'s.
-    near = _pairs_within(pos, bound)
-    pairs = np.empty_like(near)
-    count = 0
-    for q in range(near.shape[0]):
-        a = near[q, 0]
-        b = near[q, 1]
-        pair_bound = reach[a] + reach[b] + floor_m
-        pair_bound += _CANDIDATE_SLACK_REL * (1.0 + pair_bound)
-        dx = pos[b, 0] - pos[a, 0]
-        dy = pos[b, 1] - pos[a, 1]
-        if dx * dx + dy * dy < pair_bound * pair_bound:
-            pairs[count, 0] = a
-            pairs[count, 1] = b
-            count += 1
-    return pairs[:count]
-
-
-@njit(cache=True)
-def _factors(
-    pairs: IntArray, pos: FloatArray, vel: FloatArray, scale: FloatArray, radii: FloatArray, dt: float, floor_m: float,
-    factor: FloatArray,
-) -> int:
-    """Every candidate pair's factor for the scaled velocities into `factor`; returns how many
-    pairs are in conflict (factor < 1)."""
-    conflicts = 0
-    for q in range(pairs.shape[0]):
-        i = pairs[q, 0]
-        j = pairs[q, 1]
-        factor[q] = _pair_factor(
-            pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1],
-            (scale[j] * vel[j, 0] - scale[i] * vel[i, 0]) * dt,
-            (scale[j] * vel[j, 1] - scale[i] * vel[i, 1]) * dt,
-            radii[i] + radii[j] + floor_m,
-        )
-        if factor[q] < 1.0:
-            conflicts += 1
-    return conflicts
-
-
-@njit(cache=True)
-def _group_caps(
-    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, group: IntArray, scale: FloatArray,
-) -> None:
-    """`planner.safety._group_caps`: each vehicle's half-gap cap toward the vehicles of other
-    groups (other planners' views) into `scale`."""
-    n = pos.shape[0]
-    for a in range(n):
-        scale[a] = 1.0
-    if n < 2:
-        return
-    r_max = 0.0
-    v_max = 0.0
-    for a in range(n):
-        r_max = max(r_max, radii[a])
-        v_max = max(v_max, math.hypot(vel[a, 0], vel[a, 1]))
-    bound = 2.0 * r_max + floor_m + 4.0 * v_max * dt
-    bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    near = _pairs_within(pos, bound)  # i < j; each vehicle takes a minimum over its pairs
-    for q in range(near.shape[0]):
-        i = near[q, 0]
-        j = near[q, 1]
-        if group[i] == group[j]:
-            continue
-        px = pos[j, 0] - pos[i, 0]
-        py = pos[j, 1] - pos[i, 1]
-        dist = math.hypot(px, py)
-        if not dist > 0.0:
-            continue
-        ux = px / dist
-        uy = py / dist
-        gap = dist - (radii[i] + radii[j] + floor_m)
-        budget = 0.5 * (gap - min(CONTACT_BUFFER_M, 0.5 * gap)) if gap > 0.0 else 0.0
-        closing = 1.0 * (vel[i, 0] * ux + vel[i, 1] * uy) * dt
-        if closing > budget:
-            scale[i] = min(scale[i], budget / closing)
-        closing = -1.0 * (vel[j, 0] * ux + vel[j, 1] * uy) * dt
-        if closing > budget:
-            scale[j] = min(scale[j], budget / closing)
-
-
-@njit(cache=True)
-def _safety(
-    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, max_rounds: int, group: IntArray,
-    use_groups: bool, out_vel: FloatArray, limited: BoolArray, stopped: BoolArray,
-) -> bool:
-    """`planner.safety.safety_pass(..., pairs="candidates", groups=group if use_groups)`: the
-    safe velocities into `out_vel`, the limited and stopped masks; returns whether the fallback
-    was needed."""
-    n = pos.shape[0]
-    pairs = _candidate_pairs(pos, vel, radii, dt, floor_m)
-    p = pairs.shape[0]
-    scale = np.ones(n)
-    if use_groups:
-        _group_caps(pos, vel, radii, dt, floor_m, group, scale)
-    factor = np.empty(p)
-    per_vehicle = np.empty(n)
-    fallback = False
-    rounds = 0
-    conflicts = _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor)
-    while conflicts > 0:
-        rounds += 1
-        if rounds <= max_rounds:
-            per_vehicle[:] = 1.0
-            for q in range(p):
-                if factor[q] < 1.0:
-                    i = pairs[q, 0]
-                    j = pairs[q, 1]
-                    per_vehicle[i] = min(per_vehicle[i], factor[q])
-                    per_vehicle[j] = min(per_vehicle[j], factor[q])
-            for a in range(n):
-                scale[a] = scale[a] * per_vehicle[a]
-        else:
-            fallback = True
-            for q in range(p):
-                if factor[q] < 1.0:
-                    scale[pairs[q, 0]] = 0.0
-                    scale[pairs[q, 1]] = 0.0
-        conflicts = _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor)
-        if rounds > max_rounds + n + 1:
-            break
-    for a in range(n):
-        out_vel[a, 0] = scale[a] * vel[a, 0]
-        out_vel[a, 1] = scale[a] * vel[a, 1]
-        moving = math.sqrt(vel[a, 0] * vel[a, 0] + vel[a, 1] * vel[a, 1]) > 0.0
-        limited[a] = scale[a] < 1.0 and moving
-        stopped[a] = scale[a] == 0.0 and moving
-    return fallback
+# --------------------------------------------------------------------------- 5. safety pass: planner.fast_safety
 
 
 # --------------------------------------------------------------------------- the step
