@@ -21,22 +21,27 @@ equal `plan_step`'s, fast or reference path, to 1e-9; `tests/planner/test_fast_s
    empty- and negligible-cell rules, and each swarm's coverage cost (`coverage_cost`);
 2. Lloyd's law for the swarms' own gains and for each view of the gains (`lloyd_velocity`,
    `planner.algorithm._view_gains`);
-3. the neighbour table (`planner.neighbours.neighbour_limits` distance, `neighbour_table`'s
-   grid, the same compiled helpers) and every vehicle's ORCA lines and LP
-   (`planner.fast_orca._orca_batch`'s loop, the same compiled helpers);
-4. the deadlock resolution (`planner.deadlock`: blocked, head-on pairs from the neighbour rows,
-   which hold every pair close enough, sidestep LPs, holds);
+3. every vehicle's ORCA lines and LP (`planner.fast_orca._orca_batch`'s loop, the same
+   compiled helpers) over its neighbours within the `planner.neighbours.neighbour_limits`
+   distance, nearest first as `neighbour_table` orders them, found on a cell grid built once
+   per step; the lines that permit the whole max-speed disc (most of them: in the bench's
+   dense scene ~13 of ~75) are left out of the LP, which they cannot change
+   (`_vehicle_lines`), and the LP keeps the tolerance of the full set;
+4. the deadlock resolution (`planner.deadlock`: blocked, head-on pairs among the pairs close
+   enough to be head-on, sidestep LPs, holds);
 5. the safety pass over candidate pairs (`planner.safety.safety_pass`, `_pair_factors`),
-   with the half-gap caps between vehicles of different views (`planner_groups`) first.
+   with the half-gap caps between vehicles of different views (`planner_groups`) first; the
+   pairs come from a cell grid in no particular order (every rule is a minimum over pairs).
 
 Supported: a `UniformDensity` and no free space, any number of swarms, views and modes. A step
 the kernel does not take (coincident generators, whose shared cells `planner.voronoi` defines
 its own way) runs through `plan_step` instead, into the same buffers, and says so
 (`FastStep.compiled`). Other densities and free spaces: use `plan_step` (`StepPlanner.supports`).
 
-Single-threaded on purpose, as `planner.fast_orca`. The kernel calls `planner.fast_orca`'s and
-`planner.neighbours`' compiled helpers; numba's disk cache (`cache=True`) is keyed on this
-file's own source only, so after an edit to those helpers touch this file (or clear its
+Single-threaded on purpose, as `planner.fast_orca`. The kernel calls the compiled helpers of
+`planner.fast_cells` (stage 1), `planner.fast_safety` (the cell grids, stage 5),
+`planner.fast_orca` and `planner.neighbours`; numba's disk cache (`cache=True`) is keyed on
+this file's own source only, so after an edit to those helpers touch this file (or clear its
 `__pycache__`), or the kernel keeps the old helpers' machine code.
 """
 
@@ -70,21 +75,22 @@ from planner.algorithm import (
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
 from planner.errors import PlannerInputError
-from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity
-from planner.neighbours import DEFAULT_DIST_MARGIN_M, _counting_sort, _grid_count, _grid_fill
+from planner.fast_cells import _cells
+from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity_tol
+from planner.fast_safety import _grid, _row_block, _safety
+from planner.linear_program import _REL_TOL
+from planner.neighbours import DEFAULT_DIST_MARGIN_M
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
-from planner.safety import _CANDIDATE_SLACK_REL, CONTACT_BUFFER_M, DEFAULT_MAX_ROUNDS
-from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, NEGLIGIBLE_AREA_REL, Tessellation, coverage_cost
+from planner.safety import DEFAULT_MAX_ROUNDS
+from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, Tessellation, coverage_cost
 
 if TYPE_CHECKING:
     from planner._types import BoolArray, FloatArray, IntArray
 
 __all__ = ["FastStep", "StepPlanner"]
 
-# Kernel status codes beyond planner.fast_orca's.
-_COINCIDENT = 2
+# Kernel status codes beyond planner.fast_orca's (and planner.fast_cells').
 _NOT_FINITE = 3
-_DEGENERATE = 4
 
 # Indices into the kernel's scalar parameter array.
 (_F_TAU, _F_DT, _F_FOREIGN, _F_FLOOR, _F_DENSITY, _F_TOL, _F_MIN_SHARE, _F_MARGIN,
@@ -96,224 +102,7 @@ _DEGENERATE = 4
 _INFEASIBLE, _LIMITED, _STOPPED, _SIDESTEP, _HELD, _N_FLAGS = range(6)
 
 
-# --------------------------------------------------------------------------- 1. cells
-
-
-@njit(cache=True)
-def _clip(src: FloatArray, n_src: int, nx: float, ny: float, off: float, dst: FloatArray) -> int:
-    """`planner.voronoi._clip_polygon`: the part of the convex polygon `src[:n_src]` where
-    `(nx, ny) . q <= off`, into `dst`; returns its vertex count, or -1 when `dst` is too small
-    (rounding made the polygon non-convex: the step goes through `plan_step`)."""
-    n_out = 0
-    room = dst.shape[0]
-    for i in range(n_src):
-        if n_out + 2 > room:
-            return -1
-        ax = src[i, 0]
-        ay = src[i, 1]
-        j = i + 1 if i + 1 < n_src else 0
-        bx = src[j, 0]
-        by = src[j, 1]
-        da = nx * ax + ny * ay - off
-        db = nx * bx + ny * by - off
-        if da <= 0.0:
-            dst[n_out, 0] = ax
-            dst[n_out, 1] = ay
-            n_out += 1
-        if da * db < 0.0:
-            t = da / (da - db)
-            dst[n_out, 0] = ax + t * (bx - ax)
-            dst[n_out, 1] = ay + t * (by - ay)
-            n_out += 1
-    return n_out
-
-
-@njit(cache=True)
-def _far_sq(poly: FloatArray, m: int) -> float:
-    """Largest squared distance of the polygon's vertices from the origin (the generator)."""
-    r = 0.0
-    for i in range(m):
-        r = max(r, poly[i, 0] * poly[i, 0] + poly[i, 1] * poly[i, 1])
-    return r
-
-
-@njit(cache=True)
-def _cut(
-    poly_a: FloatArray, poly_b: FloatArray, m: int, far: float, bx: float, by: float, d_sq: float,
-) -> tuple[int, float]:
-    """Clip the cell `poly_a[:m]` (relative to its generator) by the bisector with the generator
-    at `(bx, by)` (relative, `d_sq` its squared distance), unless that bisector lies beyond the
-    cell's farthest vertex (`far`, squared), where it cannot cut it. Returns (m, far); m -1:
-    the buffer is too small."""
-    if m == 0 or 0.25 * d_sq > far * (1.0 + 1e-6):
-        return m, far
-    m = _clip(poly_a, m, bx, by, 0.5 * d_sq, poly_b)
-    if m < 0:
-        return m, far
-    for v in range(m):
-        poly_a[v, 0] = poly_b[v, 0]
-        poly_a[v, 1] = poly_b[v, 1]
-    return m, _far_sq(poly_a, m)
-
-
-_GRID_FROM = 32
-"""Swarms larger than this find each cell's generators ring by ring on a grid (O(n)); smaller
-ones pick them nearest first from the whole swarm (O(n^2), cheaper at that size)."""
-
-
-@njit(cache=True)
-def _swarm_grid(pos: FloatArray, lo: int, hi: int) -> tuple[float, float, float, int, int, IntArray, IntArray]:
-    """A grid of swarm [lo, hi)'s generators: (x0, y0, h, gx, gy, order, cell_start), cells of
-    about one generator each, `order` the swarm's generators (local indices) cell by cell."""
-    m = hi - lo
-    x0 = pos[lo, 0]
-    y0 = pos[lo, 1]
-    x1 = x0
-    y1 = y0
-    for a in range(lo, hi):
-        x0 = min(x0, pos[a, 0])
-        y0 = min(y0, pos[a, 1])
-        x1 = max(x1, pos[a, 0])
-        y1 = max(y1, pos[a, 1])
-    ex = x1 - x0
-    ey = y1 - y0
-    h = max(math.sqrt(ex * ey / m), max(ex, ey) / m)
-    if not h > 0.0:
-        h = 1.0
-    gx = min(int(ex / h) + 1, 4 * m)
-    gy = min(int(ey / h) + 1, 4 * m)
-    ids = np.empty(m, dtype=np.int64)
-    for a in range(lo, hi):
-        ix = min(int((pos[a, 0] - x0) / h), gx - 1)
-        iy = min(int((pos[a, 1] - y0) / h), gy - 1)
-        ids[a - lo] = iy * gx + ix
-    order, cell_start = _counting_sort(ids, gx * gy)
-    return x0, y0, h, gx, gy, order, cell_start
-
-
-@njit(cache=True)
-def _cells(
-    pos: FloatArray, swarm_start: IntArray, area_vertices: FloatArray, density_value: float, tol: float,
-    masses: FloatArray, centroids: FloatArray, costs: FloatArray, cell_buf: FloatArray, cell_count: IntArray,
-    poly_a: FloatArray, poly_b: FloatArray, d_sq: FloatArray, done: BoolArray, cell_area: FloatArray,
-) -> int:
-    """Each swarm's cells (relative to their generators, in `cell_buf[a, :cell_count[a]]`),
-    masses `(n,)`, centroids `(n, 2)` and costs `(n_swarms,)`. Returns _OK, or _COINCIDENT /
-    _DEGENERATE for a step the kernel leaves to `plan_step`.
-
-    The cell is the area clipped by the other generators' bisectors; a bisector at more than the
-    cell's farthest vertex from the generator cannot cut it (every vertex is nearer this one),
-    so the generators are taken nearest first, or ring of grid cells by ring, until the rest
-    are all that far. The clipping order changes rounding only."""
-    n_swarms = swarm_start.shape[0] - 1
-    k = area_vertices.shape[0]
-    tol_sq = tol * tol
-    for s in range(n_swarms):
-        lo = swarm_start[s]
-        hi = swarm_start[s + 1]
-        area_sum = 0.0
-        gridded = hi - lo > _GRID_FROM
-        x0, y0, h, gx, gy = 0.0, 0.0, 1.0, 1, 1
-        order = np.zeros(0, dtype=np.int64)
-        cell_start = np.zeros(2, dtype=np.int64)
-        if gridded:
-            x0, y0, h, gx, gy, order, cell_start = _swarm_grid(pos, lo, hi)
-        for a in range(lo, hi):
-            ax = pos[a, 0]
-            ay = pos[a, 1]
-            for v in range(k):
-                poly_a[v, 0] = area_vertices[v, 0] - ax
-                poly_a[v, 1] = area_vertices[v, 1] - ay
-            m = k
-            far = _far_sq(poly_a, m)
-            if gridded:
-                cx = min(int((ax - x0) / h), gx - 1)
-                cy = min(int((ay - y0) / h), gy - 1)
-                reach = max(max(cx, gx - 1 - cx), max(cy, gy - 1 - cy))
-                for r in range(reach + 1):
-                    # Generators of ring r and beyond are at least (r - 1) h away; rings 0
-                    # and 1 always run (they hold any coincident generator).
-                    if r >= 2 and 0.25 * ((r - 1) * h) ** 2 > far * (1.0 + 1e-6):
-                        break
-                    for iy in range(max(cy - r, 0), min(cy + r, gy - 1) + 1):
-                        edge_row = iy == cy - r or iy == cy + r
-                        step = 1 if edge_row else 2 * r
-                        ix = cx - r
-                        while ix <= cx + r:
-                            if 0 <= ix < gx:
-                                c = iy * gx + ix
-                                for q in range(cell_start[c], cell_start[c + 1]):
-                                    b = lo + order[q]
-                                    if b == a:
-                                        continue
-                                    bx = pos[b, 0] - ax
-                                    by = pos[b, 1] - ay
-                                    dist_sq = bx * bx + by * by
-                                    if dist_sq <= tol_sq:
-                                        return _COINCIDENT
-                                    m, far = _cut(poly_a, poly_b, m, far, bx, by, dist_sq)
-                                    if m < 0:
-                                        return _DEGENERATE
-                            ix += step if r > 0 else 1
-            else:
-                for b in range(lo, hi):
-                    dx = pos[b, 0] - ax
-                    dy = pos[b, 1] - ay
-                    d_sq[b] = dx * dx + dy * dy
-                    done[b] = b == a
-                    if b != a and d_sq[b] <= tol_sq:
-                        return _COINCIDENT
-                while m > 0:
-                    best = -1
-                    best_d = math.inf
-                    for b in range(lo, hi):
-                        if not done[b] and d_sq[b] < best_d:
-                            best = b
-                            best_d = d_sq[b]
-                    if best < 0 or 0.25 * best_d > far * (1.0 + 1e-6):
-                        break
-                    done[best] = True
-                    m, far = _cut(poly_a, poly_b, m, far, pos[best, 0] - ax, pos[best, 1] - ay, best_d)
-                    if m < 0:
-                        return _DEGENERATE
-            if m < 3:
-                m = 0
-            # Uniform moments about the generator (polygon_moments_batch's sums).
-            area2 = 0.0
-            fx = 0.0
-            fy = 0.0
-            polar = 0.0
-            for v in range(m):
-                w = v + 1 if v + 1 < m else 0
-                px = poly_a[v, 0]
-                py = poly_a[v, 1]
-                qx = poly_a[w, 0]
-                qy = poly_a[w, 1]
-                cross = px * qy - qx * py
-                area2 += cross
-                fx += (px + qx) * cross
-                fy += (py + qy) * cross
-                polar += (px * px + px * qx + qx * qx + py * py + py * qy + qy * qy) * cross
-                cell_buf[a, v, 0] = px
-                cell_buf[a, v, 1] = py
-            cell_count[a] = m
-            masses[a] = area2 * 0.5 * density_value
-            centroids[a, 0] = fx / 6.0 * density_value
-            centroids[a, 1] = fy / 6.0 * density_value
-            costs[s] += polar / 12.0 * density_value
-            cell_area[a] = abs(0.5 * area2)
-            area_sum += cell_area[a]
-        # planner.voronoi._assemble: a cell of no mass, or of a rounding residue of the area,
-        # keeps its generator still; the others' centre is the generator plus first / mass.
-        for a in range(lo, hi):
-            if masses[a] > 0.0 and cell_area[a] > NEGLIGIBLE_AREA_REL * area_sum:
-                centroids[a, 0] = pos[a, 0] + centroids[a, 0] / masses[a]
-                centroids[a, 1] = pos[a, 1] + centroids[a, 1] / masses[a]
-            else:
-                masses[a] = 0.0
-                centroids[a, 0] = pos[a, 0]
-                centroids[a, 1] = pos[a, 1]
-    return _OK
+# --------------------------------------------------------------------------- 1. cells: planner.fast_cells
 
 
 # --------------------------------------------------------------------------- 2. Lloyd's law
@@ -346,261 +135,125 @@ def _lloyd(
 # --------------------------------------------------------------------------- 3. neighbours, LPs
 
 
-@njit(cache=True)
-def _neighbour_rows(pos: FloatArray, dist: float) -> IntArray:
-    """`planner.neighbours._grid_table(pos, dist, None)`'s table: (n, k) nearest first, -1 padded."""
-    n = pos.shape[0]
-    lo_x = pos[0, 0]
-    lo_y = pos[0, 1]
-    hi_x = lo_x
-    hi_y = lo_y
-    for a in range(n):
-        lo_x = min(lo_x, pos[a, 0])
-        lo_y = min(lo_y, pos[a, 1])
-        hi_x = max(hi_x, pos[a, 0])
-        hi_y = max(hi_y, pos[a, 1])
-    ex = hi_x - lo_x
-    ey = hi_y - lo_y
-    cell = max(dist, max(ex, ey) / 1.0e6)
-    nx = int(ex // cell) + 1
-    ny = int(ey // cell) + 1
-    ids = np.empty(n, dtype=np.int64)
-    for a in range(n):
-        ids[a] = np.int64((pos[a, 1] - lo_y) // cell) * nx + np.int64((pos[a, 0] - lo_x) // cell)
-    if nx * ny <= 4 * n + 1024:
-        order, cell_start = _counting_sort(ids, nx * ny)
-    else:
-        order = np.argsort(ids, kind="mergesort").astype(np.int64)
-        cell_start = np.zeros(0, dtype=np.int64)
-    sorted_ids = np.empty(n, dtype=np.int64)
-    sorted_pos = np.empty((n, 2))
-    for a in range(n):
-        sorted_ids[a] = ids[order[a]]
-        sorted_pos[a, 0] = pos[order[a], 0]
-        sorted_pos[a, 1] = pos[order[a], 1]
-    dist_sq = dist * dist
-    counts = _grid_count(sorted_pos, sorted_ids, cell_start, nx, dist_sq)
-    width = 0
-    for a in range(n):
-        width = max(width, counts[a])
-    table = np.full((n, width), -1, dtype=np.int64)
-    found = np.zeros(n, dtype=np.int64)
-    _grid_fill(sorted_pos, sorted_ids, cell_start, order, nx, dist_sq, table, found)
-    return table
+_LP_CELLS_PER_DIST = 3
+"""The LP grid's cells are a third of the neighbour distance wide: the 7 x 7 cells around a
+vehicle cover 5.4 dist^2 of candidates where 3 x 3 cells of the distance cover 9 (the disc
+itself is 3.14); measured 8 % off a 10 x 1,000 dense step (a quarter: no better)."""
 
 
 @njit(cache=True)
-def _vehicle_lp(
-    a: int, pos: FloatArray, vel_ref: FloatArray, objective: FloatArray, radius: FloatArray, max_speed: FloatArray,
-    swarm_of: IntArray, table: IntArray, foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray,
-    offsets: FloatArray, fraction: float, lines: FloatArray, projected: FloatArray, area_lines: FloatArray,
-) -> tuple[int, float, float, bool, float]:
-    """Vehicle a's lines (area edges first, then its neighbours nearest first) and LP, as
-    `planner.fast_orca._orca_batch`'s loop body: (status, vx, vy, feasible, violation)."""
+def _vehicle_lines(
+    a: int, pos: FloatArray, vel_ref: FloatArray, radius: FloatArray, max_speed: FloatArray, swarm_of: IntArray,
+    nx: int, order: IntArray, cell_start: IntArray, sorted_ids: IntArray, sorted_pos: FloatArray, rank: IntArray,
+    sorted_vel: FloatArray, sorted_radius: FloatArray, sorted_swarm: IntArray, dist_sq: float, limits: FloatArray,
+    foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray, offsets: FloatArray,
+    fraction: float, lines: FloatArray, cand_key: FloatArray, cand_j: IntArray, area_lines: FloatArray,
+) -> tuple[int, int, float]:
+    """Vehicle a's LP lines into `lines[:m]`: the area edges, then the ORCA lines of the others
+    strictly within the neighbour distance (`sqrt(dist_sq)`), nearest first, ties by index (the
+    order of `planner.neighbours.neighbour_table`'s rows), leaving out each line that permits
+    the whole max-speed disc with room to spare. `limits`: (max |v_ref| over the vehicles,
+    largest radius, neighbour distance, smallest share, largest share). `cand_key`, `cand_j`:
+    (n,) scratch. Returns (status, m, tol): tol is `planner.fast_orca._tolerance`
+    over every line, those left out included, so the LP runs with the tolerance it had.
+
+    A line left out changes nothing (`planner.neighbours`' module docstring): linearProgram2
+    never finds it violated (every result lies within the disc, up to `tol` where a chord is
+    tangent), so linearProgram1 is never run on it, and the bound it puts on another line lies
+    beyond that line's chord, so min/max leave the chord as it was: linearProgram2 runs the
+    same operations on the same numbers. In linearProgram3 its bisector with a violated line
+    does not bind at the minimax point (whose worst violation is positive, its own negative),
+    so the fallback velocity equals the full set's up to rounding. It never is the largest
+    violation either. Most lines at the neighbour distance are such lines: in the bench's
+    dense scene 13 of the ~75 within it are kept."""
     n_edges = normals.shape[0]
     ax = pos[a, 0]
     ay = pos[a, 1]
     vx = vel_ref[a, 0]
     vy = vel_ref[a, 1]
+    speed = max_speed[a]
     if n_edges > 0:
-        if not _boundary_lines(ax, ay, normals, offsets, 0.0, dt, max_speed[a], fraction,
-                               lines, area_lines):
-            return _EMPTY_SHRUNK_AREA, 0.0, 0.0, False, 0.0
+        if not _boundary_lines(ax, ay, normals, offsets, 0.0, dt, speed, fraction, lines, area_lines):
+            return _EMPTY_SHRUNK_AREA, 0, 0.0
+    scale = max(1.0, speed)  # planner.fast_orca._tolerance's scale, over every line
+    for i in range(n_edges):
+        scale = max(scale, abs(lines[i, 0]), abs(lines[i, 1]))
+    here = rank[a]
+    hx = sorted_pos[here, 0]
+    hy = sorted_pos[here, 1]
+    own_swarm = swarm_of[a]
+    own_radius = radius[a]
+    # Beyond `far` no line can cut the disc (planner.neighbours' docstring bound, with this
+    # vehicle's own reference speed w_a: s |u| >= s ((d - R) / tau - |v_a - v_b|) >= `need`,
+    # with `need` the margin the second pass below asks for), so such lines need not be
+    # computed, provided none of them could have raised the tolerance's scale: true when the
+    # area edges alone set it (edges far away: b / dt is large), as no ORCA line's point then
+    # reaches it: |p| <= |v_a| + s |u|, |u| <= |v_a - v_b| + max((R + d) / tau, 2 R / dt)
+    # (legs: |u| <= |v_a - v_b|; the cut-off disc: |u| <= |w| + R / t; overlap: d <= R, t = dt).
+    # Otherwise every line within the distance is computed. Either way the result is the same.
+    w_a = math.hypot(vx, vy)
+    w_max = limits[0]
+    r_pair = own_radius + limits[1]
+    point_max = w_a + limits[4] * (w_a + w_max + max((r_pair + limits[2]) * inv_tau, 2.0 * r_pair * inv_dt))
+    need = speed + w_a + 2.0 * _REL_TOL * scale + 1e-9 * (1.0 + speed + point_max)
+    far = r_pair + (need / limits[3] + w_a + w_max) / inv_tau
+    far_sq = min(far * far, dist_sq) if scale > point_max * (1.0 + 1e-9) else dist_sq
+    # One pass: every line raises the scale; a line that may bind under the scale so far goes
+    # into the sorted rows (cand_key / cand_j hold their keys). The scale only grows, so the
+    # rows hold every line that binds under the final tolerance, and maybe a few more, which
+    # the second pass drops.
     m = n_edges
-    for j in range(table.shape[1]):
-        b = table[a, j]
-        if b < 0:
-            break
-        share = OWN_SWARM_RESPONSIBILITY if swarm_of[a] == swarm_of[b] else foreign
-        px, py, dx, dy = _orca_line(
-            pos[b, 0] - ax, pos[b, 1] - ay, vx - vel_ref[b, 0], vy - vel_ref[b, 1],
-            radius[a] + radius[b], share, vx, vy, inv_tau, inv_dt,
-        )
-        lines[m, 0] = px
-        lines[m, 1] = py
-        lines[m, 2] = dx
-        lines[m, 3] = dy
-        m += 1
-    rx, ry, feasible, worst = _solve_velocity(
-        lines, m, n_edges, objective[a, 0], objective[a, 1], max_speed[a], projected
-    )
-    return _OK, rx, ry, feasible, worst
-
-
-# --------------------------------------------------------------------------- 5. safety pass
-
-
-@njit(cache=True)
-def _pair_factor(rpx: float, rpy: float, dpx: float, dpy: float, contact: float) -> float:
-    """`planner.safety._pair_factors` for one pair: rel. position x_j - x_i, rel. displacement
-    (v_j - v_i) dt, contact distance r_i + r_j + f."""
-    dist_sq = rpx * rpx + rpy * rpy
-    disp_sq = dpx * dpx + dpy * dpy
-    b = rpx * dpx + rpy * dpy
-    contact_sq = contact * contact
-    if dist_sq < contact_sq:
-        return 0.0 if b < 0.0 else 1.0
-    if not (b < 0.0 and disp_sq > 0.0):
-        return 1.0
-    s_star = min(max(-b / disp_sq, 0.0), 1.0)
-    closest_sq = dist_sq + 2.0 * s_star * b + s_star * s_star * disp_sq
-    if not closest_sq < contact_sq:
-        return 1.0
-    gap = math.sqrt(dist_sq) - contact
-    target = contact + min(CONTACT_BUFFER_M, 0.5 * gap)
-    c = dist_sq - target * target
-    disc = max(b * b - disp_sq * c, 0.0)
-    first_touch = c / (-b + math.sqrt(disc))
-    return min(max(first_touch, 0.0), 1.0)
-
-
-@njit(cache=True)
-def _candidate_pairs(pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float) -> IntArray:
-    """`planner.safety._candidates`: pairs (i < j) that can touch within the step, (p, 2)."""
-    n = pos.shape[0]
-    reach = np.empty(n)
-    reach_max = 0.0
-    for a in range(n):
-        reach[a] = radii[a] + math.hypot(vel[a, 0], vel[a, 1]) * dt
-        reach_max = max(reach_max, reach[a])
-    bound = 2.0 * reach_max + floor_m
-    bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    # Every pair passing the exact test below lies strictly within `bound`: in the rows.
-    table = _neighbour_rows(pos, bound)
-    count = 0
-    for a in range(n):
-        for c in range(table.shape[1]):
-            if table[a, c] > a:
-                count += 1
-    pairs = np.empty((count, 2), dtype=np.int64)
-    count = 0
-    for a in range(n):
-        for c in range(table.shape[1]):
-            b = table[a, c]
-            if b > a:
-                pair_bound = reach[a] + reach[b] + floor_m
-                pair_bound += _CANDIDATE_SLACK_REL * (1.0 + pair_bound)
-                dx = pos[b, 0] - pos[a, 0]
-                dy = pos[b, 1] - pos[a, 1]
-                if dx * dx + dy * dy < pair_bound * pair_bound:
-                    pairs[count, 0] = a
-                    pairs[count, 1] = b
-                    count += 1
-    return pairs[:count]
-
-
-@njit(cache=True)
-def _factors(
-    pairs: IntArray, pos: FloatArray, vel: FloatArray, scale: FloatArray, radii: FloatArray, dt: float, floor_m: float,
-    factor: FloatArray,
-) -> int:
-    """Every candidate pair's factor for the scaled velocities into `factor`; returns how many
-    pairs are in conflict (factor < 1)."""
-    conflicts = 0
-    for q in range(pairs.shape[0]):
-        i = pairs[q, 0]
-        j = pairs[q, 1]
-        factor[q] = _pair_factor(
-            pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1],
-            (scale[j] * vel[j, 0] - scale[i] * vel[i, 0]) * dt,
-            (scale[j] * vel[j, 1] - scale[i] * vel[i, 1]) * dt,
-            radii[i] + radii[j] + floor_m,
-        )
-        if factor[q] < 1.0:
-            conflicts += 1
-    return conflicts
-
-
-@njit(cache=True)
-def _group_caps(
-    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, group: IntArray, scale: FloatArray,
-) -> None:
-    """`planner.safety._group_caps`: each vehicle's half-gap cap toward the vehicles of other
-    groups (other planners' views) into `scale`."""
-    n = pos.shape[0]
-    for a in range(n):
-        scale[a] = 1.0
-    if n < 2:
-        return
-    r_max = 0.0
-    v_max = 0.0
-    for a in range(n):
-        r_max = max(r_max, radii[a])
-        v_max = max(v_max, math.hypot(vel[a, 0], vel[a, 1]))
-    bound = 2.0 * r_max + floor_m + 4.0 * v_max * dt
-    bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    table = _neighbour_rows(pos, bound)
-    for i in range(n):
-        for c in range(table.shape[1]):
-            j = table[i, c]
-            if j < 0:
-                break
-            if j <= i or group[i] == group[j]:
+    for row_offset in range(-_LP_CELLS_PER_DIST, _LP_CELLS_PER_DIST + 1):
+        start, stop = _row_block(sorted_ids, cell_start, nx, here, row_offset, _LP_CELLS_PER_DIST)
+        for s in range(start, stop):
+            rx = sorted_pos[s, 0] - hx
+            ry = sorted_pos[s, 1] - hy
+            d_sq = rx * rx + ry * ry
+            if d_sq >= far_sq or s == here:
                 continue
-            px = pos[j, 0] - pos[i, 0]
-            py = pos[j, 1] - pos[i, 1]
-            dist = math.hypot(px, py)
-            if not dist > 0.0:
+            # The sorted copies hold the same numbers: rp = p_b - p_a as before, bit for bit.
+            share = OWN_SWARM_RESPONSIBILITY if own_swarm == sorted_swarm[s] else foreign
+            px, py, dx, dy = _orca_line(
+                sorted_pos[s, 0] - ax, sorted_pos[s, 1] - ay, vx - sorted_vel[s, 0], vy - sorted_vel[s, 1],
+                own_radius + sorted_radius[s], share, vx, vy, inv_tau, inv_dt,
+            )
+            scale = max(scale, abs(px), abs(py))
+            # Permitted: det(d, v - p) >= 0, so the whole disc |v| <= V (+ tol, where a chord
+            # is tangent) is when det(d, p) <= -(V + tol); one more tol keeps rounding clear.
+            if dx * py - dy * px < -(speed + 2.0 * _REL_TOL * scale):
                 continue
-            ux = px / dist
-            uy = py / dist
-            gap = dist - (radii[i] + radii[j] + floor_m)
-            budget = 0.5 * (gap - min(CONTACT_BUFFER_M, 0.5 * gap)) if gap > 0.0 else 0.0
-            closing = 1.0 * (vel[i, 0] * ux + vel[i, 1] * uy) * dt
-            if closing > budget:
-                scale[i] = min(scale[i], budget / closing)
-            closing = -1.0 * (vel[j, 0] * ux + vel[j, 1] * uy) * dt
-            if closing > budget:
-                scale[j] = min(scale[j], budget / closing)
+            b = order[s]
+            slot = m
+            while slot > n_edges and (
+                cand_key[slot - n_edges - 1] > d_sq
+                or (cand_key[slot - n_edges - 1] == d_sq and cand_j[slot - n_edges - 1] > b)
+            ):
+                for col in range(4):
+                    lines[slot, col] = lines[slot - 1, col]
+                cand_key[slot - n_edges] = cand_key[slot - n_edges - 1]
+                cand_j[slot - n_edges] = cand_j[slot - n_edges - 1]
+                slot -= 1
+            lines[slot, 0] = px
+            lines[slot, 1] = py
+            lines[slot, 2] = dx
+            lines[slot, 3] = dy
+            cand_key[slot - n_edges] = d_sq
+            cand_j[slot - n_edges] = b
+            m += 1
+    tol = _REL_TOL * scale
+    vacuous = -(speed + 2.0 * tol)
+    kept = n_edges
+    for q in range(n_edges, m):
+        if lines[q, 2] * lines[q, 1] - lines[q, 3] * lines[q, 0] < vacuous:
+            continue
+        if kept != q:
+            for col in range(4):
+                lines[kept, col] = lines[q, col]
+        kept += 1
+    return _OK, kept, tol
 
 
-@njit(cache=True)
-def _safety(
-    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, max_rounds: int, group: IntArray,
-    use_groups: bool, out_vel: FloatArray, limited: BoolArray, stopped: BoolArray,
-) -> bool:
-    """`planner.safety.safety_pass(..., pairs="candidates", groups=group if use_groups)`: the
-    safe velocities into `out_vel`, the limited and stopped masks; returns whether the fallback
-    was needed."""
-    n = pos.shape[0]
-    pairs = _candidate_pairs(pos, vel, radii, dt, floor_m)
-    p = pairs.shape[0]
-    scale = np.ones(n)
-    if use_groups:
-        _group_caps(pos, vel, radii, dt, floor_m, group, scale)
-    factor = np.empty(p)
-    per_vehicle = np.empty(n)
-    fallback = False
-    rounds = 0
-    conflicts = _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor)
-    while conflicts > 0:
-        rounds += 1
-        if rounds <= max_rounds:
-            per_vehicle[:] = 1.0
-            for q in range(p):
-                if factor[q] < 1.0:
-                    i = pairs[q, 0]
-                    j = pairs[q, 1]
-                    per_vehicle[i] = min(per_vehicle[i], factor[q])
-                    per_vehicle[j] = min(per_vehicle[j], factor[q])
-            for a in range(n):
-                scale[a] = scale[a] * per_vehicle[a]
-        else:
-            fallback = True
-            for q in range(p):
-                if factor[q] < 1.0:
-                    scale[pairs[q, 0]] = 0.0
-                    scale[pairs[q, 1]] = 0.0
-        conflicts = _factors(pairs, pos, vel, scale, radii, dt, floor_m, factor)
-        if rounds > max_rounds + n + 1:
-            break
-    for a in range(n):
-        out_vel[a, 0] = scale[a] * vel[a, 0]
-        out_vel[a, 1] = scale[a] * vel[a, 1]
-        moving = math.sqrt(vel[a, 0] * vel[a, 0] + vel[a, 1] * vel[a, 1]) > 0.0
-        limited[a] = scale[a] < 1.0 and moving
-        stopped[a] = scale[a] == 0.0 and moving
-    return fallback
+# --------------------------------------------------------------------------- 5. safety pass: planner.fast_safety
 
 
 # --------------------------------------------------------------------------- the step
@@ -664,12 +317,27 @@ def _step_kernel(
         for a in range(n):
             w_max = max(w_max, math.hypot(vel[a, 0], vel[a, 1]))
     dist = 2.0 * r_max + tau * ((v_max + w_max) / fp[_F_MIN_SHARE] + 2.0 * w_max) + fp[_F_MARGIN]
-    table = _neighbour_rows(pos, dist)
+    # The vehicles on a grid of a third of the neighbour distance, for every view's LPs and
+    # the deadlock resolution's head-on pairs.
+    nx, order, cell_start, sorted_ids, sorted_pos, rank = _grid(pos, dist / _LP_CELLS_PER_DIST)
+    dist_sq = dist * dist
+    # Per-vehicle values in the grid's order, so that a vehicle's neighbours are read from
+    # contiguous memory; the vehicles' LPs run in that order too (neighbouring vehicles share
+    # their candidates, which stay in cache). Each LP is independent of the others.
+    sorted_vel = np.empty((n, 2))
+    sorted_radius = np.empty(n)
+    sorted_swarm = np.empty(n, dtype=np.int64)
+    limits = np.array([0.0, r_max, dist, fp[_F_MIN_SHARE], max(OWN_SWARM_RESPONSIBILITY, fp[_F_FOREIGN])])
+    for q in range(n):
+        sorted_radius[q] = radius[order[q]]
+        sorted_swarm[q] = swarm_of[order[q]]
     n_edges = normals.shape[0]
-    size = max(table.shape[1] + n_edges, 1)
+    size = n + n_edges
     lines = np.empty((size, 4))
     projected = np.empty((size, 4))
     area_lines = np.empty((max(n_edges, 1), 4))
+    cand_key = np.empty(n)
+    cand_j = np.empty(n, dtype=np.int64)
     pref = np.empty((n, 2))
     lp_v = np.empty((n, 2))
     objective = np.empty((n, 2))
@@ -690,7 +358,14 @@ def _step_kernel(
     for view in range(view_gain.shape[0]):
         _lloyd(pos, out_centroid, view_gain[view], max_speed, deadband, pref)
         vel_ref = pref if preferred else vel
-        for a in range(n):
+        ref_max = 0.0
+        for q in range(n):
+            sorted_vel[q, 0] = vel_ref[order[q], 0]
+            sorted_vel[q, 1] = vel_ref[order[q], 1]
+            ref_max = max(ref_max, math.hypot(sorted_vel[q, 0], sorted_vel[q, 1]))
+        limits[0] = ref_max
+        for q in range(n):
+            a = order[q]
             lp_v[a, 0] = 0.0
             lp_v[a, 1] = 0.0
             infeasible[a] = False
@@ -698,12 +373,17 @@ def _step_kernel(
             side[a] = False
             hold[a] = False
             if view_target[view, a]:
-                st, rx, ry, ok, worst = _vehicle_lp(
-                    a, pos, vel_ref, pref, radius, max_speed, swarm_of, table, foreign,
-                    inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, projected, area_lines,
+                st, m, tol = _vehicle_lines(
+                    a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start, sorted_ids,
+                    sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm, dist_sq, limits, foreign,
+                    inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, cand_key, cand_j,
+                    area_lines,
                 )
                 if st != _OK:
                     return st, False
+                rx, ry, ok, worst = _solve_velocity_tol(
+                    lines, m, n_edges, pref[a, 0], pref[a, 1], max_speed[a], projected, tol
+                )
                 lp_v[a, 0] = rx
                 lp_v[a, 1] = ry
                 infeasible[a] = not ok
@@ -720,31 +400,48 @@ def _step_kernel(
                               and progress < fp[_F_MAX_PROGRESS] * speed_sq)
                 any_blocked = any_blocked or blocked[a]
             if any_blocked:
+                # A head-on pair is close: d <= r_i + r_j + (|u_i| + |u_j|) tau, at most
+                # 2 r_max + 2 v_max tau (|u| <= the max speed; the relative margin keeps
+                # rounding inside), within the LP grid's block (the neighbour distance is
+                # larger). Only a pair with a blocked vehicle can sidestep one (`side` is
+                # masked by `blocked` below), so only the blocked vehicles' blocks are read;
+                # each pair is evaluated lower index first, as planner.deadlock does.
+                head_on = (2.0 * r_max + 2.0 * v_max * tau) * (1.0 + 1e-9) + 1e-9
+                head_on_sq = head_on * head_on
                 cos_min = fp[_F_COS_HEAD]
-                for i in range(n):
-                    si = math.hypot(pref[i, 0], pref[i, 1])
-                    for c in range(table.shape[1]):
-                        j = table[i, c]
-                        if j < 0:
-                            break
-                        if j <= i:
-                            continue
-                        sj = math.hypot(pref[j, 0], pref[j, 1])
-                        dx = pos[j, 0] - pos[i, 0]
-                        dy = pos[j, 1] - pos[i, 1]
-                        d = math.hypot(dx, dy)
-                        close = d <= radius[i] + radius[j] + (si + sj) * tau
-                        faces_i = pref[i, 0] * dx + pref[i, 1] * dy > cos_min * si * d
-                        faces_j = -(pref[j, 0] * dx + pref[j, 1] * dy) > cos_min * sj * d
-                        gix = out_centroid[i, 0] - pos[i, 0]
-                        giy = out_centroid[i, 1] - pos[i, 1]
-                        gjx = out_centroid[j, 0] - pos[j, 0]
-                        gjy = out_centroid[j, 1] - pos[j, 1]
-                        beyond_i = gix * dx + giy * dy > d * d
-                        beyond_j = -(gjx * dx + gjy * dy) > d * d
-                        if close and faces_i and faces_j and beyond_i and beyond_j and d > 0.0:
-                            side[i] = True
-                            side[j] = True
+                for first in range(n):
+                    if not blocked[first]:
+                        continue
+                    here = rank[first]
+                    hx = sorted_pos[here, 0]
+                    hy = sorted_pos[here, 1]
+                    for row_offset in range(-_LP_CELLS_PER_DIST, _LP_CELLS_PER_DIST + 1):
+                        start, stop = _row_block(sorted_ids, cell_start, nx, here, row_offset,
+                                                 _LP_CELLS_PER_DIST)
+                        for t in range(start, stop):
+                            ox = sorted_pos[t, 0] - hx
+                            oy = sorted_pos[t, 1] - hy
+                            if t == here or ox * ox + oy * oy >= head_on_sq:
+                                continue
+                            i = min(first, order[t])
+                            j = max(first, order[t])
+                            si = math.hypot(pref[i, 0], pref[i, 1])
+                            sj = math.hypot(pref[j, 0], pref[j, 1])
+                            dx = pos[j, 0] - pos[i, 0]
+                            dy = pos[j, 1] - pos[i, 1]
+                            d = math.hypot(dx, dy)
+                            close = d <= radius[i] + radius[j] + (si + sj) * tau
+                            faces_i = pref[i, 0] * dx + pref[i, 1] * dy > cos_min * si * d
+                            faces_j = -(pref[j, 0] * dx + pref[j, 1] * dy) > cos_min * sj * d
+                            gix = out_centroid[i, 0] - pos[i, 0]
+                            giy = out_centroid[i, 1] - pos[i, 1]
+                            gjx = out_centroid[j, 0] - pos[j, 0]
+                            gjy = out_centroid[j, 1] - pos[j, 1]
+                            beyond_i = gix * dx + giy * dy > d * d
+                            beyond_j = -(gjx * dx + gjy * dy) > d * d
+                            if close and faces_i and faces_j and beyond_i and beyond_j and d > 0.0:
+                                side[i] = True
+                                side[j] = True
                 turn_c = fp[_F_TURN_COS]
                 turn_s = fp[_F_TURN_SIN]
                 for a in range(n):
@@ -754,13 +451,18 @@ def _step_kernel(
                         uy = pref[a, 1]
                         objective[a, 0] = turn_c * ux + turn_s * uy
                         objective[a, 1] = -turn_s * ux + turn_c * uy
-                        st, rx, ry, ok, worst = _vehicle_lp(
-                            a, pos, vel_ref, objective, radius, max_speed, swarm_of, table,
-                            foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines,
-                            projected, area_lines,
+                        st, m, tol = _vehicle_lines(
+                            a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start,
+                            sorted_ids, sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm,
+                            dist_sq, limits, foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction,
+                            lines, cand_key, cand_j, area_lines,
                         )
                         if st != _OK:
                             return st, False
+                        rx, ry, ok, worst = _solve_velocity_tol(
+                            lines, m, n_edges, objective[a, 0], objective[a, 1], max_speed[a],
+                            projected, tol,
+                        )
                         lp_v[a, 0] = rx
                         lp_v[a, 1] = ry
                         infeasible[a] = not ok
