@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from bridge.errors import CommandRejectedError, LinkTimeoutError, SwarmcoverError
+from bridge.flight.base import FlightParts
 from bridge.flight.constants import (
     HOVER_SETPOINT_LIFE_S,
 )
@@ -26,7 +27,7 @@ from bridge.mavlink.codecs import MavLandedState
 LOG = logging.getLogger(__name__)
 
 
-class Commanding:
+class Commanding(FlightParts):
     """`SwarmFlight`'s commands to its own vehicles (a part of it)."""
 
     # --- helpers -------------------------------------------------------------------------

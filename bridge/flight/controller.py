@@ -98,7 +98,6 @@ from bridge.flight.state import (  # noqa: F401 - the flight's types stay import
 from bridge.flight.tracking import TrackingParams, TrackTable
 from bridge.flight.traffic import TrafficIntake
 from bridge.mavlink.link import Stamped, VehicleLink
-from bridge.mavlink.streamer import SetpointStreamer
 from planner.algorithm import SwarmParams, plan_step
 
 LOG = logging.getLogger(__name__)
@@ -131,7 +130,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self.clock = clock
         self.tlog_dir = tlog_dir
         self.on_status = on_status
-        self.autopilot: Any = autopilot
+        self.autopilot = autopilot
         """A strategy forced on every vehicle, or None: each vehicle's from its heartbeat."""
         self._link_factory = link_factory
         """Builds every link (own and observe), called as `VehicleLink(name, url, system_id=...,
@@ -157,38 +156,38 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             filter_params=TRACK_FILTER,
         )
         self._tracks_lock = threading.Lock()
-        self._enu_memo: OrderedDict[tuple[float, float, float], tuple[float, float, float]] = OrderedDict()
+        self._enu_memo = OrderedDict()
         self._enu_memo_lock = threading.Lock()
         self._own_tracks = TrackTable(self.tracks.params, filter_params=TRACK_FILTER)
-        self._track_swarm: dict[int, str | None] = {}
-        self._own: list[OwnVehicle] = []
-        self._observers: list[VehicleLink] = []
-        self._streamer: SetpointStreamer | None = None
+        self._track_swarm = {}
+        self._own = []
+        self._observers = []
+        self._streamer = None
         self._phase = "connecting"
         self._start_s = clock()
         self.report.start_monotonic_s = self._start_s
-        self._flight_start_s: float | None = None
-        self._plan_times_s: list[float] = []
-        self._calm_since_s: float | None = None
-        self._last_clearance: float | None = None
-        self._last_cost: float | None = None
+        self._flight_start_s = None
+        self._plan_times_s = []
+        self._calm_since_s = None
+        self._last_clearance = None
+        self._last_cost = None
         self._last_cost_s = -math.inf
-        self._last_cells: tuple[tuple[str, ...], tuple[Any, ...], tuple[Any, ...]] = ((), (), ())
+        self._last_cells = ((), (), ())
         """The vehicles, cells and targets of the status (`StatusReporting._note_step`)."""
         self._status_stop = threading.Event()
         self._planner_failures = 0
-        self._rejoin_refusal: CommandRejectedError | None = None
+        self._rejoin_refusal = None
         """A rejoin's refused OFFBOARD under ``on_command_refused: hold_all`` (set by the job thread)."""
-        self._recent_age: dict[str, RecentMax] = {}
-        self._settle_history: dict[str, deque[tuple[float, np.ndarray]]] = {}
-        self._recent_speed: dict[str, RecentMax] = {}
+        self._recent_age = {}
+        self._settle_history = {}
+        self._recent_speed = {}
         self._recent_inconsistency = RecentMax(INCONSISTENCY_MARGIN_WINDOW_S)
         """The own vehicles' largest estimator inconsistency over its window (`_inconsistency_margin_m`)."""
         self._lag = LagEstimate()
         self._last_timesync_s = -math.inf
-        self._outside_warned: set[str] = set()
+        self._outside_warned = set()
         """Own vehicles already reported outside the area (said once each)."""
-        self._tracking_samples: list[float] = []
+        self._tracking_samples = []
         """Every |achieved - commanded| horizontal velocity sample of the own vehicles (reported)."""
         self._names_by_icao = {v.icao_address: v for v in mission.vehicles if v.icao_address is not None}
         self._own_names = {v.name for v in mission.own_vehicles}
@@ -327,7 +326,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             local = own.link.latest("local")
             fresh = local is not None and now_s - local.received_s <= self.settings.stale_after_s
             self._filter_alt(own)
-            if fresh and local.received_s != own.last_sample_s:
+            # (`fresh` implies `local is not None`: said again for the type checker)
+            if fresh and local is not None and local.received_s != own.last_sample_s:
                 pos, vel = self._filter_own(own, local)
                 own.last_fresh_s = local.received_s
                 if own.state == VehicleState.ACTIVE and own.last_cmd_enu_m_s is not None:

@@ -156,7 +156,7 @@ class CvFilter:
         """The reported velocity's estimated bias (axes,), m/s: zeros without the bias state."""
         if self._dim == 2:
             return np.zeros(self.params.axes)
-        return self.x[:, 2].copy()
+        return np.array(self.x[:, 2], dtype=np.float64)  # a copy
 
     def update(self, t_s: float, pos_m: NDArray[np.float64] | tuple[float, ...] | float,
                vel_m_s: NDArray[np.float64] | tuple[float, ...] | float | None = None) -> bool:

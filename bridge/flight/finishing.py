@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from bridge.errors import CommandRejectedError, LinkTimeoutError
+from bridge.flight.base import FlightParts
 from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
@@ -13,7 +14,7 @@ from bridge.flight.state import (
 from bridge.mavlink.codecs import MavLandedState
 
 
-class Finishing:
+class Finishing(FlightParts):
     """`SwarmFlight`'s end (a part of it: it uses the flight's own vehicles and links)."""
 
     # --- finishing -----------------------------------------------------------------------

@@ -7,6 +7,7 @@ from __future__ import annotations
 import logging
 from dataclasses import replace
 
+from bridge.flight.base import FlightParts
 from bridge.flight.constants import (
     EDGE_HORIZON_PER_RESPONSE,
     INCONSISTENCY_FLOOR_M_S,
@@ -20,7 +21,7 @@ from planner.algorithm import AvoidanceParams
 LOG = logging.getLogger(__name__)
 
 
-class Margins:
+class Margins(FlightParts):
     """`SwarmFlight`'s margins (a part of it: it uses the flight's filters, lag fit and report)."""
 
     def _margin_m(self, swarm: str, now_s: float, age_s: float, *, speed_m_s: float = 0.0,

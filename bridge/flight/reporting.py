@@ -7,10 +7,11 @@ import dataclasses
 import logging
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
+from bridge.flight.base import CellsAndTargets, FlightParts
 from bridge.flight.constants import (
     STATUS_EVENTS,
     STATUS_LOG_PERIOD_S,
@@ -22,13 +23,16 @@ from bridge.flight.state import (
     VehicleStatus,
 )
 
+if TYPE_CHECKING:
+    from planner.algorithm import StepResult
+
 LOG = logging.getLogger(__name__)
 
 
-class StatusReporting:
+class StatusReporting(FlightParts):
     """`SwarmFlight`'s status (a part of it)."""
 
-    def _note_step(self, now_s: float, *, step: Any, positions: np.ndarray, clearance: float | None,
+    def _note_step(self, now_s: float, *, step: StepResult, positions: np.ndarray, clearance: float | None,
                    vehicles: Sequence[str] = ()) -> None:
         """Keep the figures the status shows; the coverage cost, the cells and the targets only a
         few times a second (`STATUS_PLAN_PERIOD_S`)."""
@@ -36,9 +40,16 @@ class StatusReporting:
         if now_s - self._last_cost_s >= STATUS_PLAN_PERIOD_S:
             self._last_cost_s = now_s
             try:
+                from planner.freecells import FreeTessellation, coverage_cost_free
                 from planner.voronoi import coverage_cost
 
-                self._last_cost = float(coverage_cost(positions, step.tessellations[0], self.mission.density))
+                tess = step.tessellations[0]
+                # In a free space F the cells are cut by it: their cost is over F (coverage_cost
+                # takes only convex cells, and raised on these, so the status had no cost).
+                if isinstance(tess, FreeTessellation):
+                    self._last_cost = coverage_cost_free(tess)
+                else:
+                    self._last_cost = float(coverage_cost(positions, tess, self.mission.density))
             except Exception:  # noqa: BLE001 - the live view must never stop a flight
                 self._last_cost = None
             try:
@@ -119,7 +130,7 @@ class StatusReporting:
 _STATUS_DECIMALS = 2
 
 
-def _cells_and_targets(vehicles: Sequence[str], step: Any) -> tuple[tuple[str, ...], tuple[Any, ...], tuple[Any, ...]]:
+def _cells_and_targets(vehicles: Sequence[str], step: StepResult) -> CellsAndTargets:
     """The own swarm's cells (`(k_i, 2)` each) and targets (`(n, 2)`) of a planner step as plain
     tuples, in `vehicles` order; empty when the step does not match the vehicles."""
     tess = step.tessellations[0]

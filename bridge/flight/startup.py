@@ -6,12 +6,12 @@ from __future__ import annotations
 import logging
 import time
 from functools import partial
-from typing import Any
 
 import numpy as np
 
-from bridge.autopilots import autopilot_for
+from bridge.autopilots import Autopilot, autopilot_for
 from bridge.errors import LinkTimeoutError, PreflightError
+from bridge.flight.base import FlightParts
 from bridge.flight.constants import (
     HOVER_SETPOINT_LIFE_S,
     PREARM_REASON_WAIT_S,
@@ -35,7 +35,7 @@ from planner.warmup import timing_scene, warm_up
 LOG = logging.getLogger(__name__)
 
 
-class StartupSequence:
+class StartupSequence(FlightParts):
     """`SwarmFlight`'s steps before the control loop (a part of it: it uses the flight's state)."""
 
     # --- 1. connect ----------------------------------------------------------------------
@@ -91,7 +91,9 @@ class StartupSequence:
         # The firmware is known from the first heartbeat: refuse others before asking anything.
         foreign = []
         for own in self._own:
-            hb = own.link.latest("heartbeat").value
+            first = own.link.latest("heartbeat")
+            assert first is not None  # every vehicle without a heartbeat raised above
+            hb = first.value
             own.autopilot = _choose_autopilot(self.autopilot, hb)
             if own.autopilot is None:
                 wanted = "PX4 or ArduPilot" if self.autopilot is None else self.autopilot.name
@@ -167,7 +169,9 @@ class StartupSequence:
         timeout_s = self.settings.telemetry_timeout_s
         for own in self._own:
             name = own.target.name
-            hb: codecs.Heartbeat = own.link.latest("heartbeat").value
+            heartbeat = own.link.latest("heartbeat")
+            assert heartbeat is not None  # _connect raised for every vehicle without one
+            hb: codecs.Heartbeat = heartbeat.value
             try:
                 home: codecs.HomePosition = own.link.wait_for("home", timeout_s=timeout_s).value
                 gps: codecs.GpsRaw = own.link.wait_for("gps", timeout_s=timeout_s).value
@@ -198,7 +202,9 @@ class StartupSequence:
             own.frame = VehicleFrame.from_home(home.lat_deg, home.lon_deg, home.alt_amsl_m, self.mission.frame)
             pos = own.frame.local_ned_to_mission_enu(np.array(local.pos_ned_m))
             own.last_pos_enu_m = pos[:2]
-            own.last_fresh_s = own.link.latest("local").received_s
+            latest_local = own.link.latest("local")
+            assert latest_local is not None  # waited for above
+            own.last_fresh_s = latest_local.received_s
             own.last_pos_time_s = own.last_fresh_s
             own.last_pos_time_boot_s = local.time_boot_s
             inside = self.mission.area.contains(pos[None, :2], tol_m=self.settings.area_tol_m)
@@ -474,7 +480,7 @@ def _autopilot_name(autopilot: int) -> str:
         return f"MAV_AUTOPILOT {autopilot}"
 
 
-def _choose_autopilot(forced: Any, heartbeat: codecs.Heartbeat) -> Any:
+def _choose_autopilot(forced: Autopilot | None, heartbeat: codecs.Heartbeat) -> Autopilot | None:
     """The strategy of a vehicle: `forced` if given and it fits the heartbeat, else the registry's."""
     if forced is not None:
         return forced if forced.detects(heartbeat) else None
