@@ -265,7 +265,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                     try:
                         converged = self._plan_and_command(active, now_s)
                         self._planner_failures = 0
-                    except Exception as exc:  # noqa: BLE001 - one bad step must not drop the swarm
+                    except Exception as exc:  # one bad step must not drop the swarm
                         converged = False
                         self._planner_failed(active, exc)
                     self._check_overrun()

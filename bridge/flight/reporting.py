@@ -50,11 +50,11 @@ class StatusReporting(FlightParts):
                     self._last_cost = coverage_cost_free(tess)
                 else:
                     self._last_cost = float(coverage_cost(positions, tess, self.mission.density))
-            except Exception:  # noqa: BLE001 - the live view must never stop a flight
+            except Exception:  # the live view must never stop a flight
                 self._last_cost = None
             try:
                 self._last_cells = _cells_and_targets(vehicles, step)
-            except Exception:  # noqa: BLE001 - the live view must never stop a flight
+            except Exception:  # the live view must never stop a flight
                 self._last_cells = ((), (), ())
 
     def _status_loop(self) -> None:
@@ -66,7 +66,7 @@ class StatusReporting(FlightParts):
                 last_log_s = now_s
                 try:
                     status = self.status()
-                except Exception:  # noqa: BLE001
+                except Exception:  # the status log must never stop a flight
                     continue
                 LOG.info("[%s] %s: %d steps, clearance %s m, cost %s", self.mission.own, status.phase,
                          status.steps, _fmt_opt(status.min_clearance_m), _fmt_opt(status.coverage_cost),
@@ -122,7 +122,7 @@ class StatusReporting(FlightParts):
             return
         try:
             self.on_status(self.status())
-        except Exception:  # noqa: BLE001 - the live view must never stop a flight
+        except Exception:  # the live view must never stop a flight
             LOG.exception("status callback failed")
 
 
