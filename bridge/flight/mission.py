@@ -5,12 +5,19 @@ plan by `swarm_mission_from_plan`), its vehicles (`VehicleTarget`) and the fligh
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING
 
 from bridge.flight.tracking import MarginModel
 from bridge.mission.geo import MissionFrame
 from planner.algorithm import AvoidanceParams, SwarmParams
 from planner.freespace import FreeSpace
+
+if TYPE_CHECKING:
+    from bridge.mavlink.signing import LinkSigning
+    from bridge.mission.plan import MissionPlan
+    from bridge.mission.schema import SwarmSpec
+    from planner.area import ConvexArea
+    from planner.density import Density
 
 #: The measured margin covers this many standard deviations of the filters' position uncertainty.
 MEASURED_MARGIN_K_SIGMA = 3.0
@@ -39,10 +46,9 @@ class SwarmMission:
 
     mission_name: str
     frame: MissionFrame
-    area: Any
-    """`planner.area.ConvexArea` in mission ENU."""
-    density: Any
-    """`planner.density.Density`."""
+    area: ConvexArea
+    """In mission ENU."""
+    density: Density
     swarms: tuple[SwarmParams, ...]
     """Every swarm of the mission (for the radii and names of other swarms)."""
     own: str
@@ -83,8 +89,8 @@ class SwarmMission:
                 return model
         params = next(s for s in self.swarms if s.name == swarm)
         return MarginModel(base_m=params.safety_margin_m)
-    signing: Any = field(default=None, repr=False)
-    """`bridge.mavlink.signing.LinkSigning` of every link, or None (unsigned)."""
+    signing: LinkSigning | None = field(default=None, repr=False)
+    """The signing of every link, or None (unsigned)."""
     free_space: FreeSpace | None = None
     """The free space F (`area` minus the no-fly zones, or a non-convex area; `area` is then its
     convex hull), or None: the planner flies in F and every setpoint keeps the discs in it."""
@@ -181,7 +187,7 @@ def vehicle_name(swarm: str, index: int) -> str:
     return f"{swarm}-{index}"
 
 
-def swarm_mission_from_plan(plan: Any, swarm: str) -> SwarmMission:
+def swarm_mission_from_plan(plan: MissionPlan, swarm: str) -> SwarmMission:
     """Build the `SwarmMission` of swarm `swarm` from a resolved `bridge.mission` MissionPlan."""
     from bridge.errors import ConfigError
     from bridge.mavlink.signing import link_signing_from_plan
@@ -221,7 +227,7 @@ def swarm_mission_from_plan(plan: Any, swarm: str) -> SwarmMission:
     )
 
 
-def margin_model_from_spec(spec: Any, params: SwarmParams, *, measured: bool = True) -> MarginModel:
+def margin_model_from_spec(spec: SwarmSpec, params: SwarmParams, *, measured: bool = True) -> MarginModel:
     """A swarm's `MarginModel` from its mission entry (`SwarmSpec`) and planner parameters:
     pinned by its `auto_margin`, else measured in flight (`control.measured_margin`), else its
     fixed `safety_margin_m` only."""
