@@ -139,7 +139,7 @@ class TrafficIntake(FlightParts):
                 if heard is not None and heard.age_s < age_s:
                     age_s, pos = heard.age_s, np.array(heard.pos_enu_m)
                 inflation = min(self.mission.own_params.max_speed_m_s * age_s, self.tracks.params.max_inflation_m)
-                sigma = own.kf.position_sigma_m(own.kf.t_s) if own.kf.t_s is not None else 0.0  # started
+                sigma = own.kf.position_sigma_m(own.kf.t_s) if own.kf.t_s is not None else 0.0  # = kf.started
                 inflation += self.mission.margin_model(self.mission.own).noise_m(sigma)
                 out.append((_obstacle_params(f"own-{own.target.name}", self.mission.own_params.radius_m, inflation),
                             np.array([pos]), np.zeros((1, 2))))
