@@ -178,7 +178,7 @@ def _check_starts_in_area(
             dist = float(area.boundary_distance_m(p))
             if dist < -1e-9:
                 errs.add(field, f"start ({p[0]:.3f}, {p[1]:.3f}) m is outside the area by {-dist:.3f} m")
-            labelled.append((field, f"{swarm.name}[{v}]", p, swarm.radius_m))
+            labelled.append((field, f"{swarm.name}-{v}", p, swarm.radius_m))
     # One report per vehicle (its first overlap with an earlier one), not one per pair.
     for b in range(1, len(labelled)):
         fb, lb, pb, rb = labelled[b]

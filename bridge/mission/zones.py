@@ -160,7 +160,7 @@ def check_free_space(mission: Mission, starts: list[list[NDArray[np.float64] | N
                 d = z.distance_m(p)
                 if d < swarm.radius_m - 1e-9:
                     where = "inside the zone" if d <= 0.0 else f"{d:.3f} m from the zone"
-                    errs.add(z.field, f"{z.prefix}the zone overlaps {swarm.name}[{v}]'s start disc: its centre "
+                    errs.add(z.field, f"{z.prefix}the zone overlaps {swarm.name}-{v}'s start disc: its centre "
                                       f"({p[0]:.3f}, {p[1]:.3f}) m is {where}, radius {swarm.radius_m:g} m")
     s_big = max(range(len(mission.swarms)), key=lambda s: mission.swarms[s].radius_m)
     try:

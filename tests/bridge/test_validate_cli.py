@@ -272,7 +272,7 @@ def test_start_outside_the_area(tmp_path: Path, capsys: pytest.CaptureFixture[st
 
 def test_overlapping_starts_across_swarms(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = paper_mission()
-    m["swarms"][1]["vehicles"][3]["start_enu_m"] = [2.3, 1.0]  # 0.3 m from S1[0] and S1[2]: radii sum 0.4
+    m["swarms"][1]["vehicles"][3]["start_enu_m"] = [2.3, 1.0]  # 0.3 m from S1-0 and S1-2: radii sum 0.4
     expect_error(write_yaml(tmp_path, m), capsys, "swarms[1].vehicles[3].start_enu_m", reason="overlaps")
 
 
@@ -343,7 +343,7 @@ def test_port_out_of_range(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 
 def test_observe_feed_binding_a_vehicle_port(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = paper_mission()
-    m["swarms"][1]["observe"] = ["udpin:0.0.0.0:14541"]  # S1[1]'s default link
+    m["swarms"][1]["observe"] = ["udpin:0.0.0.0:14541"]  # S1-1's default link
     expect_error(write_yaml(tmp_path, m), capsys, "swarms[1].observe[0]", reason="already bound")
 
 

@@ -76,7 +76,7 @@ def test_a_zone_over_a_start_disc_names_the_zone(tmp_path: Path, capsys: pytest.
     # Centre 0.1 m from the zone, radius 0.2 m: the disc reaches into it (the inflated start).
     zones = [{"center_enu_m": [5, 5], "radius_m": 1.0}, {"enu_m": [[1.6, 0.1], [3, 0.1], [3, 2], [1.6, 2]]}]
     err = expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[1].enu_m",
-                       reason="overlaps A[1]'s start disc")
+                       reason="overlaps A-1's start disc")
     assert "area.exclusions[0]" not in err
 
 
@@ -257,7 +257,7 @@ def _latlon(enu: tuple[float, float]) -> list[float]:
 def test_a_plan_exclusion_over_a_start_names_area_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     circle = {"inclusion": False, "circle": {"center": _latlon((-30.0, -45.0)), "radius": 3.0}, "version": 1}
     expect_error(_abraham(tmp_path, {"circles": [circle]}), capsys, "area.file",
-                 reason="geoFence.circles[0]: the zone overlaps red[0]'s start disc")
+                 reason="geoFence.circles[0]: the zone overlaps red-0's start disc")
 
 
 def test_a_plan_exclusion_polygon_and_circle_are_both_listed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
