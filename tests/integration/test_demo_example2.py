@@ -3,11 +3,11 @@
 `swarmcover demo` on a faster variant of the shipped `configs/paper_example2_geo.yaml` (same
 area, swarms and starts; 5 m altitude so takeoff and landing are short; vehicles on free
 ports; every vehicle's velocity estimate wandering as PX4's does): the simulator flies every
-vehicle over real UDP, one `fly --swarm` process per swarm plans from its own telemetry and the ADS-B traffic its vehicles relay. Checked on the
-simulator's ground truth: no contact, no boundary violation, both swarms converged, the final
-coverage cost within `COST_TOL_RELATIVE` of the offline `simulate` of the same mission (each
-swarm's mean final position within `CENTROID_TOL_M`), every vehicle landed and disarmed, and the files an
-operator gets.
+vehicle over real UDP, and one `fly --swarm` process per swarm plans from its own telemetry and
+the ADS-B traffic its vehicles relay. Checked on the simulator's ground truth: no contact, no
+boundary violation, both swarms converged, the final coverage cost within `COST_TOL_RELATIVE`
+of the offline `simulate` of the same mission (each swarm's mean final position within
+`CENTROID_TOL_M`), every vehicle landed and disarmed, and the files an operator gets.
 """
 
 from __future__ import annotations
