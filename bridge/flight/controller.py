@@ -92,6 +92,7 @@ from bridge.flight.state import (  # noqa: F401 - the flight's types stay import
     FlightReport,
     FlightStatus,
     OwnVehicle,
+    PositionSample,
     VehicleState,
     VehicleStatus,
 )
@@ -405,8 +406,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                                    f"{own.kf.params.reset_after} samples in a row; filter restarted there")
         est = own.kf.estimate(t_s)
         own.last_pos_enu_m = est.pos_m
-        own.last_pos_time_s = t_s
-        own.last_pos_time_boot_s = local.value.time_boot_s
+        own.last_pos_sample = PositionSample(est.pos_m, t_s, local.value.time_boot_s)
         own.last_vel_enu_m_s = est.vel_m_s
         self.report.position_noise_m[own.target.name] = round(own.kf.pos_noise_m, 4)
         return pos, vel

@@ -80,7 +80,8 @@ class StatusReporting(FlightParts):
             hb = own.link.latest("heartbeat")
             gp = own.link.latest("global")
             vel = own.last_vel_enu_m_s
-            pos = own.last_pos_enu_m
+            sample = own.last_pos_sample  # one read: position and times of the same sample
+            pos = None if sample is None else sample.pos_enu_m
             vehicles.append(VehicleStatus(
                 name=own.target.name,
                 state=own.state.value,
@@ -90,8 +91,8 @@ class StatusReporting(FlightParts):
                 pos_enu_m=None if pos is None else (float(pos[0]), float(pos[1])),
                 alt_m=None if gp is None else gp.value.alt_amsl_m - self.mission.frame.origin.alt_amsl_m,
                 speed_m_s=None if vel is None else float(np.linalg.norm(vel)),
-                pos_time_s=own.last_pos_time_s,
-                pos_time_boot_s=own.last_pos_time_boot_s,
+                pos_time_s=None if sample is None else sample.time_s,
+                pos_time_boot_s=None if sample is None else sample.time_boot_s,
             ))
         with self._tracks_lock:
             views = self.tracks.views(now_s)

@@ -22,6 +22,7 @@ from bridge.flight.mission import (
 )
 from bridge.flight.state import (
     OwnVehicle,
+    PositionSample,
     VehicleState,
 )
 from bridge.mavlink import codecs
@@ -205,8 +206,7 @@ class StartupSequence(FlightParts):
             latest_local = own.link.latest("local")
             assert latest_local is not None  # waited for above
             own.last_fresh_s = latest_local.received_s
-            own.last_pos_time_s = own.last_fresh_s
-            own.last_pos_time_boot_s = local.time_boot_s
+            own.last_pos_sample = PositionSample(pos[:2], own.last_fresh_s, local.time_boot_s)
             inside = self.mission.area.contains(pos[None, :2], tol_m=self.settings.area_tol_m)
             if not bool(np.asarray(inside).reshape(-1)[0]):
                 problems.append(f"{name}: at ENU ({pos[0]:.1f}, {pos[1]:.1f}) m, outside the area")

@@ -9,7 +9,7 @@ import threading
 from collections import deque
 from dataclasses import dataclass, field
 from enum import Enum
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -120,6 +120,16 @@ class FlightStatus:
     """The flight's latest events (the last `STATUS_EVENTS`)."""
 
 
+class PositionSample(NamedTuple):
+    """A position estimate and the telemetry sample it is for."""
+
+    pos_enu_m: np.ndarray
+    time_s: float
+    """Receive time of the sample (monotonic), s."""
+    time_boot_s: float
+    """The sample's own timestamp (the autopilot's time since boot), s."""
+
+
 @dataclass
 class OwnVehicle:
     """Per-vehicle bookkeeping of the controller (mutable, owned by the control thread)."""
@@ -129,10 +139,10 @@ class OwnVehicle:
     state: VehicleState = VehicleState.CONNECTING
     frame: VehicleFrame | None = None
     last_pos_enu_m: np.ndarray | None = None
-    last_pos_time_s: float | None = None
-    """Receive time of the telemetry sample `last_pos_enu_m` is the estimate for (monotonic), s."""
-    last_pos_time_boot_s: float | None = None
-    """That sample's own timestamp (the autopilot's time since boot), s."""
+    last_pos_sample: PositionSample | None = None
+    """`last_pos_enu_m` with its sample's times, assigned as one tuple: the status thread reads
+    it while telemetry updates it, and separate fields let a position be paired with the next
+    sample's time (one sample's motion off, 0.26 m at 2.6 m/s, seen by the web view's test)."""
     last_vel_enu_m_s: np.ndarray | None = None
     last_cmd_enu_m_s: np.ndarray | None = None
     """The horizontal velocity last commanded by the planner (mission ENU, m/s)."""
