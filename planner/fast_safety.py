@@ -23,21 +23,28 @@ if TYPE_CHECKING:
 
 
 @njit(cache=True)
+def _bounds(pos: FloatArray) -> tuple[float, float, float, float]:
+    """The centres' bounding box (lo_x, lo_y, hi_x, hi_y); needs one centre at least."""
+    lo_x = pos[0, 0]
+    lo_y = pos[0, 1]
+    hi_x = lo_x
+    hi_y = lo_y
+    for a in range(pos.shape[0]):
+        lo_x = min(lo_x, pos[a, 0])
+        lo_y = min(lo_y, pos[a, 1])
+        hi_x = max(hi_x, pos[a, 0])
+        hi_y = max(hi_y, pos[a, 1])
+    return lo_x, lo_y, hi_x, hi_y
+
+
+@njit(cache=True)
 def _grid(pos: FloatArray, cell_m: float) -> tuple[int, IntArray, IntArray, IntArray, FloatArray, IntArray]:
     """The vehicles binned in square cells at least `cell_m` wide, as `planner.neighbours.
     _grid_table` bins them: (nx, order, cell_start, sorted_ids, sorted_pos, rank). `order[s]` is
     the vehicle at sorted place s (cell by cell), `rank` its inverse; `cell_start` is empty when
     the grid has too many cells for a table (`planner.neighbours._block` then bisects)."""
     n = pos.shape[0]
-    lo_x = pos[0, 0]
-    lo_y = pos[0, 1]
-    hi_x = lo_x
-    hi_y = lo_y
-    for a in range(n):
-        lo_x = min(lo_x, pos[a, 0])
-        lo_y = min(lo_y, pos[a, 1])
-        hi_x = max(hi_x, pos[a, 0])
-        hi_y = max(hi_y, pos[a, 1])
+    lo_x, lo_y, hi_x, hi_y = _bounds(pos)
     ex = hi_x - lo_x
     ey = hi_y - lo_y
     cell = max(cell_m, max(ex, ey) / 1.0e6)
@@ -63,39 +70,11 @@ def _grid(pos: FloatArray, cell_m: float) -> tuple[int, IntArray, IntArray, IntA
 
 
 @njit(cache=True)
-def _row_block(
-    sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int, reach: int,
-) -> tuple[int, int]:
-    """`planner.neighbours._block` over `2 reach + 1` cells: [start, stop) in the sorted arrays
-    of the cells of row `row_offset` (-reach .. reach) within `reach` columns of sorted vehicle
-    a's cell (clamped at the grid's edges; rows outside the grid are empty)."""
-    cid = sorted_ids[a]
-    cx = cid % nx
-    x_lo = max(cx - reach, 0)
-    x_hi = min(cx + reach, nx - 1)
-    base = cid - cx + row_offset * nx
-    if cell_start.shape[0] > 0:
-        if base < 0 or base >= cell_start.shape[0] - 1:
-            return 0, 0
-        return cell_start[base + x_lo], cell_start[base + x_hi + 1]
-    return (np.searchsorted(sorted_ids, base + x_lo, side="left"),
-            np.searchsorted(sorted_ids, base + x_hi, side="right"))
-
-
-@njit(cache=True)
 def _pairs_within(pos: FloatArray, bound: float) -> IntArray:
     """Every pair (i, j), i < j, of centres strictly closer than `bound`: (p, 2), in no
     particular order (the callers take minima over pairs, which no order changes)."""
     n = pos.shape[0]
-    lo_x = pos[0, 0]
-    lo_y = pos[0, 1]
-    hi_x = lo_x
-    hi_y = lo_y
-    for a in range(n):
-        lo_x = min(lo_x, pos[a, 0])
-        lo_y = min(lo_y, pos[a, 1])
-        hi_x = max(hi_x, pos[a, 0])
-        hi_y = max(hi_y, pos[a, 1])
+    lo_x, lo_y, hi_x, hi_y = _bounds(pos)
     # Cells of the bound at least (the 3 x 3 block then holds every pair), and of about one
     # vehicle each at least, so that a small bound in a wide scene keeps the cell table small.
     nx, order, cell_start, sorted_ids, sorted_pos, _ = _grid(

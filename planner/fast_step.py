@@ -77,9 +77,9 @@ from planner.density import Density, UniformDensity
 from planner.errors import PlannerInputError
 from planner.fast_cells import _cells
 from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity_tol
-from planner.fast_safety import _grid, _row_block, _safety
+from planner.fast_safety import _grid, _safety
 from planner.linear_program import _REL_TOL
-from planner.neighbours import DEFAULT_DIST_MARGIN_M
+from planner.neighbours import DEFAULT_DIST_MARGIN_M, _row_block
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
 from planner.safety import DEFAULT_MAX_ROUNDS
 from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, Tessellation, coverage_cost

@@ -280,14 +280,16 @@ def _counting_sort(ids: IntArray, n_cells: int) -> tuple[IntArray, IntArray]:
 
 
 @njit(cache=True)
-def _block(sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int) -> tuple[int, int]:
-    """[start, stop) in the sorted arrays of the up-to-3 cells of row `row_offset` (-1, 0,
-    1) around sorted vehicle a's cell (clamped at the grid's left and right edges; rows
-    outside the grid are empty)."""
+def _row_block(
+    sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int, reach: int,
+) -> tuple[int, int]:
+    """`_block` over `2 reach + 1` cells: [start, stop) in the sorted arrays
+    of the cells of row `row_offset` (-reach .. reach) within `reach` columns of sorted vehicle
+    a's cell (clamped at the grid's edges; rows outside the grid are empty)."""
     cid = sorted_ids[a]
     cx = cid % nx
-    x_lo = cx - 1 if cx > 0 else cx
-    x_hi = cx + 1 if cx < nx - 1 else cx
+    x_lo = max(cx - reach, 0)
+    x_hi = min(cx + reach, nx - 1)
     base = cid - cx + row_offset * nx
     if cell_start.shape[0] > 0:
         if base < 0 or base >= cell_start.shape[0] - 1:
@@ -295,6 +297,14 @@ def _block(sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offs
         return cell_start[base + x_lo], cell_start[base + x_hi + 1]
     return (np.searchsorted(sorted_ids, base + x_lo, side="left"),
             np.searchsorted(sorted_ids, base + x_hi, side="right"))
+
+
+@njit(cache=True)
+def _block(sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int) -> tuple[int, int]:
+    """[start, stop) in the sorted arrays of the up-to-3 cells of row `row_offset` (-1, 0,
+    1) around sorted vehicle a's cell (clamped at the grid's left and right edges; rows
+    outside the grid are empty)."""
+    return _row_block(sorted_ids, cell_start, nx, a, row_offset, 1)
 
 
 @njit(cache=True)
