@@ -19,7 +19,10 @@ a free block on 127.0.0.1), starts the built-in simulator for all of them
   CPU (Linux schedstat, summed over threads: above 0 % the machine was short of cores); the sum
   over the processes, and the machine's load average;
 - each swarm's planner step time (mean, max), achieved control rate, setpoint send rate, the
-  simulator's achieved physics rate and skipped ticks, and the smallest ground-truth clearance.
+  simulator's achieved physics rate and skipped ticks, and the smallest ground-truth clearance;
+- the flight loop end to end, from each swarm's report (`setpoint_latency_ms`): every new
+  setpoint's delay from the receipt of the telemetry it was planned from, and from its control
+  step's start, to its first send; p50, p99 and max per swarm, and over the swarms.
 
 Prints a table and writes JSON (`--json`, default `fleet_scale.json` in the working directory).
 
@@ -352,13 +355,20 @@ def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
         swarms[name] = {"outcome": rep.get("outcome"), "steps": rep.get("steps"), "flight_s": rep.get("flight_s"),
                         "plan_time_mean_ms": rep.get("plan_time_mean_ms"),
                         "plan_time_max_ms": rep.get("plan_time_max_ms"),
+                        "setpoint_latency_ms": rep.get("setpoint_latency_ms") or {},
                         "control_rate_hz": (rep.get("steps") or 0) / rep["flight_s"] if rep.get("flight_s") else None,
                         "setpoint_send_rate_hz_min": min(rates) if rates else None,
                         "infeasible_steps": rep.get("infeasible_steps"),
                         "min_clearance_telemetry_m": rep.get("min_clearance_telemetry_m"),
                         "exit_status": rep.get("exit_status")}
     total = sum(v["cpu_mean_pct"] or 0.0 for v in cpu.values())
+    lats = [s["setpoint_latency_ms"] for s in swarms.values()
+            if {"from_telemetry", "from_step"} <= set(s["setpoint_latency_ms"])]
+    pooled_lat = None if not lats else {
+        f"{key}_{q}": float(np.median([x[key][q] for x in lats]) if q == "p50" else max(x[key][q] for x in lats))
+        for key in ("from_telemetry", "from_step") for q in ("p50", "p99")}
     return {
+        "setpoint_latency_pooled_ms": pooled_lat,
         "vehicles": n, "swarms": args.swarms, "per_swarm": args.per_swarm, "rate_hz": args.rate_hz,
         "adsb_rate_hz": args.adsb_rate_hz, "adsb_range_m": args.adsb_range_m, "seconds": args.seconds,
         "physics_rate_hz": args.physics_rate_hz, "safety_margin_m": args.safety_margin_m,
@@ -404,6 +414,17 @@ def print_report(r: dict[str, Any]) -> None:
         send = "-" if s["setpoint_send_rate_hz_min"] is None else f"{s['setpoint_send_rate_hz_min']:.2f}"
         print(f"  swarm {name}: {s['outcome']}, {s['steps']} steps ({rate} Hz), plan time mean/max {pt} ms, "
               f"lowest setpoint send rate {send} Hz, exit {s['exit_status']}")
+        lat = s["setpoint_latency_ms"]
+        if lat:
+            print("    telemetry -> setpoint on the wire: " + "; ".join(
+                f"{label} p50 {lat[key]['p50']:.1f} p99 {lat[key]['p99']:.1f} max {lat[key]['max']:.1f} ms"
+                for key, label in (("from_telemetry", "from its receipt"), ("from_step", "from the step's start"))
+                if key in lat) + f" ({lat['from_step']['n']:.0f} setpoints)")
+    pooled_lat = r.get("setpoint_latency_pooled_ms")
+    if pooled_lat:
+        print("telemetry -> setpoint, every swarm (medians of the swarms' p50, worst p99): "
+              f"from receipt p50 {pooled_lat['from_telemetry_p50']:.1f} p99 {pooled_lat['from_telemetry_p99']:.1f} ms; "
+              f"from the step's start p50 {pooled_lat['from_step_p50']:.1f} p99 {pooled_lat['from_step_p99']:.1f} ms")
     gt = r["ground_truth"]
     print(f"ground truth (10 Hz samples, all in OFFBOARD): min clearance {gt['min_clearance_sampled_m']:.2f} m "
           f"at the samples, {gt['min_clearance_m']:.2f} m between them (radius 2 m, negative = overlap)")

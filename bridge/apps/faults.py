@@ -47,6 +47,7 @@ from bridge.errors import ConfigError
 from bridge.procs import SUPERVISOR_PID_ENV
 
 if TYPE_CHECKING:
+    from bridge.backends.builtin import SimulatorHandle, TruthSample
     from bridge.mission import MissionPlan
 
 CONFIGS = configs_dir()
@@ -201,7 +202,7 @@ def mission_for_case(case: FaultCase, directory: Path, base_port: int, *, altitu
 class _Monitor:
     """Samples the simulator's truth at the physics rate (runs on its own thread)."""
 
-    sim: Any
+    sim: SimulatorHandle
     plan: MissionPlan
     system_ids: list[int]
     radii_m: np.ndarray
@@ -272,14 +273,15 @@ def _start_fly(mission: Path, swarm: str, out: Path, *, tag: str = "") -> subpro
                        stdin=subprocess.DEVNULL, env=env, start_new_session=True)
 
 
-def _schedule_fault(sim: Any, system_id: int, knobs: tuple[tuple[str, float], ...], at_s: float) -> None:
+def _schedule_fault(sim: SimulatorHandle, system_id: int, knobs: tuple[tuple[str, float], ...], at_s: float) -> None:
     """Set the vehicle's timed knobs to simulation time `at_s` (offsets added; `_for_s` kept as is).
 
     The config is a frozen value swapped in one reference assignment, which the simulator loop
     reads each tick; the knob itself is the simulator's (`sitl.manifest.Faults`).
     """
     vehicle = sim.vehicle(system_id)
-    values = {k: (v if k.endswith("_for_s") else at_s + v) for k, v in knobs}
+    # Timed knobs are float fields of `Faults`; mypy cannot tell them from its flags by name.
+    values: dict[str, Any] = {k: (v if k.endswith("_for_s") else at_s + v) for k, v in knobs}
     faults = dataclasses.replace(vehicle.config.faults, **values)
     vehicle.config = dataclasses.replace(vehicle.config, faults=faults)
 
@@ -378,7 +380,7 @@ def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeo
                    problems=problems, wall_s=time.monotonic() - t0)
 
 
-def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor: _Monitor, truths: dict[int, Any],
+def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor: _Monitor, truths: dict[int, TruthSample],
             names: dict[int, str], procs: dict[str, subprocess.Popen[bytes]], failsafes: int, rebooted: set[int],
             fault_s: float | None, kill_s: float | None, sim_start_mono: float, problems: list[str],
             wall_s: float) -> CaseResult:

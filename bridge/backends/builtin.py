@@ -32,6 +32,10 @@ from bridge.flight.mission import vehicle_name
 
 if TYPE_CHECKING:
     from bridge.mission import MissionPlan
+    # The simulator's types, for the applications that run it in process (the fault campaign):
+    # named here, the one module of bridge/ that may import sitl/.
+    from sitl.simulator import SimulatorHandle as SimulatorHandle
+    from sitl.vehicle import TruthSample as TruthSample
 
 LOG = logging.getLogger(__name__)
 
@@ -108,7 +112,7 @@ def write_manifest(manifest: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def in_process_simulator(manifest: dict[str, Any]) -> Any:
+def in_process_simulator(manifest: dict[str, Any]) -> SimulatorHandle:
     """The built-in simulator of `manifest` in a background thread of this process
     (`sitl.simulator.SimulatorHandle`, not started): its vehicles' true state is readable
     directly, and it still speaks only MAVLink over UDP to the planners."""

@@ -549,7 +549,10 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                     self._event("warning", f"{own.target.name} outside the area: flying it back")
             own.last_cmd_enu_m_s = np.array(vel, dtype=float)
             own.link.set_stream_setpoint(self._velocity_setpoint(own, vel), expires_s=expires_s,
-                                         hold=partial(self._hover_setpoint, own))
+                                         hold=partial(self._hover_setpoint, own),
+                                         telemetry_s=own.last_sample_s, step_s=now_s)
+        if self._streamer is not None:
+            self._streamer.kick()  # on the wire now, not at the streamer's next period
 
         radii = np.concatenate([np.full(p.shape[0], s.radius_m) for s, p in zip(swarms, positions)])
         clearance = _min_clearance(np.concatenate(positions), radii)
@@ -622,10 +625,3 @@ def _min_clearance(positions_enu_m: np.ndarray, radii_m: np.ndarray) -> float | 
     i, j = np.triu_indices(n, k=1)
     d = np.linalg.norm(positions_enu_m[i] - positions_enu_m[j], axis=1)
     return float((d - radii_m[i] - radii_m[j]).min())
-
-
-#: The built-in simulator's ICAO addresses (`sitl/adsb.py`): 0xC0FFEE00 + system id. Real
-#: ICAO addresses have 24 bits, so these 32-bit values can never name a real aircraft.
-SITL_ICAO_BASE = 0xC0FFEE00
-
-

@@ -3,6 +3,8 @@ recording their statistics in the report."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from bridge.errors import CommandRejectedError, LinkTimeoutError
@@ -110,6 +112,7 @@ class Finishing(FlightParts):
             self.report.plan_time_mean_ms = float(times.mean())
             self.report.plan_time_max_ms = float(times.max())
             self.report.plan_time_p99_ms = float(np.percentile(times, 99))
+        self.report.setpoint_latency_ms = _latency_summary_ms(self._own)
         for own in self._own:
             if own.last_pos_enu_m is not None:
                 self.report.final_positions_enu_m[own.target.name] = [float(x) for x in own.last_pos_enu_m]
@@ -149,3 +152,16 @@ class Finishing(FlightParts):
             "final_state": own.state.value,
             "events": own.events,
         }
+
+
+def _latency_summary_ms(own_vehicles: Sequence[OwnVehicle]) -> dict[str, dict[str, float]]:
+    """`FlightReport.setpoint_latency_ms` from every own link's recorded first sends."""
+    pooled = {"from_telemetry": [x for o in own_vehicles for x in o.link.stream_latency.from_telemetry_s],
+              "from_step": [x for o in own_vehicles for x in o.link.stream_latency.from_step_s]}
+    summary: dict[str, dict[str, float]] = {}
+    for key, samples in pooled.items():
+        if samples:
+            ms = np.asarray(samples, dtype=float) * 1000.0
+            summary[key] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+                            "max": float(ms.max()), "n": float(ms.size)}
+    return summary

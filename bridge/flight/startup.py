@@ -95,8 +95,8 @@ class StartupSequence(FlightParts):
             first = own.link.latest("heartbeat")
             assert first is not None  # every vehicle without a heartbeat raised above
             hb = first.value
-            own.autopilot = _choose_autopilot(self.autopilot, hb)
-            if own.autopilot is None:
+            own.firmware = _choose_autopilot(self.autopilot, hb)
+            if own.firmware is None:
                 wanted = "PX4 or ArduPilot" if self.autopilot is None else self.autopilot.name
                 foreign.append(f"{own.target.name}: autopilot is {_autopilot_name(hb.autopilot)}, not {wanted}")
         if foreign:
@@ -441,7 +441,7 @@ class StartupSequence(FlightParts):
     @staticmethod
     def _warmup_s(owns: list[OwnVehicle]) -> float:
         """The longest setpoint stream any of `owns`' autopilots needs before OFFBOARD, s."""
-        return max((o.autopilot.offboard_warmup_s for o in owns if o.autopilot is not None), default=0.0)
+        return max((o.firmware.offboard_warmup_s for o in owns if o.firmware is not None), default=0.0)
 
     # --- 5. offboard ---------------------------------------------------------------------
     def _start_offboard(self) -> None:

@@ -13,6 +13,8 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
+from planner.errors import SwarmcoverError
+from bridge.autopilots import Autopilot
 from bridge.flight.constants import VEL_BIAS_SIGMA_M_S, VEL_BIAS_TAU_S
 from bridge.flight.estimation import CvFilter, FilterParams
 from bridge.flight.mission import VehicleTarget
@@ -156,8 +158,8 @@ class OwnVehicle:
     """When it last became ACTIVE (planned and commanded in OFFBOARD)."""
     offboard_on_ground: bool = False
     """Switched to OFFBOARD on the ground (the OFFBOARD takeoff): secured by disarm, then HOLD."""
-    autopilot: Any = None
-    """Its firmware's strategy (`bridge.autopilots`), chosen from its first heartbeat."""
+    firmware: Autopilot | None = None
+    """Its firmware's strategy (`bridge.autopilots`), chosen from its first heartbeat; None before."""
     events: list[str] = field(default_factory=list)
     job: threading.Thread | None = None
     """A command sequence running for it off the control thread (`SwarmFlight._submit`)."""
@@ -195,6 +197,13 @@ class OwnVehicle:
         moved = (p_end - p0) / (t_end - t0)
         reported = np.mean([v for t, _, v in list(self.samples)[first:]], axis=0)
         return np.asarray(reported - moved, dtype=float)[:2]
+
+    @property
+    def autopilot(self) -> Autopilot:
+        """`firmware`, once its heartbeat chose it: nothing is commanded before (SwarmcoverError)."""
+        if self.firmware is None:
+            raise SwarmcoverError(f"{self.target.name}: its firmware is not known yet (no heartbeat chose it)")
+        return self.firmware
 
     def estimator_error_m_s(self) -> float:
         """The velocity inconsistency beyond what its positions' noise explains
@@ -240,6 +249,11 @@ class FlightReport:
     plan_time_max_ms: float | None = None
     plan_time_p99_ms: float | None = None
     """99th percentile of the planner steps' times, ms."""
+    setpoint_latency_ms: dict[str, dict[str, float]] = field(default_factory=dict)
+    """The flight loop end to end, over every own vehicle's new setpoints: ``from_telemetry``, from
+    the receive time of the telemetry sample it was planned from to its first send, and
+    ``from_step``, from the start of its control step (when that telemetry was read); each
+    ``{"p50", "p99", "max", "n"}``, ms. Empty before the first planned setpoint."""
     warmup_s: float | None = None
     """Time to warm the planner before arming (numba compiling, or loading its disk cache), s."""
     warmup_step_ms: list[float] = field(default_factory=list)

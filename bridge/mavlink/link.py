@@ -43,7 +43,7 @@ from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
-from bridge.mavlink.streamer import StreamSlot
+from bridge.mavlink.streamer import SetpointLatency, StreamSlot
 from bridge.mavlink.timesync import LATENCY_WINDOW_S, RoundTrips
 from bridge.mavlink.udp import check_udp_port_free
 
@@ -578,10 +578,17 @@ class VehicleLink:
         *,
         expires_s: float | None = None,
         hold: Callable[[], PositionTargetLocalNed] | None = None,
+        telemetry_s: float | None = None,
+        step_s: float | None = None,
     ) -> None:
         """The setpoint the `SetpointStreamer` sends on every period (None: stop streaming);
-        `StreamSlot.set` says what `expires_s` and `hold` do."""
-        self._stream.set(setpoint, expires_s=expires_s, hold=hold)
+        `StreamSlot.set` says what `expires_s`, `hold`, `telemetry_s` and `step_s` do."""
+        self._stream.set(setpoint, expires_s=expires_s, hold=hold, telemetry_s=telemetry_s, step_s=step_s)
+
+    @property
+    def stream_latency(self) -> SetpointLatency:
+        """Each new setpoint's delay from its telemetry and its control step to its first send."""
+        return self._stream.latency
 
     @property
     def stream_setpoint(self) -> PositionTargetLocalNed | None:
@@ -601,7 +608,7 @@ class VehicleLink:
 
         Called once per period by `SetpointStreamer.tick`, so every call past the expiry counts.
         """
-        setpoint, expired = self._stream.for_period(now_s)
+        setpoint, expired = self._stream.for_period(now_s, sent_s=self.clock())
         if expired:
             self.stats.setpoints_expired += 1
         return setpoint

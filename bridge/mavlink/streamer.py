@@ -13,6 +13,12 @@ correction) or, without one, the setpoint's own `vz` (the altitude-hold correcti
 A slow, hung or crashed planner therefore never has an old velocity replayed: PX4 keeps seeing
 setpoints (so its offboard-loss failsafe does not fire) that hold the vehicle where it is.
 `LinkStats.setpoints_expired` counts the periods in which a hold was sent instead.
+
+The flight controller `kick()`s the streamer when a step's setpoints are set, so they go out at
+once rather than at the streamer's next period (up to a period later, at an arbitrary phase to
+the control loop); the timer keeps the stream going when no step comes. Each setpoint may carry
+the times it was planned from (`StreamSetpoint.telemetry_s`, `step_s`); its first send records
+how long after them it reached the wire (`StreamSlot.latency`, `SetpointLatency`).
 """
 
 from __future__ import annotations
@@ -21,6 +27,7 @@ import logging
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -35,6 +42,9 @@ Clock = Callable[[], float]
 #: Heartbeat period of our own HEARTBEAT (the MAVLink microservice says 1 Hz).
 HEARTBEAT_PERIOD_S = 1.0
 
+#: First-send latencies kept per link (the newest; an hour at 10 Hz is 36,000).
+LATENCY_SAMPLES_KEPT = 50_000
+
 
 @dataclass(frozen=True)
 class StreamSetpoint:
@@ -45,6 +55,26 @@ class StreamSetpoint:
     """Monotonic time (the link's clock) after which the hold is sent instead; inf: never."""
     hold: Callable[[], PositionTargetLocalNed] | None = None
     """Builds the hold each expired period (its horizontal velocity is zeroed); None: `hold_setpoint(setpoint)`."""
+    telemetry_s: float | None = None
+    """Receive time (the link's clock) of the newest telemetry sample the setpoint was planned from."""
+    step_s: float | None = None
+    """Start of the control step that planned it (the link's clock): when its telemetry was read."""
+
+
+class SetpointLatency:
+    """How long after its telemetry, and after its control step began, each new setpoint was
+    first sent: the flight loop's telemetry-to-setpoint latency, seconds, newest
+    `LATENCY_SAMPLES_KEPT` kept. Written by the streamer's thread, read after it stops."""
+
+    def __init__(self) -> None:
+        self.from_telemetry_s: deque[float] = deque(maxlen=LATENCY_SAMPLES_KEPT)
+        self.from_step_s: deque[float] = deque(maxlen=LATENCY_SAMPLES_KEPT)
+
+    def record(self, entry: StreamSetpoint, sent_s: float) -> None:
+        if entry.telemetry_s is not None:
+            self.from_telemetry_s.append(sent_s - entry.telemetry_s)
+        if entry.step_s is not None:
+            self.from_step_s.append(sent_s - entry.step_s)
 
 
 def hold_setpoint(setpoint: PositionTargetLocalNed) -> PositionTargetLocalNed:
@@ -57,8 +87,10 @@ class StreamSlot:
 
     def __init__(self, log: logging.Logger) -> None:
         self._entry: StreamSetpoint | None = None
+        self._sent_entry: StreamSetpoint | None = None
         self._hold_failed = False
         self._log = log
+        self.latency = SetpointLatency()
 
     @property
     def entry(self) -> StreamSetpoint | None:
@@ -66,7 +98,8 @@ class StreamSlot:
         return self._entry
 
     def set(self, setpoint: PositionTargetLocalNed | None, *, expires_s: float | None = None,
-            hold: Callable[[], PositionTargetLocalNed] | None = None) -> None:
+            hold: Callable[[], PositionTargetLocalNed] | None = None,
+            telemetry_s: float | None = None, step_s: float | None = None) -> None:
         """Stream `setpoint` (None: stop streaming).
 
         `expires_s`: monotonic time on the link's clock after which a hold is sent instead
@@ -75,6 +108,7 @@ class StreamSlot:
         `hold`: builds the hold, called on the streamer's thread every expired period (fast,
         thread-safe, no I/O); its horizontal velocity is zeroed whatever it returns. None: the
         setpoint with its horizontal velocity zeroed, its `vz` kept.
+        `telemetry_s`, `step_s`: what it was planned from (`StreamSetpoint`), for the latency.
         """
         if setpoint is None:
             self._entry = None
@@ -83,15 +117,21 @@ class StreamSlot:
         if math.isnan(expiry):
             raise ValueError("expires_s must be a time or None, got NaN")
         # One assignment of a frozen value: the streamer thread sees the old entry or the new one.
-        self._entry = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold)
+        self._entry = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold,
+                                     telemetry_s=telemetry_s, step_s=step_s)
 
-    def for_period(self, now_s: float) -> tuple[PositionTargetLocalNed | None, bool]:
+    def for_period(self, now_s: float, *, sent_s: float | None = None) -> tuple[PositionTargetLocalNed | None, bool]:
         """What to send this period at `now_s`, and whether it is the hold of an expired setpoint:
-        the setpoint until its expiry, then its hold; (None, False) when not streaming."""
+        the setpoint until its expiry, then its hold; (None, False) when not streaming.
+        A setpoint's first period records its latency to `sent_s` (default `now_s`), the time
+        it is sent."""
         entry = self._entry
         if entry is None:
             return None, False
         if now_s <= entry.expires_s:
+            if entry is not self._sent_entry:
+                self._sent_entry = entry
+                self.latency.record(entry, now_s if sent_s is None else sent_s)
             return entry.setpoint, False
         held = None
         if entry.hold is not None:
@@ -114,10 +154,12 @@ class SetpointStreamer:
         self.period_s = 1.0 / rate_hz
         self.clock = clock
         self._stop = threading.Event()
+        self._wake = threading.Event()
         self._thread: threading.Thread | None = None
         self._next_heartbeat_s = -math.inf
         self.ticks = 0
         self.late_ticks = 0
+        self.kicks = 0
 
     def start(self) -> SetpointStreamer:
         """Start the thread; returns self."""
@@ -128,8 +170,14 @@ class SetpointStreamer:
     def stop(self) -> None:
         """Stop the thread (setpoints already set on links are no longer sent)."""
         self._stop.set()
+        self._wake.set()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
+
+    def kick(self) -> None:
+        """Send every link's setpoint now, not at the next period (new setpoints were just set);
+        the timer's next send is then 1.5 periods after this one (`_run`)."""
+        self._wake.set()
 
     def tick(self, now_s: float) -> None:
         """One period at `now_s`: our HEARTBEAT when due, then each link's setpoint (or its hold,
@@ -156,8 +204,12 @@ class SetpointStreamer:
                 self.late_ticks += 1
                 next_tick_s = self.clock()
                 continue
-            if delay_s > 0:
-                self._stop.wait(delay_s)
+            if (delay_s > 0 and self._wake.wait(delay_s)) or self._wake.is_set():
+                # Kicked: send now. The timer's next send is 1.5 periods on, so steps a period
+                # apart (each kicking) are sent once each and the timer only fills a missing step.
+                self._wake.clear()
+                self.kicks += 1
+                next_tick_s = self.clock() + 0.5 * self.period_s
 
 
 def _with_time(setpoint: PositionTargetLocalNed, time_boot_ms: int) -> PositionTargetLocalNed:

@@ -7,6 +7,9 @@ from collections.abc import Sequence
 from dataclasses import asdict, dataclass
 from typing import Any
 
+import numpy as np
+from numpy.typing import ArrayLike
+
 #: Swarm colours, in mission order (Okabe-Ito, told apart with the common colour blindnesses).
 SWARM_COLOURS = ("#0072B2", "#D55E00", "#009E73", "#CC79A7", "#E69F00", "#56B4E9", "#F0E442", "#000000")
 
@@ -47,9 +50,10 @@ class Scene:
         return next((s for s in self.swarms if s.name == name), None)
 
 
-def ring(vertices_enu_m: Any) -> Ring:
+def ring(vertices_enu_m: ArrayLike) -> Ring:
     """Any `(k, 2)` array-like as a `Ring` of floats (to the centimetre)."""
-    return tuple((round(float(p[0]), 2), round(float(p[1]), 2)) for p in vertices_enu_m)
+    points = np.asarray(vertices_enu_m, dtype=float).reshape(-1, 2)
+    return tuple((round(float(x), 2), round(float(y), 2)) for x, y in points)
 
 
 def colour_of(index: int) -> str:
@@ -57,7 +61,7 @@ def colour_of(index: int) -> str:
     return SWARM_COLOURS[index % len(SWARM_COLOURS)]
 
 
-def build_scene(mission: str, area_enu_m: Any, zones_enu_m: Sequence[Any],
+def build_scene(mission: str, area_enu_m: ArrayLike, zones_enu_m: Sequence[ArrayLike],
                 swarms: Sequence[tuple[str, float, Sequence[str]]]) -> Scene:
     """A Scene from plain parts: `swarms` is ``(name, radius_m, vehicle names)`` in mission order."""
     return Scene(

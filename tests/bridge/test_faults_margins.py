@@ -15,7 +15,8 @@ import pytest
 import yaml
 
 from bridge.apps.cli import main
-from bridge.flight.controller import SITL_ICAO_BASE, SwarmFlight, swarm_mission_from_plan
+from bridge.flight.controller import SwarmFlight, swarm_mission_from_plan
+from bridge.mission.connections import SITL_ICAO_BASE
 from bridge.flight.tracking import MarginModel, TrackReport
 from bridge.mission import load_and_resolve
 

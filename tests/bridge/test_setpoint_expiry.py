@@ -126,3 +126,23 @@ def test_hold_setpoint_zeroes_only_the_horizontal_velocity() -> None:
     held = hold_setpoint(sp)
     assert (held.vx, held.vy, held.vz) == (0.0, 0.0, 0.25)
     assert held.type_mask == sp.type_mask and held.coordinate_frame == sp.coordinate_frame
+
+
+def test_each_new_setpoint_records_its_latency_once_at_its_first_send() -> None:
+    clock = FakeClock(100.0)
+    link = _link(clock)
+    link.set_stream_setpoint(_setpoint(1.0, 0.0, 0.0), expires_s=100.3, telemetry_s=99.96, step_s=100.0)
+    clock.now_s = 100.025  # the streamer's thread sends it 25 ms after the step began
+    link.setpoint_for_period(100.02)
+    link.setpoint_for_period(100.12)  # the same setpoint again: not a new latency
+    assert list(link.stream_latency.from_telemetry_s) == pytest.approx([0.065])
+    assert list(link.stream_latency.from_step_s) == pytest.approx([0.025])
+    # An expired setpoint's hold is not a planned setpoint: nothing is recorded for it.
+    link.set_stream_setpoint(_setpoint(2.0, 0.0, 0.0), expires_s=100.15, telemetry_s=100.06, step_s=100.1)
+    clock.now_s = 100.2
+    link.setpoint_for_period(100.2)
+    assert len(link.stream_latency.from_step_s) == 1
+    # Unstamped setpoints (holds, tests) count in neither.
+    link.set_stream_setpoint(_setpoint(0.0, 0.0, 0.0), expires_s=101.0)
+    link.setpoint_for_period(100.3)
+    assert len(link.stream_latency.from_telemetry_s) == 1 and len(link.stream_latency.from_step_s) == 1

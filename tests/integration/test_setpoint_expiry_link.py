@@ -40,3 +40,36 @@ def test_peer_receives_the_velocity_until_expiry_then_a_hold_at_the_stream_rate(
     assert link.stats.setpoints_expired == len(held)
     # The hold's time stamps carry on: PX4 sees a live stream, not a replayed frame.
     assert held[-1].time_boot_ms > moving[-1].time_boot_ms
+
+
+def test_a_kick_sends_the_new_setpoint_at_once_and_the_timer_only_fills_a_missing_step(link_and_vehicle) -> None:  # noqa: F811
+    """A new step's setpoints go out when it kicks the streamer, not up to a period later; the
+    timer's next send comes 1.5 periods after a kick, so a steady step rate is sent once."""
+    link, vehicle = link_and_vehicle
+    streamer = SetpointStreamer([link], rate_hz=2.0)  # a 0.5 s period, so the wait is visible
+
+    def velocities() -> list[float]:
+        return [m.vx for m in vehicle.received if m.get_type() == "SET_POSITION_TARGET_LOCAL_NED"]
+
+    link.set_stream_setpoint(codecs.velocity_setpoint(np.array([1.0, 0.0, 0.0]), target_system=1))
+    streamer.start()
+    arrivals: list[tuple[float, int]] = []
+    try:
+        time.sleep(0.15)  # after the first period's send, 0.35 s before the timer's next
+        step_s = time.monotonic()
+        link.set_stream_setpoint(codecs.velocity_setpoint(np.array([3.0, 0.0, 0.0]), target_system=1),
+                                 step_s=step_s)
+        streamer.kick()
+        while time.monotonic() - step_s < 1.0:
+            arrivals.append((time.monotonic() - step_s, len(velocities())))
+            time.sleep(0.005)
+    finally:
+        streamer.stop()
+    first_new_s = next(t for t, n in arrivals if n >= 2 and velocities()[1] == 3.0)
+    assert first_new_s < 0.1  # without the kick: 0.35 s
+    assert velocities()[:2] == [1.0, 3.0]
+    assert link.stream_latency.from_step_s[0] < 0.1
+    assert streamer.kicks >= 1
+    # Nothing more until 1.5 periods (0.75 s) after the kick, then the timer sends again.
+    assert max(n for t, n in arrivals if t < 0.6) == 2
+    assert arrivals[-1][1] >= 3

@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import heapq
 import itertools
+import logging
 import math
 import threading
 from collections.abc import Callable, Iterable
@@ -75,7 +76,7 @@ from bridge.mavlink.codecs import (
     SysStatusSensor,
 )
 from bridge.mavlink.link import LinkStats, Stamped
-from bridge.mavlink.streamer import StreamSetpoint, hold_setpoint
+from bridge.mavlink.streamer import SetpointLatency, StreamSetpoint, StreamSlot, hold_setpoint
 from bridge.mission.geo import MissionFrame, VehicleFrame
 
 #: The vehicle model's tick, Hz (the built-in simulator's physics rate).
@@ -418,7 +419,7 @@ class FakeLink:
         self._lock = threading.RLock()
         self._latest: dict[str, Stamped[Any]] = {}
         self._last_rx_s: float | None = None
-        self._stream: StreamSetpoint | None = None
+        self._slot = StreamSlot(logging.getLogger(f"fake-link.{name}"))
         self._listeners: list[Callable[..., None]] = []
         self._statustexts: list[Stamped[str]] = []
         self._timesync_sent = 0
@@ -444,7 +445,7 @@ class FakeLink:
         last = int(math.floor((now_s - v.t0_s) * PHYSICS_HZ + 1e-6))
         for k in range(v.tick + 1, last + 1):
             t_s = v.t0_s + k / PHYSICS_HZ
-            v.step(t_s, self._stream)
+            v.step(t_s, self._slot.entry)
             v.tick = k
             if v.talks(t_s):
                 for key, hz in TELEMETRY_HZ.items():
@@ -521,38 +522,36 @@ class FakeLink:
         self.stats.last_setpoint_s = now_s
 
     def set_stream_setpoint(self, setpoint: PositionTargetLocalNed | None, *, expires_s: float | None = None,
-                            hold: Callable[[], PositionTargetLocalNed] | None = None) -> None:
+                            hold: Callable[[], PositionTargetLocalNed] | None = None,
+                            telemetry_s: float | None = None, step_s: float | None = None) -> None:
         with self._lock:
             now_s = self._advance()  # the old setpoint flew until now
-            if setpoint is None:
-                self._stream = None
-                self.stream_changes.append(StreamChange(now_s, None, None))
-                return
-            expiry = math.inf if expires_s is None else float(expires_s)
-            if math.isnan(expiry):
-                raise ValueError("expires_s must be a time or None, got NaN")
-            self._stream = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold)
-            self.stream_changes.append(StreamChange(now_s, (setpoint.vx, setpoint.vy, setpoint.vz), expiry))
+            self._slot.set(setpoint, expires_s=expires_s, hold=hold, telemetry_s=telemetry_s, step_s=step_s)
+            entry = self._slot.entry
+            self.stream_changes.append(StreamChange(now_s, None, None) if entry is None else StreamChange(
+                now_s, (entry.setpoint.vx, entry.setpoint.vy, entry.setpoint.vz), entry.expires_s))
 
     @property
     def stream_setpoint(self) -> PositionTargetLocalNed | None:
-        entry = self._stream
+        entry = self._slot.entry
         return None if entry is None else entry.setpoint
 
     @property
     def stream_expires_s(self) -> float | None:
-        entry = self._stream
+        entry = self._slot.entry
         return None if entry is None else entry.expires_s
 
+    @property
+    def stream_latency(self) -> SetpointLatency:
+        return self._slot.latency
+
     def setpoint_for_period(self, now_s: float) -> PositionTargetLocalNed | None:
-        """As the real link's (the streamer thread calls it); the vehicle reads the stream itself."""
-        entry = self._stream
-        if entry is None:
-            return None
-        if now_s <= entry.expires_s:
-            return entry.setpoint
-        self.stats.setpoints_expired += 1
-        return hold_setpoint(entry.setpoint)
+        """As the real link's (the streamer thread calls it; the same `StreamSlot`); the vehicle
+        reads the stream itself."""
+        setpoint, expired = self._slot.for_period(now_s)
+        if expired:
+            self.stats.setpoints_expired += 1
+        return setpoint
 
     def send_command_long(self, cmd: CommandLong, *, confirmation: int = 0) -> None:
         with self._lock:
