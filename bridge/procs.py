@@ -1,4 +1,4 @@
-"""Child processes that end with their parent.
+"""Child processes that end with their parent, and background threads that end with their owner.
 
 Every process the project starts (simulators, PX4 instances, planner processes) is started
 through `popen_child`: on Linux the kernel sends the child SIGTERM when the thread that
@@ -17,6 +17,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -71,3 +72,28 @@ def stop_child(proc: subprocess.Popen[bytes], *, name: str, timeout_s: float = 5
         except subprocess.TimeoutExpired:
             LOG.warning("%s did not stop on %s", name, signal.Signals(sig).name)
     return proc.poll()
+
+
+class BackgroundWorker:
+    """A daemon thread that runs `_run` until `stop()` asks it to end (`_stop` set), joined for
+    at most `JOIN_TIMEOUT_S`: the setpoint streamer, the truth recorders and monitors, the
+    traffic sources and relays share this, each adding its own setup and sockets around it."""
+
+    #: How long `stop()` waits for the thread; a thread still running then is a daemon and ends with the process.
+    JOIN_TIMEOUT_S = 2.0
+
+    def __init__(self) -> None:
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+
+    def _start_thread(self, name: str) -> None:
+        self._thread = threading.Thread(target=self._run, daemon=True, name=name)
+        self._thread.start()
+
+    def _stop_thread(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=self.JOIN_TIMEOUT_S)
+
+    def _run(self) -> None:
+        raise NotImplementedError

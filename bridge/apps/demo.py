@@ -657,6 +657,11 @@ def _print_report(summary: dict[str, Any], out: Path) -> None:
         rate = f"{min(rates.values()):.2f} Hz" if rates else "-"
         lines.append(f"swarm {name}: {rep.get('outcome')}, {rep.get('steps', 0)} planner steps, "
                      f"plan time mean {rep.get('plan_time_mean_ms') or 0:.1f} ms, lowest setpoint rate {rate}")
+        lat = rep.get("setpoint_latency_ms") or {}
+        if "from_telemetry" in lat and "from_step" in lat:
+            lines.append(f"  telemetry to setpoint on the wire: p50 {lat['from_telemetry']['p50']:.0f} ms, p99 "
+                         f"{lat['from_telemetry']['p99']:.0f} ms (from the step's start: p50 "
+                         f"{lat['from_step']['p50']:.1f} ms, p99 {lat['from_step']['p99']:.1f} ms)")
         noise = rep.get("position_noise_m") or {}
         if rep.get("margin_max_m") is not None:
             lines.append(f"  margins: largest {rep['margin_max_m']:.2f} m (speed x response time up to "

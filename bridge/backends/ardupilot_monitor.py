@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import ardupilotmega as apm
 
+from bridge.procs import BackgroundWorker
 from bridge.autopilots.ardupilot import CopterMode
 from bridge.backends.common import (
     ARMED_FLAG,
@@ -85,7 +86,7 @@ class _Watched:
     """Its SERIAL0 datagrams carry a MAVLink 2 signature (a key is installed)."""
 
 
-class ArduPilotMonitor:
+class ArduPilotMonitor(BackgroundWorker):
     """Every instance's SERIAL0: ground truth (SIM_STATE), readiness, the GCS mirror and the
     ADS-B receivers (one thread)."""
 
@@ -95,6 +96,7 @@ class ArduPilotMonitor:
     def __init__(self, vehicles: Sequence[ArduPilotVehicleSpec], *, truth_csv: Path | None,
                  gcs_port: int | None = None, traffic: TrafficSettings | None = TrafficSettings(),
                  signing: LinkSigning | None = None, peers: Sequence[TrafficPeers] = ()) -> None:
+        super().__init__()
         self.vehicles = tuple(vehicles)
         self.signing = signing
         self.truth_csv = truth_csv
@@ -105,8 +107,6 @@ class ArduPilotMonitor:
         self.traffic = traffic if traffic is not None and traffic.range_m > 0 and heard > 1 else None
         self.traffic_sent = 0
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._watched: list[_Watched] = []
         self._mirror = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         # Each aircraft's receiver is a component of that aircraft (MAV_COMP_ID_ADSB under its
@@ -137,15 +137,12 @@ class ArduPilotMonitor:
             parser = apm.MAVLink(None, srcSystem=self.SYSTEM_ID, srcComponent=1)
             parser.robust_parsing = True
             self._watched.append(_Watched(spec=spec, sock=sock, parser=parser))
-        self._thread = threading.Thread(target=self._run, daemon=True, name="ardupilot-monitor")
-        self._thread.start()
+        self._start_thread("ardupilot-monitor")
         return self
 
     def stop(self) -> None:
         """Stop reading and close the sockets and the CSV."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_thread()
         for w in self._watched:
             w.sock.close()
         self._mirror.close()

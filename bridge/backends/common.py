@@ -16,7 +16,6 @@ import shutil
 import socket
 import tarfile
 import tempfile
-import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -24,6 +23,8 @@ from pathlib import Path
 from typing import IO, Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from bridge.procs import BackgroundWorker
 
 #: ADS-B receivers' defaults (as the built-in simulator's, `bridge.backends.builtin`).
 DEFAULT_ADSB_RATE_HZ = 10.0
@@ -157,29 +158,25 @@ class TruthCsv:
             self._writer = None
 
 
-class TruthRecorder:
+class TruthRecorder(BackgroundWorker):
     """One ground-truth CSV for the fleets of a mixed mission (PX4 and ArduCopter instances): a
     thread asks every monitor for its rows (`truth_rows(now_s)`) at GROUND_TRUTH_RATE_HZ and writes
     them under one time, so that every instant holds every vehicle (the CSV reader keeps complete
     instants only; two monitors writing their own rows would never share one)."""
 
     def __init__(self, path: Path, sources: Sequence[Callable[[float], list[TruthRow]]]) -> None:
+        super().__init__()
         self.path = path
         self.sources = tuple(sources)
         self.t0_s = time.monotonic()
         """The monotonic time the CSV's ``time_s`` counts from."""
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
 
     def start(self) -> TruthRecorder:
-        self._thread = threading.Thread(target=self._run, daemon=True, name="truth-recorder")
-        self._thread.start()
+        self._start_thread("truth-recorder")
         return self
 
     def stop(self) -> None:
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_thread()
 
     def _run(self) -> None:
         csv_out = TruthCsv(self.path).open()
@@ -247,7 +244,7 @@ def adsb_message(spec: VehicleLike, tr: TruthSample) -> mavlink2.MAVLink_adsb_ve
 
 
 # --- a radio link that can be cut -------------------------------------------------------------
-class LinkCutRelay:
+class LinkCutRelay(BackgroundWorker):
     """A UDP relay between one autopilot's planner link and its planner, cut on schedule.
 
     Stands in for the radio of a real vehicle: the autopilot sends to `relay_port`; datagrams go
@@ -259,6 +256,7 @@ class LinkCutRelay:
 
     def __init__(self, *, planner_port: int, autopilot_address: tuple[str, int] | None = None,
                  cut_at_s: float = math.inf, cut_for_s: float | None = None, name: str = "relay") -> None:
+        super().__init__()
         self.planner_port = planner_port
         self.autopilot_address = autopilot_address
         self.cut_at_s = cut_at_s
@@ -270,22 +268,17 @@ class LinkCutRelay:
         self._planner_side = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._planner_side.bind(("127.0.0.1", 0))
         self.relay_port = int(self._autopilot_side.getsockname()[1])
-        self._stop = threading.Event()
         self._t0_s = time.monotonic()
-        self._thread: threading.Thread | None = None
 
     def start(self) -> LinkCutRelay:
         """Start relaying; the cut schedule counts from now."""
         self._t0_s = time.monotonic()
-        self._thread = threading.Thread(target=self._run, daemon=True, name=f"relay-{self.name}")
-        self._thread.start()
+        self._start_thread(f"relay-{self.name}")
         return self
 
     def stop(self) -> None:
         """Stop and close both sockets."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_thread()
         self._autopilot_side.close()
         self._planner_side.close()
 

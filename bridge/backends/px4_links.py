@@ -31,6 +31,7 @@ from typing import TYPE_CHECKING, Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge.procs import BackgroundWorker
 from bridge.autopilots.px4 import decode_custom_mode
 from bridge.backends.common import (
     ARMED_FLAG,
@@ -89,18 +90,17 @@ class _Watched:
     last_heartbeat_poll_s: float = -math.inf
 
 
-class TruthMonitor:
+class TruthMonitor(BackgroundWorker):
     """Ground truth and readiness of every instance, from its SIH display link (a thread)."""
 
     #: Our system id on the display links (they are not forwarded anywhere).
     SYSTEM_ID = 250
 
     def __init__(self, vehicles: Sequence[Px4VehicleSpec], *, truth_csv: Path | None) -> None:
+        super().__init__()
         self.vehicles = tuple(vehicles)
         self.truth_csv = truth_csv
         self._lock = threading.Lock()
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._watched: list[_Watched] = []
         self.t0_s = time.monotonic()
         """The monotonic time the CSV's ``time_s`` counts from."""
@@ -121,15 +121,12 @@ class TruthMonitor:
             parser = mavlink2.MAVLink(None, srcSystem=self.SYSTEM_ID, srcComponent=1)
             parser.robust_parsing = True
             self._watched.append(_Watched(spec=spec, sock=sock, parser=parser))
-        self._thread = threading.Thread(target=self._run, daemon=True, name="px4-truth")
-        self._thread.start()
+        self._start_thread("px4-truth")
         return self
 
     def stop(self) -> None:
         """Stop reading and close the sockets and the CSV."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_thread()
         for w in self._watched:
             w.sock.close()
 
@@ -274,11 +271,12 @@ class TruthMonitor:
 
 
 # --- traffic ----------------------------------------------------------------------------------
-class TrafficSource:
+class TrafficSource(BackgroundWorker):
     """Each aircraft's ADS-B receiver: reports of the others, sent to its payload link (a thread)."""
 
     def __init__(self, vehicles: Sequence[Px4VehicleSpec], monitor: TruthMonitor, settings: TrafficSettings,
                  *, system_id: int | None = None, peers: Sequence[TrafficPeers] = ()) -> None:
+        super().__init__()
         self.vehicles = tuple(vehicles)
         self.monitor = monitor
         self.settings = settings
@@ -288,8 +286,6 @@ class TrafficSource:
         # The receivers' own id: never one of the vehicles' (PX4 forwards what its payload link hears).
         self.system_id = system_id or next(i for i in range(254, 0, -1) if i not in used and i != TruthMonitor.SYSTEM_ID)
         self.sent = 0
-        self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(("127.0.0.1", 0))
         self._sock.setblocking(False)
@@ -297,15 +293,12 @@ class TrafficSource:
 
     def start(self) -> TrafficSource:
         """Start sending."""
-        self._thread = threading.Thread(target=self._run, daemon=True, name="px4-traffic")
-        self._thread.start()
+        self._start_thread("px4-traffic")
         return self
 
     def stop(self) -> None:
         """Stop sending and close the socket."""
-        self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_thread()
         self._sock.close()
 
     def _run(self) -> None:

@@ -33,6 +33,7 @@ from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
 
 from bridge.mavlink.codecs import PositionTargetLocalNed
+from bridge.procs import BackgroundWorker
 
 if TYPE_CHECKING:
     from bridge.mavlink.link import VehicleLink
@@ -144,18 +145,17 @@ class StreamSlot:
         return hold_setpoint(held if held is not None else entry.setpoint), True
 
 
-class SetpointStreamer:
+class SetpointStreamer(BackgroundWorker):
     """Send every link's current setpoint at `rate_hz`, and our HEARTBEAT at 1 Hz, on one thread."""
 
     def __init__(self, links: Iterable[VehicleLink], *, rate_hz: float, clock: Clock = time.monotonic) -> None:
         if rate_hz <= 0:
             raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        super().__init__()
         self.links = tuple(links)
         self.period_s = 1.0 / rate_hz
         self.clock = clock
-        self._stop = threading.Event()
         self._wake = threading.Event()
-        self._thread: threading.Thread | None = None
         self._next_heartbeat_s = -math.inf
         self.ticks = 0
         self.late_ticks = 0
@@ -163,16 +163,14 @@ class SetpointStreamer:
 
     def start(self) -> SetpointStreamer:
         """Start the thread; returns self."""
-        self._thread = threading.Thread(target=self._run, name="mav-setpoints", daemon=True)
-        self._thread.start()
+        self._start_thread("mav-setpoints")
         return self
 
     def stop(self) -> None:
         """Stop the thread (setpoints already set on links are no longer sent)."""
-        self._stop.set()
+        self._stop.set()  # before the wake, so the woken loop ends instead of ticking
         self._wake.set()
-        if self._thread is not None:
-            self._thread.join(timeout=2.0)
+        self._stop_thread()
 
     def kick(self) -> None:
         """Send every link's setpoint now, not at the next period (new setpoints were just set);

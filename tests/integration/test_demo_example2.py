@@ -73,6 +73,9 @@ def test_demo_flies_example2_to_convergence_without_contact(demo_run) -> None:
     for report in summary["swarm_reports"].values():
         assert report["converged"] and report["exit_status"] == 0
         assert min(report["setpoint_rate_hz"].values()) > 9.0  # mission rate 10 Hz, PX4 needs > 2 Hz
+        # Each step's setpoints leave within the step (it kicks the streamer), not at the
+        # streamer's next period, up to 100 ms later, which would put the median near 50 ms.
+        assert report["setpoint_latency_ms"]["from_step"]["p50"] < 40.0
     assert "demo report" in result.stdout
 
 

@@ -106,3 +106,13 @@ def test_fleet_benchmark_flies_a_small_fleet_and_reports_jitter_and_cpu(tmp_path
     assert set(result["cpu"]) == {"sitl", "fly S1", "fly S2"}
     assert all(c["cpu_mean_pct"] is not None and c["cpu_mean_pct"] > 0 for c in result["cpu"].values())
     assert {r["outcome"] for r in result["swarm_reports"].values()} == {"duration reached"}
+    # The flight loop end to end: every new setpoint's delay from its telemetry and its step.
+    for rep in result["swarm_reports"].values():
+        lat = rep["setpoint_latency_ms"]
+        assert lat["from_step"]["n"] > 0 and lat["from_telemetry"]["n"] == lat["from_step"]["n"]
+        assert 0.0 < lat["from_step"]["p50"] <= lat["from_step"]["p99"] <= lat["from_step"]["max"]
+        assert lat["from_step"]["p50"] <= lat["from_telemetry"]["p50"]
+        # The step kicks the streamer: its setpoints leave within the step, not up to a period
+        # (100 ms) later at the streamer's phase, which would put the median near 50 ms.
+        assert lat["from_step"]["p50"] < 40.0
+    assert result["setpoint_latency_pooled_ms"]["from_step_p99"] >= result["setpoint_latency_pooled_ms"]["from_step_p50"]
