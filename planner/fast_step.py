@@ -20,7 +20,7 @@ equal `plan_step`'s, fast or reference path, to 1e-9; `tests/planner/test_fast_s
    (`planner.density.polygon_moments_batch`), centroids with `planner.voronoi._assemble`'s
    empty- and negligible-cell rules, and each swarm's coverage cost (`coverage_cost`);
 2. Lloyd's law for the swarms' own gains and for each view of the gains (`lloyd_velocity`,
-   `planner.algorithm._view_gains`);
+   `planner.params._view_gains`);
 3. every vehicle's ORCA lines and LP (`planner.fast_orca._orca_batch`'s loop, the same
    compiled helpers) over its neighbours within the `planner.neighbours.neighbour_limits`
    distance, nearest first as `neighbour_table` orders them, found on a cell grid built once
@@ -56,22 +56,7 @@ import numpy as np
 from numba import njit
 from numpy.typing import ArrayLike, NDArray
 
-from planner.algorithm import (
-    OWN_SWARM_RESPONSIBILITY,
-    AvoidanceParams,
-    StepResult,
-    SwarmParams,
-    _contact_radii,
-    _orca_radii,
-    _plan_indices,
-    _resolves_deadlocks,
-    _runs_pass,
-    _view_gains,
-    clearance_floor_m,
-    lloyd_deadband_m,
-    plan_step,
-    planner_groups,
-)
+from planner.algorithm import plan_step
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
 from planner.errors import PlannerInputError
@@ -81,7 +66,13 @@ from planner.fast_safety import _grid, _safety
 from planner.linear_program import _REL_TOL
 from planner.neighbours import DEFAULT_DIST_MARGIN_M, _row_block
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
+from planner.params import (
+    OWN_SWARM_RESPONSIBILITY, AvoidanceParams, StepResult, SwarmParams, clearance_floor_m, lloyd_deadband_m,
+    planner_groups,
+)
+from planner.params import _contact_radii, _orca_radii, _resolves_deadlocks, _runs_pass, _view_gains
 from planner.safety import DEFAULT_MAX_ROUNDS
+from planner.scene import _plan_indices
 from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, Tessellation, coverage_cost
 
 if TYPE_CHECKING:

@@ -29,10 +29,10 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
-from planner.algorithm import AvoidanceParams, SwarmParams
 from planner.area import ConvexArea
 from planner.errors import PlannerInputError
 from planner.metrics import SETTLE_SPEED_M_S, SETTLE_WINDOW_STEPS
+from planner.params import AvoidanceParams, SwarmParams
 from planner.sim import simulate
 
 if TYPE_CHECKING:

@@ -19,26 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.algorithm import (
-    AvoidanceParams,
-    OWN_SWARM_RESPONSIBILITY,
-    StepResult,
-    SwarmParams,
-    _boundary_can_bind,
-    _contact_radii,
-    _obstacles_of,
-    _orca_radii,
-    _plan_indices,
-    _resolves_deadlocks,
-    _runs_pass,
-    _scene,
-    _view_gains,
-    clearance_floor_m,
-    lloyd_deadband_m,
-    lloyd_velocity,
-    path_clearance_m,
-    planner_groups,
-)
+from planner.algorithm import _obstacles_of, lloyd_velocity, path_clearance_m
 from planner.area import ConvexArea
 from planner.deadlock import blocked_vehicles, holding_vehicles, sidestep_objectives
 from planner.density import Density
@@ -54,7 +35,23 @@ from planner.orca import (
     boundary_halfplanes,
     orca_halfplanes,
 )
+from planner.params import (
+    OWN_SWARM_RESPONSIBILITY,
+    AvoidanceParams,
+    StepResult,
+    SwarmParams,
+    _contact_radii,
+    _orca_radii,
+    _resolves_deadlocks,
+    _runs_pass,
+    _view_gains,
+    clearance_floor_m,
+    lloyd_deadband_m,
+    planner_groups,
+)
 from planner.safety import safety_pass
+from planner.scene import _plan_indices, _scene
+from planner.step_lps import _boundary_can_bind
 from planner.voronoi import (
     DEFAULT_COINCIDENT_TOL_M,
     Tessellation,

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING, Any, TypeAlias, cast
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
+from planner.algorithm import plan_step
 from planner.errors import PlannerInputError
 from planner.fast_step import StepPlanner
 from planner.metrics import (
@@ -33,6 +33,7 @@ from planner.metrics import (
     zone_violations,
 )
 from planner.freecells import FreeTessellation, coverage_cost_free, tessellate_free_many
+from planner.params import AvoidanceParams, SwarmParams
 from planner.voronoi import Tessellation, coverage_cost, tessellate
 
 if TYPE_CHECKING:

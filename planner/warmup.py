@@ -28,10 +28,11 @@ from dataclasses import replace
 import numpy as np
 from numpy.typing import NDArray
 
-from planner.algorithm import OWN_SWARM_RESPONSIBILITY, AvoidanceParams, SwarmParams, plan_step
+from planner.algorithm import plan_step
 from planner.area import ConvexArea
 from planner.density import Density
 from planner.errors import PlannerInputError
+from planner.params import OWN_SWARM_RESPONSIBILITY, AvoidanceParams, SwarmParams
 
 _TIMING_SEED = 20261216
 """Seed of `timing_scene`'s default placement (any fixed value: the scene only has to be the same
