@@ -2,7 +2,7 @@
 
 Part of `planner.fast_step`'s kernel (its module docstring, stage 1, says what is computed and
 which reference it follows); a module of its own for size. numba's disk cache of the kernel is
-keyed on `planner/fast_step.py`'s source: after an edit here, touch that file.
+keyed on `planner/fast_kernel.py`'s source: after an edit here, touch that file.
 """
 
 from __future__ import annotations

@@ -340,7 +340,7 @@ def _solve_velocity_tol(
     tol: float,
 ) -> tuple[float, float, bool, float]:
     """`_solve_velocity` with the tolerance given: the caller's `_tolerance` over a line set of
-    which `lines[:m]` keeps only the lines that can bind (`planner.fast_step._vehicle_lines`)."""
+    which `lines[:m]` keeps only the lines that can bind (`planner.fast_kernel._vehicle_lines`)."""
     fail, rx, ry = _linear_program2(lines, m, radius, pref_x, pref_y, False, tol)
     feasible = fail == m
     if not feasible:

@@ -4,7 +4,7 @@ Part of `planner.fast_step`'s kernel (its module docstring, stage 5); a module o
 size. `_grid` bins the vehicles as `planner.neighbours._grid_table` does, `_row_block` reads a
 row of cells around a vehicle, `_pairs_within` lists the pairs closer than a bound, and
 `_safety` is `planner.safety.safety_pass` over candidate pairs. numba's disk cache of the kernel
-is keyed on `planner/fast_step.py`'s source: after an edit here, touch that file.
+is keyed on `planner/fast_kernel.py`'s source: after an edit here, touch that file.
 """
 
 from __future__ import annotations
