@@ -63,13 +63,27 @@ def _fast(pos, vel, swarms, area, params, plan_for=None):
     return planner, planner.step_per_swarm(pos, vel)
 
 
+def _assert_centroids_match(actual, expected, scale_m: float) -> None:
+    """Centroids equal up to rounding, which grows with the scene's coordinates: 1e-12 relative
+    plus 1e-11 of `scale_m` (the largest coordinate of the generators and the area, at least 1 m)
+    absolute. A swarm spread over 320 m rounds to 1.3e-11 m and is allowed 3.2e-9 m; the scale is
+    held below 1e4 m, so the tolerance stays under 1.1e-7 m and an error of 1e-6 m always fails."""
+    assert scale_m < 1e4, f"scene too large for a 1e-6 m centroid check: {scale_m} m"
+    np.testing.assert_allclose(actual, expected, rtol=1e-12, atol=1e-11 * max(1.0, scale_m))
+
+
+def _scale_m(pos, area: ConvexArea) -> float:
+    """The largest coordinate of the generators `pos` (per swarm) and of the area's vertices, m."""
+    return float(max(np.abs(np.concatenate(pos)).max(), np.abs(area.vertices_enu_m).max()))
+
+
 def _assert_matches(planner: StepPlanner, fast, step, pos, *, atol: float = 1e-9) -> None:
     """Every field the step computed equals `plan_step`'s: velocities to `atol`, flags exactly."""
     assert planner.planned == step.planned
     assert fast.safety_fallback == step.safety_fallback
     for s, sl in enumerate(planner.split(np.arange(planner.n_vehicles))):
         rows = slice(int(planner.swarm_start[s]), int(planner.swarm_start[s + 1]))
-        np.testing.assert_allclose(fast.centroids_enu_m[rows], step.centroids_enu_m[s], atol=1e-11, rtol=0)
+        _assert_centroids_match(fast.centroids_enu_m[rows], step.centroids_enu_m[s], _scale_m(pos, planner.area))
         np.testing.assert_allclose(fast.masses[rows], step.tessellations[s].masses, atol=1e-11, rtol=1e-11)
         np.testing.assert_allclose(fast.preferred_enu_m_s[rows], step.preferred_enu_m_s[s], atol=1e-11, rtol=0)
         np.testing.assert_allclose(
@@ -286,7 +300,7 @@ def test_tessellations_from_the_kernel_equal_tessellate() -> None:
     for p, ours in zip(pos, planner.tessellations(flat)):
         theirs = tessellate(p, SQUARE, DENSITY)
         np.testing.assert_allclose(ours.masses, theirs.masses, rtol=1e-11, atol=1e-12)
-        np.testing.assert_allclose(ours.centroids_enu_m, theirs.centroids_enu_m, atol=1e-11, rtol=0)
+        _assert_centroids_match(ours.centroids_enu_m, theirs.centroids_enu_m, _scale_m([p], SQUARE))
         np.testing.assert_allclose(coverage_cost(p, ours, DENSITY), coverage_cost(p, theirs, DENSITY), rtol=1e-11)
         for a, b in zip(ours.cells, theirs.cells):
             assert (len(a) == 0) == (len(b) == 0)
