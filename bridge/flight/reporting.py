@@ -85,7 +85,7 @@ class StatusReporting(FlightParts):
             vehicles.append(VehicleStatus(
                 name=own.target.name,
                 state=own.state.value,
-                mode=own.autopilot.mode_name(hb.value) if hb and own.autopilot else "-",
+                mode=own.firmware.mode_name(hb.value) if hb and own.firmware else "-",
                 armed=bool(hb.value.armed) if hb else False,
                 link_age_s=own.link.link_age_s(),
                 pos_enu_m=None if pos is None else (float(pos[0]), float(pos[1])),

@@ -401,7 +401,7 @@ class StartupSequence(FlightParts):
         the ground on setpoints, and a setpoint during its takeoff aborts it, back onto the ground) get
         no setpoints, MAV_CMD_NAV_TAKEOFF to the swarm altitude, and are handed to the planner once
         `takeover_alt_m` up; the others stream their hover meanwhile. Returns the vehicles that flew."""
-        lifting = [o for o in ready if not o.airborne_at_start and getattr(o.autopilot, "takeoff_after_arming", False)]
+        lifting = [o for o in ready if not o.airborne_at_start and o.firmware is not None and o.firmware.takeoff_after_arming]
         if not lifting:
             return ready
         for own in ready:

@@ -20,9 +20,11 @@ from typing import Any
 import numpy as np
 import pytest
 
+from planner.errors import SwarmcoverError
 from bridge.autopilots.px4 import Px4Autopilot
 from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.flight.controller import FlightReport, FlightSettings, SwarmFlight, swarm_mission_from_plan
+from bridge.flight.state import OwnVehicle
 from bridge.mavlink import codecs
 from bridge.mission import load_and_resolve
 from tests.support.fake_link import FakeClock, FakeFleet, FakeStopEvent
@@ -70,6 +72,8 @@ class Flown:
     clock: FakeClock
     samples: list[tuple[float, dict[str, str]]] = field(default_factory=list)
     """(fake s from the start, state of each vehicle), every 0.1 s of fake time."""
+    modes: list[tuple[float, dict[str, str]]] = field(default_factory=list)
+    """(fake s from the start, mode of each vehicle as the status shows it), at the same instants."""
     error: BaseException | None = None
 
     @property
@@ -109,7 +113,10 @@ def _fly(mission: Any, starts: dict[str, tuple[float, float]], *, duration_s: fl
     flown = Flown(flight=flight, fleet=fleet, clock=clock)
 
     def sample() -> None:
-        flown.samples.append((round(clock() - clock.start_s, 3), {v.name: v.state for v in flight.status().vehicles}))
+        status = flight.status()
+        t_s = round(clock() - clock.start_s, 3)
+        flown.samples.append((t_s, {v.name: v.state for v in status.vehicles}))
+        flown.modes.append((t_s, {v.name: v.mode for v in status.vehicles}))
 
     clock.every(PERIOD_S, sample)
     clock.at(clock.start_s + FAKE_LIMIT_S, stop.set)
@@ -358,3 +365,22 @@ def test_the_fake_vehicle_flies_the_streamed_velocity_on_the_fake_clock_and_can_
     assert link.latest("local").received_s == last and fleet.vehicle("S1-0").mode.name == "AUTO.LOITER"
     clock.sleep(2.5)
     assert link.latest("local").received_s > last and link.link_age_s() < 0.1  # back
+
+
+def test_the_status_before_every_heartbeat_chose_a_firmware_shows_no_mode(tmp_path: Path) -> None:
+    """S1-2 answers 2 s late: meanwhile S1-0 has a heartbeat but no firmware chosen yet (the
+    choice waits for every vehicle's), and the status, read from any thread, says mode "-"."""
+    mission = _mission_yaml(tmp_path, area=SQUARE, starts=THREE)
+
+    def script(fleet: FakeFleet, t0_s: float, stop: Any) -> None:
+        fleet.vehicles[3].silence(t0_s, t0_s + 2.0)
+
+    flown = _fly(mission, THREE, duration_s=3.0, script=script)
+    assert flown.error is None, flown.error
+    early = [modes for t_s, modes in flown.modes if 0.5 <= t_s <= 1.5]
+    assert early and all(m["S1-0"] == "-" and m["S1-2"] == "-" for m in early)
+    assert flown.fleet.links["S1-0"].latest("heartbeat") is not None
+    assert flown.report.outcome == "duration reached"
+    assert flown.modes[-1][1]["S1-0"] != "-"
+    with pytest.raises(SwarmcoverError, match="S1-0: its firmware is not known yet"):
+        _ = OwnVehicle(target=flown.flight.mission.vehicles[0], link=flown.fleet.links["S1-0"]).autopilot
