@@ -355,6 +355,8 @@ def run(args: argparse.Namespace, work: Path) -> dict[str, Any]:
         swarms[name] = {"outcome": rep.get("outcome"), "steps": rep.get("steps"), "flight_s": rep.get("flight_s"),
                         "plan_time_mean_ms": rep.get("plan_time_mean_ms"),
                         "plan_time_max_ms": rep.get("plan_time_max_ms"),
+                        "step_time_mean_ms": rep.get("step_time_mean_ms"),
+                        "step_time_p99_ms": rep.get("step_time_p99_ms"),
                         "setpoint_latency_ms": rep.get("setpoint_latency_ms") or {},
                         "control_rate_hz": (rep.get("steps") or 0) / rep["flight_s"] if rep.get("flight_s") else None,
                         "setpoint_send_rate_hz_min": min(rates) if rates else None,
@@ -412,8 +414,9 @@ def print_report(r: dict[str, Any]) -> None:
         pt = "-" if s["plan_time_mean_ms"] is None else f"{s['plan_time_mean_ms']:.1f}/{s['plan_time_max_ms']:.1f}"
         rate = "-" if s["control_rate_hz"] is None else f"{s['control_rate_hz']:.2f}"
         send = "-" if s["setpoint_send_rate_hz_min"] is None else f"{s['setpoint_send_rate_hz_min']:.2f}"
+        st = "-" if s["step_time_mean_ms"] is None else f"{s['step_time_mean_ms']:.1f}/{s['step_time_p99_ms']:.1f}"
         print(f"  swarm {name}: {s['outcome']}, {s['steps']} steps ({rate} Hz), plan time mean/max {pt} ms, "
-              f"lowest setpoint send rate {send} Hz, exit {s['exit_status']}")
+              f"whole step mean/p99 {st} ms, lowest setpoint send rate {send} Hz, exit {s['exit_status']}")
         lat = s["setpoint_latency_ms"]
         if lat:
             print("    telemetry -> setpoint on the wire: " + "; ".join(

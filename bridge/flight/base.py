@@ -90,6 +90,7 @@ class FlightParts:
     # --- the control loop (controller) -----------------------------------------------------
     _stalled: bool
     _plan_times_s: list[float]
+    _step_times_s: list[float]
     _planner_failures: int
     _calm_since_s: float | None
     _settle_history: dict[str, deque[tuple[float, np.ndarray]]]

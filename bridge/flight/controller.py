@@ -169,6 +169,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self.report.start_monotonic_s = self._start_s
         self._flight_start_s = None
         self._plan_times_s = []
+        self._step_times_s = []
         self._calm_since_s = None
         self._last_clearance = None
         self._last_cost = None
@@ -247,6 +248,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         try:
             while not self.stop_event.is_set():
                 now_s = self.clock()
+                step_t0 = time.perf_counter()
                 if self._rejoin_refusal is not None:
                     raise self._rejoin_refusal  # hold_all: stop the mission from this thread
                 if self.duration_s is not None and now_s - self._flight_start_s >= self.duration_s:
@@ -265,6 +267,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                 if active:
                     try:
                         converged = self._plan_and_command(active, now_s)
+                        # The whole step, telemetry read to setpoints on the wire: what overruns.
+                        self._step_times_s.append(time.perf_counter() - step_t0)
                         self._planner_failures = 0
                     except Exception as exc:  # one bad step must not drop the swarm
                         converged = False
@@ -292,13 +296,16 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         hover to motion on stale plans; a real PX4 flight of 8 vehicles on 2 loaded cores did so
         (steps of 130-460 ms for a 100 ms period, setpoints living 200 ms) and touched. When the
         median of the last `overrun_window_steps` steps is over the setpoint life, the swarm is
-        held and the flight ends, saying so (SwarmcoverError). Slower than the period but within
-        the life, the loop runs late yet every vehicle stays commanded: that is reported, not
-        stopped (the preflight check already refused a planner slower than the period)."""
+        held and the flight ends, saying so (SwarmcoverError). A step is timed whole, from the
+        telemetry read to the setpoints on the wire (filters, traffic, margins, the planner, the
+        streamer's kick), since all of it delays the setpoints; the planner call alone can be
+        fast on a machine whose telemetry threads starve the loop. Slower than the period but
+        within the life, the loop runs late yet every vehicle stays commanded: that is reported,
+        not stopped (the preflight check already refused a planner slower than the period)."""
         window = self.settings.overrun_window_steps
-        if window <= 0 or len(self._plan_times_s) < window:
+        if window <= 0 or len(self._step_times_s) < window:
             return
-        typical_s = float(np.median(self._plan_times_s[-window:]))
+        typical_s = float(np.median(self._step_times_s[-window:]))
         if typical_s > self.setpoint_life_s:
             text = (f"swarm {self.mission.own}: the planner fell behind in flight: its last {window} steps took "
                     f"{typical_s * 1e3:.0f} ms (median), longer than a setpoint lives "

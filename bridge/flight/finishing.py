@@ -112,6 +112,10 @@ class Finishing(FlightParts):
             self.report.plan_time_mean_ms = float(times.mean())
             self.report.plan_time_max_ms = float(times.max())
             self.report.plan_time_p99_ms = float(np.percentile(times, 99))
+        if self._step_times_s:
+            times = np.array(self._step_times_s) * 1000.0
+            self.report.step_time_mean_ms = float(times.mean())
+            self.report.step_time_p99_ms = float(np.percentile(times, 99))
         self.report.setpoint_latency_ms = _latency_summary_ms(self._own)
         for own in self._own:
             if own.last_pos_enu_m is not None:

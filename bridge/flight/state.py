@@ -249,6 +249,10 @@ class FlightReport:
     plan_time_max_ms: float | None = None
     plan_time_p99_ms: float | None = None
     """99th percentile of the planner steps' times, ms."""
+    step_time_mean_ms: float | None = None
+    """Mean of the whole control steps' times (telemetry read to setpoints set and sent), ms."""
+    step_time_p99_ms: float | None = None
+    """99th percentile of the whole control steps' times, ms (what the overrun check judges)."""
     setpoint_latency_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     """The flight loop end to end, over every own vehicle's new setpoints: ``from_telemetry``, from
     the receive time of the telemetry sample it was planned from to its first send, and
