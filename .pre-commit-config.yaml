@@ -8,6 +8,11 @@ repos:
         entry: python -m ruff check
         language: system
         types: [python]
+      - id: ruff-format
+        name: ruff format --check (pyproject.toml [tool.ruff]; `ruff format` applies it)
+        entry: python -m ruff format --check
+        language: system
+        types: [python]
       - id: mypy
         name: mypy (pyproject.toml [tool.mypy]: strict on planner/ and bridge/)
         entry: python -m mypy

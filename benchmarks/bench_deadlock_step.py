@@ -43,14 +43,21 @@ def main() -> None:
         cfg = yaml.safe_load((ROOT / "configs/paper_3x10.yaml").read_text())
         starts = [np.array([v["start_enu_m"] for v in s["vehicles"]], dtype=float) for s in cfg["swarms"]]
     else:
-        starts = sample_starts(run_generator(1, 0), scene.regions_enu_m, scene.swarms, scene.counts,
-                               scene.area, min_gap_m=clearance_floor_m(scene.swarms, scene.params))
-    flight = simulate(starts, scene.swarms, scene.area, density=density, params=scene.params,
-                      max_steps=args.steps)
+        starts = sample_starts(
+            run_generator(1, 0),
+            scene.regions_enu_m,
+            scene.swarms,
+            scene.counts,
+            scene.area,
+            min_gap_m=clearance_floor_m(scene.swarms, scene.params),
+        )
+    flight = simulate(starts, scene.swarms, scene.area, density=density, params=scene.params, max_steps=args.steps)
     bounds = np.concatenate([[0], np.cumsum(scene.counts)])
     states = [
-        ([flight.positions_enu_m[k][bounds[s]:bounds[s + 1]] for s in range(len(scene.counts))],
-         [flight.velocities_enu_m_s[k][bounds[s]:bounds[s + 1]] for s in range(len(scene.counts))])
+        (
+            [flight.positions_enu_m[k][bounds[s] : bounds[s + 1]] for s in range(len(scene.counts))],
+            [flight.velocities_enu_m_s[k][bounds[s] : bounds[s + 1]] for s in range(len(scene.counts))],
+        )
         for k in range(flight.steps)
     ]
     params = {"off": replace(scene.params, deadlock_resolution=False), "on": scene.params}
@@ -70,12 +77,16 @@ def main() -> None:
     on_ms = 1e3 * statistics.median(times["on"])
     mean_off = 1e3 * statistics.fmean(times["off"])
     mean_on = 1e3 * statistics.fmean(times["on"])
-    print("| scene | states | off median ms | on median ms | ratio | off mean ms | on mean ms | ratio | "
-          "sidesteps+holds per step |")
+    print(
+        "| scene | states | off median ms | on median ms | ratio | off mean ms | on mean ms | ratio | "
+        "sidesteps+holds per step |"
+    )
     print("|---|---|---|---|---|---|---|---|---|")
-    print(f"| {scene.name} | {len(states)} | {off_ms:.3f} | {on_ms:.3f} | {on_ms / off_ms:.3f} | "
-          f"{mean_off:.3f} | {mean_on:.3f} | {mean_on / mean_off:.3f} | "
-          f"{decided / (args.repeats * len(states)):.2f} |")
+    print(
+        f"| {scene.name} | {len(states)} | {off_ms:.3f} | {on_ms:.3f} | {on_ms / off_ms:.3f} | "
+        f"{mean_off:.3f} | {mean_on:.3f} | {mean_on / mean_off:.3f} | "
+        f"{decided / (args.repeats * len(states)):.2f} |"
+    )
 
 
 if __name__ == "__main__":

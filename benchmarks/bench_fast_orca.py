@@ -50,9 +50,15 @@ def ours(scene, method: str = "grid") -> tuple[np.ndarray, float, float]:
     )
     mid = time.perf_counter()
     result = orca_velocities_fast(
-        scene.positions_enu_m, scene.velocities_enu_m_s,
-        pref_enu_m_s=scene.pref_velocities_enu_m_s, radius_m=RADIUS_M, max_speed_m_s=MAX_SPEED_M_S,
-        neighbours=table.indices, tau_s=TAU_S, dt_s=DT_S, responsibility=0.5,
+        scene.positions_enu_m,
+        scene.velocities_enu_m_s,
+        pref_enu_m_s=scene.pref_velocities_enu_m_s,
+        radius_m=RADIUS_M,
+        max_speed_m_s=MAX_SPEED_M_S,
+        neighbours=table.indices,
+        tau_s=TAU_S,
+        dt_s=DT_S,
+        responsibility=0.5,
     )
     end = time.perf_counter()
     return result.velocities_enu_m_s, mid - start, end - mid
@@ -90,15 +96,30 @@ def main() -> None:
             v_ours, _, _ = ours(scene)
             d_rvo = float(np.max(np.abs(v_ours - rvo.new_velocities())))
             d_ref = (
-                float(np.max(np.abs(v_ours - standard_orca_velocities_reference(
-                    scene.positions_enu_m, scene.velocities_enu_m_s, scene.pref_velocities_enu_m_s
-                ))))
-                if n <= args.reference_max else float("nan")
+                float(
+                    np.max(
+                        np.abs(
+                            v_ours
+                            - standard_orca_velocities_reference(
+                                scene.positions_enu_m, scene.velocities_enu_m_s, scene.pref_velocities_enu_m_s
+                            )
+                        )
+                    )
+                )
+                if n <= args.reference_max
+                else float("nan")
             )
-            med = {k: statistics.median(v) * 1e3 for k, v in (
-                ("kd", t_kd), ("table", t_table), ("kernel", t_kernel), ("ours", t_ours),
-                ("step", t_step), ("pref", t_pref),
-            )}
+            med = {
+                k: statistics.median(v) * 1e3
+                for k, v in (
+                    ("kd", t_kd),
+                    ("table", t_table),
+                    ("kernel", t_kernel),
+                    ("ours", t_ours),
+                    ("step", t_step),
+                    ("pref", t_pref),
+                )
+            }
             rvo_total = med["step"] + med["pref"]
             print(
                 f"{kind:<7}{n:>7}{scene.mean_neighbors:>6.1f}  {med['kd']:>8.2f}{med['table']:>8.2f}"

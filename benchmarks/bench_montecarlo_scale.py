@@ -66,8 +66,12 @@ def main() -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mission", type=Path, default=ROOT / "configs" / "paper_montecarlo.yaml")
     p.add_argument("--runs", type=int, default=12)
-    p.add_argument("--repeats", type=int, default=3,
-                   help="interleaved rounds of the three executors, each round in a rotated order")
+    p.add_argument(
+        "--repeats",
+        type=int,
+        default=3,
+        help="interleaved rounds of the three executors, each round in a rotated order",
+    )
     p.add_argument("--seed", type=int, default=1)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--max-steps", type=int, default=None, help="step limit per run (default: the mission's)")
@@ -81,15 +85,23 @@ def main() -> int:
     max_steps = plan.max_steps if args.max_steps is None else args.max_steps
     setup = _campaign_setup(plan, max_steps=max_steps, baseline=not args.no_baseline)
     load_before = os.getloadavg()
-    print(f"campaign: {plan.name}, {args.runs} runs (seed {args.seed}), max {max_steps} steps, "
-          f"baseline {'off' if args.no_baseline else 'on'}; {psutil.cpu_count()} cores, "
-          f"load average {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}")
+    print(
+        f"campaign: {plan.name}, {args.runs} runs (seed {args.seed}), max {max_steps} steps, "
+        f"baseline {'off' if args.no_baseline else 'on'}; {psutil.cpu_count()} cores, "
+        f"load average {load_before[0]:.2f} {load_before[1]:.2f} {load_before[2]:.2f}"
+    )
 
     # dashboard on any free port of 127.0.0.1 (None still took the shared 8787 here).
     cluster_s, cluster = _timed(
         f"LocalCluster start ({args.workers} workers)",
-        lambda: LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, host="127.0.0.1",
-                             dashboard_address=":0", silence_logs=40),
+        lambda: LocalCluster(
+            n_workers=args.workers,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=":0",
+            silence_logs=40,
+        ),
     )
     times: dict[str, list[float]] = {"serial": [], "processes": [], "dask": []}
     # CPU seconds the executor's processes used, per round: with wall time, the cores it really
@@ -98,6 +110,7 @@ def main() -> int:
     rows: dict[str, Any] = {}
     try:
         with Client(cluster.scheduler_address, set_as_default=False) as client:
+
             def dask_cpu_s() -> float:
                 return sum(client.run(_process_cpu_s).values())
 
@@ -111,7 +124,7 @@ def main() -> int:
             # and each executor should see the same drift in every position; medians reported.
             names = list(runners)
             for k in range(args.repeats):
-                for name in names[k % 3:] + names[:k % 3]:
+                for name in names[k % 3 :] + names[: k % 3]:
                     fn = runners[name]
                     cpu0_s = cpu_of[name]()
                     wall_s, rows[name] = _timed(f"round {k + 1}: {name}", fn)
@@ -151,23 +164,31 @@ def main() -> int:
         "rows_identical": identical,
     }
     print()
-    print(f"{'executor':28s} {'wall s':>8s} {'s/run':>7s} {'speedup':>8s} {'efficiency':>10s} "
-          f"{'CPU s/run':>9s} {'cores got':>9s}")
-    for label, key, wall_s in (("serial", "serial", serial_s), (f"processes x{args.workers}", "processes", procs_s),
-                               (f"dask LocalCluster x{args.workers}", "dask", dask_s),
-                               ("  + cluster start", None, dask_s + cluster_s)):
+    print(
+        f"{'executor':28s} {'wall s':>8s} {'s/run':>7s} {'speedup':>8s} {'efficiency':>10s} "
+        f"{'CPU s/run':>9s} {'cores got':>9s}"
+    )
+    for label, key, wall_s in (
+        ("serial", "serial", serial_s),
+        (f"processes x{args.workers}", "processes", procs_s),
+        (f"dask LocalCluster x{args.workers}", "dask", dask_s),
+        ("  + cluster start", None, dask_s + cluster_s),
+    ):
         speedup = serial_s / wall_s
         eff = speedup if label == "serial" else speedup / args.workers
         extra = ""
         if key is not None:
-            extra = (f" {statistics.median(cpu[key]) / args.runs:9.3f} "
-                     f"{statistics.median(c / w for c, w in zip(cpu[key], times[key])):9.2f}")
+            extra = (
+                f" {statistics.median(cpu[key]) / args.runs:9.3f} "
+                f"{statistics.median(c / w for c, w in zip(cpu[key], times[key])):9.2f}"
+            )
         print(f"{label:28s} {wall_s:8.2f} {wall_s / args.runs:7.3f} {speedup:8.2f} {eff:10.0%}{extra}")
-    print("per round (wall s / cores got): " + "; ".join(
-        f"{n} " + ", ".join(f"{w:.1f}/{c / w:.2f}" for w, c in zip(times[n], cpu[n])) for n in times))
+    print(
+        "per round (wall s / cores got): "
+        + "; ".join(f"{n} " + ", ".join(f"{w:.1f}/{c / w:.2f}" for w, c in zip(times[n], cpu[n])) for n in times)
+    )
     print(f"rows identical across executors: {'yes' if identical else 'NO'}")
-    print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (1 min) on "
-          f"{psutil.cpu_count()} cores")
+    print(f"load average before {load_before[0]:.2f}, after {load_after[0]:.2f} (1 min) on {psutil.cpu_count()} cores")
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
         print(f"wrote {args.json}")

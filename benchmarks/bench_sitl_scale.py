@@ -60,12 +60,34 @@ def main() -> int:
         s.setblocking(False)
         sel.register(s, selectors.EVENT_READ, i)
         socks.append(s)
-    cmd = [sys.executable, "-m", "sitl", "--count", str(args.count), "--home", "47.397742,8.545594,488",
-           "--base-port", str(base), "--no-gcs", "--physics-rate-hz", str(args.physics_rate_hz),
-           "--telemetry-rate-hz", str(args.telemetry_rate_hz), "--adsb-range-m", str(args.adsb_range_m),
-           "--adsb-rate-hz", str(args.adsb_rate_hz)]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    cmd = [
+        sys.executable,
+        "-m",
+        "sitl",
+        "--count",
+        str(args.count),
+        "--home",
+        "47.397742,8.545594,488",
+        "--base-port",
+        str(base),
+        "--no-gcs",
+        "--physics-rate-hz",
+        str(args.physics_rate_hz),
+        "--telemetry-rate-hz",
+        str(args.telemetry_rate_hz),
+        "--adsb-range-m",
+        str(args.adsb_range_m),
+        "--adsb-rate-hz",
+        str(args.adsb_rate_hz),
+    ]
+    proc = subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     ps = psutil.Process(proc.pid)
     parsers = [mavlink2.MAVLink(None) for _ in range(args.count)]
     counts: list[Counter] = [Counter() for _ in range(args.count)]
@@ -75,8 +97,10 @@ def main() -> int:
     out_mav = mavlink2.MAVLink(None, srcSystem=245, srcComponent=191)
 
     def command_takeoff(i: int) -> None:
-        for cmd, params in ((mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,) + (0.0,) * 6),
-                            (mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0,) * 3 + (float("nan"),) * 4)):
+        for cmd, params in (
+            (mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,) + (0.0,) * 6),
+            (mavlink2.MAV_CMD_NAV_TAKEOFF, (0.0,) * 3 + (float("nan"),) * 4),
+        ):
             msg = mavlink2.MAVLink_command_long_message(i + 1, 1, cmd, 0, *params)
             socks[i].sendto(msg.pack(out_mav), vehicle_addrs[i])
 
@@ -120,10 +144,11 @@ def main() -> int:
         return min(r), statistics.median(r), max(r)
 
     print(f"flying: {'armed, took off, holding in the air' if args.fly else 'no (on the ground, disarmed)'}")
-    print(f"vehicles: {args.count}, physics {args.physics_rate_hz:g} Hz, telemetry {args.telemetry_rate_hz:g} Hz, "
-          f"ADS-B range {args.adsb_range_m:g} m at {args.adsb_rate_hz:g} Hz, window {window_s:.1f} s")
-    print(f"simulator CPU: {100.0 * cpu_s / window_s:.1f} % of one core "
-          f"({psutil.cpu_count()} cores on this machine)")
+    print(
+        f"vehicles: {args.count}, physics {args.physics_rate_hz:g} Hz, telemetry {args.telemetry_rate_hz:g} Hz, "
+        f"ADS-B range {args.adsb_range_m:g} m at {args.adsb_rate_hz:g} Hz, window {window_s:.1f} s"
+    )
+    print(f"simulator CPU: {100.0 * cpu_s / window_s:.1f} % of one core ({psutil.cpu_count()} cores on this machine)")
     print(f"simulator: {stopped[0] if stopped else 'no exit line'}; stderr tail: {err[-300:]!r}")
     for msg_type in ("LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "HEARTBEAT", "ADSB_VEHICLE"):
         lo, med, hi = rates(msg_type)

@@ -49,9 +49,7 @@ def scene(n: int, seed: int = 0) -> tuple[ConvexArea, np.ndarray]:
 
 
 def shapely_baseline(points: np.ndarray, area: shapely.Polygon) -> tuple[np.ndarray, np.ndarray]:
-    cells = shapely.get_parts(
-        shapely.voronoi_polygons(shapely.multipoints(points), extend_to=area, ordered=True)
-    )
+    cells = shapely.get_parts(shapely.voronoi_polygons(shapely.multipoints(points), extend_to=area, ordered=True))
     clipped = shapely.intersection(cells, area)
     return shapely.get_coordinates(shapely.centroid(clipped)), shapely.area(clipped)
 

@@ -54,12 +54,22 @@ def scenarios(max_steps: int) -> dict[str, CampaignSetup]:
     three = tuple(SwarmParams(f"S{k + 1}", 0.2, 1.0, 1.0) for k in range(3))
     return {
         "paper MC 2x4": CampaignSetup(
-            swarms=two, vehicle_counts=(4, 4), start_regions_enu_m=PAPER_REGIONS, area=PENTAGON,
-            density=UniformDensity(), params=params, max_steps=max_steps,
+            swarms=two,
+            vehicle_counts=(4, 4),
+            start_regions_enu_m=PAPER_REGIONS,
+            area=PENTAGON,
+            density=UniformDensity(),
+            params=params,
+            max_steps=max_steps,
         ),
         "3x10 corners": CampaignSetup(
-            swarms=three, vehicle_counts=(10, 10, 10), start_regions_enu_m=CORNER_REGIONS,
-            area=PENTAGON, density=UniformDensity(), params=params, max_steps=max_steps,
+            swarms=three,
+            vehicle_counts=(10, 10, 10),
+            start_regions_enu_m=CORNER_REGIONS,
+            area=PENTAGON,
+            density=UniformDensity(),
+            params=params,
+            max_steps=max_steps,
         ),
     }
 
@@ -124,17 +134,31 @@ def examples() -> list[str]:
     s2 = np.array([(5, 6), (5, 6.5), (5.5, 6), (5.5, 6.5)], dtype=float)
     out = []
     fast = tuple(SwarmParams(f"S{k + 1}", 0.2, 1000.0, 1.0) for k in range(2))
-    r = simulate([s1, s2], fast, PENTAGON, density=UniformDensity(),
-                 params=AvoidanceParams(enabled=False, dt_s=DT_S, tau_s=DT_S), max_steps=5000,
-                 settle_speed_m_s=1e-5)
+    r = simulate(
+        [s1, s2],
+        fast,
+        PENTAGON,
+        density=UniformDensity(),
+        params=AvoidanceParams(enabled=False, dt_s=DT_S, tau_s=DT_S),
+        max_steps=5000,
+        settle_speed_m_s=1e-5,
+    )
     gap = np.linalg.norm(r.swarm_positions(0)[:, None] - r.swarm_positions(1)[None], axis=2).min(axis=1)
-    out.append(f"Example 1 (no avoidance, cap 1000 m/s, settle 1e-5 m/s): {r.steps} steps, "
-               f"converged {r.converged}, closest S2 vehicle to each S1 vehicle at the end "
-               f"{np.array2string(gap, precision=7)} m (max {gap.max():.2e} m)")
+    out.append(
+        f"Example 1 (no avoidance, cap 1000 m/s, settle 1e-5 m/s): {r.steps} steps, "
+        f"converged {r.converged}, closest S2 vehicle to each S1 vehicle at the end "
+        f"{np.array2string(gap, precision=7)} m (max {gap.max():.2e} m)"
+    )
     swarms = tuple(SwarmParams(f"S{k + 1}", 0.2, 1.0, 1.0) for k in range(2))
     for mode in ("paper", "safe"):
-        sm = simulate([s1, s2], swarms, PENTAGON, density=UniformDensity(),
-                      params=AvoidanceParams(mode=mode, dt_s=DT_S, tau_s=DT_S), max_steps=3000).summary()
+        sm = simulate(
+            [s1, s2],
+            swarms,
+            PENTAGON,
+            density=UniformDensity(),
+            params=AvoidanceParams(mode=mode, dt_s=DT_S, tau_s=DT_S),
+            max_steps=3000,
+        ).summary()
         out.append(
             f"Example 2 ({mode}): steps {sm['steps']} (settled after {sm['settle_step']}), "
             f"converged {sm['converged']}, min clearance {sm['min_clearance_m']:.3e} m continuous / "
@@ -157,7 +181,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-steps", type=int, default=1500)
     parser.add_argument("--jobs", type=int, default=1)
     parser.add_argument("--scenario", choices=["all", "paper", "3x10"], default="all")
-    parser.add_argument("--modes", default="paper,safe", help="comma-separated: paper, safe, safe-margin0, safe-nopass, safe-nodeadband, safe-noresolution")
+    parser.add_argument(
+        "--modes",
+        default="paper,safe",
+        help="comma-separated: paper, safe, safe-margin0, safe-nopass, safe-nodeadband, safe-noresolution",
+    )
     parser.add_argument("--no-baseline", action="store_true", help="skip the no-avoidance runs")
     parser.add_argument("--rows-out", help="also write every run's row to this JSON file")
     parser.add_argument("--examples", action="store_true", help="print the Example 1 and 2 figures and stop")
@@ -181,14 +209,15 @@ def main(argv: list[str] | None = None) -> int:
     for name, setup in chosen.items():
         # The baseline (no avoidance) is the same for both planners: fly it once.
         base_setup = replace(setup, params=replace(setup.params, enabled=False), baseline=False)
-        baseline = None if args.no_baseline else campaign_rows(
-            base_setup, runs=args.runs, seed=args.seed, jobs=args.jobs, label=f"{name} no avoidance"
+        baseline = (
+            None
+            if args.no_baseline
+            else campaign_rows(base_setup, runs=args.runs, seed=args.seed, jobs=args.jobs, label=f"{name} no avoidance")
         )
         for mode in args.modes.split(","):
             run_setup = replace(setup, params=variant(setup.params, mode), baseline=False)
             label = {"paper": "paper-literal", "safe": "final (safe)"}.get(mode, mode)
-            rows = campaign_rows(run_setup, runs=args.runs, seed=args.seed, jobs=args.jobs,
-                                 label=f"{name} {label}")
+            rows = campaign_rows(run_setup, runs=args.runs, seed=args.seed, jobs=args.jobs, label=f"{name} {label}")
             if baseline is not None:
                 rows = with_cost_increase(rows, baseline)
             all_rows[f"{name} {mode}"] = rows

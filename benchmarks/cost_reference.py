@@ -59,16 +59,17 @@ def free_samples(plan, pitch_m: float) -> tuple[np.ndarray, np.ndarray]:
     for hole in holes:
         inside &= ~MplPath(hole).contains_points(pts)
     pts = pts[inside]
-    return pts, plan.density.value_at(pts) * pitch_m ** 2
+    return pts, plan.density.value_at(pts) * pitch_m**2
 
 
 def grid_cost(generators: np.ndarray, pts: np.ndarray, w: np.ndarray) -> float:
     d2, _ = cKDTree(generators).query(pts)
-    return float(np.sum(w * d2 ** 2))
+    return float(np.sum(w * d2**2))
 
 
-def grid_lloyd(starts: np.ndarray, pts: np.ndarray, w: np.ndarray, pitch_m: float,
-               max_iter: int) -> tuple[np.ndarray, int]:
+def grid_lloyd(
+    starts: np.ndarray, pts: np.ndarray, w: np.ndarray, pitch_m: float, max_iter: int
+) -> tuple[np.ndarray, int]:
     x = np.array(starts, dtype=float)
     for it in range(1, max_iter + 1):
         _, owner = cKDTree(x).query(pts)
@@ -82,7 +83,7 @@ def grid_lloyd(starts: np.ndarray, pts: np.ndarray, w: np.ndarray, pitch_m: floa
             # The mean is the cell's centroid; inside the cell it is the target, else the cell's
             # sample nearest to it (a sample within one pitch of it counts as inside).
             k = int(np.argmin(np.sum((p - mean) ** 2, axis=1)))
-            new[i] = mean if np.sum((p[k] - mean) ** 2) <= pitch_m ** 2 else p[k]
+            new[i] = mean if np.sum((p[k] - mean) ** 2) <= pitch_m**2 else p[k]
         moved = float(np.max(np.linalg.norm(new - x, axis=1)))
         x = new
         if moved < 1e-6:
@@ -92,8 +93,12 @@ def grid_lloyd(starts: np.ndarray, pts: np.ndarray, w: np.ndarray, pitch_m: floa
 
 def simulate(mission: Path) -> dict:
     with tempfile.TemporaryDirectory() as out:
-        run = subprocess.run([sys.executable, "-m", "bridge.apps.cli", "simulate", str(mission), "--out", out],
-                             capture_output=True, text=True, check=False)
+        run = subprocess.run(
+            [sys.executable, "-m", "bridge.apps.cli", "simulate", str(mission), "--out", out],
+            capture_output=True,
+            text=True,
+            check=False,
+        )
         if run.returncode != 0:
             raise SystemExit(f"simulate {mission} failed: {run.stderr[-2000:]}")
         return json.loads((Path(out) / "summary.json").read_text())
@@ -106,8 +111,10 @@ def main() -> int:
     ap.add_argument("--max-iter", type=int, default=3000)
     ap.add_argument("--demo", type=Path, help="a demo summary.json of the (single) mission: compare it too")
     args = ap.parse_args()
-    print("| mission | swarm | simulate cost | same positions on the grid | diff | grid Lloyd (no avoidance) "
-          "| iterations | simulate vs reference | flown vs reference |")
+    print(
+        "| mission | swarm | simulate cost | same positions on the grid | diff | grid Lloyd (no avoidance) "
+        "| iterations | simulate vs reference | flown vs reference |"
+    )
     print("|---|---|---:|---:|---:|---:|---:|---:|---:|")
     for mission in args.missions:
         plan = load_and_resolve(mission)
@@ -127,8 +134,10 @@ def main() -> int:
             if flown is not None:
                 fpos = np.asarray(list(flown["swarm_reports"][name]["final_positions_enu_m"].values()))[:, :2]
                 flown_col = f"{grid_cost(fpos, pts, w) / ref - 1:+.2%}"
-            print(f"| {mission.name} | {name} | {sim_cost:.6g} | {on_grid:.6g} | {on_grid / sim_cost - 1:+.3%} | "
-                  f"{ref:.6g} | {iters} | {on_grid / ref - 1:+.2%} | {flown_col} |")
+            print(
+                f"| {mission.name} | {name} | {sim_cost:.6g} | {on_grid:.6g} | {on_grid / sim_cost - 1:+.3%} | "
+                f"{ref:.6g} | {iters} | {on_grid / ref - 1:+.2%} | {flown_col} |"
+            )
     print(f"\ngrid pitch {args.pitch_m} m ({pts.shape[0]} samples in the last mission's F)")
     return 0
 

@@ -14,7 +14,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from bridge.apps.faults import fault_cases, run_campaign, summary_table  # noqa: E402
+from bridge.apps.fault_cases import fault_cases  # noqa: E402
+from bridge.apps.faults import run_campaign, summary_table  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -26,8 +27,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--case", action="append", default=[], choices=[c.name for c in fault_cases()])
     parser.add_argument("--base-port", type=int, default=15400)
     args = parser.parse_args(argv)
-    results = run_campaign(args.out, quick=args.quick, runs=args.runs, only=tuple(args.case),
-                           base_port=args.base_port)
+    results = run_campaign(args.out, quick=args.quick, runs=args.runs, only=tuple(args.case), base_port=args.base_port)
     print(summary_table(results))
     return 0 if all(r.ok for r in results) else 1
 

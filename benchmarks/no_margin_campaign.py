@@ -53,8 +53,20 @@ def mission_file(out: Path, *, margins: str, pos_noise_m: float) -> Path:
 
 
 def fly(mission: Path, autopilot: str, out: Path) -> dict:
-    cmd = [sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--autopilot", autopilot,
-           "--out", str(out), "--no-live", "--timeout", "900"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bridge.apps.cli",
+        "demo",
+        str(mission),
+        "--autopilot",
+        autopilot,
+        "--out",
+        str(out),
+        "--no-live",
+        "--timeout",
+        "900",
+    ]
     # The demo (and its simulator or autopilots) ends with this script (PR_SET_PDEATHSIG).
     from bridge.procs import popen_child
 
@@ -83,8 +95,10 @@ def main() -> int:
     plan = load_and_resolve(mission)
     floor = clearance_floor_m(plan.swarm_params, plan.avoidance)
     print(f"mission {mission} on {args.autopilot}, margins {args.margins}, pos noise {args.pos_noise} m")
-    print("| run | exit | min clearance planner / whole (m) | contacts (3-D samples) | converged after (s) "
-          "| largest margin (m) | filter sigma max (m) | latency (ms) |")
+    print(
+        "| run | exit | min clearance planner / whole (m) | contacts (3-D samples) | converged after (s) "
+        "| largest margin (m) | filter sigma max (m) | latency (ms) |"
+    )
     print("|---|---|---|---|---|---|---|---|")
     worst = float("inf")
     contacts_total = 0
@@ -101,11 +115,16 @@ def main() -> int:
         c3 = whole.get("contacts_3d", "-")
         contacts_total += int(c3) if isinstance(c3, int) else 0
         worst = min(worst, mc if mc is not None else float("inf"))
-        print(f"| {k} | {s['exit_code']} | {mc if mc is None else f'{mc:.3f}'} / "
-              f"{wc if wc is None else f'{wc:.3f}'} | {c3} | {conv_txt} | {margin:.2f} | {sigma:.2f} | "
-              f"{lat * 1000:.1f} |", flush=True)
-    print(f"\nworst ground-truth clearance of the planner part: {worst:.3f} m; clearance floor "
-          f"{floor:.3f} m; contact samples in all: {contacts_total}")
+        print(
+            f"| {k} | {s['exit_code']} | {mc if mc is None else f'{mc:.3f}'} / "
+            f"{wc if wc is None else f'{wc:.3f}'} | {c3} | {conv_txt} | {margin:.2f} | {sigma:.2f} | "
+            f"{lat * 1000:.1f} |",
+            flush=True,
+        )
+    print(
+        f"\nworst ground-truth clearance of the planner part: {worst:.3f} m; clearance floor "
+        f"{floor:.3f} m; contact samples in all: {contacts_total}"
+    )
     return 0
 
 

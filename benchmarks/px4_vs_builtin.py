@@ -34,8 +34,20 @@ DEFAULT_MISSIONS = ("configs/paper_example2_geo.yaml", "configs/plan_abraham_3sw
 
 def fly(mission: str, autopilot: str, out: Path) -> dict:
     """One demo run; returns its summary."""
-    cmd = [sys.executable, "-m", "bridge.apps.cli", "demo", mission, "--autopilot", autopilot, "--out", str(out),
-           "--no-live", "--timeout", "600"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bridge.apps.cli",
+        "demo",
+        mission,
+        "--autopilot",
+        autopilot,
+        "--out",
+        str(out),
+        "--no-live",
+        "--timeout",
+        "600",
+    ]
     # The demo (and its simulator or autopilots) ends with this script (PR_SET_PDEATHSIG).
     from bridge.procs import popen_child
 
@@ -98,12 +110,14 @@ def row(mission: str, autopilot: str, s: dict, other: dict | None) -> str:
     agree = s.get("agreement_with_simulate", {}).get("final_position_error_m", {})
     conv = "no" if not all(c is not None for c in conv_s) else f"{max(conv_s):.1f} s / {max(steps)} steps"
     whole = s.get("whole_recording", {})
-    return (f"| {Path(mission).stem} | {autopilot} | {s.get('min_clearance_m', float('nan')):.3f} | "
-            f"{whole.get('min_clearance_m', float('nan')):.3f} | {s.get('collisions', '-')} "
-            f"({whole.get('contacts_3d', '-')} within {whole.get('vertical_separation_m', '-')} m vertically) | "
-            f"{s.get('boundary_violations', '-')} | {conv} | {diff} | "
-            f"{agree.get('max', float('nan')):.2f} | {cost_vs} | {med:.2f} / {p95:.2f} | {vehicles} | "
-            f"{np.mean(planners):.1f} % | {s.get('wall_time_s', 0):.0f} s |")
+    return (
+        f"| {Path(mission).stem} | {autopilot} | {s.get('min_clearance_m', float('nan')):.3f} | "
+        f"{whole.get('min_clearance_m', float('nan')):.3f} | {s.get('collisions', '-')} "
+        f"({whole.get('contacts_3d', '-')} within {whole.get('vertical_separation_m', '-')} m vertically) | "
+        f"{s.get('boundary_violations', '-')} | {conv} | {diff} | "
+        f"{agree.get('max', float('nan')):.2f} | {cost_vs} | {med:.2f} / {p95:.2f} | {vehicles} | "
+        f"{np.mean(planners):.1f} % | {s.get('wall_time_s', 0):.0f} s |"
+    )
 
 
 def _finals(summary: dict) -> dict[str, list[float]]:
@@ -117,8 +131,12 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("missions", nargs="*", default=list(DEFAULT_MISSIONS))
     parser.add_argument("--out", type=Path, default=Path("out/px4_vs_builtin"))
-    parser.add_argument("--builtin-velocity-estimate", metavar="SIGMA:TAU", default=None,
-                        help="fly the built-in simulator with this velocity-estimate error (m/s:s), e.g. 0.25:2.5")
+    parser.add_argument(
+        "--builtin-velocity-estimate",
+        metavar="SIGMA:TAU",
+        default=None,
+        help="fly the built-in simulator with this velocity-estimate error (m/s:s), e.g. 0.25:2.5",
+    )
     args = parser.parse_args()
     estimate = None
     if args.builtin_velocity_estimate:
@@ -127,11 +145,13 @@ def main() -> None:
             estimate = (float(sigma_text), float(tau_text))
         except ValueError:
             parser.error("--builtin-velocity-estimate: SIGMA:TAU, two numbers, e.g. 0.25:2.5")
-    lines = ["| mission | autopilot | min clearance, OFFBOARD (m) | min clearance, whole flight (m) | contacts | "
-             "boundary violations | converged after | final positions vs other backend (m) | "
-             "vs offline simulate (m) | final coverage cost vs other backend | tracking error median / p95 (m/s) | "
-             "CPU per vehicle process | CPU per planner | wall |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| mission | autopilot | min clearance, OFFBOARD (m) | min clearance, whole flight (m) | contacts | "
+        "boundary violations | converged after | final positions vs other backend (m) | "
+        "vs offline simulate (m) | final coverage cost vs other backend | tracking error median / p95 (m/s) | "
+        "CPU per vehicle process | CPU per planner | wall |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for mission in args.missions:
         base = args.out / Path(mission).stem
         builtin_mission = mission if estimate is None else with_velocity_estimate(mission, *estimate, base / "mission")

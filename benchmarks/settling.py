@@ -70,17 +70,14 @@ def dense_scene() -> Scene:
     area = ConvexArea.from_vertices(np.column_stack([side_m * np.cos(angles), side_m * np.sin(angles)]))
     swarms = tuple(SwarmParams(f"S{k + 1}", 0.45, 1.0, 1.0) for k in range(4))
     region = np.asarray(area.vertices_enu_m, dtype=float)
-    return Scene("dense4x12", swarms, (12,) * 4, (region,) * 4, area,
-                 AvoidanceParams(dt_s=DT_S, tau_s=DT_S))
+    return Scene("dense4x12", swarms, (12,) * 4, (region,) * 4, area, AvoidanceParams(dt_s=DT_S, tau_s=DT_S))
 
 
 def paper_3x10_scene() -> Scene:
     cfg = yaml.safe_load((ROOT / "configs/paper_3x10.yaml").read_text())
     control = cfg["control"]
     area = ConvexArea.from_vertices(cfg["area"]["enu_m"])
-    swarms = tuple(
-        SwarmParams(s["name"], s["radius_m"], s["max_speed_m_s"], s["gain"]) for s in cfg["swarms"]
-    )
+    swarms = tuple(SwarmParams(s["name"], s["radius_m"], s["max_speed_m_s"], s["gain"]) for s in cfg["swarms"])
     counts = tuple(len(s["vehicles"]) for s in cfg["swarms"])
     regions = tuple(np.asarray(s["start_region_enu_m"], dtype=float) for s in cfg["swarms"])
     params = AvoidanceParams(dt_s=control["dt_s"], tau_s=control["tau_s"], reference=control["reference"])
@@ -90,21 +87,30 @@ def paper_3x10_scene() -> Scene:
 SCENES = {"dense4x12": dense_scene, "paper3x10": paper_3x10_scene}
 #: Each mode's planner: `off` without the deadlock resolution or Lloyd's dead band (the planner
 #: before both), `resolve` with the resolution only, `on` the default (both).
-MODES = {"off": {"deadlock_resolution": False, "lloyd_deadband": 0.0},
-         "resolve": {"deadlock_resolution": True, "lloyd_deadband": 0.0},
-         "on": {}}
+MODES = {
+    "off": {"deadlock_resolution": False, "lloyd_deadband": 0.0},
+    "resolve": {"deadlock_resolution": True, "lloyd_deadband": 0.0},
+    "on": {},
+}
 
 
 def run_rows(scene: Scene, run: int, seed: int, modes: list[str], baseline_max_steps: int) -> list[dict]:
     """The baseline and each mode flown from run `run`'s starts: one row per mode."""
     density = UniformDensity()
     floor_m = clearance_floor_m(scene.swarms, scene.params)
-    starts = sample_starts(run_generator(seed, run), scene.regions_enu_m, scene.swarms, scene.counts,
-                           scene.area, min_gap_m=floor_m)
+    starts = sample_starts(
+        run_generator(seed, run), scene.regions_enu_m, scene.swarms, scene.counts, scene.area, min_gap_m=floor_m
+    )
     radii = np.concatenate([np.full(c, s.radius_m) for c, s in zip(scene.counts, scene.swarms)])
     start_clearance = min_clearance_m(np.concatenate(starts), radii)
-    base = simulate(starts, scene.swarms, scene.area, density=density,
-                    params=replace(scene.params, enabled=False, lloyd_deadband=0.0), max_steps=baseline_max_steps)
+    base = simulate(
+        starts,
+        scene.swarms,
+        scene.area,
+        density=density,
+        params=replace(scene.params, enabled=False, lloyd_deadband=0.0),
+        max_steps=baseline_max_steps,
+    )
     base_cost = float(base.cost_history[-1].sum())
     budget = 2 * base.steps
     rows = []
@@ -113,15 +119,27 @@ def run_rows(scene: Scene, run: int, seed: int, modes: list[str], baseline_max_s
         params = replace(scene.params, **MODES[mode])
         res = simulate(starts, scene.swarms, scene.area, density=density, params=params, max_steps=budget)
         cost = float(res.cost_history[-1].sum())
-        rows.append({
-            "scene": scene.name, "run": run, "seed": seed, "mode": mode,
-            "floor_m": floor_m, "start_clearance_m": start_clearance,
-            "baseline_converged": bool(base.converged), "baseline_steps": base.steps, "budget_steps": budget,
-            "converged": bool(res.converged), "steps": res.steps, "settle_step": res.settle_step,
-            "min_clearance_m": min_clearance_m(res.positions_enu_m, radii),
-            "cost": cost, "baseline_cost": base_cost, "cost_increase": (cost - base_cost) / base_cost,
-            "wall_s": time.perf_counter() - t0,
-        })
+        rows.append(
+            {
+                "scene": scene.name,
+                "run": run,
+                "seed": seed,
+                "mode": mode,
+                "floor_m": floor_m,
+                "start_clearance_m": start_clearance,
+                "baseline_converged": bool(base.converged),
+                "baseline_steps": base.steps,
+                "budget_steps": budget,
+                "converged": bool(res.converged),
+                "steps": res.steps,
+                "settle_step": res.settle_step,
+                "min_clearance_m": min_clearance_m(res.positions_enu_m, radii),
+                "cost": cost,
+                "baseline_cost": base_cost,
+                "cost_increase": (cost - base_cost) / base_cost,
+                "wall_s": time.perf_counter() - t0,
+            }
+        )
     return rows
 
 
@@ -155,15 +173,28 @@ def paper_montecarlo(runs: int, seed: int, modes: list[str]) -> str:
     from planner.montecarlo import CampaignSetup, run_campaign
 
     plan = load_and_resolve(ROOT / "configs/paper_montecarlo.yaml")
-    keys = ("runs", "runs_with_collision", "min_clearance_m", "boundary_violations", "converged_runs",
-            "mean_settle_step", "mean_steps", "mean_cost_increase", "max_cost_increase")
+    keys = (
+        "runs",
+        "runs_with_collision",
+        "min_clearance_m",
+        "boundary_violations",
+        "converged_runs",
+        "mean_settle_step",
+        "mean_steps",
+        "mean_cost_increase",
+        "max_cost_increase",
+    )
     lines = ["| mode | " + " | ".join(keys) + " |", "|---" * (len(keys) + 1) + "|"]
     for mode in modes:
         setup = CampaignSetup(
-            swarms=plan.swarm_params, vehicle_counts=tuple(len(s.vehicles) for s in plan.swarms),
-            start_regions_enu_m=tuple(s.start_region_enu_m for s in plan.swarms), area=plan.area,
-            density=plan.density, params=replace(plan.avoidance, **MODES[mode]),
-            max_steps=plan.max_steps, baseline=True,
+            swarms=plan.swarm_params,
+            vehicle_counts=tuple(len(s.vehicles) for s in plan.swarms),
+            start_regions_enu_m=tuple(s.start_region_enu_m for s in plan.swarms),
+            area=plan.area,
+            density=plan.density,
+            params=replace(plan.avoidance, **MODES[mode]),
+            max_steps=plan.max_steps,
+            baseline=True,
         )
         summary = run_campaign(setup, runs=runs, seed=seed).summary
         cells = [f"{summary[k]:.6g}" if isinstance(summary[k], float) else str(summary[k]) for k in keys]
@@ -174,18 +205,24 @@ def paper_montecarlo(runs: int, seed: int, modes: list[str]) -> str:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--scene", choices=sorted(SCENES) + ["paper_montecarlo"], default="dense4x12",
-                        help="paper_montecarlo: the paper's campaign summary per mode instead")
+    parser.add_argument(
+        "--scene",
+        choices=sorted(SCENES) + ["paper_montecarlo"],
+        default="dense4x12",
+        help="paper_montecarlo: the paper's campaign summary per mode instead",
+    )
     parser.add_argument("--runs", type=int, default=100)
     parser.add_argument("--first-run", type=int, default=0)
     parser.add_argument("--seed", type=int, default=1)
     parser.add_argument("--modes", default="off,on")
     parser.add_argument("--baseline-max-steps", type=int, default=6000)
     parser.add_argument("--out", type=Path, default=None, help="JSON lines, appended")
-    parser.add_argument("--summarise", type=Path, nargs="*", default=None,
-                        help="only print the table of these JSON-lines files")
-    parser.add_argument("--below-run", type=int, default=None,
-                        help="with --summarise: only runs with a smaller index (paired tables)")
+    parser.add_argument(
+        "--summarise", type=Path, nargs="*", default=None, help="only print the table of these JSON-lines files"
+    )
+    parser.add_argument(
+        "--below-run", type=int, default=None, help="with --summarise: only runs with a smaller index (paired tables)"
+    )
     args = parser.parse_args()
     if args.summarise is not None:
         rows = [json.loads(line) for path in args.summarise for line in path.read_text().splitlines() if line]

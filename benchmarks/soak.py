@@ -115,10 +115,14 @@ def figures(samples: list[Sample], *, window_start_s: float, window_end_s: float
         mask = second_half(t, window_start_s, window_end_s)
         slope = rss_slope_mb_min(t[mask], rss[mask])
         out[role] = RoleFigures(
-            role=role, samples=len(mine), slope_mb_min=slope,
+            role=role,
+            samples=len(mine),
+            slope_mb_min=slope,
             rss_window_start_mb=float(rss[mask][0]) if mask.any() else None,
             rss_window_end_mb=float(rss[mask][-1]) if mask.any() else None,
-            rss_max_mb=float(rss.max()), cpu_mean_percent=float(cpu.mean()), cpu_max_percent=float(cpu.max()),
+            rss_max_mb=float(rss.max()),
+            cpu_mean_percent=float(cpu.mean()),
+            cpu_max_percent=float(cpu.max()),
         )
     return out
 
@@ -165,8 +169,15 @@ def planning_window(demo_out: Path, t0_wall_s: float) -> tuple[float, float] | N
     return None if first is None or last is None else (first, last)
 
 
-def run_soak(*, duration_s: float, out: Path, mission: Path = DEFAULT_MISSION, period_s: float = DEFAULT_PERIOD_S,
-             max_slope_mb_min: float = DEFAULT_MAX_SLOPE_MB_MIN, altitude_m: float = 5.0) -> dict[str, Any]:
+def run_soak(
+    *,
+    duration_s: float,
+    out: Path,
+    mission: Path = DEFAULT_MISSION,
+    period_s: float = DEFAULT_PERIOD_S,
+    max_slope_mb_min: float = DEFAULT_MAX_SLOPE_MB_MIN,
+    altitude_m: float = 5.0,
+) -> dict[str, Any]:
     """Fly the soak and sample it; returns what `soak.json` holds (also written)."""
     import psutil
 
@@ -176,9 +187,26 @@ def run_soak(*, duration_s: float, out: Path, mission: Path = DEFAULT_MISSION, p
     t0_wall_s = time.time()
     t0_s = time.monotonic()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.apps.cli", "demo", str(mission_copy), "--out", str(demo_out), "--no-live",
-         "--duration", str(duration_s), "--timeout", str(duration_s + 180.0), "--log-level", "INFO"],
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, cwd=ROOT,
+        [
+            sys.executable,
+            "-m",
+            "bridge.apps.cli",
+            "demo",
+            str(mission_copy),
+            "--out",
+            str(demo_out),
+            "--no-live",
+            "--duration",
+            str(duration_s),
+            "--timeout",
+            str(duration_s + 180.0),
+            "--log-level",
+            "INFO",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        cwd=ROOT,
     )
     console: list[bytes] = []
     import threading
@@ -209,8 +237,15 @@ def run_soak(*, duration_s: float, out: Path, mission: Path = DEFAULT_MISSION, p
                     cmdline = p.cmdline()
                     if p.status() == psutil.STATUS_ZOMBIE or not cmdline:
                         continue  # exited, not yet reaped: no command line to name it by, no memory
-                    samples.append(Sample(t_s=now_s, pid=p.pid, role=role_of(cmdline),
-                                          rss_mb=p.memory_info().rss / MB, cpu_percent=p.cpu_percent(None)))
+                    samples.append(
+                        Sample(
+                            t_s=now_s,
+                            pid=p.pid,
+                            role=role_of(cmdline),
+                            rss_mb=p.memory_info().rss / MB,
+                            cpu_percent=p.cpu_percent(None),
+                        )
+                    )
             except psutil.Error:
                 continue  # it exited between the listing and the reading
         next_s += period_s
@@ -233,17 +268,26 @@ def run_soak(*, duration_s: float, out: Path, mission: Path = DEFAULT_MISSION, p
     if summary_path.exists():
         summary = json.loads(summary_path.read_text())
         whole = summary.get("whole_recording", {})
-        flight.update({
-            "min_clearance_m": whole.get("min_clearance_m"),
-            "boundary_violations": whole.get("boundary_violations"),
-            "all_disarmed_at_end": whole.get("all_disarmed_at_end"),
-            "collisions": summary.get("collisions"),
-            "planner_steps": {k: r.get("steps") for k, r in summary.get("swarm_reports", {}).items()},
-            "lowest_setpoint_rate_hz": min(
-                (min(r["setpoint_rate_hz"].values()) for r in summary.get("swarm_reports", {}).values()
-                 if r.get("setpoint_rate_hz")), default=None),
-            "plan_time_mean_ms": {k: r.get("plan_time_mean_ms") for k, r in summary.get("swarm_reports", {}).items()},
-        })
+        flight.update(
+            {
+                "min_clearance_m": whole.get("min_clearance_m"),
+                "boundary_violations": whole.get("boundary_violations"),
+                "all_disarmed_at_end": whole.get("all_disarmed_at_end"),
+                "collisions": summary.get("collisions"),
+                "planner_steps": {k: r.get("steps") for k, r in summary.get("swarm_reports", {}).items()},
+                "lowest_setpoint_rate_hz": min(
+                    (
+                        min(r["setpoint_rate_hz"].values())
+                        for r in summary.get("swarm_reports", {}).values()
+                        if r.get("setpoint_rate_hz")
+                    ),
+                    default=None,
+                ),
+                "plan_time_mean_ms": {
+                    k: r.get("plan_time_mean_ms") for k, r in summary.get("swarm_reports", {}).items()
+                },
+            }
+        )
     growing = [f.role for f in per_role.values() if f.slope_mb_min is not None and f.slope_mb_min > max_slope_mb_min]
     roles_seen = set(per_role)
     expected = {"demo", "sitl"}
@@ -285,15 +329,25 @@ def main(argv: list[str] | None = None) -> int:
     if not args.mission.exists():
         print(f"error: --mission: {args.mission} not found", file=sys.stderr)
         return 2
-    result = run_soak(duration_s=args.duration, out=args.out, mission=args.mission, period_s=args.period_s,
-                      max_slope_mb_min=args.max_slope_mb_min, altitude_m=args.altitude_m)
-    print(f"soak of {args.duration:.0f} s: planning window {result['planning_window_s'][0]:.0f}-"
-          f"{result['planning_window_s'][1]:.0f} s, slope over "
-          f"{result['slope_window_s'][0]:.0f}-{result['slope_window_s'][1]:.0f} s")
+    result = run_soak(
+        duration_s=args.duration,
+        out=args.out,
+        mission=args.mission,
+        period_s=args.period_s,
+        max_slope_mb_min=args.max_slope_mb_min,
+        altitude_m=args.altitude_m,
+    )
+    print(
+        f"soak of {args.duration:.0f} s: planning window {result['planning_window_s'][0]:.0f}-"
+        f"{result['planning_window_s'][1]:.0f} s, slope over "
+        f"{result['slope_window_s'][0]:.0f}-{result['slope_window_s'][1]:.0f} s"
+    )
     for role, f in result["roles"].items():
         slope = "-" if f["slope_mb_min"] is None else f"{f['slope_mb_min']:+.3f}"
-        print(f"  {role:10s} RSS max {f['rss_max_mb']:7.1f} MB, slope {slope} MB/min, "
-              f"CPU mean {f['cpu_mean_percent']:5.1f} % (max {f['cpu_max_percent']:5.1f} %)")
+        print(
+            f"  {role:10s} RSS max {f['rss_max_mb']:7.1f} MB, slope {slope} MB/min, "
+            f"CPU mean {f['cpu_mean_percent']:5.1f} % (max {f['cpu_max_percent']:5.1f} %)"
+        )
     print(f"  flight: {json.dumps(result['flight'])}")
     print("PASS" if result["passed"] else "FAIL: " + "; ".join(result["problems"]))
     return 0 if result["passed"] else 1

@@ -64,8 +64,20 @@ def fly(out: Path, *, web: bool, clients: int, tabs: int) -> dict[str, Any]:
     work = out.parent / f"{out.name}-work"
     work.mkdir(parents=True, exist_ok=True)
     mission = mission_variant(work, free_udp_port_block(vehicle_count()))
-    cmd = [sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--out", str(out), "--no-live",
-           "--timeout", "200", "--duration", "20"]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bridge.apps.cli",
+        "demo",
+        str(mission),
+        "--out",
+        str(out),
+        "--no-live",
+        "--timeout",
+        "200",
+        "--duration",
+        "20",
+    ]
     url = None
     if web:
         port = _free_tcp_port()
@@ -83,8 +95,9 @@ def fly(out: Path, *, web: bool, clients: int, tabs: int) -> dict[str, Any]:
                 break
             except OSError:
                 time.sleep(0.2)
-        threads = [threading.Thread(target=_stream_client, args=(url, stop, counts, k), daemon=True)
-                   for k in range(clients)]
+        threads = [
+            threading.Thread(target=_stream_client, args=(url, stop, counts, k), daemon=True) for k in range(clients)
+        ]
         if tabs:
             threads.append(threading.Thread(target=_tabs, args=(url, tabs, work, stop), daemon=True))
         for t in threads:
@@ -94,13 +107,23 @@ def fly(out: Path, *, web: bool, clients: int, tabs: int) -> dict[str, Any]:
     for t in threads:
         t.join(timeout=20)
     summary = json.loads((out / "summary.json").read_text())
-    row: dict[str, Any] = {"web": web, "clients": clients if web else 0, "tabs": tabs if web else 0, "exit": rc,
-                           "events_per_client": counts, "swarms": {}}
+    row: dict[str, Any] = {
+        "web": web,
+        "clients": clients if web else 0,
+        "tabs": tabs if web else 0,
+        "exit": rc,
+        "events_per_client": counts,
+        "swarms": {},
+    }
     for name, rep in summary["swarm_reports"].items():
         rates = rep.get("setpoint_rate_hz") or {}
-        row["swarms"][name] = {"setpoint_rate_min_hz": min(rates.values()) if rates else None,
-                               "plan_mean_ms": rep.get("plan_time_mean_ms"), "plan_p99_ms": rep.get("plan_time_p99_ms"),
-                               "plan_max_ms": rep.get("plan_time_max_ms"), "steps": rep.get("steps")}
+        row["swarms"][name] = {
+            "setpoint_rate_min_hz": min(rates.values()) if rates else None,
+            "plan_mean_ms": rep.get("plan_time_mean_ms"),
+            "plan_p99_ms": rep.get("plan_time_p99_ms"),
+            "plan_max_ms": rep.get("plan_time_max_ms"),
+            "steps": rep.get("steps"),
+        }
     return row
 
 

@@ -57,8 +57,13 @@ def popen_child(cmd: Sequence[str], *, death_signal: int = signal.SIGTERM, **kwa
     return subprocess.Popen(list(cmd), preexec_fn=lambda: _die_with_parent(death_signal), **kwargs)
 
 
-def stop_child(proc: subprocess.Popen[bytes], *, name: str, timeout_s: float = 5.0,
-               signals: Sequence[int] = (signal.SIGTERM, signal.SIGKILL)) -> int | None:
+def stop_child(
+    proc: subprocess.Popen[bytes],
+    *,
+    name: str,
+    timeout_s: float = 5.0,
+    signals: Sequence[int] = (signal.SIGTERM, signal.SIGKILL),
+) -> int | None:
     """Send each of `signals` in turn until `proc` exits (bounded waits); returns its status."""
     for sig in signals:
         if proc.poll() is not None:

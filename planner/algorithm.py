@@ -124,8 +124,13 @@ if TYPE_CHECKING:
 
 
 def lloyd_velocity(
-    positions_enu_m: ArrayLike, centroids_enu_m: ArrayLike, *, gain: float, max_speed_m_s: float,
-    deadband_m: float = 0.0, goals_enu_m: ArrayLike | None = None,
+    positions_enu_m: ArrayLike,
+    centroids_enu_m: ArrayLike,
+    *,
+    gain: float,
+    max_speed_m_s: float,
+    deadband_m: float = 0.0,
+    goals_enu_m: ArrayLike | None = None,
 ) -> NDArray[np.float64]:
     """Lloyd's law `u = c (CM - x)` (paper eq. (11)), each `(n, 2)`, limited to `max_speed_m_s`.
 
@@ -142,7 +147,7 @@ def lloyd_velocity(
     u[too_fast] *= (max_speed_m_s / speed[too_fast])[:, None]
     if deadband_m > 0.0:
         off = cms - pos
-        u[off[:, 0] ** 2 + off[:, 1] ** 2 < deadband_m ** 2] = 0.0
+        u[off[:, 0] ** 2 + off[:, 1] ** 2 < deadband_m**2] = 0.0
     return u
 
 
@@ -194,8 +199,11 @@ def plan_step(
     def prefs(gains: Sequence[float]) -> list[NDArray[np.float64]]:
         return [
             lloyd_velocity(
-                scene.positions[s], centroids[s], goals_enu_m=goals[s],
-                gain=gains[s], max_speed_m_s=swarms[s].max_speed_m_s,
+                scene.positions[s],
+                centroids[s],
+                goals_enu_m=goals[s],
+                gain=gains[s],
+                max_speed_m_s=swarms[s].max_speed_m_s,
                 deadband_m=lloyd_deadband_m(params, swarms[s]),
             )
             for s in range(n_swarms)
@@ -247,20 +255,22 @@ def plan_step(
             else:
                 ref_speed = float(np.max(np.hypot(scene.vel_all[:, 0], scene.vel_all[:, 1])))
             limits = neighbour_limits(
-                radius_of, max_speed_of, tau_s=params.tau_s,
+                radius_of,
+                max_speed_of,
+                tau_s=params.tau_s,
                 min_responsibility=min(OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility),
                 ref_speed_m_s=ref_speed,
             )
-            table = neighbour_table(
-                scene.pos_all, neighbour_dist_m=limits.neighbour_dist_m, max_neighbours=None
-            )
+            table = neighbour_table(scene.pos_all, neighbour_dist_m=limits.neighbour_dist_m, max_neighbours=None)
             share: float | NDArray[np.float64]
             if params.foreign_responsibility == OWN_SWARM_RESPONSIBILITY:
                 share = OWN_SWARM_RESPONSIBILITY  # one share for every pair: no (n, k) table
             else:
                 share = pair_responsibility(
-                    scene.swarm_of, table.indices,
-                    own=OWN_SWARM_RESPONSIBILITY, foreign=params.foreign_responsibility,
+                    scene.swarm_of,
+                    table.indices,
+                    own=OWN_SWARM_RESPONSIBILITY,
+                    foreign=params.foreign_responsibility,
                 )
         # Group the planner swarms by the gains they assume: one computation per distinct view.
         views: dict[tuple[float, ...], list[int]] = {}
@@ -281,25 +291,49 @@ def plan_step(
                 if obstacles is not None and fast:
                     # RVO2's obstacle lines (the compiled path has none).
                     return _free_fast_lps(
-                        scene=scene, targets=lp_targets, vel_ref_all=vel_ref_all,
-                        pref_all=objective, radius_of=radius_of, swarms=swarms, params=params,
+                        scene=scene,
+                        targets=lp_targets,
+                        vel_ref_all=vel_ref_all,
+                        pref_all=objective,
+                        radius_of=radius_of,
+                        swarms=swarms,
+                        params=params,
                         obstacles=obstacles,
                     )
                 if obstacles is not None:
                     return _reference_lps(
-                        scene=scene, targets=lp_targets, vel_ref_all=vel_ref_all,
-                        pref_all=objective, radius_of=radius_of, swarms=swarms, area=area,
-                        params=params, obstacles=obstacles,
+                        scene=scene,
+                        targets=lp_targets,
+                        vel_ref_all=vel_ref_all,
+                        pref_all=objective,
+                        radius_of=radius_of,
+                        swarms=swarms,
+                        area=area,
+                        params=params,
+                        obstacles=obstacles,
                     )
                 if fast:
                     return _fast_lps(
-                        scene=scene, targets=lp_targets, vel_ref_all=vel_ref_all,
-                        pref_all=objective, radius_of=radius_of, max_speed_of=max_speed_of,
-                        neighbours=table.indices, share=share, area=area, params=params,
+                        scene=scene,
+                        targets=lp_targets,
+                        vel_ref_all=vel_ref_all,
+                        pref_all=objective,
+                        radius_of=radius_of,
+                        max_speed_of=max_speed_of,
+                        neighbours=table.indices,
+                        share=share,
+                        area=area,
+                        params=params,
                     )
                 return _reference_lps(
-                    scene=scene, targets=lp_targets, vel_ref_all=vel_ref_all, pref_all=objective,
-                    radius_of=radius_of, swarms=swarms, area=area, params=params,
+                    scene=scene,
+                    targets=lp_targets,
+                    vel_ref_all=vel_ref_all,
+                    pref_all=objective,
+                    radius_of=radius_of,
+                    swarms=swarms,
+                    area=area,
+                    params=params,
                 )
 
             lp_v, infeasible, violation = lps(targets, pref_all)
@@ -307,22 +341,32 @@ def plan_step(
             hold = np.zeros(scene.pos_all.shape[0], dtype=bool)
             if _resolves_deadlocks(params):
                 lp_v, infeasible, violation, sidestep, hold = _resolve_deadlocks(
-                    lps, scene=scene, targets=targets, pref_all=pref_all,
-                    goals_all=np.concatenate(goals), lp_v=lp_v, infeasible=infeasible,
-                    violation=violation, radius_of=radius_of, params=params,
+                    lps,
+                    scene=scene,
+                    targets=targets,
+                    pref_all=pref_all,
+                    goals_all=np.concatenate(goals),
+                    lp_v=lp_v,
+                    infeasible=infeasible,
+                    violation=violation,
+                    radius_of=radius_of,
+                    params=params,
                 )
             zoned = np.zeros(scene.pos_all.shape[0], dtype=bool)
             pass_v = lp_v
             if free_space is not None and params.mode == "safe":
                 # Keep every disc in F along its step, before the pairs' pass (which only slows
                 # vehicles further, so it keeps this true).
-                pass_v, zoned = zone_limit(
-                    scene.pos_all, lp_v, contact_of, free_space, dt_s=params.dt_s
-                )
+                pass_v, zoned = zone_limit(scene.pos_all, lp_v, contact_of, free_space, dt_s=params.dt_s)
             if _runs_pass(params):
                 safe = safety_pass(
-                    scene.pos_all, pass_v, contact_of, dt_s=params.dt_s, min_clearance_m=floor_m,
-                    pairs="candidates" if fast else "all", groups=groups,
+                    scene.pos_all,
+                    pass_v,
+                    contact_of,
+                    dt_s=params.dt_s,
+                    min_clearance_m=floor_m,
+                    pairs="candidates" if fast else "all",
+                    groups=groups,
                 )
                 final_v, limited, stopped = safe.velocities_enu_m_s, safe.limited, safe.stopped
                 fallback = fallback or safe.fallback

@@ -104,9 +104,7 @@ class ConvexArea:
             raise AreaError(f"area vertices must have shape (n, 2), got {v.shape}")
         bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
         if bad.size:
-            raise AreaError(
-                f"area vertex {bad[0]} {tuple(v[bad[0]].tolist())} is not finite (NaN or infinite)"
-            )
+            raise AreaError(f"area vertex {bad[0]} {tuple(v[bad[0]].tolist())} is not finite (NaN or infinite)")
         index = np.arange(len(v))  # input index of each kept vertex, for messages
 
         # Drop consecutive duplicates, including a repeated closing vertex.
@@ -127,8 +125,7 @@ class ConvexArea:
         offsets = np.abs(_cross(axis, v - v[a]))
         if offsets.max() <= max(tol, 1e-12 * np.sqrt(dist_sq[a, b])):
             raise AreaError(
-                f"the area has zero area: all {len(v)} vertices lie on one line "
-                f"(farthest off it {offsets.max():.3g} m)"
+                f"the area has zero area: all {len(v)} vertices lie on one line (farthest off it {offsets.max():.3g} m)"
             )
 
         cls._check_simple(v, index)
@@ -178,9 +175,7 @@ class ConvexArea:
             )
 
     @staticmethod
-    def _drop_collinear_check_convex(
-        v: np.ndarray, index: np.ndarray, tol: float
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _drop_collinear_check_convex(v: np.ndarray, index: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
         """On CCW vertices: drop vertices within `tol` of their neighbours' chord, reject reflex ones."""
         while True:
             prev, nxt = np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)

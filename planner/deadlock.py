@@ -104,9 +104,7 @@ class DeadlockRule:
         if not (0.0 < self.max_progress <= 1.0):
             raise PlannerInputError(f"sidestep max_progress must be in (0, 1], got {self.max_progress}")
         if not (0.0 < self.head_on_angle_rad < 0.5 * np.pi):
-            raise PlannerInputError(
-                f"sidestep head_on_angle_rad must be in (0, pi/2), got {self.head_on_angle_rad}"
-            )
+            raise PlannerInputError(f"sidestep head_on_angle_rad must be in (0, pi/2), got {self.head_on_angle_rad}")
         if not (np.isfinite(self.min_speed_m_s) and self.min_speed_m_s > 0.0):
             raise PlannerInputError(f"sidestep min_speed_m_s must be positive, got {self.min_speed_m_s}")
         for name in ("hold_distance_m", "pushed_back_distance_m"):
@@ -191,8 +189,12 @@ def sidestep_objectives(
     mask = np.zeros(pref.shape[0], dtype=bool)
     if blocked.any():
         i, j = head_on_pairs(
-            positions_enu_m, pref, goals_enu_m, radii_m,
-            tau_s=tau_s, head_on_angle_rad=rule.head_on_angle_rad,
+            positions_enu_m,
+            pref,
+            goals_enu_m,
+            radii_m,
+            tau_s=tau_s,
+            head_on_angle_rad=rule.head_on_angle_rad,
         )
         mask[i] = True
         mask[j] = True

@@ -159,16 +159,11 @@ def polygon_moments_batch(
     first = np.empty((n, 2))
     first[:, 0] = np.bincount(cell, (px + qx) * cross, minlength=n) / 6.0
     first[:, 1] = np.bincount(cell, (py + qy) * cross, minlength=n) / 6.0
-    polar = (
-        np.bincount(cell, (px * px + px * qx + qx * qx + py * py + py * qy + qy * qy) * cross, minlength=n)
-        / 12.0
-    )
+    polar = np.bincount(cell, (px * px + px * qx + qx * qx + py * py + py * qy + qy * qy) * cross, minlength=n) / 12.0
     return area, first, polar
 
 
-def polygon_moments(
-    polygon_enu_m: ArrayLike, about_enu_m: ArrayLike | None = None
-) -> tuple[float, np.ndarray, float]:
+def polygon_moments(polygon_enu_m: ArrayLike, about_enu_m: ArrayLike | None = None) -> tuple[float, np.ndarray, float]:
     """Uniform (phi = 1) moments of one CCW polygon `(k, 2)` about `about_enu_m` (origin by default).
 
     Computed about the polygon's first vertex and shifted exactly (parallel-axis), for precision.
@@ -352,9 +347,7 @@ def _std_normal_polygon_moments_tail(z: np.ndarray) -> tuple[float, np.ndarray, 
     pdf_hi = np.exp(base - 0.5 * x_hi * x_hi) * _INV_2PI
     x1 = pdf_lo - pdf_hi  # int x phi(x) phi(y) dx
     x2 = x_lo * pdf_lo - x_hi * pdf_hi + mass_x  # int x^2 phi(x) phi(y) dx
-    total = np.array(
-        [wy @ mass_x, wy @ x1, wy @ (y * mass_x), wy @ x2, wy @ (y * x1), wy @ (y * y * mass_x)]
-    )
+    total = np.array([wy @ mass_x, wy @ x1, wy @ (y * mass_x), wy @ x2, wy @ (y * x1), wy @ (y * y * mass_x)])
     scale = math.exp(-0.5 * r0 * r0)
     m, x1, y1, xx, xy, yy = total * scale
     z1 = rot.T @ np.array([x1, y1])
@@ -391,9 +384,7 @@ class GaussianMixtureDensity:
         if mu.shape == (2,) and k == 1:
             mu = mu[None, :]
         if mu.shape != (k, 2):
-            raise PlannerInputError(
-                f"means_enu_m must have shape ({k}, 2), got {np.shape(self.means_enu_m)}"
-            )
+            raise PlannerInputError(f"means_enu_m must have shape ({k}, 2), got {np.shape(self.means_enu_m)}")
         if not np.isfinite(mu).all():
             raise PlannerInputError("means_enu_m must be finite")
         cov = np.asarray(self.covariances_enu_m2, dtype=float)
@@ -495,11 +486,7 @@ class GaussianMixtureDensity:
             ltl = l.T @ l
             mass += w * p0
             first += w * (d * p0[:, None] + lz1)
-            polar += w * (
-                (d * d).sum(axis=1) * p0
-                + 2.0 * (d * lz1).sum(axis=1)
-                + np.einsum("ij,cij->c", ltl, z2)
-            )
+            polar += w * ((d * d).sum(axis=1) * p0 + 2.0 * (d * lz1).sum(axis=1) + np.einsum("ij,cij->c", ltl, z2))
         return mass, first, polar
 
 
@@ -524,8 +511,11 @@ class RasterDensity:
         o = np.asarray(self.origin_enu_m, dtype=float)
         if o.shape != (2,) or not np.isfinite(o).all():
             raise PlannerInputError(f"origin_enu_m must be a finite (2,) point, got {self.origin_enu_m!r}")
-        size = np.broadcast_to(np.asarray(self.cell_size_m, dtype=float), (2,)).copy() \
-            if np.ndim(self.cell_size_m) <= 1 and np.size(self.cell_size_m) in (1, 2) else None
+        size = (
+            np.broadcast_to(np.asarray(self.cell_size_m, dtype=float), (2,)).copy()
+            if np.ndim(self.cell_size_m) <= 1 and np.size(self.cell_size_m) in (1, 2)
+            else None
+        )
         if size is None or not np.isfinite(size).all() or (size <= 0).any():
             raise PlannerInputError(f"cell_size_m must be finite and > 0, got {self.cell_size_m!r}")
         v = np.asarray(self.values, dtype=float)
@@ -647,8 +637,8 @@ class RasterDensity:
         ids = np.arange(chunk.start, chunk.stop)
         lines = lines[chunk]
         piece_strip = np.repeat(ids, lines)
-        piece_col = c0[strip_poly[piece_strip]] + np.arange(int(lines.sum())) - np.repeat(
-            np.cumsum(lines) - lines, lines
+        piece_col = (
+            c0[strip_poly[piece_strip]] + np.arange(int(lines.sum())) - np.repeat(np.cumsum(lines) - lines, lines)
         )
         pv, pp = _copies(sv, sp, piece_strip)
         x_line = g[0] + dx * piece_col - a[strip_poly[piece_strip], 0]

@@ -65,7 +65,13 @@ def _far_sq(poly: FloatArray, m: int) -> float:
 
 @njit(cache=True)
 def _cut(
-    poly_a: FloatArray, poly_b: FloatArray, m: int, far: float, bx: float, by: float, d_sq: float,
+    poly_a: FloatArray,
+    poly_b: FloatArray,
+    m: int,
+    far: float,
+    bx: float,
+    by: float,
+    d_sq: float,
 ) -> tuple[int, float]:
     """Clip the cell `poly_a[:m]` (relative to its generator) by the bisector with the generator
     at `(bx, by)` (relative, `d_sq` its squared distance), unless that bisector lies beyond the
@@ -129,9 +135,21 @@ def _swarm_grid(pos: FloatArray, lo: int, hi: int) -> tuple[float, float, float,
 
 @njit(cache=True)
 def _cells(
-    pos: FloatArray, swarm_start: IntArray, area_vertices: FloatArray, density_value: float, tol: float,
-    masses: FloatArray, centroids: FloatArray, costs: FloatArray, cell_buf: FloatArray, cell_count: IntArray,
-    poly_a: FloatArray, poly_b: FloatArray, d_sq: FloatArray, done: BoolArray, cell_area: FloatArray,
+    pos: FloatArray,
+    swarm_start: IntArray,
+    area_vertices: FloatArray,
+    density_value: float,
+    tol: float,
+    masses: FloatArray,
+    centroids: FloatArray,
+    costs: FloatArray,
+    cell_buf: FloatArray,
+    cell_count: IntArray,
+    poly_a: FloatArray,
+    poly_b: FloatArray,
+    d_sq: FloatArray,
+    done: BoolArray,
+    cell_area: FloatArray,
 ) -> int:
     """Each swarm's cells (relative to their generators, in `cell_buf[a, :cell_count[a]]`),
     masses `(n,)`, centroids `(n, 2)` and costs `(n_swarms,)`. Returns _OK, or _COINCIDENT /

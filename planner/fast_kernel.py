@@ -34,9 +34,26 @@ if TYPE_CHECKING:
 _NOT_FINITE = 3
 
 # Indices into the kernel's scalar parameter array.
-(_F_TAU, _F_DT, _F_FOREIGN, _F_FLOOR, _F_DENSITY, _F_TOL, _F_MIN_SHARE, _F_MARGIN,
- _F_RETURN, _F_MIN_SPEED, _F_MAX_PROGRESS, _F_COS_HEAD, _F_TURN_COS, _F_TURN_SIN,
- _F_HOLD, _F_PUSHED, _F_EDGE_H, _N_F) = range(18)
+(
+    _F_TAU,
+    _F_DT,
+    _F_FOREIGN,
+    _F_FLOOR,
+    _F_DENSITY,
+    _F_TOL,
+    _F_MIN_SHARE,
+    _F_MARGIN,
+    _F_RETURN,
+    _F_MIN_SPEED,
+    _F_MAX_PROGRESS,
+    _F_COS_HEAD,
+    _F_TURN_COS,
+    _F_TURN_SIN,
+    _F_HOLD,
+    _F_PUSHED,
+    _F_EDGE_H,
+    _N_F,
+) = range(18)
 # Indices into the kernel's integer parameter array.
 (_I_ENABLED, _I_PREFERRED, _I_RUNS_PASS, _I_DEADLOCK, _I_MAX_ROUNDS, _I_GROUPS, _N_I) = range(7)
 # Columns of the flag output.
@@ -51,7 +68,11 @@ _INFEASIBLE, _LIMITED, _STOPPED, _SIDESTEP, _HELD, _N_FLAGS = range(6)
 
 @njit(cache=True)
 def _lloyd(
-    pos: FloatArray, centroids: FloatArray, gain: FloatArray, max_speed: FloatArray, deadband: FloatArray,
+    pos: FloatArray,
+    centroids: FloatArray,
+    gain: FloatArray,
+    max_speed: FloatArray,
+    deadband: FloatArray,
     out: FloatArray,
 ) -> None:
     """`planner.algorithm.lloyd_velocity` per vehicle: `c (CM - x)`, limited to the max speed,
@@ -84,11 +105,34 @@ itself is 3.14); measured 8 % off a 10 x 1,000 dense step (a quarter: no better)
 
 @njit(cache=True)
 def _vehicle_lines(
-    a: int, pos: FloatArray, vel_ref: FloatArray, radius: FloatArray, max_speed: FloatArray, swarm_of: IntArray,
-    nx: int, order: IntArray, cell_start: IntArray, sorted_ids: IntArray, sorted_pos: FloatArray, rank: IntArray,
-    sorted_vel: FloatArray, sorted_radius: FloatArray, sorted_swarm: IntArray, dist_sq: float, limits: FloatArray,
-    foreign: float, inv_tau: float, inv_dt: float, dt: float, normals: FloatArray, offsets: FloatArray,
-    fraction: float, lines: FloatArray, cand_key: FloatArray, cand_j: IntArray, area_lines: FloatArray,
+    a: int,
+    pos: FloatArray,
+    vel_ref: FloatArray,
+    radius: FloatArray,
+    max_speed: FloatArray,
+    swarm_of: IntArray,
+    nx: int,
+    order: IntArray,
+    cell_start: IntArray,
+    sorted_ids: IntArray,
+    sorted_pos: FloatArray,
+    rank: IntArray,
+    sorted_vel: FloatArray,
+    sorted_radius: FloatArray,
+    sorted_swarm: IntArray,
+    dist_sq: float,
+    limits: FloatArray,
+    foreign: float,
+    inv_tau: float,
+    inv_dt: float,
+    dt: float,
+    normals: FloatArray,
+    offsets: FloatArray,
+    fraction: float,
+    lines: FloatArray,
+    cand_key: FloatArray,
+    cand_j: IntArray,
+    area_lines: FloatArray,
 ) -> tuple[int, int, float]:
     """Vehicle a's LP lines into `lines[:m]`: the area edges, then the ORCA lines of the others
     strictly within the neighbour distance (`sqrt(dist_sq)`), nearest first, ties by index (the
@@ -155,8 +199,16 @@ def _vehicle_lines(
             # The sorted copies hold the same numbers: rp = p_b - p_a as before, bit for bit.
             share = OWN_SWARM_RESPONSIBILITY if own_swarm == sorted_swarm[s] else foreign
             px, py, dx, dy = _orca_line(
-                sorted_pos[s, 0] - ax, sorted_pos[s, 1] - ay, vx - sorted_vel[s, 0], vy - sorted_vel[s, 1],
-                own_radius + sorted_radius[s], share, vx, vy, inv_tau, inv_dt,
+                sorted_pos[s, 0] - ax,
+                sorted_pos[s, 1] - ay,
+                vx - sorted_vel[s, 0],
+                vy - sorted_vel[s, 1],
+                own_radius + sorted_radius[s],
+                share,
+                vx,
+                vy,
+                inv_tau,
+                inv_dt,
             )
             scale = max(scale, abs(px), abs(py))
             # Permitted: det(d, v - p) >= 0, so the whole disc |v| <= V (+ tol, where a chord
@@ -211,24 +263,68 @@ def _max_speed(vel: FloatArray) -> float:
 
 @njit(cache=True)
 def _step_kernel(
-    pos: FloatArray, vel: FloatArray, swarm_start: IntArray, swarm_of: IntArray, area_vertices: FloatArray,
-    normals: FloatArray, offsets: FloatArray, radius: FloatArray, contact: FloatArray, max_speed: FloatArray,
-    deadband: FloatArray, own_gain: FloatArray, view_gain: FloatArray, view_target: BoolArray, view_write: BoolArray,
-    group: IntArray, fp: FloatArray, ip: IntArray, out_vel: FloatArray, out_lp: FloatArray, out_pref: FloatArray,
-    out_centroid: FloatArray, out_mass: FloatArray, out_violation: FloatArray, out_flags: BoolArray,
-    out_cost: FloatArray, out_max_speed: FloatArray, cell_buf: FloatArray, cell_count: IntArray,
-    scratch_poly: FloatArray, scratch_n: FloatArray, scratch_done: BoolArray, scratch_area: FloatArray,
+    pos: FloatArray,
+    vel: FloatArray,
+    swarm_start: IntArray,
+    swarm_of: IntArray,
+    area_vertices: FloatArray,
+    normals: FloatArray,
+    offsets: FloatArray,
+    radius: FloatArray,
+    contact: FloatArray,
+    max_speed: FloatArray,
+    deadband: FloatArray,
+    own_gain: FloatArray,
+    view_gain: FloatArray,
+    view_target: BoolArray,
+    view_write: BoolArray,
+    group: IntArray,
+    fp: FloatArray,
+    ip: IntArray,
+    out_vel: FloatArray,
+    out_lp: FloatArray,
+    out_pref: FloatArray,
+    out_centroid: FloatArray,
+    out_mass: FloatArray,
+    out_violation: FloatArray,
+    out_flags: BoolArray,
+    out_cost: FloatArray,
+    out_max_speed: FloatArray,
+    cell_buf: FloatArray,
+    cell_count: IntArray,
+    scratch_poly: FloatArray,
+    scratch_n: FloatArray,
+    scratch_done: BoolArray,
+    scratch_area: FloatArray,
 ) -> tuple[int, bool]:
     """One planner step (module docstring) into the output buffers. Returns (status, fallback)."""
     n = pos.shape[0]
     for a in range(n):
-        if not (math.isfinite(pos[a, 0]) and math.isfinite(pos[a, 1])
-                and math.isfinite(vel[a, 0]) and math.isfinite(vel[a, 1])):
+        if not (
+            math.isfinite(pos[a, 0])
+            and math.isfinite(pos[a, 1])
+            and math.isfinite(vel[a, 0])
+            and math.isfinite(vel[a, 1])
+        ):
             return _NOT_FINITE, False
     out_cost[:] = 0.0
-    status = _cells(pos, swarm_start, area_vertices, fp[_F_DENSITY], fp[_F_TOL], out_mass,
-                    out_centroid, out_cost, cell_buf, cell_count, scratch_poly[0],
-                    scratch_poly[1], scratch_n, scratch_done, scratch_area)
+    status = _cells(
+        pos,
+        swarm_start,
+        area_vertices,
+        fp[_F_DENSITY],
+        fp[_F_TOL],
+        out_mass,
+        out_centroid,
+        out_cost,
+        cell_buf,
+        cell_count,
+        scratch_poly[0],
+        scratch_poly[1],
+        scratch_n,
+        scratch_done,
+        scratch_area,
+    )
     if status != _OK:
         return status, False
     _lloyd(pos, out_centroid, own_gain, max_speed, deadband, out_pref)
@@ -315,9 +411,33 @@ def _step_kernel(
             hold[a] = False
             if view_target[view, a]:
                 st, m, tol = _vehicle_lines(
-                    a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start, sorted_ids,
-                    sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm, dist_sq, limits, foreign,
-                    inv_tau, inv_dt, edge_h, normals, offsets, fraction, lines, cand_key, cand_j,
+                    a,
+                    pos,
+                    vel_ref,
+                    radius,
+                    max_speed,
+                    swarm_of,
+                    nx,
+                    order,
+                    cell_start,
+                    sorted_ids,
+                    sorted_pos,
+                    rank,
+                    sorted_vel,
+                    sorted_radius,
+                    sorted_swarm,
+                    dist_sq,
+                    limits,
+                    foreign,
+                    inv_tau,
+                    inv_dt,
+                    edge_h,
+                    normals,
+                    offsets,
+                    fraction,
+                    lines,
+                    cand_key,
+                    cand_j,
                     area_lines,
                 )
                 if st != _OK:
@@ -337,8 +457,9 @@ def _step_kernel(
             for a in range(n):
                 speed_sq = pref[a, 0] * pref[a, 0] + pref[a, 1] * pref[a, 1]
                 progress = lp_v[a, 0] * pref[a, 0] + lp_v[a, 1] * pref[a, 1]
-                blocked[a] = (view_target[view, a] and speed_sq >= min_speed_sq
-                              and progress < fp[_F_MAX_PROGRESS] * speed_sq)
+                blocked[a] = (
+                    view_target[view, a] and speed_sq >= min_speed_sq and progress < fp[_F_MAX_PROGRESS] * speed_sq
+                )
                 any_blocked = any_blocked or blocked[a]
             if any_blocked:
                 # A head-on pair is close: d <= r_i + r_j + (|u_i| + |u_j|) tau, at most
@@ -357,8 +478,7 @@ def _step_kernel(
                     hx = sorted_pos[here, 0]
                     hy = sorted_pos[here, 1]
                     for row_offset in range(-_LP_CELLS_PER_DIST, _LP_CELLS_PER_DIST + 1):
-                        start, stop = _row_block(sorted_ids, cell_start, nx, here, row_offset,
-                                                 _LP_CELLS_PER_DIST)
+                        start, stop = _row_block(sorted_ids, cell_start, nx, here, row_offset, _LP_CELLS_PER_DIST)
                         for t in range(start, stop):
                             ox = sorted_pos[t, 0] - hx
                             oy = sorted_pos[t, 1] - hy
@@ -393,16 +513,46 @@ def _step_kernel(
                         objective[a, 0] = turn_c * ux + turn_s * uy
                         objective[a, 1] = -turn_s * ux + turn_c * uy
                         st, m, tol = _vehicle_lines(
-                            a, pos, vel_ref, radius, max_speed, swarm_of, nx, order, cell_start,
-                            sorted_ids, sorted_pos, rank, sorted_vel, sorted_radius, sorted_swarm,
-                            dist_sq, limits, foreign, inv_tau, inv_dt, edge_h, normals, offsets, fraction,
-                            lines, cand_key, cand_j, area_lines,
+                            a,
+                            pos,
+                            vel_ref,
+                            radius,
+                            max_speed,
+                            swarm_of,
+                            nx,
+                            order,
+                            cell_start,
+                            sorted_ids,
+                            sorted_pos,
+                            rank,
+                            sorted_vel,
+                            sorted_radius,
+                            sorted_swarm,
+                            dist_sq,
+                            limits,
+                            foreign,
+                            inv_tau,
+                            inv_dt,
+                            edge_h,
+                            normals,
+                            offsets,
+                            fraction,
+                            lines,
+                            cand_key,
+                            cand_j,
+                            area_lines,
                         )
                         if st != _OK:
                             return st, False
                         rx, ry, ok, worst = _solve_velocity_tol(
-                            lines, m, n_edges, objective[a, 0], objective[a, 1], max_speed[a],
-                            projected, tol,
+                            lines,
+                            m,
+                            n_edges,
+                            objective[a, 0],
+                            objective[a, 1],
+                            max_speed[a],
+                            projected,
+                            tol,
                         )
                         lp_v[a, 0] = rx
                         lp_v[a, 1] = ry
@@ -420,8 +570,19 @@ def _step_kernel(
                         lp_v[a, 0] = 0.0
                         lp_v[a, 1] = 0.0
         if ip[_I_RUNS_PASS] == 1:
-            fallback = _safety(pos, lp_v, contact, dt, fp[_F_FLOOR], ip[_I_MAX_ROUNDS],
-                               group, ip[_I_GROUPS] == 1, final_v, limited, stopped)
+            fallback = _safety(
+                pos,
+                lp_v,
+                contact,
+                dt,
+                fp[_F_FLOOR],
+                ip[_I_MAX_ROUNDS],
+                group,
+                ip[_I_GROUPS] == 1,
+                final_v,
+                limited,
+                stopped,
+            )
             any_fallback = any_fallback or fallback
         else:
             for a in range(n):

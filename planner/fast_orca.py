@@ -66,7 +66,15 @@ class FastOrcaResult:
 
 @njit(cache=True)
 def _orca_line(
-    rpx: float, rpy: float, rvx: float, rvy: float, comb_r: float, share: float, vx: float, vy: float, inv_tau: float,
+    rpx: float,
+    rpy: float,
+    rvx: float,
+    rvy: float,
+    comb_r: float,
+    share: float,
+    vx: float,
+    vy: float,
+    inv_tau: float,
     inv_dt: float,
 ) -> tuple[float, float, float, float]:
     """One ORCA line from `rp = p_B - p_A`, `rv = v_A - v_B` (RVO2 computeNewVelocity; the
@@ -117,8 +125,16 @@ def _orca_line(
 
 @njit(cache=True)
 def _boundary_lines(
-    px: float, py: float, normals: FloatArray, offsets: FloatArray, margin: float, dt: float, max_speed: float,
-    fraction: float, lines: FloatArray, area_lines: FloatArray,
+    px: float,
+    py: float,
+    normals: FloatArray,
+    offsets: FloatArray,
+    margin: float,
+    dt: float,
+    max_speed: float,
+    fraction: float,
+    lines: FloatArray,
+    area_lines: FloatArray,
 ) -> bool:
     """The area edges as hard lines in `lines[:n_edges]` (`planner.orca.boundary_halfplanes`).
 
@@ -179,7 +195,13 @@ def _tolerance(lines: FloatArray, m: int, radius: float) -> float:
 
 @njit(cache=True)
 def _linear_program1(
-    lines: FloatArray, line_no: int, radius: float, opt_x: float, opt_y: float, direction_opt: bool, tol: float,
+    lines: FloatArray,
+    line_no: int,
+    radius: float,
+    opt_x: float,
+    opt_y: float,
+    direction_opt: bool,
+    tol: float,
 ) -> tuple[bool, float, float]:
     """RVO2 linearProgram1 (`planner.linear_program._linear_program1`): the optimum on line
     `line_no` subject to the earlier lines and the disc. Returns (ok, x, y)."""
@@ -234,7 +256,13 @@ def _linear_program1(
 
 @njit(cache=True)
 def _linear_program2(
-    lines: FloatArray, m: int, radius: float, opt_x: float, opt_y: float, direction_opt: bool, tol: float,
+    lines: FloatArray,
+    m: int,
+    radius: float,
+    opt_x: float,
+    opt_y: float,
+    direction_opt: bool,
+    tol: float,
 ) -> tuple[int, float, float]:
     """RVO2 linearProgram2 (`planner.linear_program._linear_program2`): Seidel's incremental
     LP over `lines[:m]`. Returns (index of the first line that made it infeasible, or m;
@@ -263,7 +291,14 @@ def _linear_program2(
 
 @njit(cache=True)
 def _linear_program3(
-    lines: FloatArray, m: int, n_hard: int, begin_line: int, radius: float, rx: float, ry: float, tol: float,
+    lines: FloatArray,
+    m: int,
+    n_hard: int,
+    begin_line: int,
+    radius: float,
+    rx: float,
+    ry: float,
+    tol: float,
     projected: FloatArray,
 ) -> tuple[float, float]:
     """RVO2 linearProgram3 (`planner.linear_program._linear_program3`): minimise the largest
@@ -327,7 +362,13 @@ def _closest_permitted_point(lines: FloatArray, m: int, target_x: float, target_
 
 @njit(cache=True)
 def _solve_velocity(
-    lines: FloatArray, m: int, n_hard: int, pref_x: float, pref_y: float, radius: float, projected: FloatArray,
+    lines: FloatArray,
+    m: int,
+    n_hard: int,
+    pref_x: float,
+    pref_y: float,
+    radius: float,
+    projected: FloatArray,
 ) -> tuple[float, float, bool, float]:
     """`planner.linear_program.solve_velocity` on `lines[:m]`, hard lines first:
     (vx, vy, feasible, max_violation)."""
@@ -336,7 +377,13 @@ def _solve_velocity(
 
 @njit(cache=True)
 def _solve_velocity_tol(
-    lines: FloatArray, m: int, n_hard: int, pref_x: float, pref_y: float, radius: float, projected: FloatArray,
+    lines: FloatArray,
+    m: int,
+    n_hard: int,
+    pref_x: float,
+    pref_y: float,
+    radius: float,
+    projected: FloatArray,
     tol: float,
 ) -> tuple[float, float, bool, float]:
     """`_solve_velocity` with the tolerance given: the caller's `_tolerance` over a line set of
@@ -369,10 +416,25 @@ def _solve_velocity_tol(
 
 @njit(cache=True)
 def _orca_batch(
-    pos: FloatArray, vel_ref: FloatArray, pref: FloatArray, radius: FloatArray, max_speed: FloatArray,
-    neighbours: IntArray, share_table: FloatArray, share_scalar: float, use_table: bool, inv_tau: float, inv_dt: float,
-    dt: float, normals: FloatArray, offsets: FloatArray, margin: float, fraction: float, out_vel: FloatArray,
-    out_feasible: BoolArray, out_violation: FloatArray,
+    pos: FloatArray,
+    vel_ref: FloatArray,
+    pref: FloatArray,
+    radius: FloatArray,
+    max_speed: FloatArray,
+    neighbours: IntArray,
+    share_table: FloatArray,
+    share_scalar: float,
+    use_table: bool,
+    inv_tau: float,
+    inv_dt: float,
+    dt: float,
+    normals: FloatArray,
+    offsets: FloatArray,
+    margin: float,
+    fraction: float,
+    out_vel: FloatArray,
+    out_feasible: BoolArray,
+    out_violation: FloatArray,
 ) -> int:
     """Every vehicle's lines (area edges first, then its neighbours in table order) and LP.
     Returns a status code: _OK, or _EMPTY_SHRUNK_AREA (a vehicle outside, nowhere to return)."""
@@ -389,8 +451,7 @@ def _orca_batch(
         vx = vel_ref[a, 0]
         vy = vel_ref[a, 1]
         if n_edges > 0:
-            if not _boundary_lines(ax, ay, normals, offsets, margin, dt, max_speed[a],
-                                   fraction, lines, area_lines):
+            if not _boundary_lines(ax, ay, normals, offsets, margin, dt, max_speed[a], fraction, lines, area_lines):
                 return _EMPTY_SHRUNK_AREA
         m = n_edges
         for j in range(k):
@@ -399,17 +460,23 @@ def _orca_batch(
                 break  # padding comes last
             share = share_table[a, j] if use_table else share_scalar
             px, py, dx, dy = _orca_line(
-                pos[b, 0] - ax, pos[b, 1] - ay, vx - vel_ref[b, 0], vy - vel_ref[b, 1],
-                radius[a] + radius[b], share, vx, vy, inv_tau, inv_dt,
+                pos[b, 0] - ax,
+                pos[b, 1] - ay,
+                vx - vel_ref[b, 0],
+                vy - vel_ref[b, 1],
+                radius[a] + radius[b],
+                share,
+                vx,
+                vy,
+                inv_tau,
+                inv_dt,
             )
             lines[m, 0] = px
             lines[m, 1] = py
             lines[m, 2] = dx
             lines[m, 3] = dy
             m += 1
-        rx, ry, feasible, worst = _solve_velocity(
-            lines, m, n_edges, pref[a, 0], pref[a, 1], max_speed[a], projected
-        )
+        rx, ry, feasible, worst = _solve_velocity(lines, m, n_edges, pref[a, 0], pref[a, 1], max_speed[a], projected)
         out_vel[a, 0] = rx
         out_vel[a, 1] = ry
         out_feasible[a] = feasible
@@ -441,9 +508,7 @@ def _neighbour_table(neighbours: object, n: int) -> np.ndarray:
     nb = np.ascontiguousarray(nb, dtype=np.int64)
     if nb.size:
         if nb.max() >= n or nb.min() < -1:
-            raise PlannerInputError(
-                f"neighbours: indices must lie in [-1, {n}), got [{nb.min()}, {nb.max()}]"
-            )
+            raise PlannerInputError(f"neighbours: indices must lie in [-1, {n}), got [{nb.min()}, {nb.max()}]")
         valid = nb >= 0
         if np.any(nb == np.arange(n)[:, None]):
             raise PlannerInputError("neighbours: an agent lists itself")
@@ -468,9 +533,7 @@ def pair_responsibility(
     swarms = np.asarray(swarm_of)
     nb = np.asarray(neighbours)
     if swarms.ndim != 1 or nb.ndim != 2 or nb.shape[0] != swarms.shape[0]:
-        raise PlannerInputError(
-            f"swarm_of (n,) and neighbours (n, k): got shapes {swarms.shape} and {nb.shape}"
-        )
+        raise PlannerInputError(f"swarm_of (n,) and neighbours (n, k): got shapes {swarms.shape} and {nb.shape}")
     for name, share in (("own", own), ("foreign", foreign)):
         if not (math.isfinite(share) and 0.0 <= share <= 1.0):
             raise PlannerInputError(f"{name}: must lie in [0, 1], got {share!r}")
@@ -560,9 +623,7 @@ def orca_velocities_fast(
         norms = np.hypot(normals[:, 0], normals[:, 1])
         if np.any(np.abs(norms - 1.0) > 1e-6):
             bad = int(np.argmax(np.abs(norms - 1.0)))
-            raise PlannerInputError(
-                f"edge_normals: row {bad} is not a unit vector (norm {norms[bad]!r})"
-            )
+            raise PlannerInputError(f"edge_normals: row {bad} is not a unit vector (norm {norms[bad]!r})")
         normals = np.ascontiguousarray(normals / norms[:, None])  # as boundary_halfplanes
     margin = _as_scalar(margin_m, "margin_m", minimum=0.0, strict=False)
     fraction = _as_scalar(return_speed_fraction, "return_speed_fraction", minimum=0.0, strict=True)
@@ -579,16 +640,28 @@ def orca_velocities_fast(
     # boundary_halfplanes of that horizon; the kernel's `dt` argument serves only them.
     edge_h = dt if edge_horizon_s is None else _as_scalar(edge_horizon_s, "edge_horizon_s", minimum=0.0, strict=True)
     status = _orca_batch(
-        pos, vel, pref, radius, max_speed, nb, share_table, share_scalar, use_table,
-        1.0 / tau, 1.0 / dt, edge_h, normals, offsets, margin, fraction,
-        out_vel, out_feasible, out_violation,
+        pos,
+        vel,
+        pref,
+        radius,
+        max_speed,
+        nb,
+        share_table,
+        share_scalar,
+        use_table,
+        1.0 / tau,
+        1.0 / dt,
+        edge_h,
+        normals,
+        offsets,
+        margin,
+        fraction,
+        out_vel,
+        out_feasible,
+        out_violation,
     )
     if status == _EMPTY_SHRUNK_AREA:
-        raise PlannerInputError(
-            f"margin_m: the area shrunk by {margin!r} m is empty (edges too close)"
-        )
+        raise PlannerInputError(f"margin_m: the area shrunk by {margin!r} m is empty (edges too close)")
     for array in (out_vel, out_feasible, out_violation):
         array.setflags(write=False)
-    return FastOrcaResult(
-        velocities_enu_m_s=out_vel, feasible=out_feasible, max_violation_m_s=out_violation
-    )
+    return FastOrcaResult(velocities_enu_m_s=out_vel, feasible=out_feasible, max_violation_m_s=out_violation)

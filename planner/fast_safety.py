@@ -160,7 +160,13 @@ def _candidate_pairs(pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: fl
 
 @njit(cache=True)
 def _factors(
-    pairs: IntArray, pos: FloatArray, vel: FloatArray, scale: FloatArray, radii: FloatArray, dt: float, floor_m: float,
+    pairs: IntArray,
+    pos: FloatArray,
+    vel: FloatArray,
+    scale: FloatArray,
+    radii: FloatArray,
+    dt: float,
+    floor_m: float,
     factor: FloatArray,
 ) -> int:
     """Every candidate pair's factor for the scaled velocities into `factor`; returns how many
@@ -170,7 +176,8 @@ def _factors(
         i = pairs[q, 0]
         j = pairs[q, 1]
         factor[q] = _pair_factor(
-            pos[j, 0] - pos[i, 0], pos[j, 1] - pos[i, 1],
+            pos[j, 0] - pos[i, 0],
+            pos[j, 1] - pos[i, 1],
             (scale[j] * vel[j, 0] - scale[i] * vel[i, 0]) * dt,
             (scale[j] * vel[j, 1] - scale[i] * vel[i, 1]) * dt,
             radii[i] + radii[j] + floor_m,
@@ -182,7 +189,13 @@ def _factors(
 
 @njit(cache=True)
 def _group_caps(
-    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, group: IntArray, scale: FloatArray,
+    pos: FloatArray,
+    vel: FloatArray,
+    radii: FloatArray,
+    dt: float,
+    floor_m: float,
+    group: IntArray,
+    scale: FloatArray,
 ) -> None:
     """`planner.safety._group_caps`: each vehicle's half-gap cap toward the vehicles of other
     groups (other planners' views) into `scale`."""
@@ -223,8 +236,17 @@ def _group_caps(
 
 @njit(cache=True)
 def _safety(
-    pos: FloatArray, vel: FloatArray, radii: FloatArray, dt: float, floor_m: float, max_rounds: int, group: IntArray,
-    use_groups: bool, out_vel: FloatArray, limited: BoolArray, stopped: BoolArray,
+    pos: FloatArray,
+    vel: FloatArray,
+    radii: FloatArray,
+    dt: float,
+    floor_m: float,
+    max_rounds: int,
+    group: IntArray,
+    use_groups: bool,
+    out_vel: FloatArray,
+    limited: BoolArray,
+    stopped: BoolArray,
 ) -> bool:
     """`planner.safety.safety_pass(..., pairs="candidates", groups=group if use_groups)`: the
     safe velocities into `out_vel`, the limited and stopped masks; returns whether the fallback

@@ -97,7 +97,12 @@ from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK
 from planner.neighbours import DEFAULT_DIST_MARGIN_M
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
 from planner.params import (
-    OWN_SWARM_RESPONSIBILITY, AvoidanceParams, StepResult, SwarmParams, clearance_floor_m, lloyd_deadband_m,
+    OWN_SWARM_RESPONSIBILITY,
+    AvoidanceParams,
+    StepResult,
+    SwarmParams,
+    clearance_floor_m,
+    lloyd_deadband_m,
     planner_groups,
 )
 from planner.params import _contact_radii, _orca_radii, _resolves_deadlocks, _runs_pass, _view_gains
@@ -221,9 +226,7 @@ class StepPlanner:
         for s in planners:
             views.setdefault(_view_gains(s, swarms, params), []).append(s)
         view_gain = np.array([[g[s] for s in self.swarm_of] for g in views], dtype=float).reshape(-1, n)
-        member = np.array(
-            [[s in m for s in self.swarm_of] for m in views.values()], dtype=bool
-        ).reshape(-1, n)
+        member = np.array([[s in m for s in self.swarm_of] for m in views.values()], dtype=bool).reshape(-1, n)
         runs_pass = params.enabled and _runs_pass(params)
         target = np.ones_like(member) if runs_pass else member.copy()
         write = np.zeros_like(member)
@@ -269,8 +272,11 @@ class StepPlanner:
         ip[_I_MAX_ROUNDS] = DEFAULT_MAX_ROUNDS
         view_of = planner_groups(swarms, params)
         ip[_I_GROUPS] = int(view_of is not None)
-        group = (np.zeros(n, dtype=np.int64) if view_of is None
-                 else np.ascontiguousarray(view_of[self.swarm_of], dtype=np.int64))
+        group = (
+            np.zeros(n, dtype=np.int64)
+            if view_of is None
+            else np.ascontiguousarray(view_of[self.swarm_of], dtype=np.int64)
+        )
         if params.boundary:
             norms = np.hypot(area.edge_normals[:, 0], area.edge_normals[:, 1])
             normals = np.ascontiguousarray(area.edge_normals / norms[:, None])  # as fast_orca
@@ -283,14 +289,22 @@ class StepPlanner:
         # such a step goes through plan_step).
         max_vertices = k + min(2 * max(counts), 64) + 2
         self._consts = (
-            self.swarm_start, self.swarm_of, np.array(area.vertices_enu_m, dtype=float), normals,
-            offsets, np.ascontiguousarray(radii[self.swarm_of]),
+            self.swarm_start,
+            self.swarm_of,
+            np.array(area.vertices_enu_m, dtype=float),
+            normals,
+            offsets,
+            np.ascontiguousarray(radii[self.swarm_of]),
             np.ascontiguousarray(_contact_radii(swarms)[self.swarm_of]),
             np.array([swarms[int(s)].max_speed_m_s for s in self.swarm_of], dtype=float),
             np.array([lloyd_deadband_m(params, swarms[int(s)]) for s in self.swarm_of], dtype=float),
             np.array([swarms[int(s)].gain for s in self.swarm_of], dtype=float),
-            np.ascontiguousarray(view_gain), np.ascontiguousarray(target),
-            np.ascontiguousarray(write), group, fp, ip,
+            np.ascontiguousarray(view_gain),
+            np.ascontiguousarray(target),
+            np.ascontiguousarray(write),
+            group,
+            fp,
+            ip,
         )
         self._cell_buf = np.zeros((n, max_vertices, 2))
         self._cell_count = np.zeros(n, dtype=np.int64)
@@ -299,18 +313,34 @@ class StepPlanner:
         self._scratch_done = np.zeros(n, dtype=bool)
         self._scratch_area = np.zeros(n)
         self.result = FastStep(
-            velocities_enu_m_s=np.zeros((n, 2)), lp_velocities_enu_m_s=np.zeros((n, 2)),
-            preferred_enu_m_s=np.zeros((n, 2)), centroids_enu_m=np.zeros((n, 2)),
-            masses=np.zeros(n), max_violation_m_s=np.zeros(n),
-            flags=np.zeros((n, _N_FLAGS), dtype=bool), costs=np.zeros(n_swarms),
-            max_speed=np.zeros(1), status=np.zeros(2, dtype=np.int64),
+            velocities_enu_m_s=np.zeros((n, 2)),
+            lp_velocities_enu_m_s=np.zeros((n, 2)),
+            preferred_enu_m_s=np.zeros((n, 2)),
+            centroids_enu_m=np.zeros((n, 2)),
+            masses=np.zeros(n),
+            max_violation_m_s=np.zeros(n),
+            flags=np.zeros((n, _N_FLAGS), dtype=bool),
+            costs=np.zeros(n_swarms),
+            max_speed=np.zeros(1),
+            status=np.zeros(2, dtype=np.int64),
         )
         r = self.result
         self._outs = (
-            r.velocities_enu_m_s, r.lp_velocities_enu_m_s, r.preferred_enu_m_s, r.centroids_enu_m,
-            r.masses, r.max_violation_m_s, r.flags, r.costs, r.max_speed, self._cell_buf,
+            r.velocities_enu_m_s,
+            r.lp_velocities_enu_m_s,
+            r.preferred_enu_m_s,
+            r.centroids_enu_m,
+            r.masses,
+            r.max_violation_m_s,
+            r.flags,
+            r.costs,
+            r.max_speed,
+            self._cell_buf,
             self._cell_count,
-            self._scratch_poly, self._scratch_n, self._scratch_done, self._scratch_area,
+            self._scratch_poly,
+            self._scratch_n,
+            self._scratch_done,
+            self._scratch_area,
         )
 
     @staticmethod
@@ -348,8 +378,13 @@ class StepPlanner:
         bounds = self.swarm_start
         split = [slice(bounds[s], bounds[s + 1]) for s in range(len(self.swarms))]
         step = plan_step(
-            [pos[sl] for sl in split], [vel[sl] for sl in split], self.swarms, self.area,
-            density=self.density, params=self.params, plan_for=self.plan_for,
+            [pos[sl] for sl in split],
+            [vel[sl] for sl in split],
+            self.swarms,
+            self.area,
+            density=self.density,
+            params=self.params,
+            plan_for=self.plan_for,
         )
         self._fill_from(step, pos, split)
         return self.result
@@ -370,9 +405,7 @@ class StepPlanner:
             ):
                 value = getattr(step, name)[s]
                 target[sl] = 0.0 if value is None else value
-            for column, name in enumerate(
-                ("infeasible", "safety_limited", "safety_stopped", "sidestepped", "held")
-            ):
+            for column, name in enumerate(("infeasible", "safety_limited", "safety_stopped", "sidestepped", "held")):
                 value = getattr(step, name)[s]
                 r.flags[sl, column] = False if value is None else value
         r.max_speed[0] = float(np.linalg.norm(r.velocities_enu_m_s, axis=1).max())
@@ -397,25 +430,24 @@ class StepPlanner:
             cols = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], counts)
             vertices = self._cell_buf[lo:hi][rows, cols] + positions_enu_m[lo:hi][rows]
             arrays = (
-                r.masses[lo:hi].copy(), r.centroids_enu_m[lo:hi].copy(),
-                np.array(positions_enu_m[lo:hi], dtype=float), np.arange(hi - lo),
-                np.ascontiguousarray(vertices), indptr, np.arange(hi - lo),
+                r.masses[lo:hi].copy(),
+                r.centroids_enu_m[lo:hi].copy(),
+                np.array(positions_enu_m[lo:hi], dtype=float),
+                np.arange(hi - lo),
+                np.ascontiguousarray(vertices),
+                indptr,
+                np.arange(hi - lo),
             )
             for array in arrays:
                 array.setflags(write=False)
             out.append(Tessellation(*arrays))
         return tuple(out)
 
-    def step_per_swarm(
-        self, positions_enu_m: Sequence[ArrayLike], velocities_enu_m_s: Sequence[ArrayLike]
-    ) -> FastStep:
+    def step_per_swarm(self, positions_enu_m: Sequence[ArrayLike], velocities_enu_m_s: Sequence[ArrayLike]) -> FastStep:
         """`step` from one `(n_s, 2)` array per swarm, as `plan_step` takes them."""
         return self.step(np.concatenate(positions_enu_m), np.concatenate(velocities_enu_m_s))
 
     def split(self, values: NDArray[Any]) -> tuple[NDArray[Any] | None, ...]:
         """A flat `(n, ...)` array as one copy per swarm, `None` for swarms not computed."""
         b = self.swarm_start
-        return tuple(
-            values[b[s] : b[s + 1]].copy() if self.computed[s] else None
-            for s in range(len(self.swarms))
-        )
+        return tuple(values[b[s] : b[s + 1]].copy() if self.computed[s] else None for s in range(len(self.swarms)))

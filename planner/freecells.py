@@ -115,9 +115,7 @@ def free_moments(
     m, s1, s2 = _moments_batch(density, tris.reshape(-1, 2), indptr, about[owner])
     mass = np.bincount(owner, np.asarray(m, dtype=float), minlength=n)
     s1 = np.asarray(s1, dtype=float)
-    first = np.column_stack(
-        [np.bincount(owner, s1[:, 0], minlength=n), np.bincount(owner, s1[:, 1], minlength=n)]
-    )
+    first = np.column_stack([np.bincount(owner, s1[:, 0], minlength=n), np.bincount(owner, s1[:, 1], minlength=n)])
     polar = np.bincount(owner, np.asarray(s2, dtype=float), minlength=n)
     return mass, first, polar
 
@@ -212,7 +210,5 @@ def tessellate_free(
 def coverage_cost_free(tessellation: FreeTessellation) -> float:
     """`sum_i int_{W_i} |x_i - q|^2 phi(q) dq`: the coverage cost over F (shared cells once)."""
     if not isinstance(tessellation, FreeTessellation):
-        raise PlannerInputError(
-            f"tessellation must be a FreeTessellation, got {type(tessellation).__name__}"
-        )
+        raise PlannerInputError(f"tessellation must be a FreeTessellation, got {type(tessellation).__name__}")
     return float(np.sum(tessellation.polar_moments))

@@ -131,8 +131,13 @@ def _build_roadmap(free_space: FreeSpace, r: float, m: float) -> Roadmap:
     for arr in (nodes, dist, pred):
         arr.setflags(write=False)
     out = Roadmap(
-        clearance_m=r, margin_m=m, sight=sight, targets=targets, nodes_enu_m=nodes,
-        dist_m=dist, predecessors=pred,
+        clearance_m=r,
+        margin_m=m,
+        sight=sight,
+        targets=targets,
+        nodes_enu_m=nodes,
+        dist_m=dist,
+        predecessors=pred,
     )
     return out
 
@@ -247,8 +252,10 @@ def free_waypoints(
     for i in range(len(x)):
         cm = cms[i]
         # Common case first: the centroid is in the cell, clear of zones and in sight.
-        if _sees(graph.sight, x[i], cm) and graph.targets.covers(shapely.Point(cm)) and (
-            tessellation.free_cells[i].covers(shapely.Point(cm))
+        if (
+            _sees(graph.sight, x[i], cm)
+            and graph.targets.covers(shapely.Point(cm))
+            and (tessellation.free_cells[i].covers(shapely.Point(cm)))
         ):
             targets[i] = waypoints[i] = cm
             continue
@@ -256,10 +263,7 @@ def free_waypoints(
         targets[i] = target
         if not graph.sight.covers(shapely.Point(x[i])):
             back = _part_near(graph.targets, shapely.Point(x[i]))
-            waypoints[i] = (
-                x[i] if back.is_empty
-                else _nearest(back, shapely.Point(x[i]))
-            )
+            waypoints[i] = x[i] if back.is_empty else _nearest(back, shapely.Point(x[i]))
             continue
         path = free_path(graph, x[i], target)
         waypoints[i] = x[i] if path is None else _next_point(path)

@@ -97,9 +97,7 @@ def _ring(vertices: ArrayLike, part: str) -> np.ndarray:
     if not shapely.LinearRing(v).is_simple:
         # A collinear ring folds back on itself: say "zero area", the cause, for it.
         if shapely.Polygon(v).area > 0.0 or not _collinear(v):
-            raise FreeSpaceError(
-                f"{part}: self-intersecting ring ({shapely.is_valid_reason(shapely.Polygon(v))})"
-            )
+            raise FreeSpaceError(f"{part}: self-intersecting ring ({shapely.is_valid_reason(shapely.Polygon(v))})")
     poly = shapely.Polygon(v)
     if poly.area <= 0.0 or not math.isfinite(poly.area):
         raise FreeSpaceError(f"{part}: zero area (all vertices on one line)")
@@ -316,9 +314,7 @@ class FreeSpace:
         eroded = self.inflated(r)
         parts = [p for p in shapely.get_parts(eroded) if p.area > 0.0] if not eroded.is_empty else []
         if not parts:
-            raise FreeSpaceError(
-                f"free space: no room for a disc of radius {r:g} m (F eroded by it is empty)"
-            )
+            raise FreeSpaceError(f"free space: no room for a disc of radius {r:g} m (F eroded by it is empty)")
         if len(parts) > 1:
             parts.sort(key=lambda p: -p.area)
             where = "; ".join(
@@ -342,6 +338,5 @@ class FreeSpace:
 
     def __repr__(self) -> str:
         return (
-            f"FreeSpace(outer {len(self.outer_enu_m)} vertices, {len(self.holes_enu_m)} zones, "
-            f"{self.area_m2:.6g} m^2)"
+            f"FreeSpace(outer {len(self.outer_enu_m)} vertices, {len(self.holes_enu_m)} zones, {self.area_m2:.6g} m^2)"
         )

@@ -58,9 +58,7 @@ def _as_array(value: object, name: str, shape: tuple[int | None, ...]) -> np.nda
         array = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
         raise PlannerInputError(f"{name}: not a numeric array ({exc})") from exc
-    if array.ndim != len(shape) or any(
-        want is not None and got != want for got, want in zip(array.shape, shape)
-    ):
+    if array.ndim != len(shape) or any(want is not None and got != want for got, want in zip(array.shape, shape)):
         wanted = "(" + ", ".join("m" if s is None else str(s) for s in shape) + ")"
         raise PlannerInputError(f"{name}: expected shape {wanted}, got {array.shape}")
     if not np.isfinite(array).all():
@@ -107,16 +105,12 @@ class HalfPlanes:
         points = _as_array(self.points, "points", (None, 2))
         directions = _as_array(self.directions, "directions", (None, 2))
         if len(points) != len(directions):
-            raise PlannerInputError(
-                f"points and directions: lengths differ ({len(points)} != {len(directions)})"
-            )
+            raise PlannerInputError(f"points and directions: lengths differ ({len(points)} != {len(directions)})")
         norms = np.hypot(directions[:, 0], directions[:, 1])
         bad = np.flatnonzero(np.abs(norms - 1.0) > _UNIT_TOL)
         if bad.size:
             k = int(bad[0])
-            raise PlannerInputError(
-                f"directions: row {k} is not a unit vector (norm {norms[k]!r})"
-            )
+            raise PlannerInputError(f"directions: row {k} is not a unit vector (norm {norms[k]!r})")
         object.__setattr__(self, "points", _read_only(points))
         object.__setattr__(self, "directions", _read_only(directions / norms[:, None]))
 
@@ -356,22 +350,16 @@ def solve_velocity(
     orders agent lines by increasing distance; do the same to reproduce it).
     """
     if not isinstance(halfplanes, HalfPlanes):
-        raise PlannerInputError(
-            f"halfplanes: expected HalfPlanes, got {type(halfplanes).__name__}"
-        )
+        raise PlannerInputError(f"halfplanes: expected HalfPlanes, got {type(halfplanes).__name__}")
     pref = _as_array(pref_enu_m_s, "pref_enu_m_s", (2,))
     radius = _as_scalar(max_speed_m_s, "max_speed_m_s", minimum=0.0, strict=False)
     if isinstance(n_hard, bool) or not isinstance(n_hard, (int, np.integer)):
         raise PlannerInputError(f"n_hard: expected an int, got {n_hard!r}")
     if not 0 <= n_hard <= len(halfplanes):
-        raise PlannerInputError(
-            f"n_hard: must be within [0, {len(halfplanes)}] (the number of lines), got {n_hard}"
-        )
+        raise PlannerInputError(f"n_hard: must be within [0, {len(halfplanes)}] (the number of lines), got {n_hard}")
     n_hard = int(n_hard)
 
-    lines: list[_Line] = [
-        tuple(row) for row in np.hstack([halfplanes.points, halfplanes.directions]).tolist()
-    ]
+    lines: list[_Line] = [tuple(row) for row in np.hstack([halfplanes.points, halfplanes.directions]).tolist()]
     tol = _tolerance(lines, radius)
     opt = (float(pref[0]), float(pref[1]))
     fail, result = _linear_program2(lines, radius, opt, False, tol)
@@ -395,9 +383,7 @@ def solve_velocity(
     return LPResult(velocity_enu_m_s=velocity, feasible=feasible, max_violation_m_s=max_violation)
 
 
-def closest_permitted_point(
-    halfplanes: HalfPlanes, target_enu: object
-) -> np.ndarray | None:
+def closest_permitted_point(halfplanes: HalfPlanes, target_enu: object) -> np.ndarray | None:
     """(2,) the point of the intersection of `halfplanes` (no disc) closest to `target_enu`,
     or None when the intersection is empty.
 
@@ -406,18 +392,12 @@ def closest_permitted_point(
     convex area given by its edges (`boundary_halfplanes`).
     """
     if not isinstance(halfplanes, HalfPlanes):
-        raise PlannerInputError(
-            f"halfplanes: expected HalfPlanes, got {type(halfplanes).__name__}"
-        )
+        raise PlannerInputError(f"halfplanes: expected HalfPlanes, got {type(halfplanes).__name__}")
     target = _as_array(target_enu, "target_enu", (2,))
-    lines: list[_Line] = [
-        tuple(row) for row in np.hstack([halfplanes.points, halfplanes.directions]).tolist()
-    ]
+    lines: list[_Line] = [tuple(row) for row in np.hstack([halfplanes.points, halfplanes.directions]).tolist()]
     scale = max([1.0, abs(float(target[0])), abs(float(target[1]))])
     tol = max(_tolerance(lines, 1.0), _REL_TOL * scale)
-    fail, result = _linear_program2(
-        lines, math.inf, (float(target[0]), float(target[1])), False, tol
-    )
+    fail, result = _linear_program2(lines, math.inf, (float(target[0]), float(target[1])), False, tol)
     if fail < len(lines):
         return None
     return np.array(result, dtype=np.float64)

@@ -42,9 +42,7 @@ def _trajectory(positions_enu_m: ArrayLike) -> NDArray[np.float64]:
     if traj.ndim == 2:
         traj = traj[None, :, :]
     if traj.ndim != 3 or traj.shape[2] != 2:
-        raise PlannerInputError(
-            f"positions_enu_m must have shape (n_steps + 1, n_vehicles, 2), got {traj.shape}"
-        )
+        raise PlannerInputError(f"positions_enu_m must have shape (n_steps + 1, n_vehicles, 2), got {traj.shape}")
     if not np.all(np.isfinite(traj)):
         raise PlannerInputError("positions_enu_m contains NaN or infinite values")
     return traj
@@ -110,9 +108,7 @@ def continuous_clearance_m(positions_enu_m: ArrayLike, radii_m: ArrayLike) -> ND
     return clearance
 
 
-def min_clearance_m(
-    positions_enu_m: ArrayLike, radii_m: ArrayLike, *, continuous: bool = True
-) -> float:
+def min_clearance_m(positions_enu_m: ArrayLike, radii_m: ArrayLike, *, continuous: bool = True) -> float:
     """Minimum over the run and all pairs of `distance - r_i - r_j` (negative = overlap).
 
     `continuous=True` measures along each step's straight-line motion; `False` only at the step
@@ -163,9 +159,7 @@ def boundary_excess_m(
     return outside
 
 
-def boundary_violations(
-    positions_enu_m: ArrayLike, area: ConvexArea, *, tol_m: float = BOUNDARY_TOL_M
-) -> int:
+def boundary_violations(positions_enu_m: ArrayLike, area: ConvexArea, *, tol_m: float = BOUNDARY_TOL_M) -> int:
     """Number of vehicle-steps (all instants, start included) with the centre outside by > `tol_m`.
 
     `positions_enu_m (n_steps + 1, n_vehicles, 2)` or `(n_vehicles, 2)`.
@@ -175,9 +169,7 @@ def boundary_violations(
     return int(np.count_nonzero(excess > tol_m))
 
 
-def zone_clearance_m(
-    positions_enu_m: ArrayLike, radii_m: ArrayLike, free_space: FreeSpace
-) -> NDArray[np.float64]:
+def zone_clearance_m(positions_enu_m: ArrayLike, radii_m: ArrayLike, free_space: FreeSpace) -> NDArray[np.float64]:
     """Continuous clearance of every disc to the free space's boundary (the zones and F's outer
     ring), metres: `(n_steps, n_vehicles)` for a trajectory (each step's straight segment, the
     minimum over the whole segment), `(1, n_vehicles)` for a single instant `(n_vehicles, 2)`.
@@ -236,9 +228,7 @@ def settle_step(
     """
     vel = np.asarray(velocities_enu_m_s, dtype=float)
     if vel.ndim != 3 or vel.shape[2] != 2:
-        raise PlannerInputError(
-            f"velocities_enu_m_s must have shape (n_steps, n_vehicles, 2), got {vel.shape}"
-        )
+        raise PlannerInputError(f"velocities_enu_m_s must have shape (n_steps, n_vehicles, 2), got {vel.shape}")
     if window_steps < 1:
         raise PlannerInputError(f"window_steps must be at least 1, got {window_steps}")
     if vel.shape[0] == 0:
@@ -315,15 +305,16 @@ def settle_step_hysteresis(
     """
     vel = np.asarray(velocities_enu_m_s, dtype=float)
     if vel.ndim != 3 or vel.shape[2] != 2:
-        raise PlannerInputError(
-            f"velocities_enu_m_s must have shape (n_steps, n_vehicles, 2), got {vel.shape}"
-        )
+        raise PlannerInputError(f"velocities_enu_m_s must have shape (n_steps, n_vehicles, 2), got {vel.shape}")
     state = SettleState()
     began: int | None = None
     for k, speeds in enumerate(np.linalg.norm(vel, axis=2)):
         was_settled = state.settled
         state = settle_update(
-            state, speeds, enter_speed_m_s=enter_speed_m_s, leave_speed_m_s=leave_speed_m_s,
+            state,
+            speeds,
+            enter_speed_m_s=enter_speed_m_s,
+            leave_speed_m_s=leave_speed_m_s,
             window_steps=window_steps,
         )
         if state.settled and not was_settled:

@@ -84,13 +84,10 @@ class CampaignSetup:
 
     def __post_init__(self) -> None:
         if len(self.vehicle_counts) != len(self.swarms) or min(self.vehicle_counts, default=0) < 1:
-            raise PlannerInputError(
-                f"vehicle_counts: need one count >= 1 per swarm, got {self.vehicle_counts}"
-            )
+            raise PlannerInputError(f"vehicle_counts: need one count >= 1 per swarm, got {self.vehicle_counts}")
         if len(self.start_regions_enu_m) != len(self.swarms):
             raise PlannerInputError(
-                f"start_regions_enu_m: {len(self.start_regions_enu_m)} regions for "
-                f"{len(self.swarms)} swarms"
+                f"start_regions_enu_m: {len(self.start_regions_enu_m)} regions for {len(self.swarms)} swarms"
             )
         if self.max_steps < 0:
             raise PlannerInputError(f"max_steps must be >= 0, got {self.max_steps}")
@@ -132,9 +129,7 @@ def _placeable_region(
         placeable = placeable.intersection(free_space.inflated(radius_m))
     if placeable.is_empty or placeable.area <= 0.0:
         where = "the area" if free_space is None else "the free space (clear of every zone)"
-        raise PlannerInputError(
-            f"start region of swarm {name!r} has no point at least {radius_m} m inside {where}"
-        )
+        raise PlannerInputError(f"start region of swarm {name!r} has no point at least {radius_m} m inside {where}")
     return placeable
 
 
@@ -168,15 +163,21 @@ def sample_starts(
     if tries_per_vehicle < 1 or max_attempts < 1:
         raise PlannerInputError("tries_per_vehicle and max_attempts must be at least 1")
     regions = [
-        _placeable_region(r, area, sw.radius_m, sw.name, free_space)
-        for r, sw in zip(start_regions_enu_m, swarms)
+        _placeable_region(r, area, sw.radius_m, sw.name, free_space) for r, sw in zip(start_regions_enu_m, swarms)
     ]
     radii = np.concatenate([np.full(int(c), sw.radius_m) for c, sw in zip(vehicle_counts, swarms)])
     owner = np.repeat(np.arange(len(swarms)), [int(c) for c in vehicle_counts])
     for _attempt in range(max_attempts):
         placed = np.empty((radii.shape[0], 2))
         failed_swarm = _place_all(
-            rng, regions, radii, owner, area, placed, tries_per_vehicle, float(min_gap_m),
+            rng,
+            regions,
+            radii,
+            owner,
+            area,
+            placed,
+            tries_per_vehicle,
+            float(min_gap_m),
             free_space,
         )
         if failed_swarm is None:
@@ -212,9 +213,7 @@ def _place_all(
         while remaining > 0 and not found:
             batch = min(remaining, 64)
             remaining -= batch
-            cand = np.column_stack(
-                [rng.uniform(min_e, max_e, batch), rng.uniform(min_n, max_n, batch)]
-            )
+            cand = np.column_stack([rng.uniform(min_e, max_e, batch), rng.uniform(min_n, max_n, batch)])
             ok = shapely.contains_xy(region, cand[:, 0], cand[:, 1])
             ok &= area.boundary_distance_m(cand) >= radii[k]
             if free_space is not None and ok.any():
@@ -272,9 +271,17 @@ def run_one(run_index: int, seed: int, setup: CampaignSetup) -> dict[str, Any]:
     summary = result.summary()
     row: dict[str, Any] = {"run": int(run_index), "seed": int(seed)}
     for key in (
-        "steps", "settle_step", "converged", "min_clearance_m", "min_clearance_sampled_m",
-        "collisions", "boundary_violations", "infeasible_steps", "safety_limited_steps",
-        "safety_stopped_steps", "total_final_cost",
+        "steps",
+        "settle_step",
+        "converged",
+        "min_clearance_m",
+        "min_clearance_sampled_m",
+        "collisions",
+        "boundary_violations",
+        "infeasible_steps",
+        "safety_limited_steps",
+        "safety_stopped_steps",
+        "total_final_cost",
     ):
         row[key] = summary[key]
     if setup.free_space is not None:
@@ -298,9 +305,7 @@ def run_one(run_index: int, seed: int, setup: CampaignSetup) -> dict[str, Any]:
         base_cost = float(baseline.cost_history[-1].sum())
         row["baseline_total_final_cost"] = base_cost
         row["baseline_steps"] = baseline.steps
-        row["cost_increase"] = (
-            (row["total_final_cost"] - base_cost) / base_cost if base_cost > 0 else 0.0
-        )
+        row["cost_increase"] = (row["total_final_cost"] - base_cost) / base_cost if base_cost > 0 else 0.0
     return row
 
 

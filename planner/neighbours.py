@@ -146,9 +146,7 @@ def neighbour_limits(
     # Disjoint discs of radius >= r_min with centres within dist lie in a disc of radius
     # dist + r_min; packing bounds their number (the vehicle itself excluded).
     packing = _HEX_PACKING_DENSITY * ((dist + r_min) / r_min) ** 2
-    return NeighbourLimits(
-        neighbour_dist_m=dist, contact_dist_m=contact, max_neighbours=max(int(packing) - 1, 0)
-    )
+    return NeighbourLimits(neighbour_dist_m=dist, contact_dist_m=contact, max_neighbours=max(int(packing) - 1, 0))
 
 
 def neighbour_table(
@@ -178,9 +176,7 @@ def neighbour_table(
     n = len(pos)
     dist = _as_scalar(neighbour_dist_m, "neighbour_dist_m", minimum=0.0, strict=True)
     if max_neighbours is not None and (
-        isinstance(max_neighbours, bool)
-        or not isinstance(max_neighbours, (int, np.integer))
-        or max_neighbours < 0
+        isinstance(max_neighbours, bool) or not isinstance(max_neighbours, (int, np.integer)) or max_neighbours < 0
     ):
         raise PlannerInputError(f"max_neighbours: expected an int >= 0 or None, got {max_neighbours!r}")
     if method not in ("grid", "kdtree"):
@@ -235,8 +231,7 @@ def _grid_table(pos: np.ndarray, dist: float, max_neighbours: int | None) -> Nei
     cell = max(dist, float(extent.max()) / 1.0e6)
     nx = int(extent[0] // cell) + 1
     ny = int(extent[1] // cell) + 1
-    ids = (((pos[:, 1] - lo[1]) // cell).astype(np.int64) * nx
-           + ((pos[:, 0] - lo[0]) // cell).astype(np.int64))
+    ids = ((pos[:, 1] - lo[1]) // cell).astype(np.int64) * nx + ((pos[:, 0] - lo[0]) // cell).astype(np.int64)
     if nx * ny <= 4 * n + 1024:
         # Few cells: a counting sort and a table of where each cell starts (O(1) lookups).
         order, cell_start = _counting_sort(ids, nx * ny)
@@ -281,7 +276,12 @@ def _counting_sort(ids: IntArray, n_cells: int) -> tuple[IntArray, IntArray]:
 
 @njit(cache=True)
 def _row_block(
-    sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offset: int, reach: int,
+    sorted_ids: IntArray,
+    cell_start: IntArray,
+    nx: int,
+    a: int,
+    row_offset: int,
+    reach: int,
 ) -> tuple[int, int]:
     """`_block` over `2 reach + 1` cells: [start, stop) in the sorted arrays
     of the cells of row `row_offset` (-reach .. reach) within `reach` columns of sorted vehicle
@@ -295,8 +295,10 @@ def _row_block(
         if base < 0 or base >= cell_start.shape[0] - 1:
             return 0, 0
         return cell_start[base + x_lo], cell_start[base + x_hi + 1]
-    return (np.searchsorted(sorted_ids, base + x_lo, side="left"),
-            np.searchsorted(sorted_ids, base + x_hi, side="right"))
+    return (
+        np.searchsorted(sorted_ids, base + x_lo, side="left"),
+        np.searchsorted(sorted_ids, base + x_hi, side="right"),
+    )
 
 
 @njit(cache=True)
@@ -309,7 +311,11 @@ def _block(sorted_ids: IntArray, cell_start: IntArray, nx: int, a: int, row_offs
 
 @njit(cache=True)
 def _grid_count(
-    sorted_pos: FloatArray, sorted_ids: IntArray, cell_start: IntArray, nx: int, dist_sq: float,
+    sorted_pos: FloatArray,
+    sorted_ids: IntArray,
+    cell_start: IntArray,
+    nx: int,
+    dist_sq: float,
 ) -> IntArray:
     """(n,) in sorted order: others strictly within the distance of each vehicle."""
     n = sorted_pos.shape[0]
@@ -331,8 +337,14 @@ def _grid_count(
 
 @njit(cache=True)
 def _grid_fill(
-    sorted_pos: FloatArray, sorted_ids: IntArray, cell_start: IntArray, order: IntArray, nx: int, dist_sq: float,
-    table: IntArray, found: IntArray,
+    sorted_pos: FloatArray,
+    sorted_ids: IntArray,
+    cell_start: IntArray,
+    order: IntArray,
+    nx: int,
+    dist_sq: float,
+    table: IntArray,
+    found: IntArray,
 ) -> None:
     """Row i of `table` (original order): the k nearest others strictly within the distance,
     nearest first, ties by increasing index (RVO2's insertAgentNeighbor: insertion into a
@@ -359,9 +371,7 @@ def _grid_fill(
                 # Insert into the sorted row (one spare slot at the end, dropped when full);
                 # farther entries, or equal ones with a larger index, move one place right.
                 slot = filled
-                while slot > 0 and (
-                    best_d[slot - 1] > d_sq or (best_d[slot - 1] == d_sq and best_j[slot - 1] > j)
-                ):
+                while slot > 0 and (best_d[slot - 1] > d_sq or (best_d[slot - 1] == d_sq and best_j[slot - 1] > j)):
                     best_d[slot] = best_d[slot - 1]
                     best_j[slot] = best_j[slot - 1]
                     slot -= 1

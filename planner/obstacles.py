@@ -176,7 +176,7 @@ def obstacle_halfplanes(
         r1x, r1y = pts[o1][0] - px, pts[o1][1] - py
         r2x, r2y = pts[o2][0] - px, pts[o2][1] - py
         covered = False
-        for (lpx, lpy, ldx, ldy) in lines:
+        for lpx, lpy, ldx, ldy in lines:
             if (
                 _det(inv_t * r1x - lpx, inv_t * r1y - lpy, ldx, ldy) - inv_t * radius >= -RVO_EPSILON
                 and _det(inv_t * r2x - lpx, inv_t * r2y - lpy, ldx, ldy) - inv_t * radius >= -RVO_EPSILON
@@ -279,7 +279,9 @@ def obstacle_halfplanes(
         inf = math.inf
         d_cut = inf if (t < 0.0 or t > 1.0 or same) else (vx - (lcx + t * cvx)) ** 2 + (vy - (lcy + t * cvy)) ** 2
         d_left = inf if t_left < 0.0 else (vx - (lcx + t_left * left_dx)) ** 2 + (vy - (lcy + t_left * left_dy)) ** 2
-        d_right = inf if t_right < 0.0 else (vx - (rcx + t_right * right_dx)) ** 2 + (vy - (rcy + t_right * right_dy)) ** 2
+        d_right = (
+            inf if t_right < 0.0 else (vx - (rcx + t_right * right_dx)) ** 2 + (vy - (rcy + t_right * right_dy)) ** 2
+        )
 
         if d_cut <= d_left and d_cut <= d_right:
             # Project on the cut-off line.

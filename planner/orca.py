@@ -123,16 +123,30 @@ def orca_halfplanes(
     `planner.reference.orca_halfplanes_reference` for the same thing written per agent.
     """
     pos, vel, radius, other_pos, other_vel, other_radius, tau, dt, share = _validate_orca_inputs(
-        pos_enu_m, vel_ref_enu_m_s, radius_m, other_pos_enu_m, other_vel_ref_enu_m_s,
-        other_radius_m, tau_s, dt_s, responsibility,
+        pos_enu_m,
+        vel_ref_enu_m_s,
+        radius_m,
+        other_pos_enu_m,
+        other_vel_ref_enu_m_s,
+        other_radius_m,
+        tau_s,
+        dt_s,
+        responsibility,
     )
     if len(other_pos) == 0:
         return HalfPlanes.empty()
 
     px, py, dx, dy = _orca_lines(
-        other_pos[:, 0] - pos[0], other_pos[:, 1] - pos[1],
-        vel[0] - other_vel[:, 0], vel[1] - other_vel[:, 1],
-        radius + other_radius, share, vel[0], vel[1], inv_tau=1.0 / tau, inv_dt=1.0 / dt,
+        other_pos[:, 0] - pos[0],
+        other_pos[:, 1] - pos[1],
+        vel[0] - other_vel[:, 0],
+        vel[1] - other_vel[:, 1],
+        radius + other_radius,
+        share,
+        vel[0],
+        vel[1],
+        inv_tau=1.0 / tau,
+        inv_dt=1.0 / dt,
     )
     return HalfPlanes._trusted(np.column_stack([px, py]), np.column_stack([dx, dy]))
 
@@ -267,10 +281,16 @@ def orca_halfplanes_batch(
     # Padded slots point at the agent itself: a finite (degenerate overlap) line, then NaN.
     other = np.where(valid, nb, np.arange(n)[:, None])
     px, py, dx, dy = _orca_lines(
-        pos[other, 0] - pos[:, None, 0], pos[other, 1] - pos[:, None, 1],
-        vel[:, None, 0] - vel[other, 0], vel[:, None, 1] - vel[other, 1],
-        radius[:, None] + radius[other], share, vel[:, None, 0], vel[:, None, 1],
-        inv_tau=1.0 / tau, inv_dt=1.0 / dt,
+        pos[other, 0] - pos[:, None, 0],
+        pos[other, 1] - pos[:, None, 1],
+        vel[:, None, 0] - vel[other, 0],
+        vel[:, None, 1] - vel[other, 1],
+        radius[:, None] + radius[other],
+        share,
+        vel[:, None, 0],
+        vel[:, None, 1],
+        inv_tau=1.0 / tau,
+        inv_dt=1.0 / dt,
     )
     points = np.stack([px, py], axis=-1)
     directions = np.stack([dx, dy], axis=-1)
@@ -332,9 +352,7 @@ def boundary_halfplanes(
     dt = _as_scalar(dt_s, "dt_s", minimum=0.0, strict=True)
     max_speed = _as_scalar(max_speed_m_s, "max_speed_m_s", minimum=0.0, strict=False)
     margin = _as_scalar(margin_m, "margin_m", minimum=0.0, strict=False)
-    fraction = _as_scalar(
-        return_speed_fraction, "return_speed_fraction", minimum=0.0, strict=True
-    )
+    fraction = _as_scalar(return_speed_fraction, "return_speed_fraction", minimum=0.0, strict=True)
     if fraction >= 1.0:
         raise PlannerInputError(f"return_speed_fraction: must be < 1, got {fraction!r}")
     if n == 0:
@@ -354,9 +372,7 @@ def boundary_halfplanes(
         area_lines = HalfPlanes._trusted(shrunk_offsets[:, None] * normals, directions)
         q = closest_permitted_point(area_lines, pos)
         if q is None:
-            raise PlannerInputError(
-                f"margin_m: the area shrunk by {margin!r} m is empty (edges too close)"
-            )
+            raise PlannerInputError(f"margin_m: the area shrunk by {margin!r} m is empty (edges too close)")
         gap = q - pos
         gap_m = float(np.hypot(gap[0], gap[1]))
         if gap_m > 0.0:

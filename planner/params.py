@@ -57,9 +57,7 @@ class SwarmParams:
             if not (np.isfinite(value) and value > 0):
                 raise PlannerInputError(f"swarm {self.name!r}: {field_name} must be positive, got {value}")
         if not (np.isfinite(self.safety_margin_m) and self.safety_margin_m >= 0):
-            raise PlannerInputError(
-                f"swarm {self.name!r}: safety_margin_m must be >= 0, got {self.safety_margin_m}"
-            )
+            raise PlannerInputError(f"swarm {self.name!r}: safety_margin_m must be >= 0, got {self.safety_margin_m}")
 
 
 @dataclass(frozen=True)
@@ -126,34 +124,21 @@ class AvoidanceParams:
             if not (np.isfinite(value) and value > 0):
                 raise PlannerInputError(f"avoidance: {field_name} must be positive, got {value}")
         if self.reference not in ("preferred", "current"):
-            raise PlannerInputError(
-                f"avoidance: reference must be 'preferred' or 'current', got {self.reference!r}"
-            )
+            raise PlannerInputError(f"avoidance: reference must be 'preferred' or 'current', got {self.reference!r}")
         if self.mode not in ("paper", "safe"):
             raise PlannerInputError(f"avoidance: mode must be 'paper' or 'safe', got {self.mode!r}")
         if not (np.isfinite(self.lloyd_deadband) and 0.0 <= self.lloyd_deadband < 1.0):
             raise PlannerInputError(f"avoidance: lloyd_deadband must be in [0, 1), got {self.lloyd_deadband}")
         if not (0.0 < self.foreign_responsibility <= 1.0):
             raise PlannerInputError(
-                "avoidance: foreign_responsibility must be in (0, 1], "
-                f"got {self.foreign_responsibility}"
+                f"avoidance: foreign_responsibility must be in (0, 1], got {self.foreign_responsibility}"
             )
-        if self.estimated_gain is not None and not (
-            np.isfinite(self.estimated_gain) and self.estimated_gain > 0
-        ):
-            raise PlannerInputError(
-                f"avoidance: estimated_gain must be positive or None, got {self.estimated_gain}"
-            )
+        if self.estimated_gain is not None and not (np.isfinite(self.estimated_gain) and self.estimated_gain > 0):
+            raise PlannerInputError(f"avoidance: estimated_gain must be positive or None, got {self.estimated_gain}")
         if not (np.isfinite(self.safe_margin_m) and self.safe_margin_m >= 0):
-            raise PlannerInputError(
-                f"avoidance: safe_margin_m must be >= 0, got {self.safe_margin_m}"
-            )
-        if self.min_clearance_m is not None and not (
-            np.isfinite(self.min_clearance_m) and self.min_clearance_m >= 0
-        ):
-            raise PlannerInputError(
-                f"avoidance: min_clearance_m must be >= 0 or None, got {self.min_clearance_m}"
-            )
+            raise PlannerInputError(f"avoidance: safe_margin_m must be >= 0, got {self.safe_margin_m}")
+        if self.min_clearance_m is not None and not (np.isfinite(self.min_clearance_m) and self.min_clearance_m >= 0):
+            raise PlannerInputError(f"avoidance: min_clearance_m must be >= 0 or None, got {self.min_clearance_m}")
         if self.boundary_horizon_s is not None and not (
             np.isfinite(self.boundary_horizon_s) and self.boundary_horizon_s > 0
         ):
@@ -161,9 +146,7 @@ class AvoidanceParams:
                 f"avoidance: boundary_horizon_s must be positive or None, got {self.boundary_horizon_s}"
             )
         if self.tau_obst_s is not None and not (np.isfinite(self.tau_obst_s) and self.tau_obst_s > 0):
-            raise PlannerInputError(
-                f"avoidance: tau_obst_s must be positive or None, got {self.tau_obst_s}"
-            )
+            raise PlannerInputError(f"avoidance: tau_obst_s must be positive or None, got {self.tau_obst_s}")
 
     @property
     def edge_horizon_s(self) -> float:

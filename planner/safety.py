@@ -263,9 +263,7 @@ def _validated(
     vel = np.asarray(velocities_enu_m_s, dtype=float).reshape(-1, 2)
     radii = np.asarray(radii_m, dtype=float).reshape(-1)
     if not (pos.shape == vel.shape and radii.shape == (pos.shape[0],)):
-        raise PlannerInputError(
-            f"shapes differ: positions {pos.shape}, velocities {vel.shape}, radii {radii.shape}"
-        )
+        raise PlannerInputError(f"shapes differ: positions {pos.shape}, velocities {vel.shape}, radii {radii.shape}")
     if not (np.all(np.isfinite(pos)) and np.all(np.isfinite(vel)) and np.all(np.isfinite(radii))):
         raise PlannerInputError("positions, velocities and radii must be finite")
     if not dt_s > 0.0:

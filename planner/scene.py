@@ -16,18 +16,14 @@ from planner.params import SwarmParams
 # --- input handling -----------------------------------------------------------------------
 
 
-def _as_swarm_arrays(
-    values: Sequence[ArrayLike], counts: Sequence[int] | None, what: str
-) -> list[NDArray[np.float64]]:
+def _as_swarm_arrays(values: Sequence[ArrayLike], counts: Sequence[int] | None, what: str) -> list[NDArray[np.float64]]:
     arrays = []
     for s, value in enumerate(values):
         arr = np.asarray(value, dtype=float)
         if arr.ndim != 2 or arr.shape[1] != 2 or arr.shape[0] < 1:
             raise PlannerInputError(f"{what}[{s}] must have shape (n_s >= 1, 2), got {arr.shape}")
         if counts is not None and arr.shape[0] != counts[s]:
-            raise PlannerInputError(
-                f"{what}[{s}] has {arr.shape[0]} rows, positions_enu_m[{s}] has {counts[s]}"
-            )
+            raise PlannerInputError(f"{what}[{s}] has {arr.shape[0]} rows, positions_enu_m[{s}] has {counts[s]}")
         if not np.all(np.isfinite(arr)):
             raise PlannerInputError(f"{what}[{s}] contains NaN or infinite values")
         arrays.append(arr)

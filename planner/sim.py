@@ -42,9 +42,7 @@ if TYPE_CHECKING:
     from planner.freespace import FreeSpace
 
 
-def step_positions(
-    positions_enu_m: ArrayLike, velocities_enu_m_s: ArrayLike, dt_s: float
-) -> NDArray[np.float64]:
+def step_positions(positions_enu_m: ArrayLike, velocities_enu_m_s: ArrayLike, dt_s: float) -> NDArray[np.float64]:
     """First-order kinematics: `x + v dt`, `(n, 2)` each."""
     stepped: NDArray[np.float64] = (
         np.asarray(positions_enu_m, dtype=float) + np.asarray(velocities_enu_m_s, dtype=float) * dt_s
@@ -121,9 +119,7 @@ class SimResult:
         n_total = radii.shape[0]
         pairs = collision_pairs(self.positions_enu_m, radii)
         continuous = min_clearance_m(self.positions_enu_m, radii) if n_total > 1 else None
-        sampled = (
-            min_clearance_m(self.positions_enu_m, radii, continuous=False) if n_total > 1 else None
-        )
+        sampled = min_clearance_m(self.positions_enu_m, radii, continuous=False) if n_total > 1 else None
         per_swarm = {}
         for s, swarm in enumerate(self.swarms):
             final = self.swarm_positions(s)
@@ -131,9 +127,7 @@ class SimResult:
                 "vehicles": int(final.shape[0]),
                 "final_cost": float(self.cost_history[-1, s]),
                 "final_positions_enu_m": final.tolist(),
-                "max_centroid_distance_m": max_centroid_distance_m(
-                    final, self.final_tessellations[s].centroids_enu_m
-                ),
+                "max_centroid_distance_m": max_centroid_distance_m(final, self.final_tessellations[s].centroids_enu_m),
             }
         return {
             "steps": self.steps,
@@ -147,12 +141,11 @@ class SimResult:
             "min_clearance_m": continuous,
             "min_clearance_sampled_m": sampled,
             "collisions": len(pairs),
-            "collision_pairs": [
-                [self._label(i), self._label(j)] for i, j in pairs
-            ],
+            "collision_pairs": [[self._label(i), self._label(j)] for i, j in pairs],
             "boundary_violations": boundary_violations(self.positions_enu_m, self.area),
             **(
-                {} if self.free_space is None
+                {}
+                if self.free_space is None
                 else {"zone_violations": zone_violations(self.positions_enu_m, radii, self.free_space)}
             ),
             "infeasible_steps": int(self.infeasible.sum()),
@@ -173,9 +166,7 @@ class SimResult:
         return f"{self.swarms[int(self.swarm_of[k])].name}[{int(self.vehicle_of[k])}]"
 
 
-def _validated_starts(
-    starts: Sequence[ArrayLike], swarms: Sequence[SwarmParams]
-) -> list[NDArray[np.float64]]:
+def _validated_starts(starts: Sequence[ArrayLike], swarms: Sequence[SwarmParams]) -> list[NDArray[np.float64]]:
     if len(starts) != len(swarms):
         raise PlannerInputError(f"got {len(starts)} start arrays for {len(swarms)} swarms")
     names = [s.name for s in swarms]
@@ -222,7 +213,10 @@ def _fly_compiled(
     compiled call (None when that step went through `plan_step`)."""
     pos_rows, vel_rows, infeasible_rows, limited_rows, stopped_rows, cost_rows = rows
     planner = StepPlanner(
-        swarms, area, density=density, params=params,
+        swarms,
+        area,
+        density=density,
+        params=params,
         vehicle_counts=[p.shape[0] for p in positions],
     )
     pos = np.concatenate(positions)
@@ -321,16 +315,27 @@ def simulate(
 
     if compiled and StepPlanner.supports(density, free_space):
         converged, final_compiled, final_costs = _fly_compiled(
-            positions, velocities, swarms, area, density=density, params=params,
-            max_steps=max_steps, settle_speed_m_s=settle_speed_m_s,
-            settle_window_steps=settle_window_steps, rows=(pos_rows, vel_rows, infeasible_rows,
-            limited_rows, stopped_rows, cost_rows),
+            positions,
+            velocities,
+            swarms,
+            area,
+            density=density,
+            params=params,
+            max_steps=max_steps,
+            settle_speed_m_s=settle_speed_m_s,
+            settle_window_steps=settle_window_steps,
+            rows=(pos_rows, vel_rows, infeasible_rows, limited_rows, stopped_rows, cost_rows),
         )
         positions = [pos_rows[-1][offsets[s] : offsets[s + 1]].copy() for s in range(len(swarms))]
         max_steps = 0  # flown
     for _ in range(max_steps):
         step = plan_step(
-            positions, velocities, swarms, area, density=density, params=params,
+            positions,
+            velocities,
+            swarms,
+            area,
+            density=density,
+            params=params,
             free_space=free_space,
         )
         cost_rows.append(costs(positions, step.tessellations))
@@ -359,9 +364,7 @@ def simulate(
         final_tess = tessellate_free_many(positions, area, free_space, density)
         cost_rows.append(costs(positions, final_tess))
     vel_traj = np.array(vel_rows)
-    settled_at = settle_step(
-        vel_traj[1:], speed_threshold_m_s=settle_speed_m_s, window_steps=settle_window_steps
-    )
+    settled_at = settle_step(vel_traj[1:], speed_threshold_m_s=settle_speed_m_s, window_steps=settle_window_steps)
     n_total = int(offsets[-1])
     empty = np.zeros((0, n_total), dtype=bool)
     return SimResult(

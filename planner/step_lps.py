@@ -87,8 +87,12 @@ def _vehicle_lp(
     n_hard = 0
     if obstacles is not None:
         hard = obstacle_halfplanes(
-            scene.pos_all[k], vel_ref_all[k], radius_of[k], obstacles,
-            tau_obst_s=params.obstacle_horizon_s, max_speed_m_s=swarm.max_speed_m_s,
+            scene.pos_all[k],
+            vel_ref_all[k],
+            radius_of[k],
+            obstacles,
+            tau_obst_s=params.obstacle_horizon_s,
+            max_speed_m_s=swarm.max_speed_m_s,
         )
         parts.append(hard)
         n_hard = len(hard.points)
@@ -106,9 +110,7 @@ def _vehicle_lp(
     others = np.flatnonzero(np.arange(scene.pos_all.shape[0]) != k)
     others = others[_by_distance(scene.pos_all[k], scene.pos_all[others])]
     if others.size:
-        share = np.where(
-            scene.swarm_of[others] == s, OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility
-        )
+        share = np.where(scene.swarm_of[others] == s, OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility)
         parts.append(
             orca_halfplanes(
                 scene.pos_all[k],
@@ -263,10 +265,16 @@ def _free_fast_lps(
     neighbours = np.argsort(dist_sq, axis=1, kind="stable")[:, : n - 1]
     share = np.where(
         scene.swarm_of[neighbours] == scene.swarm_of[:, None],
-        OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility,
+        OWN_SWARM_RESPONSIBILITY,
+        params.foreign_responsibility,
     )
     batch = orca_halfplanes_batch(
-        pos, vel_ref_all, radius_of, neighbours, tau_s=params.tau_s, dt_s=params.dt_s,
+        pos,
+        vel_ref_all,
+        radius_of,
+        neighbours,
+        tau_s=params.tau_s,
+        dt_s=params.dt_s,
         responsibility=share,
     )
     lp_v = np.zeros_like(pos)
@@ -275,11 +283,17 @@ def _free_fast_lps(
     for k in np.flatnonzero(targets).tolist():
         swarm = swarms[int(scene.swarm_of[k])]
         hard = obstacle_halfplanes(
-            pos[k], vel_ref_all[k], radius_of[k], obstacles,
-            tau_obst_s=params.obstacle_horizon_s, max_speed_m_s=swarm.max_speed_m_s,
+            pos[k],
+            vel_ref_all[k],
+            radius_of[k],
+            obstacles,
+            tau_obst_s=params.obstacle_horizon_s,
+            max_speed_m_s=swarm.max_speed_m_s,
         )
         res = solve_velocity(
-            HalfPlanes.concatenate(hard, batch.for_agent(k)), pref_all[k], swarm.max_speed_m_s,
+            HalfPlanes.concatenate(hard, batch.for_agent(k)),
+            pref_all[k],
+            swarm.max_speed_m_s,
             n_hard=len(hard.points),
         )
         lp_v[k] = res.velocity_enu_m_s

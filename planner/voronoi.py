@@ -141,9 +141,7 @@ def _validated_positions(positions_enu_m: ArrayLike, name: str = "positions_enu_
         raise PlannerInputError(f"{name} must hold at least one generator, got none")
     bad = np.flatnonzero(~np.isfinite(x).all(axis=1))
     if bad.size:
-        raise PlannerInputError(
-            f"{name}[{bad[0]}] = {tuple(x[bad[0]].tolist())} is not finite (NaN or infinite)"
-        )
+        raise PlannerInputError(f"{name}[{bad[0]}] = {tuple(x[bad[0]].tolist())} is not finite (NaN or infinite)")
     return x
 
 
@@ -241,8 +239,8 @@ def _bounded_cells_many(
             # Some set's triangulation is degenerate: retry set by set, then the robust path.
             for s, tri in tris.items():
                 alone = _cells_from_triangulations([tri], an, ao)
-                cells[s] = alone[0] if alone is not None else _bounded_cells_clip(
-                    near[s], polygon, *_all_pairs(len(near[s]))
+                cells[s] = (
+                    alone[0] if alone is not None else _bounded_cells_clip(near[s], polygon, *_all_pairs(len(near[s])))
                 )
         else:
             for s, c in zip(tris, together):
@@ -375,8 +373,7 @@ def tessellate_many(
     tol = _validated_tol(coincident_tol_m)
     if isinstance(positions_per_swarm, np.ndarray) and positions_per_swarm.ndim == 2:
         raise PlannerInputError(
-            "positions_per_swarm must be a sequence of (n, 2) arrays, one per swarm; "
-            "for one swarm call tessellate"
+            "positions_per_swarm must be a sequence of (n, 2) arrays, one per swarm; for one swarm call tessellate"
         )
     if len(positions_per_swarm) == 0:
         raise PlannerInputError("positions_per_swarm must hold at least one swarm, got none")
@@ -388,9 +385,7 @@ def tessellate_many(
     edges = (area.edge_normals, area.edge_offsets - area.edge_normals @ origin)
     reps = [_representatives(x, tol) for x in xs]
     uniqs = [np.flatnonzero(rep == np.arange(len(x))) for x, rep in zip(xs, reps)]
-    cells = _bounded_cells_many(
-        [x[uniq] - origin for x, uniq in zip(xs, uniqs)], area.vertices_enu_m - origin, edges
-    )
+    cells = _bounded_cells_many([x[uniq] - origin for x, uniq in zip(xs, uniqs)], area.vertices_enu_m - origin, edges)
     # One moments call for every swarm's cells.
     offsets = np.cumsum([0] + [len(v) for v, _ in cells])
     all_vertices = np.concatenate([v for v, _ in cells]) + origin
@@ -404,7 +399,12 @@ def tessellate_many(
         span = slice(first_cell, first_cell + n_cells)
         out.append(
             _assemble(
-                x, rep, uniq, all_vertices[off : off + len(v)], ptr, density,
+                x,
+                rep,
+                uniq,
+                all_vertices[off : off + len(v)],
+                ptr,
+                density,
                 moments=(np.asarray(mass, dtype=float)[span], np.asarray(first, dtype=float)[span]),
             )
         )
@@ -446,7 +446,5 @@ def coverage_cost(positions_enu_m: ArrayLike, tessellation: Tessellation, densit
     # One term per distinct cell, about the position of the first generator that owns it.
     # (Distinct cells are stored in the order of their first members.)
     owner = np.flatnonzero(tessellation.representatives == np.arange(len(x)))
-    _, _, polar = _moments_batch(
-        density, tessellation.cell_vertices_enu_m, tessellation.cell_indptr, x[owner]
-    )
+    _, _, polar = _moments_batch(density, tessellation.cell_vertices_enu_m, tessellation.cell_indptr, x[owner])
     return float(np.sum(polar))

@@ -121,9 +121,7 @@ def _expand_far(far: np.ndarray, vertices: np.ndarray, indptr: np.ndarray) -> tu
     return vertices, new_indptr
 
 
-def _cells_from_triangulations(
-    tris: Sequence[_Triangulation], an: np.ndarray, ao: np.ndarray
-) -> list[_Cells] | None:
+def _cells_from_triangulations(tris: Sequence[_Triangulation], an: np.ndarray, ao: np.ndarray) -> list[_Cells] | None:
     """Cells of one or more generator sets from their triangulations `(pts, simplices, neighbours,
     reach)` (pts: the set's m generators then its 3 phantoms), clipped to the area `an @ q <= ao`.
 
@@ -169,9 +167,10 @@ def _cells_from_triangulations(
     ab2 = (ab * ab).sum(axis=1)
     ac2 = (ac * ac).sum(axis=1)
     with np.errstate(divide="ignore", invalid="ignore"):
-        centre = a + np.column_stack(
-            [ac[:, 1] * ab2 - ab[:, 1] * ac2, ab[:, 0] * ac2 - ac[:, 0] * ab2]
-        ) / (2.0 * det)[:, None]
+        centre = (
+            a
+            + np.column_stack([ac[:, 1] * ab2 - ab[:, 1] * ac2, ab[:, 0] * ac2 - ac[:, 0] * ab2]) / (2.0 * det)[:, None]
+        )
     order, inc_s, inc_v, inc_q, counts = _rings(simplices, neighbours, m)
     if order is None or not np.isfinite(centre[inc_s]).all():
         return None

@@ -116,4 +116,4 @@ def timing_scene(
         found = np.concatenate([found, batch[np.asarray(area.contains(batch, tol_m=0.0))]])
     found = found[:total]
     offsets = np.concatenate([[0], np.cumsum(counts)])
-    return [found[offsets[s]:offsets[s + 1]].copy() for s in range(len(counts))]
+    return [found[offsets[s] : offsets[s + 1]].copy() for s in range(len(counts))]

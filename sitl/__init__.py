@@ -9,6 +9,13 @@ from sitl.simulator import Simulator, SimulatorHandle
 from sitl.vehicle import TruthSample
 
 __all__ = [
-    "Faults", "Manifest", "ManifestError", "Simulator", "SimulatorHandle", "TruthSample",
-    "VehicleConfig", "load_manifest", "manifest_for_count",
+    "Faults",
+    "Manifest",
+    "ManifestError",
+    "Simulator",
+    "SimulatorHandle",
+    "TruthSample",
+    "VehicleConfig",
+    "load_manifest",
+    "manifest_for_count",
 ]

@@ -68,10 +68,19 @@ def adsb_report(
     vn, ve, vd = vel_ned_m_s
     heading_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * DEG_TO_CDEG)) % 36000
     return mavlink2.MAVLink_adsb_vehicle_message(
-        icao_address(system_id), deg_to_e7(point.lat_deg), deg_to_e7(point.lon_deg),
-        mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC, m_to_mm(point.alt_amsl_m), heading_cdeg,
-        m_s_to_cm_s(math.hypot(vn, ve), low=0, high=UINT16_MAX), m_s_to_cm_s(-vd), callsign(name, system_id),
-        mavlink2.ADSB_EMITTER_TYPE_UAV, 0, REPORT_FLAGS, 0,
+        icao_address(system_id),
+        deg_to_e7(point.lat_deg),
+        deg_to_e7(point.lon_deg),
+        mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC,
+        m_to_mm(point.alt_amsl_m),
+        heading_cdeg,
+        m_s_to_cm_s(math.hypot(vn, ve), low=0, high=UINT16_MAX),
+        m_s_to_cm_s(-vd),
+        callsign(name, system_id),
+        mavlink2.ADSB_EMITTER_TYPE_UAV,
+        0,
+        REPORT_FLAGS,
+        0,
     )
 
 

@@ -84,10 +84,18 @@ def build_parser() -> argparse.ArgumentParser:
     src.add_argument("--count", type=int, help="number of vehicles; vehicle i has system id i+1")
     src.add_argument("--home", type=_home, help="LAT,LON,ALT of vehicle 1's home (deg, deg, m AMSL)")
     src.add_argument("--spacing-m", type=_nonneg, default=5.0, help="east spacing of the homes (m), default 5")
-    src.add_argument("--base-port", type=int, default=DEFAULT_BASE_PORT,
-                     help="vehicle i sends to 127.0.0.1:BASE+i (default 14540, PX4's offboard port)")
-    src.add_argument("--bind-base-port", type=int, default=None,
-                     help="vehicle i binds 127.0.0.1:BIND+i (PX4 uses 14580); default: any free port")
+    src.add_argument(
+        "--base-port",
+        type=int,
+        default=DEFAULT_BASE_PORT,
+        help="vehicle i sends to 127.0.0.1:BASE+i (default 14540, PX4's offboard port)",
+    )
+    src.add_argument(
+        "--bind-base-port",
+        type=int,
+        default=None,
+        help="vehicle i binds 127.0.0.1:BIND+i (PX4 uses 14580); default: any free port",
+    )
     src.add_argument("--manifest", help="JSON manifest (docs/SITL.md)")
     g = p.add_argument_group("simulation")
     g.add_argument("--physics-rate-hz", type=_positive, default=None, help="default 50")
@@ -121,8 +129,11 @@ def _fault_overrides(args: argparse.Namespace) -> dict[str, object]:
 
 def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser) -> Manifest:
     """The manifest the arguments describe; calls parser.error (exit 2) naming the option."""
-    for opt, value in (("--base-port", args.base_port), ("--bind-base-port", args.bind_base_port),
-                       ("--gcs-port", args.gcs_port)):
+    for opt, value in (
+        ("--base-port", args.base_port),
+        ("--bind-base-port", args.bind_base_port),
+        ("--gcs-port", args.gcs_port),
+    ):
         if value is not None and not 1 <= value <= 65535:
             parser.error(f"{opt}: must be a UDP port 1..65535, got {value}")
     fault_kw = _fault_overrides(args)
@@ -132,8 +143,10 @@ def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
                 parser.error("--manifest: give either --manifest or --count/--home, not both")
             manifest = load_manifest(args.manifest)
             if fault_kw:
-                manifest = replace(manifest, vehicles=tuple(
-                    replace(v, faults=replace(v.faults, **fault_kw)) for v in manifest.vehicles))
+                manifest = replace(
+                    manifest,
+                    vehicles=tuple(replace(v, faults=replace(v.faults, **fault_kw)) for v in manifest.vehicles),
+                )
         else:
             if args.count is None:
                 parser.error("--count: required (or give --manifest)")
@@ -142,8 +155,12 @@ def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
             if args.count < 1:
                 parser.error(f"--count: must be >= 1, got {args.count}")
             manifest = manifest_for_count(
-                args.count, args.home, spacing_m=args.spacing_m, base_port=args.base_port,
-                bind_base_port=args.bind_base_port, faults=Faults(**fault_kw),
+                args.count,
+                args.home,
+                spacing_m=args.spacing_m,
+                base_port=args.base_port,
+                bind_base_port=args.bind_base_port,
+                faults=Faults(**fault_kw),
             )
         changes: dict[str, object] = {}
         if args.physics_rate_hz is not None:
@@ -158,13 +175,20 @@ def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
             changes["ground_truth_csv"] = args.ground_truth
         if args.seed is not None:
             changes["seed"] = args.seed
-        adsb_changes = {k: v for k, v in (("range_m", args.adsb_range_m), ("rate_hz", args.adsb_rate_hz)) if v is not None}
+        adsb_changes = {
+            k: v for k, v in (("range_m", args.adsb_range_m), ("rate_hz", args.adsb_rate_hz)) if v is not None
+        }
         if adsb_changes:
             changes["adsb"] = replace(manifest.adsb, **adsb_changes)
         return replace(manifest, **changes) if changes else manifest
     except ManifestError as exc:
-        option = {"count": "--count", "base_port": "--base-port", "spacing_m": "--spacing-m",
-                  "physics_rate_hz": "--physics-rate-hz", "telemetry_rate_hz": "--telemetry-rate-hz"}
+        option = {
+            "count": "--count",
+            "base_port": "--base-port",
+            "spacing_m": "--spacing-m",
+            "physics_rate_hz": "--physics-rate-hz",
+            "telemetry_rate_hz": "--telemetry-rate-hz",
+        }
         name = option.get(exc.field, "--manifest" if args.manifest else f"--{exc.field.replace('_', '-')}")
         parser.error(f"{name}: {exc}")
     raise AssertionError("unreachable")
@@ -175,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(
         level=logging.INFO if args.verbose else logging.WARNING,
-        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr,
+        format="%(asctime)s %(name)s %(levelname)s %(message)s",
+        stream=sys.stderr,
     )
     manifest = manifest_from_args(args, parser)
     sim = Simulator(manifest)
@@ -200,16 +225,22 @@ def main(argv: list[str] | None = None) -> int:
             flush=True,
         )
     gcs = "off" if manifest.gcs_port is None else f"udp:127.0.0.1:{manifest.gcs_port}"
-    print(f"sitl: ready ({len(sim.vehicles)} vehicles, physics {manifest.physics_rate_hz:g} Hz, "
-          f"telemetry {manifest.telemetry_rate_hz:g} Hz, gcs {gcs})", flush=True)
+    print(
+        f"sitl: ready ({len(sim.vehicles)} vehicles, physics {manifest.physics_rate_hz:g} Hz, "
+        f"telemetry {manifest.telemetry_rate_hz:g} Hz, gcs {gcs})",
+        flush=True,
+    )
     try:
         sim.run(stop)
     finally:
         sim.close()
     elapsed_s = sim.wall_elapsed_s()
     rate = sim.tick / elapsed_s if elapsed_s > 0 else 0.0
-    print(f"sitl: stopped after {sim.tick} physics ticks in {elapsed_s:.2f} s ({rate:.2f} Hz), "
-          f"{sim.ticks_skipped} skipped", flush=True)
+    print(
+        f"sitl: stopped after {sim.tick} physics ticks in {elapsed_s:.2f} s ({rate:.2f} Hz), "
+        f"{sim.ticks_skipped} skipped",
+        flush=True,
+    )
     return 0
 
 

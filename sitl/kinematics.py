@@ -109,17 +109,24 @@ class KinematicParams:
     """First-order lag (s) from commanded to achieved acceleration (the attitude loop)."""
 
     def __post_init__(self) -> None:
-        for name in ("max_speed_h_m_s", "max_speed_up_m_s", "max_speed_down_m_s",
-                     "position_gain_1_s", "takeoff_speed_m_s", "land_speed_m_s"):
+        for name in (
+            "max_speed_h_m_s",
+            "max_speed_up_m_s",
+            "max_speed_down_m_s",
+            "position_gain_1_s",
+            "takeoff_speed_m_s",
+            "land_speed_m_s",
+        ):
             value = getattr(self, name)
             if not (value > 0.0 and math.isfinite(value)):
                 raise ValueError(f"KinematicParams.{name} must be positive and finite, got {value!r}")
         if not (self.lag_tau_s >= 0.0 and math.isfinite(self.lag_tau_s)):
             raise ValueError(f"KinematicParams.lag_tau_s must be >= 0, got {self.lag_tau_s!r}")
         if self.velocity_model not in ("px4", "first_order"):
-            raise ValueError(f"KinematicParams.velocity_model must be 'px4' or 'first_order', got {self.velocity_model!r}")
-        for name in ("vel_p_acc", "vel_i_acc", "vel_d_acc", "z_vel_p_acc", "z_vel_i_acc", "drag_1_s",
-                     "attitude_tau_s"):
+            raise ValueError(
+                f"KinematicParams.velocity_model must be 'px4' or 'first_order', got {self.velocity_model!r}"
+            )
+        for name in ("vel_p_acc", "vel_i_acc", "vel_d_acc", "z_vel_p_acc", "z_vel_i_acc", "drag_1_s", "attitude_tau_s"):
             value = getattr(self, name)
             if not (value >= 0.0 and math.isfinite(value)):
                 raise ValueError(f"KinematicParams.{name} must be >= 0 and finite, got {value!r}")
@@ -240,8 +247,7 @@ def _wrap_pi(angle_rad: float) -> float:
     return math.atan2(math.sin(angle_rad), math.cos(angle_rad))
 
 
-def _px4_velocity_loop(state: VehicleState, target: Vec3, dt_s: float,
-                       p: KinematicParams) -> tuple[Vec3, Vec3, Vec3]:
+def _px4_velocity_loop(state: VehicleState, target: Vec3, dt_s: float, p: KinematicParams) -> tuple[Vec3, Vec3, Vec3]:
     """One step of PX4's velocity PID on a drag plant: (velocity, integrator, achieved accel command)."""
     v = state.vel_ned_m_s
     integ = state.vel_int_ned_m_s2
@@ -315,8 +321,13 @@ def step(state: VehicleState, command: Command, dt_s: float, params: KinematicPa
         yaw = math.atan2(ve, vn)
     accel = ((vn - v0[0]) / dt_s, (ve - v0[1]) / dt_s, (vd - v0[2]) / dt_s)
     return VehicleState(
-        pos_ned_m=(pn, pe, pd), vel_ned_m_s=(vn, ve, vd), yaw_rad=yaw, landed=landed,
-        accel_ned_m_s2=accel, vel_int_ned_m_s2=integ, acc_cmd_ned_m_s2=acc_cmd,
+        pos_ned_m=(pn, pe, pd),
+        vel_ned_m_s=(vn, ve, vd),
+        yaw_rad=yaw,
+        landed=landed,
+        accel_ned_m_s2=accel,
+        vel_int_ned_m_s2=integ,
+        acc_cmd_ned_m_s2=acc_cmd,
     )
 
 

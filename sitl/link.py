@@ -195,9 +195,7 @@ class UdpLink:
                 # Linux reports an earlier ICMP port-unreachable here: not data, ignore.
                 continue
             self.counters.datagrams_in += 1
-            if not self.inbound_enabled or (
-                self.loss_in > 0.0 and self._rng.random() < self.loss_in
-            ):
+            if not self.inbound_enabled or (self.loss_in > 0.0 and self._rng.random() < self.loss_in):
                 self.counters.datagrams_dropped_in += 1
                 continue
             if self.latency_s > 0.0:

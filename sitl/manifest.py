@@ -212,8 +212,7 @@ def validate(manifest: Manifest) -> None:
         _check_nonneg(f"{p}.faults.pos_noise_m", f.pos_noise_m)
         _check_nonneg(f"{p}.faults.vel_estimate_error_m_s", f.vel_estimate_error_m_s)
         _check_positive(f"{p}.faults.vel_estimate_tau_s", f.vel_estimate_tau_s)
-        for name in ("link_cut_at_s", "link_cut_for_s", "silent_at_s", "reboot_at_s",
-                     "refuse_modes_after_s"):
+        for name in ("link_cut_at_s", "link_cut_for_s", "silent_at_s", "reboot_at_s", "refuse_modes_after_s"):
             _check_nonneg(f"{p}.faults.{name}", getattr(f, name), allow_none=True)
         for name, value in v.params:
             if name not in DEFAULT_PARAMS:

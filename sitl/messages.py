@@ -64,8 +64,12 @@ def heartbeat(mode: Px4Mode, armed: bool) -> Message:
         base |= ModeFlag.SAFETY_ARMED
     status = mavlink2.MAV_STATE_ACTIVE if armed else mavlink2.MAV_STATE_STANDBY
     return mavlink2.MAVLink_heartbeat_message(
-        mavlink2.MAV_TYPE_QUADROTOR, mavlink2.MAV_AUTOPILOT_PX4, int(base), mode.custom_mode,
-        status, MAVLINK_VERSION,
+        mavlink2.MAV_TYPE_QUADROTOR,
+        mavlink2.MAV_AUTOPILOT_PX4,
+        int(base),
+        mode.custom_mode,
+        status,
+        MAVLINK_VERSION,
     )
 
 
@@ -73,8 +77,22 @@ def sys_status(health_bits: int, *, voltage_v: float, current_a: float, remainin
     """SYS_STATUS: every simulated sensor present and enabled; `health_bits` says which are healthy."""
     present = int(px4.ALL_SENSORS)
     return mavlink2.MAVLink_sys_status_message(
-        present, present, int(health_bits), 200, int(voltage_v * 1000), int(current_a * 100),
-        int(round(remaining_frac * 100)), 0, 0, 0, 0, 0, 0, 0, 0, 0,
+        present,
+        present,
+        int(health_bits),
+        200,
+        int(voltage_v * 1000),
+        int(current_a * 100),
+        int(round(remaining_frac * 100)),
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
     )
 
 
@@ -103,8 +121,14 @@ def global_position_int(
 ) -> Message:
     vn, ve, vd = vel_ned_m_s
     return mavlink2.MAVLink_global_position_int_message(
-        time_boot_ms, deg_to_e7(point.lat_deg), deg_to_e7(point.lon_deg), m_to_mm(point.alt_amsl_m),
-        m_to_mm(point.alt_amsl_m - home_alt_amsl_m), m_s_to_cm_s(vn), m_s_to_cm_s(ve), m_s_to_cm_s(vd),
+        time_boot_ms,
+        deg_to_e7(point.lat_deg),
+        deg_to_e7(point.lon_deg),
+        m_to_mm(point.alt_amsl_m),
+        m_to_mm(point.alt_amsl_m - home_alt_amsl_m),
+        m_s_to_cm_s(vn),
+        m_s_to_cm_s(ve),
+        m_s_to_cm_s(vd),
         cdeg_0_36000(yaw_rad),
     )
 
@@ -116,17 +140,39 @@ def gps_raw_int(time_usec: int, *, point: GeodeticPoint, vel_ned_m_s: Vec3, accu
     cog = cdeg_0_36000(math.atan2(ve, vn)) if speed > COG_MIN_SPEED_M_S else COG_UNKNOWN
     acc_mm = m_to_mm(accuracy_m)
     return mavlink2.MAVLink_gps_raw_int_message(
-        time_usec, mavlink2.GPS_FIX_TYPE_3D_FIX, deg_to_e7(point.lat_deg), deg_to_e7(point.lon_deg),
-        m_to_mm(point.alt_amsl_m), 80, 120, m_s_to_cm_s(speed, low=0, high=UINT16_MAX - 1), cog, 12,
-        m_to_mm(point.alt_amsl_m), acc_mm, acc_mm, 200, 0, 0,
+        time_usec,
+        mavlink2.GPS_FIX_TYPE_3D_FIX,
+        deg_to_e7(point.lat_deg),
+        deg_to_e7(point.lon_deg),
+        m_to_mm(point.alt_amsl_m),
+        80,
+        120,
+        m_s_to_cm_s(speed, low=0, high=UINT16_MAX - 1),
+        cog,
+        12,
+        m_to_mm(point.alt_amsl_m),
+        acc_mm,
+        acc_mm,
+        200,
+        0,
+        0,
     )
 
 
 def home_position(home: GeodeticPoint, *, time_usec: int) -> Message:
     """HOME_POSITION: the home, which is also the local frame's origin (x = y = z = 0)."""
     return mavlink2.MAVLink_home_position_message(
-        deg_to_e7(home.lat_deg), deg_to_e7(home.lon_deg), m_to_mm(home.alt_amsl_m), 0.0, 0.0, 0.0,
-        [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, time_usec,
+        deg_to_e7(home.lat_deg),
+        deg_to_e7(home.lon_deg),
+        m_to_mm(home.alt_amsl_m),
+        0.0,
+        0.0,
+        0.0,
+        [1.0, 0.0, 0.0, 0.0],
+        0.0,
+        0.0,
+        0.0,
+        time_usec,
     )
 
 
@@ -135,17 +181,37 @@ def battery_status(
 ) -> Message:
     voltages = [int(voltage_v * 1000)] + [UINT16_MAX] * 9  # total in cell 0, as PX4 does
     return mavlink2.MAVLink_battery_status_message(
-        0, mavlink2.MAV_BATTERY_FUNCTION_ALL, mavlink2.MAV_BATTERY_TYPE_LIPO, INT16_MAX, voltages,
-        int(current_a * 100), int((1.0 - remaining_frac) * capacity_mah), -1,
-        int(round(remaining_frac * 100)), int(remaining_frac * endurance_s),
-        mavlink2.MAV_BATTERY_CHARGE_STATE_OK, [0, 0, 0, 0], 0, 0,
+        0,
+        mavlink2.MAV_BATTERY_FUNCTION_ALL,
+        mavlink2.MAV_BATTERY_TYPE_LIPO,
+        INT16_MAX,
+        voltages,
+        int(current_a * 100),
+        int((1.0 - remaining_frac) * capacity_mah),
+        -1,
+        int(round(remaining_frac * 100)),
+        int(remaining_frac * endurance_s),
+        mavlink2.MAV_BATTERY_CHARGE_STATE_OK,
+        [0, 0, 0, 0],
+        0,
+        0,
     )
 
 
 def autopilot_version(system_id: int) -> Message:
     uid = UID_BASE + system_id
     return mavlink2.MAVLink_autopilot_version_message(
-        CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, VENDOR_ID, PRODUCT_ID, uid,
+        CAPABILITIES,
+        FLIGHT_SW_VERSION,
+        0,
+        0,
+        0,
+        [0] * 8,
+        [0] * 8,
+        [0] * 8,
+        VENDOR_ID,
+        PRODUCT_ID,
+        uid,
         list(uid.to_bytes(8, "little")) + [0] * 10,
     )
 
@@ -158,5 +224,10 @@ def vfr_hud(*, vel_ned_m_s: Vec3, yaw_rad: float, alt_amsl_m: float, armed: bool
     vn, ve, vd = vel_ned_m_s
     speed = math.hypot(vn, ve)
     return mavlink2.MAVLink_vfr_hud_message(
-        speed, speed, cdeg_0_36000(yaw_rad) // 100, 50 if armed else 0, alt_amsl_m, -vd,
+        speed,
+        speed,
+        cdeg_0_36000(yaw_rad) // 100,
+        50 if armed else 0,
+        alt_amsl_m,
+        -vd,
     )

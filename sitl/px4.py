@@ -160,44 +160,46 @@ class RcLossAction(IntEnum):
 FORCE_DISARM_MAGIC = 21196
 
 #: Parameters a client may read or set: name -> (type, default). Values as in PX4 1.14 unless noted.
-DEFAULT_PARAMS: Mapping[str, tuple[ParamType, float]] = MappingProxyType({
-    "COM_OF_LOSS_T": (ParamType.REAL32, 1.0),
-    "COM_OBL_RC_ACT": (ParamType.INT32, 0),
-    "COM_DISARM_LAND": (ParamType.REAL32, 2.0),
-    "COM_DISARM_PRFLT": (ParamType.REAL32, 10.0),
-    "COM_RC_IN_MODE": (ParamType.INT32, 4),  # 4 = no RC checks, as a companion-only vehicle
-    "NAV_RCL_ACT": (ParamType.INT32, 2),  # Return; what COM_OBL_RC_ACT 0-2 fall to without RC
-    "NAV_DLL_ACT": (ParamType.INT32, 0),
-    "MIS_TAKEOFF_ALT": (ParamType.REAL32, 2.5),
-    "MPC_XY_VEL_MAX": (ParamType.REAL32, 12.0),
-    "MPC_Z_VEL_MAX_UP": (ParamType.REAL32, 3.0),
-    "MPC_Z_VEL_MAX_DN": (ParamType.REAL32, 1.5),
-    "MPC_TKO_SPEED": (ParamType.REAL32, 1.5),
-    "MPC_LAND_SPEED": (ParamType.REAL32, 0.7),
-    "RTL_RETURN_ALT": (ParamType.REAL32, 30.0),  # as PX4 v1.17 SITL reads it
-    "RTL_CONE_ANG": (ParamType.INT32, 45),
-    "RTL_MIN_DIST": (ParamType.REAL32, 10.0),
-    "MPC_XY_VEL_P_ACC": (ParamType.REAL32, 1.8),
-    "MPC_XY_VEL_I_ACC": (ParamType.REAL32, 0.4),
-    "MPC_XY_VEL_D_ACC": (ParamType.REAL32, 0.2),
-    "MPC_Z_VEL_P_ACC": (ParamType.REAL32, 4.0),
-    "MPC_Z_VEL_I_ACC": (ParamType.REAL32, 2.0),
-    "MPC_TILTMAX_AIR": (ParamType.REAL32, 45.0),
-    "MPC_ACC_UP_MAX": (ParamType.REAL32, 4.0),
-    "MPC_ACC_DOWN_MAX": (ParamType.REAL32, 3.0),
-    "SIH_KDV": (ParamType.REAL32, 1.0),  # PX4 SIH's linear drag (N/(m/s)) on its 1 kg airframe
-    "NAV_ACC_RAD": (ParamType.REAL32, 2.0),
-    "MAV_SYS_ID": (ParamType.INT32, 1),
-    "MAV_TYPE": (ParamType.INT32, mavlink2.MAV_TYPE_QUADROTOR),
-    "SYS_AUTOSTART": (ParamType.INT32, 10016),
-    "SYS_HITL": (ParamType.INT32, 0),
-    "CAL_GYRO0_ID": (ParamType.INT32, 1),
-    "CAL_ACC0_ID": (ParamType.INT32, 1),
-    "CAL_MAG0_ID": (ParamType.INT32, 1),
-    "SENS_BOARD_ROT": (ParamType.INT32, 0),
-    "BAT1_N_CELLS": (ParamType.INT32, 4),
-    "BAT1_CAPACITY": (ParamType.REAL32, 5000.0),
-})
+DEFAULT_PARAMS: Mapping[str, tuple[ParamType, float]] = MappingProxyType(
+    {
+        "COM_OF_LOSS_T": (ParamType.REAL32, 1.0),
+        "COM_OBL_RC_ACT": (ParamType.INT32, 0),
+        "COM_DISARM_LAND": (ParamType.REAL32, 2.0),
+        "COM_DISARM_PRFLT": (ParamType.REAL32, 10.0),
+        "COM_RC_IN_MODE": (ParamType.INT32, 4),  # 4 = no RC checks, as a companion-only vehicle
+        "NAV_RCL_ACT": (ParamType.INT32, 2),  # Return; what COM_OBL_RC_ACT 0-2 fall to without RC
+        "NAV_DLL_ACT": (ParamType.INT32, 0),
+        "MIS_TAKEOFF_ALT": (ParamType.REAL32, 2.5),
+        "MPC_XY_VEL_MAX": (ParamType.REAL32, 12.0),
+        "MPC_Z_VEL_MAX_UP": (ParamType.REAL32, 3.0),
+        "MPC_Z_VEL_MAX_DN": (ParamType.REAL32, 1.5),
+        "MPC_TKO_SPEED": (ParamType.REAL32, 1.5),
+        "MPC_LAND_SPEED": (ParamType.REAL32, 0.7),
+        "RTL_RETURN_ALT": (ParamType.REAL32, 30.0),  # as PX4 v1.17 SITL reads it
+        "RTL_CONE_ANG": (ParamType.INT32, 45),
+        "RTL_MIN_DIST": (ParamType.REAL32, 10.0),
+        "MPC_XY_VEL_P_ACC": (ParamType.REAL32, 1.8),
+        "MPC_XY_VEL_I_ACC": (ParamType.REAL32, 0.4),
+        "MPC_XY_VEL_D_ACC": (ParamType.REAL32, 0.2),
+        "MPC_Z_VEL_P_ACC": (ParamType.REAL32, 4.0),
+        "MPC_Z_VEL_I_ACC": (ParamType.REAL32, 2.0),
+        "MPC_TILTMAX_AIR": (ParamType.REAL32, 45.0),
+        "MPC_ACC_UP_MAX": (ParamType.REAL32, 4.0),
+        "MPC_ACC_DOWN_MAX": (ParamType.REAL32, 3.0),
+        "SIH_KDV": (ParamType.REAL32, 1.0),  # PX4 SIH's linear drag (N/(m/s)) on its 1 kg airframe
+        "NAV_ACC_RAD": (ParamType.REAL32, 2.0),
+        "MAV_SYS_ID": (ParamType.INT32, 1),
+        "MAV_TYPE": (ParamType.INT32, mavlink2.MAV_TYPE_QUADROTOR),
+        "SYS_AUTOSTART": (ParamType.INT32, 10016),
+        "SYS_HITL": (ParamType.INT32, 0),
+        "CAL_GYRO0_ID": (ParamType.INT32, 1),
+        "CAL_ACC0_ID": (ParamType.INT32, 1),
+        "CAL_MAG0_ID": (ParamType.INT32, 1),
+        "SENS_BOARD_ROT": (ParamType.INT32, 0),
+        "BAT1_N_CELLS": (ParamType.INT32, 4),
+        "BAT1_CAPACITY": (ParamType.REAL32, 5000.0),
+    }
+)
 
 
 def encode_param_value(param_type: ParamType, value: float) -> float:

@@ -34,8 +34,19 @@ LOG = logging.getLogger(__name__)
 #: Ticks the loop may run back to back to catch up after a stall, before it skips time.
 MAX_CATCH_UP_TICKS = 10
 TRUTH_CSV_HEADER = (
-    "time_s", "system_id", "lat_deg", "lon_deg", "alt_amsl_m", "north_m", "east_m", "down_m",
-    "vn_m_s", "ve_m_s", "vd_m_s", "mode", "armed",
+    "time_s",
+    "system_id",
+    "lat_deg",
+    "lon_deg",
+    "alt_amsl_m",
+    "north_m",
+    "east_m",
+    "down_m",
+    "vn_m_s",
+    "ve_m_s",
+    "vd_m_s",
+    "mode",
+    "armed",
 )
 _TRUTH_FLUSH_INTERVAL_S = 1.0
 SETPOINT_LOG_HEADER = ("time_s", "monotonic_s", "system_id", "msg")
@@ -79,14 +90,19 @@ class Simulator:
             for cfg in m.vehicles:
                 # Per vehicle, independent of the others: (seed, system_id) -> three streams.
                 link_rng, veh_rng, adsb_rng = (
-                    np.random.default_rng(s)
-                    for s in np.random.SeedSequence([m.seed, cfg.system_id]).spawn(3)
+                    np.random.default_rng(s) for s in np.random.SeedSequence([m.seed, cfg.system_id]).spawn(3)
                 )
                 key = bytes.fromhex(cfg.signing_key_hex) if cfg.signing_key_hex else None
                 link = UdpLink(
-                    cfg.system_id, client_port=cfg.port, bind_port=cfg.bind_port, gcs_port=m.gcs_port,
-                    loss_in=cfg.faults.loss_in, loss_out=cfg.faults.loss_out,
-                    latency_s=cfg.faults.latency_s, rng=link_rng, signing_key=key,
+                    cfg.system_id,
+                    client_port=cfg.port,
+                    bind_port=cfg.bind_port,
+                    gcs_port=m.gcs_port,
+                    loss_in=cfg.faults.loss_in,
+                    loss_out=cfg.faults.loss_out,
+                    latency_s=cfg.faults.latency_s,
+                    rng=link_rng,
+                    signing_key=key,
                 )
                 self.links.append(link)
                 vehicle = SimVehicle(cfg, rng=veh_rng, telemetry_rate_hz=m.telemetry_rate_hz)
@@ -176,7 +192,8 @@ class Simulator:
                 # wall clock (simulation time loses the ticks skipped after a stall, so jitter
                 # is measured on the wall clock).
                 self._setpoint_writer.writerow(
-                    (f"{now_s:.6f}", f"{self._clock():.6f}", vehicle.system_id, msg.get_type()))
+                    (f"{now_s:.6f}", f"{self._clock():.6f}", vehicle.system_id, msg.get_type())
+                )
             vehicle.handle(msg, addr, now_s)
 
     def _tick(self) -> None:
@@ -242,10 +259,16 @@ class Simulator:
                 if adsb.pos_noise_m > 0.0:
                     n = rng.normal(0.0, adsb.pos_noise_m, 3)
                     noise = (float(n[0]), float(n[1]), float(n[2]))
-                reports.append(adsb_report(
-                    system_id=other.system_id, name=self.vehicles[j].config.name, point=_geo(other),
-                    vel_ned_m_s=self.vehicles[j].reported_vel_ned_m_s(), frame=receiver.frame, noise_ned_m=noise,
-                ))
+                reports.append(
+                    adsb_report(
+                        system_id=other.system_id,
+                        name=self.vehicles[j].config.name,
+                        point=_geo(other),
+                        vel_ned_m_s=self.vehicles[j].reported_vel_ned_m_s(),
+                        frame=receiver.frame,
+                        noise_ned_m=noise,
+                    )
+                )
             out[i] = reports
         return out
 
@@ -267,11 +290,23 @@ class Simulator:
         for tr in self._truths.values():
             n, e, d = tr.pos_ned_m
             vn, ve, vd = tr.vel_ned_m_s
-            self._truth_writer.writerow((
-                f"{tr.time_s:.3f}", tr.system_id, f"{tr.lat_deg:.9f}", f"{tr.lon_deg:.9f}",
-                f"{tr.alt_amsl_m:.3f}", f"{n:.3f}", f"{e:.3f}", f"{d:.3f}", f"{vn:.3f}", f"{ve:.3f}",
-                f"{vd:.3f}", tr.mode, int(tr.armed),
-            ))
+            self._truth_writer.writerow(
+                (
+                    f"{tr.time_s:.3f}",
+                    tr.system_id,
+                    f"{tr.lat_deg:.9f}",
+                    f"{tr.lon_deg:.9f}",
+                    f"{tr.alt_amsl_m:.3f}",
+                    f"{n:.3f}",
+                    f"{e:.3f}",
+                    f"{d:.3f}",
+                    f"{vn:.3f}",
+                    f"{ve:.3f}",
+                    f"{vd:.3f}",
+                    tr.mode,
+                    int(tr.armed),
+                )
+            )
         if t - self._last_flush_s >= _TRUTH_FLUSH_INTERVAL_S and self._truth_file is not None:
             self._truth_file.flush()
             self._last_flush_s = t

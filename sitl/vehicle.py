@@ -240,9 +240,17 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         geo = self._geodetic_now()
         s = self.state
         return TruthSample(
-            time_s=self.time_s, system_id=self.system_id, lat_deg=geo.lat_deg, lon_deg=geo.lon_deg,
-            alt_amsl_m=geo.alt_amsl_m, pos_ned_m=s.pos_ned_m, vel_ned_m_s=s.vel_ned_m_s,
-            yaw_rad=s.yaw_rad, mode=self.mode.name, armed=self.armed, landed=s.landed,
+            time_s=self.time_s,
+            system_id=self.system_id,
+            lat_deg=geo.lat_deg,
+            lon_deg=geo.lon_deg,
+            alt_amsl_m=geo.alt_amsl_m,
+            pos_ned_m=s.pos_ned_m,
+            vel_ned_m_s=s.vel_ned_m_s,
+            yaw_rad=s.yaw_rad,
+            mode=self.mode.name,
+            armed=self.armed,
+            landed=s.landed,
         )
 
     def _geodetic_now(self) -> GeodeticPoint:
@@ -276,9 +284,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         return now_s - self.sp_last_s <= self.params["COM_OF_LOSS_T"]
 
     def _statustext(self, severity: int, text: str) -> None:
-        self._pending.append(
-            mavlink2.MAVLink_statustext_message(severity, text.encode("ascii")[:50], 0, 0)
-        )
+        self._pending.append(mavlink2.MAVLink_statustext_message(severity, text.encode("ascii")[:50], 0, 0))
 
     # --- physics -------------------------------------------------------------------------
 
@@ -289,8 +295,11 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         mode = self.mode
         if mode == px4.TAKEOFF:
             if self.takeoff_cmd_s is not None and self.time_s - self.takeoff_cmd_s < TAKEOFF_DELAY_S:
-                return Command(Behaviour.IDLE) if self.state.landed else Command(
-                    Behaviour.POSITION, pos_ned_m=self.hold_ned_m)
+                return (
+                    Command(Behaviour.IDLE)
+                    if self.state.landed
+                    else Command(Behaviour.POSITION, pos_ned_m=self.hold_ned_m)
+                )
             return Command(Behaviour.TAKEOFF, pos_ned_m=self.hold_ned_m, alt_m=self.takeoff_alt_m)
         if mode == px4.LAND:
             return Command(Behaviour.LAND, pos_ned_m=self.hold_ned_m)
@@ -332,8 +341,9 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         self._vel_error_ne_m_s = (decay * en + float(dn), decay * ee + float(de))
         new_en, new_ee = self._vel_error_ne_m_s
         p, v = nxt.pos_ned_m, nxt.vel_ned_m_s
-        return replace(nxt, pos_ned_m=(p[0] - en * dt_s, p[1] - ee * dt_s, p[2]),
-                       vel_ned_m_s=(v[0] - new_en, v[1] - new_ee, v[2]))
+        return replace(
+            nxt, pos_ned_m=(p[0] - en * dt_s, p[1] - ee * dt_s, p[2]), vel_ned_m_s=(v[0] - new_en, v[1] - new_ee, v[2])
+        )
 
     def reported_vel_ned_m_s(self) -> Vec3:
         """The velocity the vehicle reports: its estimate (the truth plus the estimate's error)."""

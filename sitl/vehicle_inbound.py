@@ -38,7 +38,6 @@ class TypeMask:
     YAW = mavlink2.POSITION_TARGET_TYPEMASK_YAW_IGNORE
 
 
-
 class VehicleInbound(VehicleParts):
     """What `SimVehicle` does with an inbound message (a part of it: `sitl.vehicle_parts`)."""
 
@@ -159,7 +158,9 @@ class VehicleInbound(VehicleParts):
         lat, lon, alt = self._command_location(msg)
         if not (math.isfinite(lat) and math.isfinite(lon)):
             return MavResult.DENIED
-        n, e, d = self.frame.to_ned(GeodeticPoint(lat, lon, alt if math.isfinite(alt) else self._geodetic_now().alt_amsl_m))
+        n, e, d = self.frame.to_ned(
+            GeodeticPoint(lat, lon, alt if math.isfinite(alt) else self._geodetic_now().alt_amsl_m)
+        )
         self._set_mode(px4.HOLD, now_s)
         self._user_mode(px4.HOLD)
         self.hold_ned_m = (n, e, min(d, 0.0))
@@ -290,8 +291,12 @@ class VehicleInbound(VehicleParts):
         if frame == mavlink2.MAV_FRAME_LOCAL_NED:
             pos = (x, y, z)
             vel = (vx, vy, vz)
-        elif frame in (mavlink2.MAV_FRAME_BODY_NED, mavlink2.MAV_FRAME_BODY_FRD,
-                       mavlink2.MAV_FRAME_BODY_OFFSET_NED, mavlink2.MAV_FRAME_LOCAL_OFFSET_NED):
+        elif frame in (
+            mavlink2.MAV_FRAME_BODY_NED,
+            mavlink2.MAV_FRAME_BODY_FRD,
+            mavlink2.MAV_FRAME_BODY_OFFSET_NED,
+            mavlink2.MAV_FRAME_LOCAL_OFFSET_NED,
+        ):
             body = frame != mavlink2.MAV_FRAME_LOCAL_OFFSET_NED
             if body:
                 x, y = cos_y * x - sin_y * y, sin_y * x + cos_y * y
@@ -347,8 +352,11 @@ class VehicleInbound(VehicleParts):
     def _param_value(self, name: str) -> Message:
         ptype, _ = px4.DEFAULT_PARAMS[name]
         return mavlink2.MAVLink_param_value_message(
-            name.encode("ascii"), px4.encode_param_value(ptype, self.params[name]), int(ptype),
-            len(self._param_names), self._param_names.index(name),
+            name.encode("ascii"),
+            px4.encode_param_value(ptype, self.params[name]),
+            int(ptype),
+            len(self._param_names),
+            self._param_names.index(name),
         )
 
     def _on_param_request_list(self, msg: Message, addr: Address, now_s: float) -> None:
@@ -388,12 +396,21 @@ class VehicleInbound(VehicleParts):
         p = self.params
         if name.startswith("MPC_") or name == "SIH_KDV":
             self.kin = replace(
-                self.kin, max_speed_h_m_s=p["MPC_XY_VEL_MAX"], max_speed_up_m_s=p["MPC_Z_VEL_MAX_UP"],
-                max_speed_down_m_s=p["MPC_Z_VEL_MAX_DN"], takeoff_speed_m_s=p["MPC_TKO_SPEED"],
-                land_speed_m_s=p["MPC_LAND_SPEED"], vel_p_acc=p["MPC_XY_VEL_P_ACC"], vel_i_acc=p["MPC_XY_VEL_I_ACC"],
-                vel_d_acc=p["MPC_XY_VEL_D_ACC"], z_vel_p_acc=p["MPC_Z_VEL_P_ACC"], z_vel_i_acc=p["MPC_Z_VEL_I_ACC"],
-                tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]), acc_up_max_m_s2=p["MPC_ACC_UP_MAX"],
-                acc_down_max_m_s2=p["MPC_ACC_DOWN_MAX"], drag_1_s=p["SIH_KDV"],
+                self.kin,
+                max_speed_h_m_s=p["MPC_XY_VEL_MAX"],
+                max_speed_up_m_s=p["MPC_Z_VEL_MAX_UP"],
+                max_speed_down_m_s=p["MPC_Z_VEL_MAX_DN"],
+                takeoff_speed_m_s=p["MPC_TKO_SPEED"],
+                land_speed_m_s=p["MPC_LAND_SPEED"],
+                vel_p_acc=p["MPC_XY_VEL_P_ACC"],
+                vel_i_acc=p["MPC_XY_VEL_I_ACC"],
+                vel_d_acc=p["MPC_XY_VEL_D_ACC"],
+                z_vel_p_acc=p["MPC_Z_VEL_P_ACC"],
+                z_vel_i_acc=p["MPC_Z_VEL_I_ACC"],
+                tilt_max_rad=math.radians(p["MPC_TILTMAX_AIR"]),
+                acc_up_max_m_s2=p["MPC_ACC_UP_MAX"],
+                acc_down_max_m_s2=p["MPC_ACC_DOWN_MAX"],
+                drag_1_s=p["SIH_KDV"],
             )
 
     # --- misc inbound --------------------------------------------------------------------
@@ -401,10 +418,23 @@ class VehicleInbound(VehicleParts):
     def _on_adsb_vehicle(self, msg: Message, addr: Address, now_s: float) -> None:
         """PX4 takes an ADSB_VEHICLE on any link as a transponder report and re-sends it on
         every link (the sender's too) under its own system id, every field kept."""
-        self._pending.append(mavlink2.MAVLink_adsb_vehicle_message(
-            msg.ICAO_address, msg.lat, msg.lon, msg.altitude_type, msg.altitude, msg.heading, msg.hor_velocity,
-            msg.ver_velocity, msg.callsign.encode("ascii") if isinstance(msg.callsign, str) else msg.callsign,
-            msg.emitter_type, msg.tslc, msg.flags, msg.squawk))
+        self._pending.append(
+            mavlink2.MAVLink_adsb_vehicle_message(
+                msg.ICAO_address,
+                msg.lat,
+                msg.lon,
+                msg.altitude_type,
+                msg.altitude,
+                msg.heading,
+                msg.hor_velocity,
+                msg.ver_velocity,
+                msg.callsign.encode("ascii") if isinstance(msg.callsign, str) else msg.callsign,
+                msg.emitter_type,
+                msg.tslc,
+                msg.flags,
+                msg.squawk,
+            )
+        )
 
     def _on_timesync(self, msg: Message, addr: Address, now_s: float) -> None:
         if msg.tc1 == 0:
@@ -436,4 +466,3 @@ def _param_name(raw: str | bytes) -> str:
     if isinstance(raw, bytes):
         raw = raw.decode("ascii", errors="replace")
     return raw.rstrip("\x00")
-

@@ -40,9 +40,15 @@ class VehicleStreams(VehicleParts):
         for msg_id, interval_s in self.intervals_s.items():
             due = self._next_due_s.get(msg_id, now_s)
             if now_s + 1e-9 >= due:
-                if msg_id in (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
-                              mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                              mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT) and not position_due:
+                if (
+                    msg_id
+                    in (
+                        mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,
+                        mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                        mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+                    )
+                    and not position_due
+                ):
                     position_due = True
                     self._draw_noise()
                 out.append(self._builders[msg_id]())
@@ -99,29 +105,40 @@ class VehicleStreams(VehicleParts):
         return HOVER_CURRENT_A if not self.state.landed else ARMED_GROUND_CURRENT_A
 
     def _sys_status(self) -> Message:
-        return messages.sys_status(self._health_bits(), voltage_v=self._battery_voltage_v(),
-                                   current_a=self._current_a(), remaining_frac=self.battery_frac)
+        return messages.sys_status(
+            self._health_bits(),
+            voltage_v=self._battery_voltage_v(),
+            current_a=self._current_a(),
+            remaining_frac=self.battery_frac,
+        )
 
     def _extended_sys_state(self) -> Message:
         return messages.extended_sys_state(self._landed_state())
 
     def _attitude(self) -> Message:
-        return messages.attitude(self.time_boot_ms, yaw_rad=self.state.yaw_rad,
-                                 accel_ned_m_s2=self.state.accel_ned_m_s2)
+        return messages.attitude(
+            self.time_boot_ms, yaw_rad=self.state.yaw_rad, accel_ned_m_s2=self.state.accel_ned_m_s2
+        )
 
     def _local_position_ned(self) -> Message:
-        return messages.local_position_ned(self.time_boot_ms, pos_ned_m=self._reported_ned(),
-                                           vel_ned_m_s=self.reported_vel_ned_m_s())
+        return messages.local_position_ned(
+            self.time_boot_ms, pos_ned_m=self._reported_ned(), vel_ned_m_s=self.reported_vel_ned_m_s()
+        )
 
     def _global_position_int(self) -> Message:
         return messages.global_position_int(
-            self.time_boot_ms, point=self._reported_geo(), home_alt_amsl_m=self.home.alt_amsl_m,
-            vel_ned_m_s=self.reported_vel_ned_m_s(), yaw_rad=self.state.yaw_rad,
+            self.time_boot_ms,
+            point=self._reported_geo(),
+            home_alt_amsl_m=self.home.alt_amsl_m,
+            vel_ned_m_s=self.reported_vel_ned_m_s(),
+            yaw_rad=self.state.yaw_rad,
         )
 
     def _gps_raw_int(self) -> Message:
         return messages.gps_raw_int(
-            int(self.time_s * 1e6), point=self._reported_geo(), vel_ned_m_s=self.state.vel_ned_m_s,
+            int(self.time_s * 1e6),
+            point=self._reported_geo(),
+            vel_ned_m_s=self.state.vel_ned_m_s,
             accuracy_m=max(self.config.faults.pos_noise_m, MIN_REPORTED_GPS_ACCURACY_M),
         )
 
@@ -130,8 +147,10 @@ class VehicleStreams(VehicleParts):
 
     def _battery_status(self) -> Message:
         return messages.battery_status(
-            voltage_v=self._battery_voltage_v(), current_a=self._current_a(),
-            remaining_frac=self.battery_frac, capacity_mah=self.params["BAT1_CAPACITY"],
+            voltage_v=self._battery_voltage_v(),
+            current_a=self._current_a(),
+            remaining_frac=self.battery_frac,
+            capacity_mah=self.params["BAT1_CAPACITY"],
             endurance_s=BATTERY_ENDURANCE_S,
         )
 
@@ -142,6 +161,9 @@ class VehicleStreams(VehicleParts):
         return messages.system_time(self.time_boot_ms)
 
     def _vfr_hud(self) -> Message:
-        return messages.vfr_hud(vel_ned_m_s=self.reported_vel_ned_m_s(), yaw_rad=self.state.yaw_rad,
-                                alt_amsl_m=self._geodetic_now().alt_amsl_m, armed=self.armed)
-
+        return messages.vfr_hud(
+            vel_ned_m_s=self.reported_vel_ned_m_s(),
+            yaw_rad=self.state.yaw_rad,
+            alt_amsl_m=self._geodetic_now().alt_amsl_m,
+            armed=self.armed,
+        )

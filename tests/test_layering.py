@@ -13,9 +13,25 @@ ROOT = Path(__file__).resolve().parents[1]
 # Modules a package may not import (top-level names).
 FORBIDDEN = {
     "planner": {
-        "bridge", "sitl", "pymavlink", "mavsdk", "pyproj", "yaml", "socket", "time",
-        "logging", "typer", "rich", "tqdm", "matplotlib", "pydantic", "threading", "asyncio",
-        "subprocess", "dask", "distributed",
+        "bridge",
+        "sitl",
+        "pymavlink",
+        "mavsdk",
+        "pyproj",
+        "yaml",
+        "socket",
+        "time",
+        "logging",
+        "typer",
+        "rich",
+        "tqdm",
+        "matplotlib",
+        "pydantic",
+        "threading",
+        "asyncio",
+        "subprocess",
+        "dask",
+        "distributed",
     },
     "sitl": {"bridge", "planner"},
 }
@@ -105,8 +121,11 @@ def test_the_planner_layer_rules_hold_for_the_lower_bridge_layers() -> None:
     offenders = []
     for layer in ("mission", "mavlink"):
         for path in sorted((ROOT / "bridge" / layer).rglob("*.py")):
-            bad = {m for m in _imported_modules(path)
-                   if any(m == f"bridge.{up}" or m.startswith(f"bridge.{up}.") for up in ("flight", "backends", "apps"))}
+            bad = {
+                m
+                for m in _imported_modules(path)
+                if any(m == f"bridge.{up}" or m.startswith(f"bridge.{up}.") for up in ("flight", "backends", "apps"))
+            }
             if bad:
                 offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")
     assert not offenders, "\n".join(offenders)
@@ -117,9 +136,14 @@ def test_the_web_view_holds_no_link_and_no_command_path() -> None:
     autopilot, flight, backend or application module, and not pymavlink."""
     offenders = []
     for path in sorted((ROOT / "bridge" / "web").rglob("*.py")):
-        bad = {m for m in _imported_modules(path)
-               if any(m == f"bridge.{layer}" or m.startswith(f"bridge.{layer}.")
-                      for layer in ("mavlink", "autopilots", "flight", "backends", "apps", "mission"))}
+        bad = {
+            m
+            for m in _imported_modules(path)
+            if any(
+                m == f"bridge.{layer}" or m.startswith(f"bridge.{layer}.")
+                for layer in ("mavlink", "autopilots", "flight", "backends", "apps", "mission")
+            )
+        }
         bad |= _imported_top_levels(path) & {"pymavlink", "mavsdk", "sitl", "planner", "socket", "subprocess"}
         if bad:
             offenders.append(f"{path.relative_to(ROOT)} imports {sorted(bad)}")

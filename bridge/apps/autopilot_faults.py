@@ -116,21 +116,48 @@ def write_case_mission(case: str, directory: Path, *, autopilot: str = "px4") ->
     base = free_udp_port_block(4)
     refuse = ", faults: {refuse_arm: true}" if case == "refused_arm" else ""
     path = directory / f"mission-{case}.yaml"
-    path.write_text(_MISSION.format(case=case, autopilot=autopilot, p0=base, p1=base + 1, p2=base + 2, p3=base + 3, refuse=refuse),
-                    encoding="utf-8")
+    path.write_text(
+        _MISSION.format(case=case, autopilot=autopilot, p0=base, p1=base + 1, p2=base + 2, p3=base + 3, refuse=refuse),
+        encoding="utf-8",
+    )
     return path
 
 
-def _fly(mission: Path, swarm: str, out: Path, tag: str = "", *, duration_s: float = FLIGHT_S) -> subprocess.Popen[bytes]:
+def _fly(
+    mission: Path, swarm: str, out: Path, tag: str = "", *, duration_s: float = FLIGHT_S
+) -> subprocess.Popen[bytes]:
     log = (out / f"fly-{swarm}{tag}.out").open("wb")
-    cmd = [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--swarm", swarm, "--no-live",
-           "--duration", str(duration_s), "--land-at-end", "--log-level", "INFO",
-           "--report", str(out / f"report-{swarm}{tag}.json"), "--log-file", str(out / f"fly-{swarm}{tag}.log")]
+    cmd = [
+        sys.executable,
+        "-m",
+        "bridge.apps.cli",
+        "fly",
+        str(mission),
+        "--swarm",
+        swarm,
+        "--no-live",
+        "--duration",
+        str(duration_s),
+        "--land-at-end",
+        "--log-level",
+        "INFO",
+        "--report",
+        str(out / f"report-{swarm}{tag}.json"),
+        "--log-file",
+        str(out / f"fly-{swarm}{tag}.log"),
+    ]
     return popen_child(cmd, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL)
 
 
-def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | None = None,
-             ardupilot_path: str | None = None, timeout_s: float = 300.0) -> CaseResult:
+def run_case(
+    case: str,
+    out: Path,
+    *,
+    autopilot: str = "px4",
+    px4_path: str | None = None,
+    ardupilot_path: str | None = None,
+    timeout_s: float = 300.0,
+) -> CaseResult:
     """Fly one case on real PX4 or ArduCopter (see the module docstring)."""
     from bridge.apps.demo import Backend
     from bridge.mission import load_and_resolve
@@ -144,8 +171,14 @@ def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | No
     mission = write_case_mission(case, out, autopilot=autopilot)
     plan = load_and_resolve(mission)
     plan.refuse_zones_in_flight(f"the {autopilot} fault campaign")
-    backend = Backend(plan, autopilot, out, px4_path=px4_path, ardupilot_path=ardupilot_path,
-                      relayed=frozenset({"S1-0"}) if case == "link_cut" else frozenset())
+    backend = Backend(
+        plan,
+        autopilot,
+        out,
+        px4_path=px4_path,
+        ardupilot_path=ardupilot_path,
+        relayed=frozenset({"S1-0"}) if case == "link_cut" else frozenset(),
+    )
     result = CaseResult(case=case, autopilot=autopilot)
     procs: dict[str, subprocess.Popen[bytes]] = {}
     backend.start()
@@ -153,8 +186,10 @@ def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | No
     try:
         # refused_arm only needs S2 to fly on while S1 refuses: a short flight.
         duration_s = REFUSED_ARM_FLIGHT_S if case == "refused_arm" else FLIGHT_S
-        procs = {"S1": _fly(mission, "S1", out, duration_s=duration_s),
-                 "S2": _fly(mission, "S2", out, duration_s=duration_s)}
+        procs = {
+            "S1": _fly(mission, "S1", out, duration_s=duration_s),
+            "S2": _fly(mission, "S2", out, duration_s=duration_s),
+        }
         deadline_s = time.monotonic() + timeout_s
         if case == "refused_arm":
             code = procs["S1"].wait(timeout=120)
@@ -194,7 +229,7 @@ def run_case(case: str, out: Path, *, autopilot: str = "px4", px4_path: str | No
 def _wait_all_offboard(backend: Backend, plan: MissionPlan, deadline_s: float, *, mode: str) -> float:
     """Block until the ground truth shows every vehicle in `mode` and airborne (ArduCopter is in
     GUIDED from before its takeoff); returns that monotonic time."""
-    from bridge.apps.demo import read_ground_truth
+    from bridge.apps.flown import read_ground_truth
 
     while time.monotonic() < deadline_s:
         time.sleep(0.5)
@@ -208,7 +243,7 @@ def _wait_all_offboard(backend: Backend, plan: MissionPlan, deadline_s: float, *
 
 
 def _judge(result: CaseResult, plan: MissionPlan, out: Path, *, truth_t0_s: float) -> None:
-    from bridge.apps.demo import read_ground_truth
+    from bridge.apps.flown import read_ground_truth
     from planner.metrics import min_clearance_m
 
     truth = read_ground_truth(out / "truth.csv", plan)
@@ -242,7 +277,7 @@ def _judge_refused(result: CaseResult, truth: dict[str, Any], names: list[str], 
     lines = text.splitlines()
     first = next((k for k, line in enumerate(lines) if line.startswith("error:")), None)
     if first is not None:
-        result.figures["S1 message"] = " ".join(line.strip() for line in lines[first:first + 3])
+        result.figures["S1 message"] = " ".join(line.strip() for line in lines[first : first + 3])
     if result.exit_codes.get("S1") != 1:
         result.problems.append(f"S1 exited with {result.exit_codes.get('S1')}, not 1")
     if "S1-1" not in text or "PREARM" not in text:
@@ -290,8 +325,9 @@ def _judge_fault(result: CaseResult, truth: dict[str, Any], names: list[str], *,
                 result.problems.append("an S1 vehicle was disarmed or came down before the restart took it over")
 
 
-def _judge_fault_ardupilot(result: CaseResult, truth: dict[str, Any], names: list[str], out: Path, *,
-                           truth_t0_s: float) -> None:
+def _judge_fault_ardupilot(
+    result: CaseResult, truth: dict[str, Any], names: list[str], out: Path, *, truth_t0_s: float
+) -> None:
     """ArduCopter keeps GUIDED and stops on its own once setpoints stop (GUID_TIMEOUT)."""
     fault_s = result.figures.pop("fault_monotonic_s")
     t = truth["time_s"]
@@ -306,8 +342,10 @@ def _judge_fault_ardupilot(result: CaseResult, truth: dict[str, Any], names: lis
         modes = set(truth["mode"][window, k])
         result.figures[f"{name} modes after the fault"] = sorted(str(m) for m in modes)
         if modes != {"GUIDED"}:
-            result.problems.append(f"{name} left GUIDED after the fault ({sorted(modes)}): ArduCopter's "
-                                   "hold under the hold action is GUIDED's own stop")
+            result.problems.append(
+                f"{name} left GUIDED after the fault ({sorted(modes)}): ArduCopter's "
+                "hold under the hold action is GUIDED's own stop"
+            )
         stopped = np.flatnonzero((t >= fault_t) & (speed[:, k] < AP_STOPPED_M_S))
         if stopped.size == 0:
             result.problems.append(f"{name} never stopped after the fault")
@@ -329,34 +367,46 @@ def _judge_fault_ardupilot(result: CaseResult, truth: dict[str, Any], names: lis
             result.figures["S1 restarted planner steps"] = data.get("steps")
         taken = [n for n in lost if any(e.startswith(f"{n} ") and "taken over without arming" in e for e in events)]
         if taken != lost:
-            result.problems.append(f"the restarted planner did not take over {sorted(set(lost) - set(taken))} "
-                                   "in the air")
+            result.problems.append(
+                f"the restarted planner did not take over {sorted(set(lost) - set(taken))} in the air"
+            )
         s1 = [names.index(n) for n in lost]
         gap = (t >= fault_t) & (t <= fault_t + 10.0)
         if not truth["armed"][gap][:, s1].all() or (truth["pos_enu_m"][gap][:, s1, 2] < 2.0).any():
             result.problems.append("an S1 vehicle was disarmed or came down before the restart took it over")
 
 
-def run_campaign_on(out: Path, *, cases: tuple[str, ...] = (), autopilot: str = "px4", px4_path: str | None = None,
-                    ardupilot_path: str | None = None) -> list[CaseResult]:
+def run_campaign_on(
+    out: Path,
+    *,
+    cases: tuple[str, ...] = (),
+    autopilot: str = "px4",
+    px4_path: str | None = None,
+    ardupilot_path: str | None = None,
+) -> list[CaseResult]:
     """Fly every case (or `cases`) in turn on `autopilot`."""
     chosen = cases or CASES
     for case in chosen:
         if case not in CASES:
             raise ConfigError("--case", f"unknown case {case!r}; known: {', '.join(CASES)}")
-    return [run_case(case, out / case, autopilot=autopilot, px4_path=px4_path, ardupilot_path=ardupilot_path)
-            for case in chosen]
+    return [
+        run_case(case, out / case, autopilot=autopilot, px4_path=px4_path, ardupilot_path=ardupilot_path)
+        for case in chosen
+    ]
 
 
 def summary_table(results: list[CaseResult]) -> str:
     """A markdown table of the cases."""
-    lines = ["| case | ok | true min clearance | contacts | what the vehicles did | figures |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "| case | ok | true min clearance | contacts | what the vehicles did | figures |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in results:
         did = "; ".join(f"{k}: {' > '.join(v)}" for k, v in r.modes.items())
         figs = ", ".join(f"{k} {v}" for k, v in r.figures.items())
         clearance = "-" if r.min_clearance_m is None else f"{r.min_clearance_m:.3f} m"
-        lines.append(f"| {r.case} | {'yes' if r.ok else 'NO: ' + '; '.join(r.problems)} | {clearance} | "
-                     f"{r.contacts} | {did} | {figs} |")
+        lines.append(
+            f"| {r.case} | {'yes' if r.ok else 'NO: ' + '; '.join(r.problems)} | {clearance} | "
+            f"{r.contacts} | {did} | {figs} |"
+        )
     return "\n".join(lines)
-

@@ -92,8 +92,10 @@ def connect_scheduler(address: str | SchedulerAddress, *, timeout_s: float = DEF
     try:
         from distributed import Client
     except ImportError as exc:  # the runtime install leaves Dask out (pyproject: the "cluster" extra)
-        raise ConfigError("--scheduler", "needs Dask's distributed scheduler client, which is not installed: "
-                                         "pip install 'swarmcover[cluster]'") from exc
+        raise ConfigError(
+            "--scheduler",
+            "needs Dask's distributed scheduler client, which is not installed: pip install 'swarmcover[cluster]'",
+        ) from exc
     try:
         client = Client(str(addr), timeout=timeout_s, set_as_default=False)
     except (OSError, TimeoutError) as exc:  # distributed raises OSError("Timed out trying to connect ...")

@@ -16,7 +16,6 @@ swarm to convergence with landing, and writes into the output directory:
 
 from __future__ import annotations
 
-import csv
 import logging
 import os
 import sys
@@ -27,6 +26,14 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from bridge.apps.flown import (
+    agreement_with_simulate,
+    check_tlog,
+    contacts_3d,
+    offboard_window,
+    read_ground_truth,
+    truth_result,
+)
 from bridge.apps.resources import shipped_config
 from bridge.apps.supervise import SwarmProcessError, supervise_swarms
 from bridge.errors import ConfigError, SwarmcoverError
@@ -42,151 +49,11 @@ if TYPE_CHECKING:
     from bridge.backends.px4_links import TruthMonitor
     from bridge.mission import MissionPlan
     from bridge.web.address import WebAddress
-    from planner.sim import SimResult
 
 LOG = logging.getLogger(__name__)
 
 #: The README's main command flies this mission when given none.
 DEFAULT_DEMO_MISSION = shipped_config("paper_example2_geo.yaml")
-#: Ground-truth speed below which a vehicle counts as settled (telemetry-driven flight never
-#: reaches the offline simulator's 1 mm/s; the controller's own criterion is 5 cm/s).
-FLIGHT_SETTLE_SPEED_M_S = 0.05
-FLIGHT_SETTLE_WINDOW_STEPS = 10
-# --- ground truth -> the simulate summary ---------------------------------------------------
-def read_ground_truth(path: Path, plan: MissionPlan) -> dict[str, Any]:
-    """The simulator's truth CSV as arrays in the mission frame, vehicles in mission order.
-
-    Returns ``time_s (k,)``, ``pos_enu_m (k, n, 3)``, ``vel_enu_m_s (k, n, 3)``, ``mode (k, n)``,
-    ``armed (k, n)``; only instants where every vehicle has a sample are kept.
-    """
-    order = {v.system_id: i for i, v in enumerate(plan.vehicles)}
-    n = len(order)
-    rows: dict[str, dict[int, dict[str, str]]] = {}
-    with path.open(newline="", encoding="utf-8") as handle:
-        for row in csv.DictReader(handle):
-            sid = int(row["system_id"])
-            if sid in order:
-                rows.setdefault(row["time_s"], {})[order[sid]] = row
-    times = sorted((t for t, r in rows.items() if len(r) == n), key=float)
-    if not times:
-        raise SwarmcoverError(f"no complete ground-truth instant in {path}")
-    lat = np.array([[float(rows[t][i]["lat_deg"]) for i in range(n)] for t in times])
-    lon = np.array([[float(rows[t][i]["lon_deg"]) for i in range(n)] for t in times])
-    alt = np.array([[float(rows[t][i]["alt_amsl_m"]) for i in range(n)] for t in times])
-    vel_ned = np.array([[[float(rows[t][i][k]) for k in ("vn_m_s", "ve_m_s", "vd_m_s")] for i in range(n)]
-                        for t in times])
-    pos = plan.require_frame("read its ground truth").geodetic_to_enu(lat, lon, alt)
-    return {
-        "time_s": np.array([float(t) for t in times]),
-        "pos_enu_m": pos,
-        "vel_enu_m_s": np.stack([vel_ned[..., 1], vel_ned[..., 0], -vel_ned[..., 2]], axis=-1),
-        "latlon_alt": np.stack([lat, lon, alt], axis=-1),
-        "mode": np.array([[rows[t][i]["mode"] for i in range(n)] for t in times], dtype=object),
-        "armed": np.array([[rows[t][i]["armed"] == "1" for i in range(n)] for t in times]),
-    }
-
-
-#: Modes in which a vehicle follows the planner's setpoints, as the truth CSVs name them: PX4's
-#: OFFBOARD, ArduCopter's GUIDED.
-PLANNER_MODES = ("OFFBOARD", "GUIDED")
-
-
-def offboard_window(truth: dict[str, Any]) -> slice:
-    """Instants from the first to the last one with any vehicle in OFFBOARD or GUIDED (the planner's part)."""
-    offboard = np.isin(truth["mode"], PLANNER_MODES).any(axis=1)
-    idx = np.flatnonzero(offboard)
-    if idx.size == 0:
-        return slice(0, 0)
-    return slice(int(idx[0]), int(idx[-1]) + 1)
-
-
-def truth_result(plan: MissionPlan, truth: dict[str, Any], window: slice, *, converged: bool) -> SimResult:
-    """A `planner.sim.SimResult` built from ground truth, so its `summary()` gives simulate's keys."""
-    from planner.freecells import FreeTessellation, coverage_cost_free, tessellate_free_many
-    from planner.metrics import settle_step
-    from planner.sim import SimResult
-    from planner.voronoi import Tessellation, coverage_cost, tessellate
-
-    pos = truth["pos_enu_m"][window][..., :2]
-    vel = truth["vel_enu_m_s"][window][..., :2]
-    if pos.shape[0] < 2:
-        raise SwarmcoverError("the ground truth holds no planner-controlled flight (no OFFBOARD samples)")
-    times = truth["time_s"][window]
-    dt_s = float(np.median(np.diff(times)))
-    counts = [len(s.vehicles) for s in plan.swarms]
-    swarm_of = np.repeat(np.arange(len(counts)), counts)
-    vehicle_of = np.concatenate([np.arange(c) for c in counts])
-    final = pos[-1]
-    finals = [final[swarm_of == s] for s in range(len(counts))]
-    tess: tuple[Tessellation | FreeTessellation, ...]
-    if plan.free_space is None:
-        convex_tess = tuple(tessellate(f, plan.area, plan.density) for f in finals)
-        cost = np.array([[coverage_cost(finals[s], convex_tess[s], plan.density) for s in range(len(counts))]])
-        tess = convex_tess
-    else:  # cells and cost over F, as simulate's
-        free_tess = tessellate_free_many(finals, plan.area, plan.free_space, plan.density)
-        cost = np.array([[coverage_cost_free(t) for t in free_tess]])
-        tess = free_tess
-    settled = settle_step(vel[1:], speed_threshold_m_s=FLIGHT_SETTLE_SPEED_M_S,
-                          window_steps=FLIGHT_SETTLE_WINDOW_STEPS)
-    steps = pos.shape[0] - 1
-    none = np.zeros((steps, pos.shape[1]), dtype=bool)
-    import dataclasses
-
-    return SimResult(
-        swarms=plan.swarm_params, area=plan.area, params=dataclasses.replace(plan.avoidance, dt_s=dt_s),
-        swarm_of=swarm_of, vehicle_of=vehicle_of, positions_enu_m=pos, velocities_enu_m_s=vel,
-        infeasible=none, safety_limited=none, safety_stopped=none, cost_history=cost,
-        final_tessellations=tess, converged=converged, settle_step=settled if converged else None,
-        settle_speed_m_s=FLIGHT_SETTLE_SPEED_M_S, settle_window_steps=FLIGHT_SETTLE_WINDOW_STEPS,
-        free_space=plan.free_space,
-    )
-
-
-def agreement_with_simulate(plan: MissionPlan, flown: SimResult) -> dict[str, Any]:
-    """Offline `simulate` of the same mission, and how far the flown final positions are from it."""
-    from planner.sim import simulate
-
-    offline = simulate(plan.starts_enu_m, plan.swarm_params, plan.area, density=plan.density,
-                       params=plan.avoidance, max_steps=plan.max_steps, free_space=plan.free_space)
-    d = np.linalg.norm(flown.positions_enu_m[-1] - offline.positions_enu_m[-1], axis=1)
-    # Which equilibrium a swarm settles in depends on its path, so vehicle by vehicle the two can
-    # part by metres. A swarm's mean position does not: at a Lloyd equilibrium every vehicle sits
-    # on its cell's centroid, so the swarm's mass-weighted mean is the area's (density) centroid.
-    names = [s.name for s in plan.swarms]
-    centroid_error_m = {
-        names[k]: float(np.linalg.norm(flown.positions_enu_m[-1][flown.swarm_of == k].mean(axis=0)
-                                       - offline.positions_enu_m[-1][offline.swarm_of == k].mean(axis=0)))
-        for k in range(len(names))
-    }
-    cost_flown = float(flown.cost_history[-1].sum())
-    cost_offline = float(offline.cost_history[-1].sum())
-    return {
-        "offline_steps": offline.steps,
-        "offline_converged": bool(offline.converged),
-        "offline_min_clearance_m": offline.summary()["min_clearance_m"],
-        "final_position_error_m": {"max": float(d.max()), "mean": float(d.mean()),
-                                   "per_vehicle": [float(x) for x in d]},
-        "swarm_centroid_error_m": centroid_error_m,
-        "total_final_cost": {"flown": cost_flown, "offline": cost_offline,
-                             "relative_difference": abs(cost_flown - cost_offline) / max(abs(cost_offline), 1e-12)},
-    }
-
-
-def check_tlog(path: Path) -> int:
-    """Messages pymavlink's `mavutil` reads back from a .tlog (the format QGroundControl writes)."""
-    from pymavlink import mavutil
-
-    log = mavutil.mavlink_connection(str(path), dialect="common")
-    count = 0
-    try:
-        while log.recv_match(blocking=False) is not None:
-            count += 1
-    finally:
-        log.close()
-    return count
-
-
 # --- the demo --------------------------------------------------------------------------------
 #: The backends `demo`, `sitl` and `faults` fly on.
 AUTOPILOTS = ("builtin", "px4", "ardupilot")
@@ -208,8 +75,11 @@ def autopilots_of_vehicles(plan: MissionPlan, autopilot: str) -> dict[str, str]:
     names = [f"{v.swarm}-{v.index}" for v in plan.vehicles]
     if "=" not in autopilot:
         if autopilot not in AUTOPILOTS:
-            raise ConfigError("--autopilot", f"unknown autopilot {autopilot!r}; choose one of {', '.join(AUTOPILOTS)}, "
-                                             "or mix the real ones by swarm: S1=px4,S2=ardupilot")
+            raise ConfigError(
+                "--autopilot",
+                f"unknown autopilot {autopilot!r}; choose one of {', '.join(AUTOPILOTS)}, "
+                "or mix the real ones by swarm: S1=px4,S2=ardupilot",
+            )
         return dict.fromkeys(names, autopilot)
     swarms = {s.name for s in plan.swarms}
     by_swarm: dict[str, str] = {}
@@ -219,12 +89,17 @@ def autopilots_of_vehicles(plan: MissionPlan, autopilot: str) -> dict[str, str]:
         if not sep or not key or not kind:
             raise ConfigError("--autopilot", f"{item!r} is not NAME=AUTOPILOT (e.g. S1=px4,S2=ardupilot)")
         if kind not in REAL_AUTOPILOTS:
-            raise ConfigError("--autopilot", f"{key}={kind}: a mix takes {' or '.join(REAL_AUTOPILOTS)} (the built-in "
-                                             "simulator cannot hear real autopilots' traffic, nor they its)")
+            raise ConfigError(
+                "--autopilot",
+                f"{key}={kind}: a mix takes {' or '.join(REAL_AUTOPILOTS)} (the built-in "
+                "simulator cannot hear real autopilots' traffic, nor they its)",
+            )
         table = by_swarm if key in swarms else by_vehicle if key in names else None
         if table is None:
-            raise ConfigError("--autopilot", f"{key!r} is neither a swarm ({', '.join(sorted(swarms))}) nor a vehicle "
-                                             "of the mission (e.g. S1-0)")
+            raise ConfigError(
+                "--autopilot",
+                f"{key!r} is neither a swarm ({', '.join(sorted(swarms))}) nor a vehicle of the mission (e.g. S1-0)",
+            )
         if key in table:
             raise ConfigError("--autopilot", f"{key} is given twice")
         table[key] = kind
@@ -232,7 +107,9 @@ def autopilots_of_vehicles(plan: MissionPlan, autopilot: str) -> dict[str, str]:
     for v, name in zip(plan.vehicles, names):
         chosen = by_vehicle.get(name) or by_swarm.get(v.swarm)
         if chosen is None:
-            raise ConfigError("--autopilot", f"vehicle {name} has no autopilot: name its swarm {v.swarm} or the vehicle")
+            raise ConfigError(
+                "--autopilot", f"vehicle {name} has no autopilot: name its swarm {v.swarm} or the vehicle"
+            )
         out[name] = chosen
     return out
 
@@ -241,9 +118,18 @@ class Backend:
     """The vehicles a demo flies: the built-in simulator, or real PX4 and/or ArduCopter instances
     (a mixed mission runs both kinds, each hearing the other's traffic, into one ground truth)."""
 
-    def __init__(self, plan: MissionPlan, autopilot: str, out: Path, *, px4_path: str | None = None,
-                 gcs_port: int | None = None, truth_csv: Path | None = None,
-                 relayed: frozenset[str] = frozenset(), ardupilot_path: str | None = None) -> None:
+    def __init__(
+        self,
+        plan: MissionPlan,
+        autopilot: str,
+        out: Path,
+        *,
+        px4_path: str | None = None,
+        gcs_port: int | None = None,
+        truth_csv: Path | None = None,
+        relayed: frozenset[str] = frozenset(),
+        ardupilot_path: str | None = None,
+    ) -> None:
         kinds = autopilots_of_vehicles(plan, autopilot)
         used = [k for k in AUTOPILOTS if k in kinds.values()]
         self.plan = plan
@@ -275,23 +161,39 @@ class Backend:
             ap_install = find_ardupilot(ardupilot_path)  # ConfigError (exit 2) naming --ardupilot
             names = {n for n, k in kinds.items() if k == "ardupilot"}
             self._fleets["ardupilot"], ap_relays = ardupilot_fleet(
-                plan, ap_install, truth_csv=own_truth, log_dir=out / "ardupilot", gcs_port=gcs_port,
-                relayed=relayed & names, names=names)
+                plan,
+                ap_install,
+                truth_csv=own_truth,
+                log_dir=out / "ardupilot",
+                gcs_port=gcs_port,
+                relayed=relayed & names,
+                names=names,
+            )
             self._relays += ap_relays
-            descriptions.append(f"{len(names)} real ArduCopter SITL instances (ArduPilot's physics) from "
-                                f"{ap_install.root}, planner links (SERIAL1) to UDP 127.0.0.1:"
-                                f"{self._port_range(names)}")
+            descriptions.append(
+                f"{len(names)} real ArduCopter SITL instances (ArduPilot's physics) from "
+                f"{ap_install.root}, planner links (SERIAL1) to UDP 127.0.0.1:"
+                f"{self._port_range(names)}"
+            )
         if "px4" in used:
             from bridge.backends.px4 import find_px4, fleet_from_plan
 
             install = find_px4(px4_path)  # ConfigError (exit 2) naming --px4 when there is none
             names = {n for n, k in kinds.items() if k == "px4"}
-            self._fleets["px4"], px4_relays = fleet_from_plan(plan, install, truth_csv=own_truth,
-                                                              log_dir=out / "px4", gcs_port=gcs_port or 14550,
-                                                              relayed=relayed & names, names=names)
+            self._fleets["px4"], px4_relays = fleet_from_plan(
+                plan,
+                install,
+                truth_csv=own_truth,
+                log_dir=out / "px4",
+                gcs_port=gcs_port or 14550,
+                relayed=relayed & names,
+                names=names,
+            )
             self._relays += px4_relays
-            descriptions.append(f"{len(names)} real PX4 SITL instances (SIH physics) from {install.root}, "
-                                f"offboard links to UDP 127.0.0.1:{self._port_range(names)}")
+            descriptions.append(
+                f"{len(names)} real PX4 SITL instances (SIH physics) from {install.root}, "
+                f"offboard links to UDP 127.0.0.1:{self._port_range(names)}"
+            )
         self.description = " and ".join(descriptions)
         self.label = " + ".join(_LABELS[k] for k in used)
         if mixed:
@@ -396,7 +298,9 @@ class Backend:
         """Process ids of the vehicle processes, by name."""
         if self._sim is not None and self._sim.process is not None:
             return {"sitl": self._sim.process.pid}
-        return {f"{_PROCESS_PREFIX[kind]} {k}": v for kind, fleet in self._fleets.items() for k, v in fleet.pids().items()}
+        return {
+            f"{_PROCESS_PREFIX[kind]} {k}": v for kind, fleet in self._fleets.items() for k, v in fleet.pids().items()
+        }
 
 
 class CpuSampler:
@@ -428,8 +332,10 @@ class CpuSampler:
             if t1 - t0 < 1.0:
                 continue
             key = label if label not in out else f"{label} ({pid})"
-            out[key] = {"cpu_percent_of_one_core": round(100.0 * (c1 - c0) / (t1 - t0), 1),
-                        "seconds": round(t1 - t0, 1)}
+            out[key] = {
+                "cpu_percent_of_one_core": round(100.0 * (c1 - c0) / (t1 - t0), 1),
+                "seconds": round(t1 - t0, 1),
+            }
         return out
 
     def _run(self) -> None:
@@ -507,11 +413,14 @@ def run_demo(
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", f"{out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
-    backend = Backend(plan, autopilot, out, px4_path=px4_path,
-                      ardupilot_path=ardupilot_path)  # config errors before anything starts
+    backend = Backend(
+        plan, autopilot, out, px4_path=px4_path, ardupilot_path=ardupilot_path
+    )  # config errors before anything starts
     truth_csv = backend.truth_csv
-    _say(f"demo: {plan.name}: {len(plan.vehicles)} vehicles in {len(plan.swarms)} swarms "
-         f"({', '.join(s.name for s in plan.swarms)}) on {backend.description}")
+    _say(
+        f"demo: {plan.name}: {len(plan.vehicles)} vehicles in {len(plan.swarms)} swarms "
+        f"({', '.join(s.name for s in plan.swarms)}) on {backend.description}"
+    )
     web_view = None
     if web is not None:
         from bridge.apps.webview import WebView
@@ -529,9 +438,17 @@ def run_demo(
         _say(f"demo: {backend.label} ready; starting one planner process per swarm")
         try:
             reports = supervise_swarms(
-                mission_path, [s.name for s in plan.swarms], duration_s=duration_s, land_at_end=True,
-                log_level=log_level, log_dir=out / "logs", tlog_dir=out / "tlogs", report_dir=out,
-                live=live, timeout_s=timeout_s, child_console_level="WARNING",
+                mission_path,
+                [s.name for s in plan.swarms],
+                duration_s=duration_s,
+                land_at_end=True,
+                log_level=log_level,
+                log_dir=out / "logs",
+                tlog_dir=out / "tlogs",
+                report_dir=out,
+                live=live,
+                timeout_s=timeout_s,
+                child_console_level="WARNING",
                 on_statuses=None if web_view is None else web_view.update,
             )
         except SwarmcoverError as exc:
@@ -554,22 +471,32 @@ def run_demo(
         flown = truth_result(plan, truth, window, converged=converged)
         summary.update(flown.summary())
         write_trajectory_csv(out / "flight.csv", flown)
-        subtitle = (f"flown on {backend.label}, {flown.steps * flown.dt_s:.0f} s in OFFBOARD, "
-                    f"min clearance {summary['min_clearance_m']:.2f} m, collisions {summary['collisions']}, "
-                    f"{'converged' if converged else 'not converged'}")
-        plot_trajectories(flown, out / "flight.png", title=f"{plan.name} (ground truth, metres in the mission frame)",
-                          subtitle=subtitle)
+        subtitle = (
+            f"flown on {backend.label}, {flown.steps * flown.dt_s:.0f} s in OFFBOARD, "
+            f"min clearance {summary['min_clearance_m']:.2f} m, collisions {summary['collisions']}, "
+            f"{'converged' if converged else 'not converged'}"
+        )
+        plot_trajectories(
+            flown,
+            out / "flight.png",
+            title=f"{plan.name} (ground truth, metres in the mission frame)",
+            subtitle=subtitle,
+        )
         write_geojson(out / "flight.geojson", plan, truth, window)
         summary["agreement_with_simulate"] = agreement_with_simulate(plan, flown)
     whole = truth["pos_enu_m"][..., :2]
     radii = np.array([s.params.radius_m for s in plan.swarms for _ in s.vehicles])
     from planner.metrics import boundary_violations, min_clearance_m, zone_clearance_m, zone_violations
 
-    zones = {} if plan.free_space is None else {
-        # Continuous (each straight segment between samples), discs counted, takeoff and landing in.
-        "zone_violations": zone_violations(whole, radii, plan.free_space),
-        "min_zone_clearance_m": float(zone_clearance_m(whole, radii, plan.free_space).min()),
-    }
+    zones = (
+        {}
+        if plan.free_space is None
+        else {
+            # Continuous (each straight segment between samples), discs counted, takeoff and landing in.
+            "zone_violations": zone_violations(whole, radii, plan.free_space),
+            "min_zone_clearance_m": float(zone_clearance_m(whole, radii, plan.free_space).min()),
+        }
+    )
     summary["whole_recording"] = {
         "duration_s": float(truth["time_s"][-1] - truth["time_s"][0]),
         "min_clearance_m": float(min_clearance_m(whole, radii)) if whole.shape[1] > 1 else None,
@@ -577,7 +504,7 @@ def run_demo(
         **zones,
         "all_disarmed_at_end": bool(not truth["armed"][-1].any()),
         "final_modes": {f"{v.swarm}-{v.index}": str(truth["mode"][-1][i]) for i, v in enumerate(plan.vehicles)},
-        **_contacts_3d(truth["pos_enu_m"], radii),
+        **contacts_3d(truth["pos_enu_m"], radii),
     }
     links = {}
     for r in reports.values():
@@ -593,35 +520,19 @@ def run_demo(
     summary["autopilot"] = autopilot
     summary["cpu"] = cpu_use
     summary["wall_time_s"] = time.monotonic() - t0
-    summary["files"] = {"flight_csv": "flight.csv", "flight_png": "flight.png", "geojson": "flight.geojson",
-                        "truth_csv": "truth.csv", "tlogs": "tlogs/", "logs": "logs/"}
+    summary["files"] = {
+        "flight_csv": "flight.csv",
+        "flight_png": "flight.png",
+        "geojson": "flight.geojson",
+        "truth_csv": "truth.csv",
+        "tlogs": "tlogs/",
+        "logs": "logs/",
+    }
     write_json(out / "summary.json", summary)
     _print_report(summary, out)
     if failure is not None:
         raise failure
     return summary
-
-
-#: Two vehicles this far apart vertically cannot touch, whatever their discs do (a multirotor of a
-#: few metres' span is well under a metre tall; the margin covers rotor wash and altitude error).
-VERTICAL_SEPARATION_M = 3.0
-
-
-def _contacts_3d(pos_enu_m: np.ndarray, radii_m: np.ndarray) -> dict[str, Any]:
-    """Ground-truth contacts counting height: discs overlapping with less than VERTICAL_SEPARATION_M
-    between the vehicles (the 2-D figures count a vehicle flying over a landed one, or swarms at
-    different altitudes, as contacts). `pos_enu_m` is `(k, n, 3)`."""
-    n = pos_enu_m.shape[1]
-    if n < 2:
-        return {"contacts_3d": 0, "min_clearance_3d_m": None}
-    i, j = np.triu_indices(n, k=1)
-    gap = np.linalg.norm(pos_enu_m[:, i, :2] - pos_enu_m[:, j, :2], axis=2) - radii_m[i] - radii_m[j]
-    close = np.abs(pos_enu_m[:, i, 2] - pos_enu_m[:, j, 2]) < VERTICAL_SEPARATION_M
-    near_gaps = np.where(close, gap, np.inf)
-    least = float(near_gaps.min())
-    return {"contacts_3d": int(np.count_nonzero(near_gaps < 0.0)),
-            "min_clearance_3d_m": None if not np.isfinite(least) else least,
-            "vertical_separation_m": VERTICAL_SEPARATION_M}
 
 
 def _say(text: str) -> None:
@@ -631,51 +542,73 @@ def _say(text: str) -> None:
 def _print_report(summary: dict[str, Any], out: Path) -> None:
     lines = ["", "=== swarmcover demo report ==="]
     if "steps" in summary:
-        lines.append(f"planner-controlled flight: {summary['steps']} ground-truth samples of {summary['dt_s']:.2f} s, "
-                     f"converged: {'yes' if summary['converged'] else 'no'}")
-        lines.append(f"ground truth: min clearance {summary['min_clearance_m']:.3f} m, collisions "
-                     f"{summary['collisions']}, boundary violations {summary['boundary_violations']}"
-                     + (f", zone violations {summary['zone_violations']}" if "zone_violations" in summary else ""))
+        lines.append(
+            f"planner-controlled flight: {summary['steps']} ground-truth samples of {summary['dt_s']:.2f} s, "
+            f"converged: {'yes' if summary['converged'] else 'no'}"
+        )
+        lines.append(
+            f"ground truth: min clearance {summary['min_clearance_m']:.3f} m, collisions "
+            f"{summary['collisions']}, boundary violations {summary['boundary_violations']}"
+            + (f", zone violations {summary['zone_violations']}" if "zone_violations" in summary else "")
+        )
     whole = summary["whole_recording"]
-    lines.append(f"whole recording ({whole['duration_s']:.0f} s incl. takeoff and landing): min clearance "
-                 f"{whole['min_clearance_m']:.3f} m, boundary violations {whole['boundary_violations']}, "
-                 + (f"zone violations {whole['zone_violations']} (closest disc to a zone or the edge "
-                    f"{whole['min_zone_clearance_m']:.2f} m), " if "zone_violations" in whole else "")
-                 + f"all disarmed at the end: {'yes' if whole['all_disarmed_at_end'] else 'no'}")
+    lines.append(
+        f"whole recording ({whole['duration_s']:.0f} s incl. takeoff and landing): min clearance "
+        f"{whole['min_clearance_m']:.3f} m, boundary violations {whole['boundary_violations']}, "
+        + (
+            f"zone violations {whole['zone_violations']} (closest disc to a zone or the edge "
+            f"{whole['min_zone_clearance_m']:.2f} m), "
+            if "zone_violations" in whole
+            else ""
+        )
+        + f"all disarmed at the end: {'yes' if whole['all_disarmed_at_end'] else 'no'}"
+    )
     if whole.get("min_clearance_3d_m") is not None:
-        lines.append(f"counting height (vehicles within {whole['vertical_separation_m']:g} m vertically): min clearance "
-                     f"{whole['min_clearance_3d_m']:.3f} m, contact samples {whole['contacts_3d']}")
+        lines.append(
+            f"counting height (vehicles within {whole['vertical_separation_m']:g} m vertically): min clearance "
+            f"{whole['min_clearance_3d_m']:.3f} m, contact samples {whole['contacts_3d']}"
+        )
     agree = summary.get("agreement_with_simulate")
     if agree:
         err = agree["final_position_error_m"]
         centroid_m = max(agree["swarm_centroid_error_m"].values(), default=0.0)
-        lines.append(f"agreement with offline simulate: total cost flown {agree['total_final_cost']['flown']:.4g} vs "
-                     f"offline {agree['total_final_cost']['offline']:.4g}; swarm centroids within "
-                     f"{centroid_m:.2f} m; final positions within {err['max']:.2f} m (mean {err['mean']:.2f} m)")
+        lines.append(
+            f"agreement with offline simulate: total cost flown {agree['total_final_cost']['flown']:.4g} vs "
+            f"offline {agree['total_final_cost']['offline']:.4g}; swarm centroids within "
+            f"{centroid_m:.2f} m; final positions within {err['max']:.2f} m (mean {err['mean']:.2f} m)"
+        )
     for name, rep in summary.get("swarm_reports", {}).items():
         rates = rep.get("setpoint_rate_hz") or {}
         rate = f"{min(rates.values()):.2f} Hz" if rates else "-"
-        lines.append(f"swarm {name}: {rep.get('outcome')}, {rep.get('steps', 0)} planner steps, "
-                     f"plan time mean {rep.get('plan_time_mean_ms') or 0:.1f} ms, lowest setpoint rate {rate}")
+        lines.append(
+            f"swarm {name}: {rep.get('outcome')}, {rep.get('steps', 0)} planner steps, "
+            f"plan time mean {rep.get('plan_time_mean_ms') or 0:.1f} ms, lowest setpoint rate {rate}"
+        )
         lat = rep.get("setpoint_latency_ms") or {}
         if "from_telemetry" in lat and "from_step" in lat:
-            lines.append(f"  telemetry to setpoint on the wire: p50 {lat['from_telemetry']['p50']:.0f} ms, p99 "
-                         f"{lat['from_telemetry']['p99']:.0f} ms (from the step's start: p50 "
-                         f"{lat['from_step']['p50']:.1f} ms, p99 {lat['from_step']['p99']:.1f} ms)")
+            lines.append(
+                f"  telemetry to setpoint on the wire: p50 {lat['from_telemetry']['p50']:.0f} ms, p99 "
+                f"{lat['from_telemetry']['p99']:.0f} ms (from the step's start: p50 "
+                f"{lat['from_step']['p50']:.1f} ms, p99 {lat['from_step']['p99']:.1f} ms)"
+            )
         noise = rep.get("position_noise_m") or {}
         if rep.get("margin_max_m") is not None:
-            lines.append(f"  margins: largest {rep['margin_max_m']:.2f} m (speed x response time up to "
-                         f"{rep.get('tracking_margin_max_m') or 0:.2f} m); measured position noise up to "
-                         f"{max(noise.values(), default=0.0):.2f} m, filter sigma up to "
-                         f"{rep.get('filter_sigma_max_m') or 0:.2f} m, link latency "
-                         f"{(rep.get('link_latency_s') or 0) * 1000:.0f} ms; samples gated: "
-                         f"{rep.get('telemetry_gated', 0)} telemetry, {rep.get('traffic_gated', 0)} traffic")
+            lines.append(
+                f"  margins: largest {rep['margin_max_m']:.2f} m (speed x response time up to "
+                f"{rep.get('tracking_margin_max_m') or 0:.2f} m); measured position noise up to "
+                f"{max(noise.values(), default=0.0):.2f} m, filter sigma up to "
+                f"{rep.get('filter_sigma_max_m') or 0:.2f} m, link latency "
+                f"{(rep.get('link_latency_s') or 0) * 1000:.0f} ms; samples gated: "
+                f"{rep.get('telemetry_gated', 0)} telemetry, {rep.get('traffic_gated', 0)} traffic"
+            )
     links = summary.get("links", {})
     if links:
         lost = sum(v.get("sequence_lost", 0) for v in links.values())
         received = sum(v.get("received", 0) for v in links.values())
         retries = sum(v.get("command_retries", 0) for v in links.values())
-        lines.append(f"links: {len(links)} vehicles, {received} messages received, {lost} lost by sequence, "
-                     f"{retries} command retries")
+        lines.append(
+            f"links: {len(links)} vehicles, {received} messages received, {lost} lost by sequence, "
+            f"{retries} command retries"
+        )
     lines.append(f"files: {out}/summary.json, flight.csv, flight.png, flight.geojson, tlogs/*.tlog")
     print("\n".join(lines), flush=True)

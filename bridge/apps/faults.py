@@ -40,9 +40,13 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-import yaml
 
-from bridge.apps.resources import configs_dir
+from bridge.apps.fault_cases import (
+    CaseResult,
+    FaultCase,
+    fault_cases,
+    mission_for_case,
+)
 from bridge.errors import ConfigError
 from bridge.procs import SUPERVISOR_PID_ENV
 
@@ -50,7 +54,6 @@ if TYPE_CHECKING:
     from bridge.backends.builtin import SimulatorHandle, TruthSample
     from bridge.mission import MissionPlan
 
-CONFIGS = configs_dir()
 #: PX4's offboard-loss timeout as the simulator is configured (its default, `docs/SITL.md`).
 COM_OF_LOSS_T_S = 1.0
 #: Monitor period: the simulator's physics tick (50 Hz).
@@ -65,136 +68,6 @@ FLIGHT_CAP_S = 150.0
 and lands): two swarms covering the same area end with vehicles of both pressed together in
 pairs, which may creep above the 5 cm/s convergence speed for a long time under latency. Not
 converging is recorded, not a fault."""
-#: Where the paper-scale mission (ENU only) is placed to fly (the simulator needs a home).
-PAPER_ORIGIN = {"lat_deg": 47.397742, "lon_deg": 8.545594, "alt_amsl_m": 488.0}
-
-
-@dataclass(frozen=True)
-class FaultCase:
-    """One fault scenario of the campaign."""
-
-    name: str
-    description: str
-    source: str = "paper_example2_geo.yaml"
-    """Shipped mission under `configs/` it starts from."""
-    all_faults: tuple[tuple[str, Any], ...] = ()
-    """Simulator fault knobs for every vehicle from the start."""
-    vehicle_faults: tuple[tuple[int, tuple[tuple[str, Any], ...]], ...] = ()
-    """Per global vehicle index, knobs from the start (e.g. ``refuse_arm``)."""
-    timed_fault: tuple[tuple[str, float], ...] = ()
-    """Knobs set on `fault_vehicle` at run time, as offsets (s) from `fault_delay_s` after it entered OFFBOARD."""
-    fault_vehicle: int | None = None
-    """Global index of the vehicle the fault hits (timings are measured on it)."""
-    fault_delay_s: float = 4.0
-    """Seconds after the faulty vehicle (or the killed swarm) entered OFFBOARD."""
-    kill_swarm: str | None = None
-    """Swarm whose planner process is SIGKILLed `fault_delay_s` into OFFBOARD, then restarted."""
-    failsafe: tuple[tuple[str, str], ...] = ()
-    auto_margin: tuple[tuple[str, float], ...] = ()
-    """`swarms[i].auto_margin` for every swarm (empty: none)."""
-    expect_exit: tuple[tuple[str, int], ...] = ()
-    """Exit status of a swarm's planner process when not 0 (1: its mission stopped)."""
-    quick: bool = False
-    """Part of the quick campaign (`--quick`)."""
-
-
-@dataclass(frozen=True)
-class CaseResult:
-    """What one run of a case measured (JSON-ready through `dataclasses.asdict`)."""
-
-    case: str
-    seed: int
-    ok: bool
-    problems: tuple[str, ...]
-    min_clearance_m: float | None
-    """True minimum disc clearance over all pairs while any vehicle was airborne, m."""
-    contacts: int
-    """Monitor samples with a pair's clearance below 0."""
-    stale_detect_s: float | None
-    """Fault -> the bridge's stale event for the faulty vehicle, s."""
-    hold_after_s: float | None
-    """Fault (cut, kill) -> the vehicle(s) in HOLD, s (largest over the vehicles concerned)."""
-    max_offboard_without_setpoint_s: float
-    offboard_failsafes: int
-    """PX4 offboard-loss failsafes the simulator counted (expected only where control was lost)."""
-    planner_errors: int
-    exit_statuses: dict[str, int | None]
-    converged: dict[str, bool]
-    lost: tuple[str, ...]
-    """Vehicles not landed and disarmed at the end, or left out of the mission."""
-    rejoined: tuple[str, ...]
-    rearmed_after_takeover: bool | None
-    """Kill case: whether any vehicle of the killed swarm was disarmed/re-armed across the restart."""
-    margin_max_m: dict[str, float | None]
-    wall_s: float
-
-
-# --- the cases ------------------------------------------------------------------------------
-_MODE_REFUSAL = (("refuse_modes_after_s", 0.0), ("link_cut_at_s", 0.0), ("link_cut_for_s", 2.0))
-"""From the fault on, every mode command is DENIED; the link's 2 s dropout makes the vehicle stale
-(PX4's offboard-loss rule holds it, a failsafe and not a mode command), so when it is fresh again
-the bridge must ask for OFFBOARD: the one mode command it sends that matters mid-mission."""
-
-
-def fault_cases() -> tuple[FaultCase, ...]:
-    """Every case of the campaign, in table order."""
-    lossy = (("loss_in", 0.2), ("loss_out", 0.2), ("latency_s", 0.1))
-    return (
-        FaultCase("loss20_latency100", "20% loss both ways + 100 ms latency, every link",
-                  all_faults=lossy, auto_margin=(("k_sigma", 3.0), ("latency_s", 0.1), ("max_m", 1.5)),
-                  quick=True),
-        FaultCase("noise_paper", "position noise 2% of radius (4 mm), paper-scale Example 2",
-                  source="paper_example2.yaml", all_faults=(("pos_noise_m", 0.004),),
-                  auto_margin=(("k_sigma", 3.0), ("pos_noise_m", 0.004), ("max_m", 0.1))),
-        FaultCase("noise_field", "position noise 0.5 m, field-scale Example 2",
-                  all_faults=(("pos_noise_m", 0.5),),
-                  auto_margin=(("k_sigma", 3.0), ("pos_noise_m", 0.5), ("max_m", 2.5))),
-        FaultCase("link_cut", "S1-0's link cut for good mid-mission", fault_vehicle=0,
-                  timed_fault=(("link_cut_at_s", 0.0),), quick=True),
-        FaultCase("silent", "S2-1 stops sending altogether mid-mission (still listens)", fault_vehicle=5,
-                  timed_fault=(("silent_at_s", 0.0),)),
-        FaultCase("dropout_rejoin", "S1-2's link drops for 4 s, then comes back", fault_vehicle=2,
-                  timed_fault=(("link_cut_at_s", 0.0), ("link_cut_for_s", 4.0))),
-        FaultCase("reboot", "S2-2's autopilot reboots in the air (back disarmed after 2 s)", fault_vehicle=6,
-                  timed_fault=(("reboot_at_s", 0.0),)),
-        FaultCase("planner_kill", "S1's planner process SIGKILLed, then restarted", kill_swarm="S1"),
-        FaultCase("refuse_continue", "S1-1 refuses to arm, failsafe on_command_refused: continue",
-                  vehicle_faults=((1, (("refuse_arm", True),)),),
-                  failsafe=(("on_command_refused", "continue"),)),
-        FaultCase("refuse_hold_all", "S1-1 refuses to arm, failsafe on_command_refused: hold_all",
-                  vehicle_faults=((1, (("refuse_arm", True),)),), expect_exit=(("S1", 1),)),
-        FaultCase("refuse_mode_continue", "S1-2 refuses mode commands mid-mission, then its link drops "
-                                          "for 2 s: the rejoin's OFFBOARD is DENIED; on_command_refused: continue",
-                  fault_vehicle=2, timed_fault=_MODE_REFUSAL, failsafe=(("on_command_refused", "continue"),)),
-        FaultCase("refuse_mode_hold_all", "S1-2 refuses mode commands mid-mission, then its link drops "
-                                          "for 2 s: the rejoin's OFFBOARD is DENIED; on_command_refused: hold_all",
-                  fault_vehicle=2, timed_fault=_MODE_REFUSAL, expect_exit=(("S1", 1),)),
-    )
-
-
-def mission_for_case(case: FaultCase, directory: Path, base_port: int, *, altitude_m: float = 5.0) -> Path:
-    """Write the case's mission YAML (every vehicle on 127.0.0.1:base_port+i) into `directory`."""
-    data = yaml.safe_load((CONFIGS / case.source).read_text(encoding="utf-8"))
-    data.setdefault("origin", dict(PAPER_ORIGIN))
-    i = 0
-    per_vehicle = dict(case.vehicle_faults)
-    for swarm in data["swarms"]:
-        swarm["altitude_m"] = altitude_m
-        if case.auto_margin:
-            swarm["auto_margin"] = dict(case.auto_margin)
-        for vehicle in swarm["vehicles"]:
-            vehicle["url"] = f"udpin:127.0.0.1:{base_port + i}"
-            knobs = dict(case.all_faults)
-            knobs.update(dict(per_vehicle.get(i, ())))
-            if knobs:
-                vehicle["faults"] = knobs
-            i += 1
-    if case.failsafe:
-        data["failsafe"] = dict(case.failsafe)
-    directory.mkdir(parents=True, exist_ok=True)
-    path = directory / "mission.yaml"
-    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
-    return path
 
 
 # --- the monitor ------------------------------------------------------------------------------
@@ -256,9 +129,23 @@ class _Monitor:
 
 # --- one run ----------------------------------------------------------------------------------
 def _fly_command(mission: Path, swarm: str, out: Path) -> list[str]:
-    return [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--swarm", swarm, "--no-live",
-            "--land-at-end", "--log-level", "WARNING", "--log-file", str(out / f"fly-{swarm}.log"),
-            "--report", str(out / f"report-{swarm}.json")]
+    return [
+        sys.executable,
+        "-m",
+        "bridge.apps.cli",
+        "fly",
+        str(mission),
+        "--swarm",
+        swarm,
+        "--no-live",
+        "--land-at-end",
+        "--log-level",
+        "WARNING",
+        "--log-file",
+        str(out / f"fly-{swarm}.log"),
+        "--report",
+        str(out / f"report-{swarm}.json"),
+    ]
 
 
 def _start_fly(mission: Path, swarm: str, out: Path, *, tag: str = "") -> subprocess.Popen[bytes]:
@@ -269,8 +156,14 @@ def _start_fly(mission: Path, swarm: str, out: Path, *, tag: str = "") -> subpro
     from bridge.procs import popen_child
 
     # Ends with the campaign (PR_SET_PDEATHSIG), started from the campaign's own thread.
-    return popen_child(_fly_command(mission, swarm, out), stdout=sink, stderr=subprocess.STDOUT,
-                       stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+    return popen_child(
+        _fly_command(mission, swarm, out),
+        stdout=sink,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        env=env,
+        start_new_session=True,
+    )
 
 
 def _schedule_fault(sim: SimulatorHandle, system_id: int, knobs: tuple[tuple[str, float], ...], at_s: float) -> None:
@@ -286,8 +179,15 @@ def _schedule_fault(sim: SimulatorHandle, system_id: int, knobs: tuple[tuple[str
     vehicle.config = dataclasses.replace(vehicle.config, faults=faults)
 
 
-def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeout_s: float = 360.0,
-             say: Callable[[str], None] | None = None) -> CaseResult:
+def run_case(
+    case: FaultCase,
+    out: Path,
+    *,
+    base_port: int,
+    seed: int = 0,
+    timeout_s: float = 360.0,
+    say: Callable[[str], None] | None = None,
+) -> CaseResult:
     """Fly `case` once (see the module docstring); writes its files under `out`."""
     from bridge.backends.builtin import build_manifest, in_process_simulator
     from bridge.mission import load_and_resolve
@@ -328,8 +228,12 @@ def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeo
                 fault_s = monitor.offboard_since_s[fault_sid] + case.fault_delay_s
                 _schedule_fault(sim, fault_sid, case.timed_fault, fault_s)
                 say(f"  {case.name}: fault on {names[fault_sid]} scheduled at t={fault_s:.1f} s")
-            if kill_swarm is not None and kill_sids and kill_s is None and all(
-                    s in monitor.offboard_since_s for s in kill_sids):
+            if (
+                kill_swarm is not None
+                and kill_sids
+                and kill_s is None
+                and all(s in monitor.offboard_since_s for s in kill_sids)
+            ):
                 start = max(monitor.offboard_since_s[s] for s in kill_sids)
                 if now_sim >= start + case.fault_delay_s:
                     procs[kill_swarm].send_signal(signal.SIGKILL)
@@ -374,16 +278,43 @@ def run_case(case: FaultCase, out: Path, *, base_port: int, seed: int = 0, timeo
         rebooted = {s for s in system_ids if sim.vehicle(s).events.reboots}
         sim_start_mono = sim.start_monotonic_s
         sim.stop()
-    return _result(case, seed, out, plan=plan, monitor=monitor, truths=truths, names=names, procs=procs,
-                   failsafes=failsafes, rebooted=rebooted, fault_s=fault_s, kill_s=kill_s,
-                   sim_start_mono=sim_start_mono,
-                   problems=problems, wall_s=time.monotonic() - t0)
+    return _result(
+        case,
+        seed,
+        out,
+        plan=plan,
+        monitor=monitor,
+        truths=truths,
+        names=names,
+        procs=procs,
+        failsafes=failsafes,
+        rebooted=rebooted,
+        fault_s=fault_s,
+        kill_s=kill_s,
+        sim_start_mono=sim_start_mono,
+        problems=problems,
+        wall_s=time.monotonic() - t0,
+    )
 
 
-def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor: _Monitor, truths: dict[int, TruthSample],
-            names: dict[int, str], procs: dict[str, subprocess.Popen[bytes]], failsafes: int, rebooted: set[int],
-            fault_s: float | None, kill_s: float | None, sim_start_mono: float, problems: list[str],
-            wall_s: float) -> CaseResult:
+def _result(
+    case: FaultCase,
+    seed: int,
+    out: Path,
+    *,
+    plan: MissionPlan,
+    monitor: _Monitor,
+    truths: dict[int, TruthSample],
+    names: dict[int, str],
+    procs: dict[str, subprocess.Popen[bytes]],
+    failsafes: int,
+    rebooted: set[int],
+    fault_s: float | None,
+    kill_s: float | None,
+    sim_start_mono: float,
+    problems: list[str],
+    wall_s: float,
+) -> CaseResult:
     """Read the reports, derive the figures, and check them against the stated bounds."""
     reports: dict[str, dict[str, Any]] = {}
     for swarm in {v.swarm for v in plan.vehicles}:
@@ -426,12 +357,16 @@ def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor
             held = monitor.first_mode_after(fault_sid, "AUTO.LOITER", fault_s)
             hold_s = None if held is None else held - fault_s
     if kill_s is not None:
-        times = [monitor.first_mode_after(int(v.system_id), "AUTO.LOITER", kill_s)
-                 for v in plan.vehicles if v.swarm == case.kill_swarm]
+        times = [
+            monitor.first_mode_after(int(v.system_id), "AUTO.LOITER", kill_s)
+            for v in plan.vehicles
+            if v.swarm == case.kill_swarm
+        ]
         held_s = [t for t in times if t is not None]
         hold_s = max(held_s) - kill_s if len(held_s) == len(times) else None
-    if hold_s is None and (kill_s is not None or "link_cut_at_s" in dict(case.timed_fault)
-                           or "silent_at_s" in dict(case.timed_fault)):
+    if hold_s is None and (
+        kill_s is not None or "link_cut_at_s" in dict(case.timed_fault) or "silent_at_s" in dict(case.timed_fault)
+    ):
         problems.append("the vehicle(s) no longer commanded never went to HOLD")
     elif hold_s is not None and hold_s > COM_OF_LOSS_T_S + HOLD_MARGIN_S:
         problems.append(f"in HOLD {hold_s:.2f} s after the fault > COM_OF_LOSS_T + {HOLD_MARGIN_S} s")
@@ -457,10 +392,15 @@ def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor
             problems.append(f"restarted planner took over {taken} of {len(killed)} airborne vehicles")
 
     refused = [n for r in reports.values() for n in r.get("refused", [])]
-    lost = sorted({names[s] for s, t in truths.items() if t.armed or not t.landed or s in rebooted}
-                  | set(refused))
-    rejoined = sorted({e["text"].split(" ")[0] for r in reports.values() for e in r.get("events", [])
-                       if "back in the mission" in e["text"]})
+    lost = sorted({names[s] for s, t in truths.items() if t.armed or not t.landed or s in rebooted} | set(refused))
+    rejoined = sorted(
+        {
+            e["text"].split(" ")[0]
+            for r in reports.values()
+            for e in r.get("events", [])
+            if "back in the mission" in e["text"]
+        }
+    )
     converged = {k: bool(r.get("converged")) for k, r in reports.items() if k not in stopping}
     if monitor.contacts:
         problems.append(f"{monitor.contacts} samples with true contact (min clearance {monitor.min_clearance_m:.3f} m)")
@@ -481,20 +421,32 @@ def _result(case: FaultCase, seed: int, out: Path, *, plan: MissionPlan, monitor
         if armed_ever:
             problems.append(f"swarm {swarm} should have stopped before arming, but armed {', '.join(armed_ever)}")
     result = CaseResult(
-        case=case.name, seed=seed, ok=not problems, problems=tuple(problems),
+        case=case.name,
+        seed=seed,
+        ok=not problems,
+        problems=tuple(problems),
         min_clearance_m=None if math.isinf(monitor.min_clearance_m) else monitor.min_clearance_m,
-        contacts=monitor.contacts, stale_detect_s=stale_s, hold_after_s=hold_s,
-        max_offboard_without_setpoint_s=monitor.max_gap_s, offboard_failsafes=failsafes,
-        planner_errors=planner_errors, exit_statuses=exits, converged=converged, lost=tuple(lost),
-        rejoined=tuple(rejoined), rearmed_after_takeover=rearmed,
-        margin_max_m={k: r.get("margin_max_m") for k, r in reports.items()}, wall_s=wall_s,
+        contacts=monitor.contacts,
+        stale_detect_s=stale_s,
+        hold_after_s=hold_s,
+        max_offboard_without_setpoint_s=monitor.max_gap_s,
+        offboard_failsafes=failsafes,
+        planner_errors=planner_errors,
+        exit_statuses=exits,
+        converged=converged,
+        lost=tuple(lost),
+        rejoined=tuple(rejoined),
+        rearmed_after_takeover=rearmed,
+        margin_max_m={k: r.get("margin_max_m") for k, r in reports.items()},
+        wall_s=wall_s,
     )
     (out / "result.json").write_text(json.dumps(dataclasses.asdict(result), indent=2) + "\n", encoding="utf-8")
     return result
 
 
-def _check_mode_refusal(case: FaultCase, name: str, *, reports: dict[str, dict[str, Any]], rejoined: list[str],
-                        problems: list[str]) -> None:
+def _check_mode_refusal(
+    case: FaultCase, name: str, *, reports: dict[str, dict[str, Any]], rejoined: list[str], problems: list[str]
+) -> None:
     """The refused rejoin is reported (vehicle, command, result) and answered as the policy says."""
     swarm = name.split("-")[0]
     report = reports.get(swarm, {})
@@ -513,26 +465,38 @@ def _check_mode_refusal(case: FaultCase, name: str, *, reports: dict[str, dict[s
 
 
 # --- the campaign -----------------------------------------------------------------------------
-def run_campaign(out: Path, *, quick: bool = False, runs: int = 1, only: tuple[str, ...] = (),
-                 base_port: int = 15400, say: Callable[[str], None] | None = None) -> list[CaseResult]:
+def run_campaign(
+    out: Path,
+    *,
+    quick: bool = False,
+    runs: int = 1,
+    only: tuple[str, ...] = (),
+    base_port: int = 15400,
+    say: Callable[[str], None] | None = None,
+) -> list[CaseResult]:
     """Fly every case (`quick`: the quick ones) `runs` times; writes campaign.json and campaign.md."""
     say = say or (lambda text: print(text, file=sys.stderr, flush=True))
     cases = [c for c in fault_cases() if (not quick or c.quick) and (not only or c.name in only)]
     unknown = set(only) - {c.name for c in fault_cases()}
     if unknown:
-        raise ConfigError("--case", f"unknown fault case(s) {', '.join(sorted(unknown))}; known: "
-                                    f"{', '.join(c.name for c in fault_cases())}")
+        raise ConfigError(
+            "--case",
+            f"unknown fault case(s) {', '.join(sorted(unknown))}; known: {', '.join(c.name for c in fault_cases())}",
+        )
     out.mkdir(parents=True, exist_ok=True)
     results: list[CaseResult] = []
     for case in cases:
         for run in range(runs):
             say(f"faults: {case.name} run {run + 1}/{runs}: {case.description}")
             result = run_case(case, out / f"{case.name}-{run}", base_port=base_port, seed=run, say=say)
-            say(f"  -> {'ok' if result.ok else 'PROBLEMS: ' + '; '.join(result.problems)} "
-                f"(min clearance {_fmt(result.min_clearance_m, '.3f')} m, {result.wall_s:.0f} s)")
+            say(
+                f"  -> {'ok' if result.ok else 'PROBLEMS: ' + '; '.join(result.problems)} "
+                f"(min clearance {_fmt(result.min_clearance_m, '.3f')} m, {result.wall_s:.0f} s)"
+            )
             results.append(result)
-    (out / "campaign.json").write_text(json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n",
-                                       encoding="utf-8")
+    (out / "campaign.json").write_text(
+        json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n", encoding="utf-8"
+    )
     (out / "campaign.md").write_text(summary_table(results, cases) + "\n", encoding="utf-8")
     return results
 

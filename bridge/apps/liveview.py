@@ -66,9 +66,15 @@ def swarm_table(status: Mapping[str, Any]) -> Table:
         age_text = Text(_fmt(age, ".1f", " s"), style="red" if age is None or age > 1.0 else "")
         pos = v.get("pos_enu_m")
         table.add_row(
-            v["name"], v["state"], v["mode"], "yes" if v["armed"] else "no", age_text,
-            "-" if pos is None else f"{pos[0]:.1f}", "-" if pos is None else f"{pos[1]:.1f}",
-            _fmt(v.get("alt_m"), ".1f"), _fmt(v.get("speed_m_s"), ".2f"),
+            v["name"],
+            v["state"],
+            v["mode"],
+            "yes" if v["armed"] else "no",
+            age_text,
+            "-" if pos is None else f"{pos[0]:.1f}",
+            "-" if pos is None else f"{pos[1]:.1f}",
+            _fmt(v.get("alt_m"), ".1f"),
+            _fmt(v.get("speed_m_s"), ".2f"),
         )
     return table
 

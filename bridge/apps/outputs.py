@@ -106,8 +106,16 @@ def write_trajectory_csv(path: str | Path, result: SimResult) -> Path:
             t = _fmt(k * dt)
             for i in range(pos.shape[1]):
                 w.writerow(
-                    (k, t, swarm_col[i], vehicle_col[i], _fmt(pos[k, i, 0]), _fmt(pos[k, i, 1]),
-                     _fmt(vel[k, i, 0]), _fmt(vel[k, i, 1]))
+                    (
+                        k,
+                        t,
+                        swarm_col[i],
+                        vehicle_col[i],
+                        _fmt(pos[k, i, 0]),
+                        _fmt(pos[k, i, 1]),
+                        _fmt(vel[k, i, 0]),
+                        _fmt(vel[k, i, 1]),
+                    )
                 )
 
     _atomic_write(path, write, newline="")
@@ -184,23 +192,37 @@ def write_geojson(path: Path, plan: MissionPlan, truth: dict[str, Any], window: 
     if fs is None:
         rings = [_lonlat_ring(plan, plan.area.vertices_enu_m, ccw=True)]
     else:
-        rings = [_lonlat_ring(plan, fs.outer_enu_m, ccw=True)] + [_lonlat_ring(plan, h, ccw=False)
-                                                                   for h in fs.holes_enu_m]
-    features = [{"type": "Feature", "properties": {"kind": "area", "mission": plan.name},
-                 "geometry": {"type": "Polygon", "coordinates": rings}}]
+        rings = [_lonlat_ring(plan, fs.outer_enu_m, ccw=True)] + [
+            _lonlat_ring(plan, h, ccw=False) for h in fs.holes_enu_m
+        ]
+    features = [
+        {
+            "type": "Feature",
+            "properties": {"kind": "area", "mission": plan.name},
+            "geometry": {"type": "Polygon", "coordinates": rings},
+        }
+    ]
     if fs is not None:
         for zone, hole in zip(plan.zones, fs.holes_enu_m):
             props: dict[str, str | float | None] = {"kind": "no_fly_zone", "source": zone.source, "shape": zone.kind}
             if zone.kind == "circle":
                 props["radius_m"] = zone.radius_m
-            features.append({"type": "Feature", "properties": props,
-                             "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(plan, hole, ccw=True)]}})
+            features.append(
+                {
+                    "type": "Feature",
+                    "properties": props,
+                    "geometry": {"type": "Polygon", "coordinates": [_lonlat_ring(plan, hole, ccw=True)]},
+                }
+            )
     lla = truth["latlon_alt"][window]
     for i, v in enumerate(plan.vehicles):
         coords = [[round(float(p[1]), 8), round(float(p[0]), 8), round(float(p[2]), 2)] for p in lla[:, i]]
-        features.append({"type": "Feature",
-                         "properties": {"kind": "trajectory", "swarm": v.swarm, "vehicle": v.index,
-                                        "system_id": v.system_id},
-                         "geometry": {"type": "LineString", "coordinates": coords}})
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {"kind": "trajectory", "swarm": v.swarm, "vehicle": v.index, "system_id": v.system_id},
+                "geometry": {"type": "LineString", "coordinates": coords},
+            }
+        )
     path.write_text(json.dumps({"type": "FeatureCollection", "features": features}) + "\n", encoding="utf-8")
     return path

@@ -90,8 +90,9 @@ def _figure(area: ConvexArea, panels: int) -> tuple[Figure, list[Axes]]:
         ax.grid(True, linewidth=0.4, alpha=0.4)
         ax.add_patch(Polygon(area.vertices_enu_m, closed=True, facecolor="0.96", edgecolor="none", zorder=0))
         # The outline goes above the cells, whose outer edges run along it.
-        ax.add_patch(Polygon(area.vertices_enu_m, closed=True, fill=False, edgecolor="black",
-                             linewidth=1.4, zorder=1.5))
+        ax.add_patch(
+            Polygon(area.vertices_enu_m, closed=True, fill=False, edgecolor="black", linewidth=1.4, zorder=1.5)
+        )
     return fig, axes
 
 
@@ -106,20 +107,50 @@ def _draw_swarm(ax: Axes, swarm: SwarmTracks, colour: str, *, upto: int) -> None
     """Cells, trajectories up to instant `upto`, start discs (dashed) and current discs (filled)."""
     for cell in swarm.cells_enu_m:
         if len(cell) >= 3:
-            ax.add_patch(Polygon(cell, closed=True, fill=False, edgecolor=colour, linewidth=0.9,
-                                 linestyle=(0, (4, 3)), alpha=0.8, zorder=1))
+            ax.add_patch(
+                Polygon(
+                    cell,
+                    closed=True,
+                    fill=False,
+                    edgecolor=colour,
+                    linewidth=0.9,
+                    linestyle=(0, (4, 3)),
+                    alpha=0.8,
+                    zorder=1,
+                )
+            )
     pos = swarm.positions_enu_m[: upto + 1]
     for i in range(pos.shape[1]):
         track = pos[:, i, :]
         ax.plot(track[:, 0], track[:, 1], color=colour, linewidth=1.0, alpha=0.85, zorder=2)
-        ax.add_patch(Circle(track[0], swarm.radius_m, fill=False, edgecolor=colour,
-                            linewidth=0.9, linestyle=(0, (2, 1.5)), zorder=3))
-        ax.add_patch(Circle(track[-1], swarm.radius_m, facecolor=colour, edgecolor="black",
-                            linewidth=0.6, alpha=0.55, zorder=4))
-    ax.plot(pos[0, :, 0], pos[0, :, 1], linestyle="none", marker="o", markersize=3,
-            markerfacecolor="white", markeredgecolor=colour, zorder=5)
-    ax.plot(pos[-1, :, 0], pos[-1, :, 1], linestyle="none", marker="x", markersize=4,
-            color="black", markeredgewidth=0.9, zorder=6)
+        ax.add_patch(
+            Circle(
+                track[0], swarm.radius_m, fill=False, edgecolor=colour, linewidth=0.9, linestyle=(0, (2, 1.5)), zorder=3
+            )
+        )
+        ax.add_patch(
+            Circle(track[-1], swarm.radius_m, facecolor=colour, edgecolor="black", linewidth=0.6, alpha=0.55, zorder=4)
+        )
+    ax.plot(
+        pos[0, :, 0],
+        pos[0, :, 1],
+        linestyle="none",
+        marker="o",
+        markersize=3,
+        markerfacecolor="white",
+        markeredgecolor=colour,
+        zorder=5,
+    )
+    ax.plot(
+        pos[-1, :, 0],
+        pos[-1, :, 1],
+        linestyle="none",
+        marker="x",
+        markersize=4,
+        color="black",
+        markeredgewidth=0.9,
+        zorder=6,
+    )
 
 
 def _draw_free_space(ax: Axes, free_space: FreeSpace) -> None:
@@ -130,34 +161,63 @@ def _draw_free_space(ax: Axes, free_space: FreeSpace) -> None:
     outside = shapely.Polygon(free_space.hull_area.vertices_enu_m).difference(shapely.Polygon(free_space.outer_enu_m))
     for piece in shapely.get_parts(outside):
         if piece.area > 1e-9:
-            ax.add_patch(Polygon(np.asarray(piece.exterior.coords), closed=True, facecolor="white",
-                                 edgecolor="0.45", hatch="//", linewidth=0.0, zorder=1.6))
+            ax.add_patch(
+                Polygon(
+                    np.asarray(piece.exterior.coords),
+                    closed=True,
+                    facecolor="white",
+                    edgecolor="0.45",
+                    hatch="//",
+                    linewidth=0.0,
+                    zorder=1.6,
+                )
+            )
     for ring in free_space.holes_enu_m:
-        ax.add_patch(Polygon(ring, closed=True, facecolor="mistyrose", edgecolor="firebrick", hatch="xx",
-                             linewidth=1.2, zorder=1.6))
-    ax.add_patch(Polygon(free_space.outer_enu_m, closed=True, fill=False, edgecolor="black",
-                         linewidth=1.6, zorder=1.7))
+        ax.add_patch(
+            Polygon(
+                ring, closed=True, facecolor="mistyrose", edgecolor="firebrick", hatch="xx", linewidth=1.2, zorder=1.6
+            )
+        )
+    ax.add_patch(Polygon(free_space.outer_enu_m, closed=True, fill=False, edgecolor="black", linewidth=1.6, zorder=1.7))
 
 
 def _legend(
-    ax: Axes, swarms: Sequence[SwarmTracks], *, end_label: str = "end (filled disc)",
-    cell_label: str = "final Voronoi cell", zones: bool = False,
+    ax: Axes,
+    swarms: Sequence[SwarmTracks],
+    *,
+    end_label: str = "end (filled disc)",
+    cell_label: str = "final Voronoi cell",
+    zones: bool = False,
 ) -> None:
     handles: list[object] = [
-        Line2D([], [], color=swarm_colour(s), linewidth=1.6,
-               label=f"{sw.name} ({sw.positions_enu_m.shape[1]} x r = {sw.radius_m:g} m)")
+        Line2D(
+            [],
+            [],
+            color=swarm_colour(s),
+            linewidth=1.6,
+            label=f"{sw.name} ({sw.positions_enu_m.shape[1]} x r = {sw.radius_m:g} m)",
+        )
         for s, sw in enumerate(swarms)
     ]
     handles += [
-        Line2D([], [], linestyle="none", marker="o", markerfacecolor="white", markeredgecolor="0.3",
-               markersize=6, label="start (dashed disc)"),
+        Line2D(
+            [],
+            [],
+            linestyle="none",
+            marker="o",
+            markerfacecolor="white",
+            markeredgecolor="0.3",
+            markersize=6,
+            label="start (dashed disc)",
+        ),
         Line2D([], [], linestyle="none", marker="x", color="black", markersize=6, label=end_label),
         Patch(facecolor="none", edgecolor="0.3", linestyle=(0, (4, 3)), label=cell_label),
     ]
     if zones:
         handles.append(Patch(facecolor="mistyrose", edgecolor="firebrick", hatch="xx", label="no-fly zone"))
-    ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8,
-              frameon=False, borderaxespad=0.0)
+    ax.legend(
+        handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False, borderaxespad=0.0
+    )
 
 
 def plot_tracks(
@@ -203,8 +263,14 @@ def plot_trajectories(
 ) -> Path:
     """Draw a simulated run (area, final Voronoi cells, trajectories, starts, ends, discs) into a PNG."""
     cells = [t.cells for t in result.final_tessellations]
-    return plot_tracks(result.area, path, swarms=_result_tracks(result, cells), title=title, subtitle=subtitle,
-                       free_space=result.free_space)
+    return plot_tracks(
+        result.area,
+        path,
+        swarms=_result_tracks(result, cells),
+        title=title,
+        subtitle=subtitle,
+        free_space=result.free_space,
+    )
 
 
 def plot_stages(
@@ -228,13 +294,19 @@ def plot_stages(
     for panel, (ax, k, label) in enumerate(zip(axes, instants, labels)):
         if result.free_space is not None:
             _draw_free_space(ax, result.free_space)
-        cells = [tessellate(result.positions_enu_m[k, result.swarm_of == s, :], result.area, density).cells
-                 for s in range(len(result.swarms))]
+        cells = [
+            tessellate(result.positions_enu_m[k, result.swarm_of == s, :], result.area, density).cells
+            for s in range(len(result.swarms))
+        ]
         for s, swarm in enumerate(_result_tracks(result, cells)):
             _draw_swarm(ax, swarm, swarm_colour(s), upto=k)
         ax.set_title(f"({'abc'[panel]}) {label}", fontsize=9)
-    _legend(axes[-1], _result_tracks(result, [() for _ in result.swarms]),
-            end_label="position (filled disc)", cell_label="Voronoi cell at that instant")
+    _legend(
+        axes[-1],
+        _result_tracks(result, [() for _ in result.swarms]),
+        end_label="position (filled disc)",
+        cell_label="Voronoi cell at that instant",
+    )
     if title:
         fig.suptitle(title, fontsize=10)
     return _save(fig, path)
@@ -254,13 +326,17 @@ def plot_monte_carlo_starts(
     handles: list[object] = []
     for s, name in enumerate(names):
         colour = swarm_colour(s)
-        ax.add_patch(Polygon(regions_enu_m[s], closed=True, facecolor=colour, alpha=0.12,
-                             edgecolor=colour, linewidth=1.2, zorder=1))
+        ax.add_patch(
+            Polygon(
+                regions_enu_m[s], closed=True, facecolor=colour, alpha=0.12, edgecolor=colour, linewidth=1.2, zorder=1
+            )
+        )
         pts = [run[s] for run in starts_per_run if len(run) > s]
         if pts:
             allp = np.concatenate(pts)
-            ax.plot(allp[:, 0], allp[:, 1], linestyle="none", marker=".", markersize=2.5,
-                    color=colour, alpha=0.6, zorder=2)
+            ax.plot(
+                allp[:, 0], allp[:, 1], linestyle="none", marker=".", markersize=2.5, color=colour, alpha=0.6, zorder=2
+            )
         handles.append(Patch(facecolor=colour, alpha=0.35, edgecolor=colour, label=f"{name} start region"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     if title:

@@ -96,10 +96,22 @@ def supervise_swarms(
             old_handlers[sig] = signal.signal(sig, forward)
     try:
         for name in swarms:
-            cmd = [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission_path), "--swarm", name, "--no-live",
-                   "--log-level", child_console_level or log_level,
-                   "--status-file", str(work / f"status-{name}.json"),
-                   "--report", str(report_dir / f"report-{name}.json")]
+            cmd = [
+                sys.executable,
+                "-m",
+                "bridge.apps.cli",
+                "fly",
+                str(mission_path),
+                "--swarm",
+                name,
+                "--no-live",
+                "--log-level",
+                child_console_level or log_level,
+                "--status-file",
+                str(work / f"status-{name}.json"),
+                "--report",
+                str(report_dir / f"report-{name}.json"),
+            ]
             if duration_s is not None:
                 cmd += ["--duration", str(duration_s)]
             if land_at_end:
@@ -115,18 +127,25 @@ def supervise_swarms(
             # Own process group: a terminal's Ctrl-C reaches only us, and we decide how the
             # swarms stop (SIGTERM -> hold), so no swarm is interrupted halfway through a command.
             # PR_SET_PDEATHSIG as well: SIGTERM (hold, then stop) reaches it if we are killed.
-            proc = popen_child(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
-                               stdin=subprocess.DEVNULL, env=env, start_new_session=True)
+            proc = popen_child(
+                cmd,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                stdin=subprocess.DEVNULL,
+                env=env,
+                start_new_session=True,
+            )
             child = _Child(name, proc, work / f"status-{name}.json", report_dir / f"report-{name}.json", [])
-            child.pump = threading.Thread(target=_pump_output, args=(child, view if use_live else None),
-                                          daemon=True, name=f"out-{name}")
+            child.pump = threading.Thread(
+                target=_pump_output, args=(child, view if use_live else None), daemon=True, name=f"out-{name}"
+            )
             child.pump.start()
             children.append(child)
         start_s = time.monotonic()
         last_progress_s = start_s
         failed: list[_Child] = []
         stopping = False
-        with (view if use_live else _Null()):
+        with view if use_live else _Null():
             while any(c.process.poll() is None for c in children):
                 time.sleep(0.25)
                 now_s = time.monotonic()
@@ -148,8 +167,11 @@ def supervise_swarms(
                     if timed_out:
                         LOG.error("timeout of %.0f s reached: stopping every swarm", timeout_s)
                     if newly_failed:
-                        LOG.error("swarm %s stopped with status %d: stopping the others",
-                                  newly_failed[0].swarm, newly_failed[0].process.returncode)
+                        LOG.error(
+                            "swarm %s stopped with status %d: stopping the others",
+                            newly_failed[0].swarm,
+                            newly_failed[0].process.returncode,
+                        )
                     for c in children:
                         if c.process.poll() is None:
                             c.process.send_signal(signal.SIGTERM)
@@ -207,7 +229,7 @@ def _last_error(child: _Child) -> str:
     """The child's `error: ...` message with its indented detail lines."""
     for k in range(len(child.last_lines) - 1, -1, -1):
         if child.last_lines[k].startswith("error:"):
-            detail = [child.last_lines[k][len("error:"):].strip()]
-            detail += [line.strip() for line in child.last_lines[k + 1:] if line.startswith(" ")]
+            detail = [child.last_lines[k][len("error:") :].strip()]
+            detail += [line.strip() for line in child.last_lines[k + 1 :] if line.startswith(" ")]
             return " ".join(detail)
     return child.last_lines[-1] if child.last_lines else "no output"

@@ -33,8 +33,11 @@ def web_address_option(value: str | None, *, swarm: str | None = None) -> WebAdd
         return None
     address = parse_web_address(value)
     if swarm is not None:
-        raise ConfigError(OPTION, f"is served by the supervisor, never beside a control loop: run `fly` without "
-                                  f"--swarm (it flies {swarm} in a process of its own)")
+        raise ConfigError(
+            OPTION,
+            f"is served by the supervisor, never beside a control loop: run `fly` without "
+            f"--swarm (it flies {swarm} in a process of its own)",
+        )
     return address
 
 
@@ -59,12 +62,16 @@ class WebView:
         """Listen (ConfigError naming ``--web`` when the address cannot be bound) and say where."""
         self.server.start()
         address = self.server.address
-        _say(f"web view: {self.server.url} (read-only: it shows the planners' published state, it cannot "
-             f"command anything)")
+        _say(
+            f"web view: {self.server.url} (read-only: it shows the planners' published state, it cannot "
+            f"command anything)"
+        )
         if not address.loopback:
-            _say(f"web view: listening on {address.host}, not only this machine: whoever reaches port "
-                 f"{self.server.port} sees the mission (area, vehicle positions, cells, events); no login, "
-                 f"no encryption")
+            _say(
+                f"web view: listening on {address.host}, not only this machine: whoever reaches port "
+                f"{self.server.port} sees the mission (area, vehicle positions, cells, events); no login, "
+                f"no encryption"
+            )
         return self
 
     def update(self, statuses: Sequence[dict[str, Any]]) -> None:

@@ -72,8 +72,9 @@ class Autopilot(Protocol):
         """The command that switches to position hold."""
         ...
 
-    def failsafe_params(self, *, offboard_loss_action: str, offboard_loss_timeout_s: float,
-                        control_period_s: float = ...) -> tuple[ParamRequest, ...]:
+    def failsafe_params(
+        self, *, offboard_loss_action: str, offboard_loss_timeout_s: float, control_period_s: float = ...
+    ) -> tuple[ParamRequest, ...]:
         """`ParamRequest`s that make the mission's failsafe policy the vehicle's own (a setpoint
         timeout may be sized from the control period)."""
         ...

@@ -124,7 +124,7 @@ class ArduPilotAutopilot:
         return int(heartbeat.custom_mode)
 
     def mode_name(self, heartbeat: Heartbeat) -> str:
-        """"GUIDED", "BRAKE", or the number for modes we do not know."""
+        """ "GUIDED", "BRAKE", or the number for modes we do not know."""
         mode = self.mode(heartbeat)
         if mode is None:
             return "UNKNOWN"
@@ -153,8 +153,9 @@ class ArduPilotAutopilot:
         """MAV_CMD_NAV_TAKEOFF in GUIDED: ArduCopter reads param7 as metres above home."""
         if home_alt_amsl_m is None:
             raise ValueError("ArduCopter's takeoff altitude is relative to home: give home_alt_amsl_m")
-        return CommandLong.of(MavCmd.NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                              max(1.0, float(alt_amsl_m - home_alt_amsl_m)))
+        return CommandLong.of(
+            MavCmd.NAV_TAKEOFF, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, max(1.0, float(alt_amsl_m - home_alt_amsl_m))
+        )
 
     def set_offboard(self) -> CommandLong:
         """DO_SET_MODE GUIDED."""
@@ -172,19 +173,22 @@ class ArduPilotAutopilot:
         """DO_SET_MODE RTL."""
         return set_mode_command(CopterMode.RTL)
 
-    def failsafe_params(self, *, offboard_loss_action: str, offboard_loss_timeout_s: float,
-                        control_period_s: float = 0.1) -> tuple[ParamRequest, ...]:
+    def failsafe_params(
+        self, *, offboard_loss_action: str, offboard_loss_timeout_s: float, control_period_s: float = 0.1
+    ) -> tuple[ParamRequest, ...]:
         """GUID_TIMEOUT just above the control period plus jitter; for "land"/"return" also
         ArduCopter's GCS failsafe (FS_GCS_ENABLE, FS_GCS_TIMEOUT), since GUIDED itself only stops
         and holds when setpoints end. ArduPilot converts PARAM_SET's float to the parameter's own
         type (no byte-wise integers as on PX4), so every value is sent as REAL32."""
-        requests = [ParamRequest("GUID_TIMEOUT", guid_timeout_s(control_period_s), MavParamType.REAL32,
-                                 tolerance=1e-4)]
+        requests = [ParamRequest("GUID_TIMEOUT", guid_timeout_s(control_period_s), MavParamType.REAL32, tolerance=1e-4)]
         if offboard_loss_action in ("land", "return"):
             timeout_s = min(FS_GCS_TIMEOUT_MAX_S, max(FS_GCS_TIMEOUT_MIN_S, float(offboard_loss_timeout_s)))
             requests += [
-                ParamRequest("FS_GCS_ENABLE", float(FS_GCS_LAND if offboard_loss_action == "land" else FS_GCS_RTL),
-                             MavParamType.REAL32),
+                ParamRequest(
+                    "FS_GCS_ENABLE",
+                    float(FS_GCS_LAND if offboard_loss_action == "land" else FS_GCS_RTL),
+                    MavParamType.REAL32,
+                ),
                 ParamRequest("FS_GCS_TIMEOUT", timeout_s, MavParamType.REAL32, tolerance=1e-4),
             ]
         return tuple(requests)

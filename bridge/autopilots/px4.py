@@ -61,7 +61,7 @@ class Px4Mode:
 
     @property
     def name(self) -> str:
-        """"OFFBOARD", "AUTO.LOITER", or numbers for modes we do not know."""
+        """ "OFFBOARD", "AUTO.LOITER", or numbers for modes we do not know."""
         try:
             main_name = Px4MainMode(self.main).name
         except ValueError:
@@ -96,9 +96,7 @@ def decode_custom_mode(custom_mode: int) -> Px4Mode:
 
 def set_mode_command(mode: Px4Mode) -> CommandLong:
     """MAV_CMD_DO_SET_MODE for a PX4 custom mode."""
-    return CommandLong.of(
-        MavCmd.DO_SET_MODE, float(MavModeFlag.CUSTOM_MODE_ENABLED), float(mode.main), float(mode.sub)
-    )
+    return CommandLong.of(MavCmd.DO_SET_MODE, float(MavModeFlag.CUSTOM_MODE_ENABLED), float(mode.main), float(mode.sub))
 
 
 class Px4OffboardLossAction(IntEnum):
@@ -198,8 +196,9 @@ class Px4Autopilot:
         """DO_SET_MODE AUTO.LOITER."""
         return set_mode_command(HOLD)
 
-    def failsafe_params(self, *, offboard_loss_action: str, offboard_loss_timeout_s: float,
-                        control_period_s: float | None = None) -> tuple[ParamRequest, ...]:
+    def failsafe_params(
+        self, *, offboard_loss_action: str, offboard_loss_timeout_s: float, control_period_s: float | None = None
+    ) -> tuple[ParamRequest, ...]:
         """The parameters that make the mission's failsafe policy the vehicle's own (PX4's timeout
         is the mission's COM_OF_LOSS_T, whatever the control period)."""
         return (

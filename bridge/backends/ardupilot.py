@@ -115,8 +115,9 @@ class ArduPilotInstall:
         return self.root / "copter.parm"
 
 
-def find_ardupilot(path: str | Path | None = None, *, env: Mapping[str, str] | None = None,
-                   cache_dir: Path | None = None) -> ArduPilotInstall:
+def find_ardupilot(
+    path: str | Path | None = None, *, env: Mapping[str, str] | None = None, cache_dir: Path | None = None
+) -> ArduPilotInstall:
     """The build named by `path`, else by ``$SWARMCOVER_ARDUPILOT_SITL``, else ``../shared/ardupilot-sitl``.
 
     Raises ArduPilotNotFoundError (field ``--ardupilot``) saying where it looked and how to get it.
@@ -134,9 +135,17 @@ def _build_root(folder: Path) -> Path | None:
 
 
 ARDUPILOT_BUILD = BuildKind(
-    option="--ardupilot", env_var=ARDUPILOT_ENV, shared_dir=SHARED_ARDUPILOT_DIR, label="ArduCopter SITL",
-    holds="arducopter and copter.parm", tarball_glob="ardupilot-sitl-copter-*.tar.gz", cache_name="ardupilot-sitl",
-    how_to_get=HOW_TO_GET_ARDUPILOT, root_of=_build_root, error=ArduPilotNotFoundError)
+    option="--ardupilot",
+    env_var=ARDUPILOT_ENV,
+    shared_dir=SHARED_ARDUPILOT_DIR,
+    label="ArduCopter SITL",
+    holds="arducopter and copter.parm",
+    tarball_glob="ardupilot-sitl-copter-*.tar.gz",
+    cache_name="ardupilot-sitl",
+    how_to_get=HOW_TO_GET_ARDUPILOT,
+    root_of=_build_root,
+    error=ArduPilotNotFoundError,
+)
 
 
 # --- the fleet --------------------------------------------------------------------------------
@@ -196,10 +205,18 @@ def free_instances(count: int, *, start: int = INSTANCE_BASE) -> list[int]:
 class ArduPilotFleet:
     """Start, watch and stop one ArduCopter SITL instance per vehicle (see the module docstring)."""
 
-    def __init__(self, install: ArduPilotInstall, vehicles: Sequence[ArduPilotVehicleSpec], *,
-                 gcs_port: int | None = None, truth_csv: Path | None = None,
-                 traffic: TrafficSettings | None = TrafficSettings(), log_dir: Path | None = None,
-                 ready_timeout_s: float = 120.0, signing: LinkSigning | None = None) -> None:
+    def __init__(
+        self,
+        install: ArduPilotInstall,
+        vehicles: Sequence[ArduPilotVehicleSpec],
+        *,
+        gcs_port: int | None = None,
+        truth_csv: Path | None = None,
+        traffic: TrafficSettings | None = TrafficSettings(),
+        log_dir: Path | None = None,
+        ready_timeout_s: float = 120.0,
+        signing: LinkSigning | None = None,
+    ) -> None:
         if not vehicles:
             raise ConfigError("swarms", "no vehicle to start")
         self.install = install
@@ -225,9 +242,14 @@ class ArduPilotFleet:
         self._check_ports()
         self._started_s = time.monotonic()
         try:
-            self.monitor = ArduPilotMonitor(self.vehicles, truth_csv=self.truth_csv, gcs_port=self.gcs_port,
-                                            traffic=self.traffic_settings, signing=self.signing,
-                                            peers=self.traffic_peers).start()
+            self.monitor = ArduPilotMonitor(
+                self.vehicles,
+                truth_csv=self.truth_csv,
+                gcs_port=self.gcs_port,
+                traffic=self.traffic_settings,
+                signing=self.signing,
+                peers=self.traffic_peers,
+            ).start()
             self.instances = free_instances(len(self.vehicles))
             for spec, instance in zip(self.vehicles, self.instances):
                 self._start_instance(spec, instance, self.monitor.port_of(spec.name))
@@ -279,40 +301,69 @@ class ArduPilotFleet:
         log_path = (self.log_dir or self._work) / f"arducopter-{spec.name}.log"
         log_path.parent.mkdir(parents=True, exist_ok=True)
         self._logs.append(log_path)
-        cmd = [str(self.install.arducopter_bin), "--model", "+", "--speedup", "1", "--defaults", defaults,
-               "--home", f"{spec.home_lat_deg:.9f},{spec.home_lon_deg:.9f},{spec.home_alt_amsl_m:.3f},0",
-               f"-I{instance}", "--sysid", str(spec.system_id),
-               "--serial0", f"udpclient:127.0.0.1:{monitor_port}",
-               "--serial1", f"udpclient:127.0.0.1:{spec.planner_port}"]
+        cmd = [
+            str(self.install.arducopter_bin),
+            "--model",
+            "+",
+            "--speedup",
+            "1",
+            "--defaults",
+            defaults,
+            "--home",
+            f"{spec.home_lat_deg:.9f},{spec.home_lon_deg:.9f},{spec.home_alt_amsl_m:.3f},0",
+            f"-I{instance}",
+            "--sysid",
+            str(spec.system_id),
+            "--serial0",
+            f"udpclient:127.0.0.1:{monitor_port}",
+            "--serial1",
+            f"udpclient:127.0.0.1:{spec.planner_port}",
+        ]
         with log_path.open("wb") as log:
-            proc = popen_child(cmd, cwd=work, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-                               start_new_session=True)  # a terminal's Ctrl-C reaches us; we stop them in order
+            proc = popen_child(
+                cmd, cwd=work, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT, start_new_session=True
+            )  # a terminal's Ctrl-C reaches us; we stop them in order
         self.processes.append(proc)
 
     def _wait_ready(self) -> None:
         assert self.monitor is not None
         deadline_s = time.monotonic() + self.ready_timeout_s
         while True:
-            dead = [(s, p.poll(), log) for s, p, log in zip(self.vehicles, self.processes, self._logs)
-                    if p.poll() is not None]
+            dead = [
+                (s, p.poll(), log)
+                for s, p, log in zip(self.vehicles, self.processes, self._logs)
+                if p.poll() is not None
+            ]
             if dead:
                 spec, code, log = dead[0]
                 raise LinkTimeoutError(f"ArduCopter {spec.name} exited with status {code}; see {log}", 0.0)
             waiting = self.monitor.not_ready()
             if not waiting:
-                LOG.info("ArduPilot: %d instances ready after %.1f s", len(self.vehicles),
-                         time.monotonic() - (self._started_s or 0.0))
+                LOG.info(
+                    "ArduPilot: %d instances ready after %.1f s",
+                    len(self.vehicles),
+                    time.monotonic() - (self._started_s or 0.0),
+                )
                 return
             if time.monotonic() > deadline_s:
-                raise LinkTimeoutError("readiness (heartbeat, GPS, home, EKF position, pre-arm) of ArduCopter "
-                                       + "; ".join(waiting), self.ready_timeout_s)
+                raise LinkTimeoutError(
+                    "readiness (heartbeat, GPS, home, EKF position, pre-arm) of ArduCopter " + "; ".join(waiting),
+                    self.ready_timeout_s,
+                )
             time.sleep(0.2)
 
 
 # --- a mission's fleet --------------------------------------------------------------------------
-def fleet_from_plan(plan: MissionPlan, install: ArduPilotInstall, *, truth_csv: Path | None, log_dir: Path | None,
-                    gcs_port: int | None = None, relayed: frozenset[str] = frozenset(),
-                    names: Collection[str] | None = None) -> tuple[ArduPilotFleet, list[LinkCutRelay]]:
+def fleet_from_plan(
+    plan: MissionPlan,
+    install: ArduPilotInstall,
+    *,
+    truth_csv: Path | None,
+    log_dir: Path | None,
+    gcs_port: int | None = None,
+    relayed: frozenset[str] = frozenset(),
+    names: Collection[str] | None = None,
+) -> tuple[ArduPilotFleet, list[LinkCutRelay]]:
     """The `ArduPilotFleet` of every vehicle of a resolved mission, and the link relays its
     faults need (vehicles named in `relayed`, ``S1-0``, get one without a schedule, for a caller
     to cut with `LinkCutRelay.cut_now`).
@@ -324,8 +375,9 @@ def fleet_from_plan(plan: MissionPlan, install: ArduPilotInstall, *, truth_csv: 
     """
     frame = plan.frame
     if frame is None:
-        raise ConfigError("origin", "ArduPilot needs a geographic mission: give origin, or the area in latlon_deg "
-                                    "or a file")
+        raise ConfigError(
+            "origin", "ArduPilot needs a geographic mission: give origin, or the area in latlon_deg or a file"
+        )
     swarm_names = [s.name for s in plan.swarms]
     knobs = dict(plan.sitl)
     specs: list[ArduPilotVehicleSpec] = []
@@ -336,35 +388,61 @@ def fleet_from_plan(plan: MissionPlan, install: ArduPilotInstall, *, truth_csv: 
         base = f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]"
         host = v.url.split(":")[1] if v.url.count(":") >= 2 else ""
         if not v.url.startswith("udpin:") or v.port is None or host not in ("127.0.0.1", "localhost", "0.0.0.0"):
-            raise ConfigError(f"{base}.url", f"ArduCopter SITL sends to 127.0.0.1: give udpin:127.0.0.1:PORT, "
-                                             f"got {v.url!r}")
+            raise ConfigError(
+                f"{base}.url", f"ArduCopter SITL sends to 127.0.0.1: give udpin:127.0.0.1:PORT, got {v.url!r}"
+            )
         for knob, value in v.faults.items():
             if value is not None and knob not in ARDUPILOT_FAULTS:
-                raise ConfigError(f"{base}.faults.{knob}", "a knob of the built-in simulator only; on real ArduCopter "
-                                                          f"the backend offers {', '.join(sorted(ARDUPILOT_FAULTS))}")
+                raise ConfigError(
+                    f"{base}.faults.{knob}",
+                    "a knob of the built-in simulator only; on real ArduCopter "
+                    f"the backend offers {', '.join(sorted(ARDUPILOT_FAULTS))}",
+                )
         lat, lon, _ = (float(x) for x in frame.enu_to_geodetic([float(v.start_enu_m[0]), float(v.start_enu_m[1]), 0.0]))
         name = f"{v.swarm}-{v.index}"
         planner_port, link_port = int(v.port), None
         if v.faults.get("link_cut_at_s") is not None or name in relayed:
             cut_at_s = v.faults.get("link_cut_at_s")
-            relay = LinkCutRelay(planner_port=int(v.port), cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
-                                 cut_for_s=v.faults.get("link_cut_for_s"), name=name)
+            relay = LinkCutRelay(
+                planner_port=int(v.port),
+                cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
+                cut_for_s=v.faults.get("link_cut_for_s"),
+                name=name,
+            )
             relays.append(relay)
             planner_port, link_port = relay.relay_port, int(v.port)
-        specs.append(ArduPilotVehicleSpec(
-            name=name, system_id=int(v.system_id), home_lat_deg=lat, home_lon_deg=lon,
-            home_alt_amsl_m=float(frame.origin.alt_amsl_m), planner_port=planner_port,
-            icao_address=int(v.icao_address), refuse_arm=bool(v.faults.get("refuse_arm")),
-            planner_link_port=link_port,
-        ))
+        specs.append(
+            ArduPilotVehicleSpec(
+                name=name,
+                system_id=int(v.system_id),
+                home_lat_deg=lat,
+                home_lon_deg=lon,
+                home_alt_amsl_m=float(frame.origin.alt_amsl_m),
+                planner_port=planner_port,
+                icao_address=int(v.icao_address),
+                refuse_arm=bool(v.faults.get("refuse_arm")),
+                planner_link_port=link_port,
+            )
+        )
     for knob in ("adsb_pos_noise_m", "adsb_loss", "physics_rate_hz", "telemetry_rate_hz", "seed"):
         if knob in knobs:
-            raise ConfigError(f"sitl.{knob}", "a knob of the built-in simulator only (ArduCopter runs its own "
-                                              "physics and telemetry rates)")
-    traffic = TrafficSettings(range_m=float(knobs.get("adsb_range_m", DEFAULT_ADSB_RANGE_M)),
-                              rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)))
+            raise ConfigError(
+                f"sitl.{knob}",
+                "a knob of the built-in simulator only (ArduCopter runs its own physics and telemetry rates)",
+            )
+    traffic = TrafficSettings(
+        range_m=float(knobs.get("adsb_range_m", DEFAULT_ADSB_RANGE_M)),
+        rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)),
+    )
     from bridge.mavlink.signing import link_signing_from_plan
 
-    fleet = ArduPilotFleet(install, specs, gcs_port=knobs.get("gcs_port", gcs_port), truth_csv=truth_csv,
-                           traffic=traffic, log_dir=log_dir, signing=link_signing_from_plan(plan))
+    fleet = ArduPilotFleet(
+        install,
+        specs,
+        gcs_port=knobs.get("gcs_port", gcs_port),
+        truth_csv=truth_csv,
+        traffic=traffic,
+        log_dir=log_dir,
+        signing=link_signing_from_plan(plan),
+    )
     return fleet, relays

@@ -93,9 +93,16 @@ class ArduPilotMonitor(BackgroundWorker):
     #: Our system id on SERIAL0 (the receivers' ADS-B reports come from it too).
     SYSTEM_ID = 250
 
-    def __init__(self, vehicles: Sequence[ArduPilotVehicleSpec], *, truth_csv: Path | None,
-                 gcs_port: int | None = None, traffic: TrafficSettings | None = TrafficSettings(),
-                 signing: LinkSigning | None = None, peers: Sequence[TrafficPeers] = ()) -> None:
+    def __init__(
+        self,
+        vehicles: Sequence[ArduPilotVehicleSpec],
+        *,
+        truth_csv: Path | None,
+        gcs_port: int | None = None,
+        traffic: TrafficSettings | None = TrafficSettings(),
+        signing: LinkSigning | None = None,
+        peers: Sequence[TrafficPeers] = (),
+    ) -> None:
         super().__init__()
         self.vehicles = tuple(vehicles)
         self.signing = signing
@@ -115,8 +122,10 @@ class ArduPilotMonitor(BackgroundWorker):
         # vehicle's system id. (ArduCopter 4.6 with ADSB_TYPE 0 keeps no traffic list of its own
         # and re-sends nothing; a report from another system id would be routed too, but the
         # planner's link refuses foreign system ids.)
-        self._packers = {v.system_id: apm.MAVLink(None, srcSystem=v.system_id, srcComponent=apm.MAV_COMP_ID_ADSB)
-                         for v in self.vehicles}
+        self._packers = {
+            v.system_id: apm.MAVLink(None, srcSystem=v.system_id, srcComponent=apm.MAV_COMP_ID_ADSB)
+            for v in self.vehicles
+        }
         if signing is not None:
             # A receiver wired into a signed vehicle signs with its key: ArduCopter routes a
             # packet as it came, and the planner's link refuses unsigned ones.
@@ -159,12 +168,17 @@ class ArduPilotMonitor(BackgroundWorker):
             with self._lock:
                 waiting = [w for w in self._watched if not w.signed]
             if not waiting:
-                LOG.info("ArduPilot: signing key %s installed on %d instances", self.signing.key.fingerprint,
-                         len(self._watched))
+                LOG.info(
+                    "ArduPilot: signing key %s installed on %d instances",
+                    self.signing.key.fingerprint,
+                    len(self._watched),
+                )
                 return
             if time.monotonic() > deadline_s:
-                raise LinkTimeoutError("signed traffic after SETUP_SIGNING from ArduCopter "
-                                       + ", ".join(w.spec.name for w in waiting), timeout_s)
+                raise LinkTimeoutError(
+                    "signed traffic after SETUP_SIGNING from ArduCopter " + ", ".join(w.spec.name for w in waiting),
+                    timeout_s,
+                )
             for w in waiting:
                 if w.address is None:
                     continue
@@ -190,11 +204,21 @@ class ArduPilotMonitor(BackgroundWorker):
         out = []
         with self._lock:
             for w in self._watched:
-                ekf_ok = bool(w.ekf_flags & EKF_POS_HORIZ_ABS) and not w.ekf_flags & (EKF_CONST_POS_MODE | EKF_GPS_GLITCH)
-                missing = [what for what, ok in (("heartbeat", w.heartbeat is not None), ("GPS fix", w.gps_fix >= 3),
-                                                 ("home", w.home), ("EKF position", ekf_ok),
-                                                 ("pre-arm checks", w.prearm_ok or w.spec.refuse_arm),
-                                                 ("ground truth", w.truth is not None)) if not ok]
+                ekf_ok = bool(w.ekf_flags & EKF_POS_HORIZ_ABS) and not w.ekf_flags & (
+                    EKF_CONST_POS_MODE | EKF_GPS_GLITCH
+                )
+                missing = [
+                    what
+                    for what, ok in (
+                        ("heartbeat", w.heartbeat is not None),
+                        ("GPS fix", w.gps_fix >= 3),
+                        ("home", w.home),
+                        ("EKF position", ekf_ok),
+                        ("pre-arm checks", w.prearm_ok or w.spec.refuse_arm),
+                        ("ground truth", w.truth is not None),
+                    )
+                    if not ok
+                ]
                 if missing:
                     out.append(f"{w.spec.name}: no {', '.join(missing)}")
         return out
@@ -203,15 +227,21 @@ class ArduPilotMonitor(BackgroundWorker):
         """Each vehicle's latest truth sample (by name), for samples younger than TRUTH_MAX_AGE_S."""
         now_s = time.monotonic()
         with self._lock:
-            return {w.spec.name: w.truth for w in self._watched
-                    if w.truth is not None and now_s - w.truth.received_s <= TRUTH_MAX_AGE_S}
+            return {
+                w.spec.name: w.truth
+                for w in self._watched
+                if w.truth is not None and now_s - w.truth.received_s <= TRUTH_MAX_AGE_S
+            }
 
     def latest_estimates(self) -> dict[str, TruthSample]:
         """Each vehicle's latest own navigation solution, by name, if fresh."""
         now_s = time.monotonic()
         with self._lock:
-            return {w.spec.name: w.estimate for w in self._watched
-                    if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S}
+            return {
+                w.spec.name: w.estimate
+                for w in self._watched
+                if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S
+            }
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
@@ -271,13 +301,21 @@ class ArduPilotMonitor(BackgroundWorker):
         kind = msg.get_type()
         if kind == "SIM_STATE":
             # lat/lon floats carry degE7 in float32 (7 digits: ~1 m); lat_int/lon_int are exact.
-            w.truth = TruthSample(received_s=now_s, lat_deg=msg.lat_int / E7, lon_deg=msg.lon_int / E7,
-                                  alt_amsl_m=float(msg.alt),
-                                  vel_ned_m_s=(float(msg.vn), float(msg.ve), float(msg.vd)))
+            w.truth = TruthSample(
+                received_s=now_s,
+                lat_deg=msg.lat_int / E7,
+                lon_deg=msg.lon_int / E7,
+                alt_amsl_m=float(msg.alt),
+                vel_ned_m_s=(float(msg.vn), float(msg.ve), float(msg.vd)),
+            )
         elif kind == "GLOBAL_POSITION_INT":
-            w.estimate = TruthSample(received_s=now_s, lat_deg=msg.lat / E7, lon_deg=msg.lon / E7,
-                                     alt_amsl_m=msg.alt / 1000.0,
-                                     vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+            w.estimate = TruthSample(
+                received_s=now_s,
+                lat_deg=msg.lat / E7,
+                lon_deg=msg.lon / E7,
+                alt_amsl_m=msg.alt / 1000.0,
+                vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+            )
         elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
             w.heartbeat = msg
         elif kind == "GPS_RAW_INT":
@@ -300,15 +338,25 @@ class ArduPilotMonitor(BackgroundWorker):
                 continue
             w.last_request_s = now_s
             sid = w.spec.system_id
-            requests = [(apm.MAVLINK_MSG_ID_SIM_STATE, MONITOR_RATE_HZ),
-                        (apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MONITOR_RATE_HZ),
-                        (apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0), (apm.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
-                        (apm.MAVLINK_MSG_ID_GPS_RAW_INT, 1.0)]
-            messages = [apm.MAVLink_command_long_message(sid, 1, apm.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id,
-                                                         1e6 / hz, 0, 0, 0, 0, 0) for msg_id, hz in requests]
+            requests = [
+                (apm.MAVLINK_MSG_ID_SIM_STATE, MONITOR_RATE_HZ),
+                (apm.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, MONITOR_RATE_HZ),
+                (apm.MAVLINK_MSG_ID_EKF_STATUS_REPORT, 2.0),
+                (apm.MAVLINK_MSG_ID_SYS_STATUS, 2.0),
+                (apm.MAVLINK_MSG_ID_GPS_RAW_INT, 1.0),
+            ]
+            messages = [
+                apm.MAVLink_command_long_message(
+                    sid, 1, apm.MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0
+                )
+                for msg_id, hz in requests
+            ]
             if not w.home:
-                messages.append(apm.MAVLink_command_long_message(sid, 1, apm.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                                 apm.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0))
+                messages.append(
+                    apm.MAVLink_command_long_message(
+                        sid, 1, apm.MAV_CMD_REQUEST_MESSAGE, 0, apm.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0
+                    )
+                )
             for msg in messages:
                 try:
                     w.sock.sendto(msg.pack(w.parser), w.address)
@@ -335,18 +383,28 @@ class ArduPilotMonitor(BackgroundWorker):
                 if w.heartbeat is not None:
                     mode = truth_mode_name(int(w.heartbeat.custom_mode))
                     armed = bool(w.heartbeat.base_mode & ARMED_FLAG)
-                rows.append(TruthRow(w.spec.system_id, tr, mode, armed,
-                                     (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m)))
+                rows.append(
+                    TruthRow(
+                        w.spec.system_id,
+                        tr,
+                        mode,
+                        armed,
+                        (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m),
+                    )
+                )
         return rows
 
     def _send_traffic(self) -> None:
         """One round of every receiver hearing every other vehicle within range."""
         assert self.traffic is not None
-        range_sq = self.traffic.range_m ** 2
+        range_sq = self.traffic.range_m**2
         with self._lock:
             now_s = time.monotonic()
-            reported = {w.spec.name: w.estimate for w in self._watched
-                        if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S}
+            reported = {
+                w.spec.name: w.estimate
+                for w in self._watched
+                if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S
+            }
             targets = [(w, w.address) for w in self._watched if w.address is not None]
         heard = heard_vehicles(self.vehicles, reported, self.peers)
         for receiver, address in targets:

@@ -32,6 +32,7 @@ from bridge.flight.mission import vehicle_name
 
 if TYPE_CHECKING:
     from bridge.mission import MissionPlan
+
     # The simulator's types, for the applications that run it in process (the fault campaign):
     # named here, the one module of bridge/ that may import sitl/.
     from sitl.simulator import SimulatorHandle as SimulatorHandle
@@ -46,15 +47,22 @@ DEFAULT_ADSB_RATE_HZ = 10.0
 DEFAULT_ADSB_RANGE_M = 2000.0
 
 
-def build_manifest(plan: MissionPlan, *, ground_truth_csv: Path | None = None, gcs_port: int | None = None,
-                   seed: int = 0, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+def build_manifest(
+    plan: MissionPlan,
+    *,
+    ground_truth_csv: Path | None = None,
+    gcs_port: int | None = None,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """The simulator manifest (a JSON-ready dict) for every vehicle of a resolved mission.
 
     `overrides` maps a vehicle name (``S1-0``) to extra manifest keys for it (e.g. faults).
     """
     if plan.frame is None:
-        raise ConfigError("origin", "the simulator needs a geographic mission: give origin, or the "
-                                    "area in latlon_deg or a file")
+        raise ConfigError(
+            "origin", "the simulator needs a geographic mission: give origin, or the area in latlon_deg or a file"
+        )
     knobs = dict(plan.sitl)
     origin = plan.frame.origin
     vehicles = []
@@ -65,8 +73,9 @@ def build_manifest(plan: MissionPlan, *, ground_truth_csv: Path | None = None, g
         host = v.url.split(":")[1]
         if host not in ("127.0.0.1", "localhost", "0.0.0.0"):
             raise ConfigError(field, f"the built-in simulator runs on 127.0.0.1 only, got {host!r}")
-        lat, lon, _ = (float(x) for x in plan.frame.enu_to_geodetic([float(v.start_enu_m[0]),
-                                                                      float(v.start_enu_m[1]), 0.0]))
+        lat, lon, _ = (
+            float(x) for x in plan.frame.enu_to_geodetic([float(v.start_enu_m[0]), float(v.start_enu_m[1]), 0.0])
+        )
         name = vehicle_name(v.swarm, v.index)
         entry: dict[str, Any] = {
             "name": name,
@@ -148,7 +157,10 @@ class SimulatorProcess:
 
         self.process = popen_child(  # ends with us, even when we are killed outright
             [sys.executable, "-m", "sitl", "--manifest", str(self.manifest_path)],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, env=env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            env=env,
         )
         ready = threading.Event()
         self._pump = threading.Thread(target=self._copy_output, args=(ready,), daemon=True, name="sitl-output")

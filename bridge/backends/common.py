@@ -35,8 +35,19 @@ TRUTH_MAX_AGE_S = 0.5
 #: The ground-truth CSV's columns: the built-in simulator's (`sitl/simulator.py`), so one reader
 #: serves every backend (a test keeps the two equal; bridge/ does not import sitl/).
 TRUTH_CSV_HEADER = (
-    "time_s", "system_id", "lat_deg", "lon_deg", "alt_amsl_m", "north_m", "east_m", "down_m",
-    "vn_m_s", "ve_m_s", "vd_m_s", "mode", "armed",
+    "time_s",
+    "system_id",
+    "lat_deg",
+    "lon_deg",
+    "alt_amsl_m",
+    "north_m",
+    "east_m",
+    "down_m",
+    "vn_m_s",
+    "ve_m_s",
+    "vd_m_s",
+    "mode",
+    "armed",
 )
 #: HEARTBEAT base_mode bit of an armed vehicle.
 ARMED_FLAG = 128
@@ -134,17 +145,31 @@ class TruthCsv:
         for row in rows:
             self.row(t_s, row.system_id, row.sample, home=row.home, mode=row.mode, armed=row.armed)
 
-    def row(self, t_s: float, system_id: int, tr: TruthSample, *, home: tuple[float, float, float],
-            mode: str, armed: bool) -> None:
+    def row(
+        self, t_s: float, system_id: int, tr: TruthSample, *, home: tuple[float, float, float], mode: str, armed: bool
+    ) -> None:
         """One vehicle's sample; `home` = (lat_deg, lon_deg, alt_amsl_m) its north/east/down count from."""
         if self._writer is None:
             return
         north_m, east_m, down_m = ned_from_home_m(tr, home)
         vn, ve, vd = tr.vel_ned_m_s
-        self._writer.writerow((f"{t_s:.3f}", system_id, f"{tr.lat_deg:.9f}", f"{tr.lon_deg:.9f}",
-                               f"{tr.alt_amsl_m:.3f}", f"{north_m:.3f}", f"{east_m:.3f}",
-                               f"{down_m:.3f}", f"{vn:.3f}", f"{ve:.3f}", f"{vd:.3f}", mode,
-                               int(bool(armed))))
+        self._writer.writerow(
+            (
+                f"{t_s:.3f}",
+                system_id,
+                f"{tr.lat_deg:.9f}",
+                f"{tr.lon_deg:.9f}",
+                f"{tr.alt_amsl_m:.3f}",
+                f"{north_m:.3f}",
+                f"{east_m:.3f}",
+                f"{down_m:.3f}",
+                f"{vn:.3f}",
+                f"{ve:.3f}",
+                f"{vd:.3f}",
+                mode,
+                int(bool(armed)),
+            )
+        )
 
     def maybe_flush(self, now_s: float) -> None:
         if self._handle is not None and now_s - self._last_flush_s >= 1.0:
@@ -206,8 +231,9 @@ class TrafficPeers:
     estimates: Callable[[], dict[str, TruthSample]]
 
 
-def heard_vehicles(own: Sequence[VehicleLike], own_estimates: Mapping[str, TruthSample],
-                   peers: Iterable[TrafficPeers]) -> list[tuple[VehicleLike, TruthSample]]:
+def heard_vehicles(
+    own: Sequence[VehicleLike], own_estimates: Mapping[str, TruthSample], peers: Iterable[TrafficPeers]
+) -> list[tuple[VehicleLike, TruthSample]]:
     """Every vehicle a receiver may hear with its fresh report: a fleet's own and its peers'."""
     heard = [(v, own_estimates[v.name]) for v in own if v.name in own_estimates]
     for peer in peers:
@@ -225,9 +251,14 @@ class TrafficSettings:
 
 
 #: Flags of every report: position, altitude, heading, velocity and callsign valid.
-ADSB_FLAGS = (mavlink2.ADSB_FLAGS_VALID_COORDS | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
-              | mavlink2.ADSB_FLAGS_VALID_HEADING | mavlink2.ADSB_FLAGS_VALID_VELOCITY
-              | mavlink2.ADSB_FLAGS_VALID_CALLSIGN | mavlink2.ADSB_FLAGS_VERTICAL_VELOCITY_VALID)
+ADSB_FLAGS = (
+    mavlink2.ADSB_FLAGS_VALID_COORDS
+    | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
+    | mavlink2.ADSB_FLAGS_VALID_HEADING
+    | mavlink2.ADSB_FLAGS_VALID_VELOCITY
+    | mavlink2.ADSB_FLAGS_VALID_CALLSIGN
+    | mavlink2.ADSB_FLAGS_VERTICAL_VELOCITY_VALID
+)
 
 
 def adsb_message(spec: VehicleLike, tr: TruthSample) -> mavlink2.MAVLink_adsb_vehicle_message:
@@ -236,10 +267,19 @@ def adsb_message(spec: VehicleLike, tr: TruthSample) -> mavlink2.MAVLink_adsb_ve
     heading_cdeg = int(round(math.degrees(math.atan2(ve, vn)) % 360.0 * 100.0)) % 36000
     callsign = "".join(c for c in spec.name.upper() if c.isascii() and c.isalnum())[:8] or f"SC{spec.system_id:03d}"
     return mavlink2.MAVLink_adsb_vehicle_message(
-        spec.icao_address, int(round(tr.lat_deg * E7)), int(round(tr.lon_deg * E7)),
-        mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC, int(round(tr.alt_amsl_m * 1000.0)), heading_cdeg,
-        min(65535, int(round(math.hypot(vn, ve) * 100.0))), max(-32768, min(32767, int(round(-vd * 100.0)))),
-        callsign.encode("ascii"), mavlink2.ADSB_EMITTER_TYPE_UAV, 0, ADSB_FLAGS, 0,
+        spec.icao_address,
+        int(round(tr.lat_deg * E7)),
+        int(round(tr.lon_deg * E7)),
+        mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC,
+        int(round(tr.alt_amsl_m * 1000.0)),
+        heading_cdeg,
+        min(65535, int(round(math.hypot(vn, ve) * 100.0))),
+        max(-32768, min(32767, int(round(-vd * 100.0)))),
+        callsign.encode("ascii"),
+        mavlink2.ADSB_EMITTER_TYPE_UAV,
+        0,
+        ADSB_FLAGS,
+        0,
     )
 
 
@@ -254,8 +294,15 @@ class LinkCutRelay(BackgroundWorker):
     `start()` (both ways dropped: a dead radio, the autopilot's own failsafes act).
     """
 
-    def __init__(self, *, planner_port: int, autopilot_address: tuple[str, int] | None = None,
-                 cut_at_s: float = math.inf, cut_for_s: float | None = None, name: str = "relay") -> None:
+    def __init__(
+        self,
+        *,
+        planner_port: int,
+        autopilot_address: tuple[str, int] | None = None,
+        cut_at_s: float = math.inf,
+        cut_for_s: float | None = None,
+        name: str = "relay",
+    ) -> None:
         super().__init__()
         self.planner_port = planner_port
         self.autopilot_address = autopilot_address
@@ -403,8 +450,9 @@ class BuildKind:
     """The error raised (field, reason)."""
 
 
-def locate_build(kind: BuildKind, path: str | Path | None, *, env: Mapping[str, str] | None = None,
-                 cache_dir: Path | None = None) -> tuple[Path, str]:
+def locate_build(
+    kind: BuildKind, path: str | Path | None, *, env: Mapping[str, str] | None = None, cache_dir: Path | None = None
+) -> tuple[Path, str]:
     """The build named by `path`, else by ``$<kind.env_var>``, else in `kind.shared_dir`: a build
     folder or one packed build (unpacked once into the cache). Returns (its root, where it was
     found, e.g. ``--px4: /opt/px4``); raises `kind.error` saying where it looked and how to get one."""
@@ -421,8 +469,10 @@ def locate_build(kind: BuildKind, path: str | Path | None, *, env: Mapping[str, 
     if root is None:
         found = sorted(given.glob(kind.tarball_glob)) if given.is_dir() else [given]
         if len(found) != 1:
-            raise kind.error(kind.option, f"{given} ({source}) holds neither {kind.holds} nor one "
-                                          f"{kind.tarball_glob}; {kind.how_to_get}")
+            raise kind.error(
+                kind.option,
+                f"{given} ({source}) holds neither {kind.holds} nor one {kind.tarball_glob}; {kind.how_to_get}",
+            )
         target, root = unpack_once(found[0], cache_dir or default_cache(kind.cache_name), kind.root_of)
         if root is None:
             raise kind.error(kind.option, f"{found[0]} holds no {kind.holds} (unpacked in {target})")

@@ -114,8 +114,9 @@ class Px4Install:
         return self.root / "etc"
 
 
-def find_px4(path: str | Path | None = None, *, env: Mapping[str, str] | None = None,
-             cache_dir: Path | None = None) -> Px4Install:
+def find_px4(
+    path: str | Path | None = None, *, env: Mapping[str, str] | None = None, cache_dir: Path | None = None
+) -> Px4Install:
     """The PX4 build named by `path`, else by ``$SWARMCOVER_PX4_SITL``, else ``../shared/px4-sitl``.
 
     Raises Px4NotFoundError (field ``--px4``) saying where it looked and how to get PX4.
@@ -133,9 +134,18 @@ def _build_root(folder: Path) -> Path | None:
     return None
 
 
-PX4_BUILD = BuildKind(option="--px4", env_var=PX4_ENV, shared_dir=SHARED_PX4_DIR, label="PX4 SITL",
-                      holds="bin/px4 and etc/", tarball_glob="px4-*.tar.gz", cache_name="px4-sitl",
-                      how_to_get=HOW_TO_GET_PX4, root_of=_build_root, error=Px4NotFoundError)
+PX4_BUILD = BuildKind(
+    option="--px4",
+    env_var=PX4_ENV,
+    shared_dir=SHARED_PX4_DIR,
+    label="PX4 SITL",
+    holds="bin/px4 and etc/",
+    tarball_glob="px4-*.tar.gz",
+    cache_name="px4-sitl",
+    how_to_get=HOW_TO_GET_PX4,
+    root_of=_build_root,
+    error=Px4NotFoundError,
+)
 
 
 # --- the fleet --------------------------------------------------------------------------------
@@ -164,8 +174,13 @@ class Px4VehicleSpec:
     def bound_ports(self) -> tuple[int, ...]:
         """UDP ports this instance binds on 127.0.0.1."""
         i = self.instance
-        return (OFFBOARD_LOCAL_BASE + i, GCS_LOCAL_BASE + i, SIH_DISPLAY_LOCAL_BASE + i,
-                PAYLOAD_LOCAL_BASE + i, GIMBAL_LOCAL_BASE + i)
+        return (
+            OFFBOARD_LOCAL_BASE + i,
+            GCS_LOCAL_BASE + i,
+            SIH_DISPLAY_LOCAL_BASE + i,
+            PAYLOAD_LOCAL_BASE + i,
+            GIMBAL_LOCAL_BASE + i,
+        )
 
     @property
     def display_port(self) -> int:
@@ -176,9 +191,17 @@ class Px4VehicleSpec:
 class Px4Fleet:
     """Start, watch and stop one PX4 SITL instance per vehicle (see the module docstring)."""
 
-    def __init__(self, install: Px4Install, vehicles: Sequence[Px4VehicleSpec], *, gcs_port: int | None = 14550,
-                 truth_csv: Path | None = None, traffic: TrafficSettings | None = TrafficSettings(),
-                 log_dir: Path | None = None, ready_timeout_s: float = 90.0) -> None:
+    def __init__(
+        self,
+        install: Px4Install,
+        vehicles: Sequence[Px4VehicleSpec],
+        *,
+        gcs_port: int | None = 14550,
+        truth_csv: Path | None = None,
+        traffic: TrafficSettings | None = TrafficSettings(),
+        log_dir: Path | None = None,
+        ready_timeout_s: float = 90.0,
+    ) -> None:
         if not vehicles:
             raise ConfigError("swarms", "no vehicle to start")
         self.install = install
@@ -209,8 +232,9 @@ class Px4Fleet:
             self._wait_ready()
             heard = len(self.vehicles) + sum(len(p.vehicles) for p in self.traffic_peers)
             if self.traffic_settings is not None and self.traffic_settings.range_m > 0 and heard > 1:
-                self.traffic = TrafficSource(self.vehicles, self.monitor, self.traffic_settings,
-                                             peers=self.traffic_peers).start()
+                self.traffic = TrafficSource(
+                    self.vehicles, self.monitor, self.traffic_settings, peers=self.traffic_peers
+                ).start()
         except BaseException:
             self.stop()
             raise
@@ -222,7 +246,7 @@ class Px4Fleet:
             self.traffic.stop()
         for proc, spec in zip(self.processes, self.vehicles):
             stop_child(proc, name=f"PX4 instance {spec.instance} ({spec.name})")
-        for spec in self.vehicles[:len(self.processes)]:
+        for spec in self.vehicles[: len(self.processes)]:
             _remove_socket(spec.instance)
         if self.monitor is not None:
             self.monitor.stop()
@@ -246,24 +270,32 @@ class Px4Fleet:
     def _check_ports(self) -> None:
         own = {p: s.name for s in self.vehicles for p in s.bound_ports}
         for spec in self.vehicles:
-            for port, what in ((spec.offboard_remote_port, "its planner port"), (spec.display_port, "its display port")):
+            for port, what in (
+                (spec.offboard_remote_port, "its planner port"),
+                (spec.display_port, "its display port"),
+            ):
                 if port in own:
-                    raise ConfigError(f"vehicles ({spec.name})",
-                                      f"{what} {port} is one PX4 instance {own[port]} binds; choose url ports "
-                                      f"outside PX4's {sorted(own)[0]}-{sorted(own)[-1]}")
+                    raise ConfigError(
+                        f"vehicles ({spec.name})",
+                        f"{what} {port} is one PX4 instance {own[port]} binds; choose url ports "
+                        f"outside PX4's {sorted(own)[0]}-{sorted(own)[-1]}",
+                    )
             if not self.install.remote_ports and spec.offboard_remote_port != _upstream_offboard_port(spec.instance):
-                raise ConfigError(f"vehicles ({spec.name})",
-                                  f"this PX4 build ({self.install.root}) cannot send to port "
-                                  f"{spec.offboard_remote_port}: its px4-rc.mavlink has no PX4_OFFBOARD_REMOTE_PORT "
-                                  f"(apply ../shared/px4-sitl/patches/px4-rc.mavlink-ports.patch) or use "
-                                  f"udpin:127.0.0.1:{_upstream_offboard_port(spec.instance)}")
+                raise ConfigError(
+                    f"vehicles ({spec.name})",
+                    f"this PX4 build ({self.install.root}) cannot send to port "
+                    f"{spec.offboard_remote_port}: its px4-rc.mavlink has no PX4_OFFBOARD_REMOTE_PORT "
+                    f"(apply ../shared/px4-sitl/patches/px4-rc.mavlink-ports.patch) or use "
+                    f"udpin:127.0.0.1:{_upstream_offboard_port(spec.instance)}",
+                )
         for spec in self.vehicles:
             sock = socket_path(spec.instance)
             if sock.exists():
                 if _socket_alive(sock):
-                    raise ConfigError(f"vehicles ({spec.name})",
-                                      f"a PX4 instance {spec.instance} is already running on this machine ({sock}); "
-                                      f"stop it first")
+                    raise ConfigError(
+                        f"vehicles ({spec.name})",
+                        f"a PX4 instance {spec.instance} is already running on this machine ({sock}); stop it first",
+                    )
                 sock.unlink(missing_ok=True)  # left by an instance that was killed
 
     def _start_instance(self, spec: Px4VehicleSpec) -> None:
@@ -273,14 +305,19 @@ class Px4Fleet:
         dropped = sorted(k for k in os.environ if k.startswith("PX4_"))
         if dropped and spec.instance == self.vehicles[0].instance:
             LOG.warning("PX4 variables of this shell not passed to the instances: %s", ", ".join(dropped))
-        env.update({
-            "PX4_SYS_AUTOSTART": SIH_AUTOSTART, "PX4_SIMULATOR": "sihsim", "PX4_SIM_MODEL": SIH_MODEL,
-            "HEADLESS": "1",
-            "PX4_HOME_LAT": f"{spec.home_lat_deg:.9f}", "PX4_HOME_LON": f"{spec.home_lon_deg:.9f}",
-            "PX4_HOME_ALT": f"{spec.home_alt_amsl_m:.3f}",
-            "PX4_OFFBOARD_REMOTE_PORT": str(spec.offboard_remote_port),
-            "PX4_PARAM_SDLOG_MODE": "-1",  # no ulog files
-        })
+        env.update(
+            {
+                "PX4_SYS_AUTOSTART": SIH_AUTOSTART,
+                "PX4_SIMULATOR": "sihsim",
+                "PX4_SIM_MODEL": SIH_MODEL,
+                "HEADLESS": "1",
+                "PX4_HOME_LAT": f"{spec.home_lat_deg:.9f}",
+                "PX4_HOME_LON": f"{spec.home_lon_deg:.9f}",
+                "PX4_HOME_ALT": f"{spec.home_alt_amsl_m:.3f}",
+                "PX4_OFFBOARD_REMOTE_PORT": str(spec.offboard_remote_port),
+                "PX4_PARAM_SDLOG_MODE": "-1",  # no ulog files
+            }
+        )
         if self.gcs_port is not None:
             env["PX4_GCS_REMOTE_PORT"] = str(self.gcs_port)
         for name, value in spec.params.items():
@@ -292,9 +329,12 @@ class Px4Fleet:
         self._logs.append(log_path)
         with log_path.open("wb") as log:
             proc = popen_child(
-                [str(self.install.px4_bin), "-i", str(spec.instance), "-d", "-w", str(work),
-                 str(self.install.etc_dir)],
-                cwd=work, env=env, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                [str(self.install.px4_bin), "-i", str(spec.instance), "-d", "-w", str(work), str(self.install.etc_dir)],
+                cwd=work,
+                env=env,
+                stdin=subprocess.DEVNULL,
+                stdout=log,
+                stderr=subprocess.STDOUT,
                 start_new_session=True,  # a terminal's Ctrl-C reaches us; we stop PX4 in order
             )
         self.processes.append(proc)
@@ -306,16 +346,23 @@ class Px4Fleet:
             dead = [(s, p.poll()) for s, p in zip(self.vehicles, self.processes) if p.poll() is not None]
             if dead:
                 spec, code = dead[0]
-                raise LinkTimeoutError(f"PX4 instance {spec.instance} ({spec.name}) exited with status {code}; "
-                                       f"see {self._logs[self.vehicles.index(spec)]}", 0.0)
+                raise LinkTimeoutError(
+                    f"PX4 instance {spec.instance} ({spec.name}) exited with status {code}; "
+                    f"see {self._logs[self.vehicles.index(spec)]}",
+                    0.0,
+                )
             waiting = self.monitor.not_ready()
             if not waiting:
-                LOG.info("PX4: %d instances ready after %.1f s", len(self.vehicles),
-                         time.monotonic() - (self._started_s or 0.0))
+                LOG.info(
+                    "PX4: %d instances ready after %.1f s",
+                    len(self.vehicles),
+                    time.monotonic() - (self._started_s or 0.0),
+                )
                 return
             if time.monotonic() > deadline_s:
-                raise LinkTimeoutError("readiness (heartbeat, 3-D GPS fix, home) of PX4 " + "; ".join(waiting),
-                                       self.ready_timeout_s)
+                raise LinkTimeoutError(
+                    "readiness (heartbeat, 3-D GPS fix, home) of PX4 " + "; ".join(waiting), self.ready_timeout_s
+                )
             time.sleep(0.2)
 
 
@@ -361,8 +408,9 @@ def sih_start_enu_m(plan: MissionPlan, spec: Px4VehicleSpec) -> tuple[float, flo
     parameters, so the home is rounded to float32 (up to 0.21 m north at 52.5 deg N; Example 2's
     PX4 starts were measured off by exactly that, docs/SITL.md)."""
     assert plan.frame is not None
-    e, n, _ = plan.frame.geodetic_to_enu(float(np.float32(spec.home_lat_deg)), float(np.float32(spec.home_lon_deg)),
-                                         spec.home_alt_amsl_m)
+    e, n, _ = plan.frame.geodetic_to_enu(
+        float(np.float32(spec.home_lat_deg)), float(np.float32(spec.home_lon_deg)), spec.home_alt_amsl_m
+    )
     return float(e), float(n)
 
 
@@ -384,13 +432,20 @@ def _check_sih_starts(plan: MissionPlan, specs: Sequence[Px4VehicleSpec]) -> Non
                     f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]",
                     f"on PX4 SITL {name_b}'s disc would overlap {name_a}'s at the start: SIH keeps each "
                     f"home in float32 (SIH_LOC_LAT0/LON0), which puts their centres {d:.3f} m apart "
-                    f"against a radii sum of {r_a + r_b:.3f} m; space the starts a few decimetres more")
+                    f"against a radii sum of {r_a + r_b:.3f} m; space the starts a few decimetres more",
+                )
 
 
-def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path | None, log_dir: Path | None,
-                    gcs_port: int | None = 14550,
-                    relayed: frozenset[str] = frozenset(),
-                    names: Collection[str] | None = None) -> tuple[Px4Fleet, list[LinkCutRelay]]:
+def fleet_from_plan(
+    plan: MissionPlan,
+    install: Px4Install,
+    *,
+    truth_csv: Path | None,
+    log_dir: Path | None,
+    gcs_port: int | None = 14550,
+    relayed: frozenset[str] = frozenset(),
+    names: Collection[str] | None = None,
+) -> tuple[Px4Fleet, list[LinkCutRelay]]:
     """The `Px4Fleet` of every vehicle of a resolved mission, and the link relays its faults need.
 
     Vehicles named in `relayed` (``S1-0``) get a relay too, without a schedule, for a caller to
@@ -412,8 +467,11 @@ def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path |
         base = f"swarms[{swarm_names.index(v.swarm)}].vehicles[{v.index}]"
         instance = int(v.global_index)
         if v.system_id != instance + 1:
-            raise ConfigError(f"{base}.system_id", f"PX4 SITL gives instance {instance} system id {instance + 1} "
-                                                   f"(its startup script sets MAV_SYS_ID), not {v.system_id}")
+            raise ConfigError(
+                f"{base}.system_id",
+                f"PX4 SITL gives instance {instance} system id {instance + 1} "
+                f"(its startup script sets MAV_SYS_ID), not {v.system_id}",
+            )
         host = v.url.split(":")[1] if v.url.count(":") >= 2 else ""
         if not v.url.startswith("udpin:") or v.port is None or host not in ("127.0.0.1", "localhost", "0.0.0.0"):
             raise ConfigError(f"{base}.url", f"PX4 SITL sends to 127.0.0.1: give udpin:127.0.0.1:PORT, got {v.url!r}")
@@ -422,8 +480,11 @@ def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path |
             if value is None:
                 continue
             if knob not in PX4_FAULTS:
-                raise ConfigError(f"{base}.faults.{knob}", "a knob of the built-in simulator only; on real PX4 "
-                                                          f"the backend offers {', '.join(sorted(PX4_FAULTS))}")
+                raise ConfigError(
+                    f"{base}.faults.{knob}",
+                    "a knob of the built-in simulator only; on real PX4 "
+                    f"the backend offers {', '.join(sorted(PX4_FAULTS))}",
+                )
         if v.faults.get("refuse_arm"):
             params["COM_ARM_ODID"] = 2
         lat, lon, _ = (float(x) for x in frame.enu_to_geodetic([float(v.start_enu_m[0]), float(v.start_enu_m[1]), 0.0]))
@@ -431,23 +492,38 @@ def fleet_from_plan(plan: MissionPlan, install: Px4Install, *, truth_csv: Path |
         name = f"{v.swarm}-{v.index}"
         if v.faults.get("link_cut_at_s") is not None or name in relayed:
             cut_at_s = v.faults.get("link_cut_at_s")
-            relay = LinkCutRelay(planner_port=int(v.port), autopilot_address=("127.0.0.1", OFFBOARD_LOCAL_BASE + instance),
-                                 cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
-                                 cut_for_s=v.faults.get("link_cut_for_s"), name=name)
+            relay = LinkCutRelay(
+                planner_port=int(v.port),
+                autopilot_address=("127.0.0.1", OFFBOARD_LOCAL_BASE + instance),
+                cut_at_s=math.inf if cut_at_s is None else float(cut_at_s),
+                cut_for_s=v.faults.get("link_cut_for_s"),
+                name=name,
+            )
             relays.append(relay)
             remote_port = relay.relay_port
-        specs.append(Px4VehicleSpec(
-            name=name, instance=instance, home_lat_deg=lat, home_lon_deg=lon,
-            home_alt_amsl_m=float(frame.origin.alt_amsl_m), offboard_remote_port=remote_port,
-            icao_address=int(v.icao_address), params=params,
-        ))
+        specs.append(
+            Px4VehicleSpec(
+                name=name,
+                instance=instance,
+                home_lat_deg=lat,
+                home_lon_deg=lon,
+                home_alt_amsl_m=float(frame.origin.alt_amsl_m),
+                offboard_remote_port=remote_port,
+                icao_address=int(v.icao_address),
+                params=params,
+            )
+        )
     _check_sih_starts(plan, specs)
-    traffic = TrafficSettings(range_m=float(knobs.get("adsb_range_m", DEFAULT_ADSB_RANGE_M)),
-                              rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)))
+    traffic = TrafficSettings(
+        range_m=float(knobs.get("adsb_range_m", DEFAULT_ADSB_RANGE_M)),
+        rate_hz=float(knobs.get("adsb_rate_hz", DEFAULT_ADSB_RATE_HZ)),
+    )
     for knob in ("adsb_pos_noise_m", "adsb_loss", "physics_rate_hz", "telemetry_rate_hz", "seed", "faults"):
         if knob in knobs and knob != "faults":
-            raise ConfigError(f"sitl.{knob}", "a knob of the built-in simulator only (PX4 runs its own physics "
-                                              "and telemetry rates)")
-    fleet = Px4Fleet(install, specs, gcs_port=knobs.get("gcs_port", gcs_port), truth_csv=truth_csv,
-                     traffic=traffic, log_dir=log_dir)
+            raise ConfigError(
+                f"sitl.{knob}", "a knob of the built-in simulator only (PX4 runs its own physics and telemetry rates)"
+            )
+    fleet = Px4Fleet(
+        install, specs, gcs_port=knobs.get("gcs_port", gcs_port), truth_csv=truth_csv, traffic=traffic, log_dir=log_dir
+    )
     return fleet, relays

@@ -114,9 +114,11 @@ class TruthMonitor(BackgroundWorker):
             except OSError as exc:
                 sock.close()
                 self.stop()
-                raise ConfigError(f"vehicles ({spec.name})",
-                                  f"UDP port {spec.display_port} (PX4's SIH display link of instance "
-                                  f"{spec.instance}) is taken: {exc}") from exc
+                raise ConfigError(
+                    f"vehicles ({spec.name})",
+                    f"UDP port {spec.display_port} (PX4's SIH display link of instance "
+                    f"{spec.instance}) is taken: {exc}",
+                ) from exc
             sock.setblocking(False)
             parser = mavlink2.MAVLink(None, srcSystem=self.SYSTEM_ID, srcComponent=1)
             parser.robust_parsing = True
@@ -135,8 +137,16 @@ class TruthMonitor(BackgroundWorker):
         out = []
         with self._lock:
             for w in self._watched:
-                missing = [what for what, ok in (("heartbeat", w.heartbeat is not None), ("GPS fix", w.gps_fix >= 3),
-                                                 ("home", w.home), ("ground truth", w.truth is not None)) if not ok]
+                missing = [
+                    what
+                    for what, ok in (
+                        ("heartbeat", w.heartbeat is not None),
+                        ("GPS fix", w.gps_fix >= 3),
+                        ("home", w.home),
+                        ("ground truth", w.truth is not None),
+                    )
+                    if not ok
+                ]
                 if missing:
                     out.append(f"{w.spec.name} (instance {w.spec.instance}): no {', '.join(missing)}")
         return out
@@ -151,15 +161,21 @@ class TruthMonitor(BackgroundWorker):
         """Each vehicle's latest truth sample (by name), for samples younger than TRUTH_MAX_AGE_S."""
         now_s = time.monotonic()
         with self._lock:
-            return {w.spec.name: w.truth for w in self._watched
-                    if w.truth is not None and now_s - w.truth.received_s <= TRUTH_MAX_AGE_S}
+            return {
+                w.spec.name: w.truth
+                for w in self._watched
+                if w.truth is not None and now_s - w.truth.received_s <= TRUTH_MAX_AGE_S
+            }
 
     def latest_estimates(self) -> dict[str, TruthSample]:
         """Each vehicle's latest own navigation solution (GLOBAL_POSITION_INT), by name, if fresh."""
         now_s = time.monotonic()
         with self._lock:
-            return {w.spec.name: w.estimate for w in self._watched
-                    if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S}
+            return {
+                w.spec.name: w.estimate
+                for w in self._watched
+                if w.estimate is not None and now_s - w.estimate.received_s <= TRUTH_MAX_AGE_S
+            }
 
     def _run(self) -> None:
         sel = selectors.DefaultSelector()
@@ -202,13 +218,21 @@ class TruthMonitor(BackgroundWorker):
                 for msg in messages:
                     kind = msg.get_type()
                     if kind == "HIL_STATE_QUATERNION":
-                        w.truth = TruthSample(received_s=now_s, lat_deg=msg.lat / E7, lon_deg=msg.lon / E7,
-                                              alt_amsl_m=msg.alt / 1000.0,
-                                              vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+                        w.truth = TruthSample(
+                            received_s=now_s,
+                            lat_deg=msg.lat / E7,
+                            lon_deg=msg.lon / E7,
+                            alt_amsl_m=msg.alt / 1000.0,
+                            vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+                        )
                     elif kind == "GLOBAL_POSITION_INT":
-                        w.estimate = TruthSample(received_s=now_s, lat_deg=msg.lat / E7, lon_deg=msg.lon / E7,
-                                                 alt_amsl_m=msg.alt / 1000.0,
-                                                 vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0))
+                        w.estimate = TruthSample(
+                            received_s=now_s,
+                            lat_deg=msg.lat / E7,
+                            lon_deg=msg.lon / E7,
+                            alt_amsl_m=msg.alt / 1000.0,
+                            vel_ned_m_s=(msg.vx / 100.0, msg.vy / 100.0, msg.vz / 100.0),
+                        )
                     elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                         w.heartbeat = msg
                     elif kind == "GPS_RAW_INT":
@@ -225,13 +249,35 @@ class TruthMonitor(BackgroundWorker):
             w.last_request_s = now_s
             sid = w.spec.system_id
             for msg in (
-                mavlink2.MAVLink_command_long_message(sid, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                      mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
-                                                      1e6 / ESTIMATE_RATE_HZ, 0, 0, 0, 0, 0),
-                mavlink2.MAVLink_command_long_message(sid, 1, mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 0,
-                                                      mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT, 1e6, 0, 0, 0, 0, 0),
-                mavlink2.MAVLink_command_long_message(sid, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                      mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0),
+                mavlink2.MAVLink_command_long_message(
+                    sid,
+                    1,
+                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT,
+                    1e6 / ESTIMATE_RATE_HZ,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                ),
+                mavlink2.MAVLink_command_long_message(
+                    sid,
+                    1,
+                    mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    mavlink2.MAVLINK_MSG_ID_GPS_RAW_INT,
+                    1e6,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                ),
+                mavlink2.MAVLink_command_long_message(
+                    sid, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0, mavlink2.MAVLINK_MSG_ID_HOME_POSITION, 0, 0, 0, 0, 0, 0
+                ),
             ):
                 try:
                     w.sock.sendto(msg.pack(w.parser), ("127.0.0.1", SIH_DISPLAY_LOCAL_BASE + w.spec.instance))
@@ -243,8 +289,19 @@ class TruthMonitor(BackgroundWorker):
             if w.heartbeat is None or now_s - w.last_heartbeat_poll_s < 1.0 / HEARTBEAT_POLL_HZ:
                 continue
             w.last_heartbeat_poll_s = now_s
-            msg = mavlink2.MAVLink_command_long_message(w.spec.system_id, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                        mavlink2.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0)
+            msg = mavlink2.MAVLink_command_long_message(
+                w.spec.system_id,
+                1,
+                mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                0,
+                mavlink2.MAVLINK_MSG_ID_HEARTBEAT,
+                0,
+                0,
+                0,
+                0,
+                0,
+                0,
+            )
             try:
                 w.sock.sendto(msg.pack(w.parser), ("127.0.0.1", SIH_DISPLAY_LOCAL_BASE + w.spec.instance))
             except OSError:
@@ -265,8 +322,15 @@ class TruthMonitor(BackgroundWorker):
                 if w.heartbeat is not None:
                     mode = decode_custom_mode(int(w.heartbeat.custom_mode)).name
                     armed = bool(w.heartbeat.base_mode & ARMED_FLAG)
-                rows.append(TruthRow(w.spec.system_id, tr, mode, armed,
-                                     (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m)))
+                rows.append(
+                    TruthRow(
+                        w.spec.system_id,
+                        tr,
+                        mode,
+                        armed,
+                        (w.spec.home_lat_deg, w.spec.home_lon_deg, w.spec.home_alt_amsl_m),
+                    )
+                )
         return rows
 
 
@@ -274,8 +338,15 @@ class TruthMonitor(BackgroundWorker):
 class TrafficSource(BackgroundWorker):
     """Each aircraft's ADS-B receiver: reports of the others, sent to its payload link (a thread)."""
 
-    def __init__(self, vehicles: Sequence[Px4VehicleSpec], monitor: TruthMonitor, settings: TrafficSettings,
-                 *, system_id: int | None = None, peers: Sequence[TrafficPeers] = ()) -> None:
+    def __init__(
+        self,
+        vehicles: Sequence[Px4VehicleSpec],
+        monitor: TruthMonitor,
+        settings: TrafficSettings,
+        *,
+        system_id: int | None = None,
+        peers: Sequence[TrafficPeers] = (),
+    ) -> None:
         super().__init__()
         self.vehicles = tuple(vehicles)
         self.monitor = monitor
@@ -284,7 +355,9 @@ class TrafficSource(BackgroundWorker):
         """Other fleets' vehicles the receivers hear too (a mixed mission)."""
         used = {v.system_id for v in vehicles} | {v.system_id for p in self.peers for v in p.vehicles}
         # The receivers' own id: never one of the vehicles' (PX4 forwards what its payload link hears).
-        self.system_id = system_id or next(i for i in range(254, 0, -1) if i not in used and i != TruthMonitor.SYSTEM_ID)
+        self.system_id = system_id or next(
+            i for i in range(254, 0, -1) if i not in used and i != TruthMonitor.SYSTEM_ID
+        )
         self.sent = 0
         self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._sock.bind(("127.0.0.1", 0))
@@ -303,7 +376,7 @@ class TrafficSource(BackgroundWorker):
 
     def _run(self) -> None:
         period_s = 1.0 / self.settings.rate_hz
-        range_sq = self.settings.range_m ** 2
+        range_sq = self.settings.range_m**2
         next_s = time.monotonic()
         while not self._stop.wait(max(0.0, next_s - time.monotonic())):
             next_s += period_s

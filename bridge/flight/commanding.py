@@ -38,13 +38,17 @@ class Commanding(FlightParts):
 
     def _stream_hover(self, own: OwnVehicle) -> None:
         """Stream a hover for `HOVER_SETPOINT_LIFE_S`, a fresh altitude hold after it."""
-        own.link.set_stream_setpoint(self._hover_setpoint(own), expires_s=self.clock() + HOVER_SETPOINT_LIFE_S,
-                                     hold=partial(self._hover_setpoint, own))
+        own.link.set_stream_setpoint(
+            self._hover_setpoint(own),
+            expires_s=self.clock() + HOVER_SETPOINT_LIFE_S,
+            hold=partial(self._hover_setpoint, own),
+        )
 
     def _ground_setpoint(self, own: OwnVehicle) -> codecs.PositionTargetLocalNed:
         """Zero velocity in every axis: an armed vehicle in OFFBOARD on the ground stays there."""
-        return codecs.velocity_setpoint(np.zeros(3), target_system=own.target.system_id,
-                                        target_component=own.link.component_id)
+        return codecs.velocity_setpoint(
+            np.zeros(3), target_system=own.target.system_id, target_component=own.link.component_id
+        )
 
     def _velocity_setpoint(self, own: OwnVehicle, vel_enu_m_s: np.ndarray) -> codecs.PositionTargetLocalNed:
         alt_m = self._alt_amsl_m(own)
@@ -54,14 +58,17 @@ class Commanding(FlightParts):
         vz = 0.0
         if alt_m is not None:
             vz = codecs.altitude_hold_vz_ned_m_s(
-                alt_m, self.mission.target_alt_amsl_m,
-                gain_per_s=self.settings.alt_gain_per_s, max_speed_m_s=self.settings.max_climb_m_s,
+                alt_m,
+                self.mission.target_alt_amsl_m,
+                gain_per_s=self.settings.alt_gain_per_s,
+                max_speed_m_s=self.settings.max_climb_m_s,
             )
         assert own.frame is not None
         vel_enu = np.array([float(vel_enu_m_s[0]), float(vel_enu_m_s[1]), -vz])
         vel_ned = own.frame.mission_enu_vel_to_local_ned(vel_enu)
-        return codecs.velocity_setpoint(vel_ned, target_system=own.target.system_id,
-                                        target_component=own.link.component_id)
+        return codecs.velocity_setpoint(
+            vel_ned, target_system=own.target.system_id, target_component=own.link.component_id
+        )
 
     def _checked(self, own: OwnVehicle, cmd: codecs.CommandLong, what: str, *, by_policy: bool = False) -> bool:
         """Send `cmd` and check its ACK; True when accepted.
@@ -70,8 +77,9 @@ class Commanding(FlightParts):
         ``on_command_refused`` is "continue": then the vehicle is left out and False returned.
         """
         try:
-            own.link.command_checked(cmd, timeout_s=self.settings.command_timeout_s,
-                                     retries=self.settings.command_retries, what=what)
+            own.link.command_checked(
+                cmd, timeout_s=self.settings.command_timeout_s, retries=self.settings.command_retries, what=what
+            )
         except CommandRejectedError as exc:
             self._event("error", f"{own.target.name} refused {what}: {exc.result}")
             if not by_policy or self.mission.on_command_refused == "hold_all":
@@ -90,20 +98,35 @@ class Commanding(FlightParts):
         hb = own.link.latest("heartbeat")
         try:
             if in_air:
-                own.link.command(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
-                                 retries=self.settings.command_retries, what="HOLD")
+                own.link.command(
+                    own.autopilot.set_hold(),
+                    timeout_s=self.settings.command_timeout_s,
+                    retries=self.settings.command_retries,
+                    what="HOLD",
+                )
             elif hb is not None and hb.value.armed:
-                own.link.command(own.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
-                                 retries=self.settings.command_retries, what="disarm")
+                own.link.command(
+                    own.autopilot.disarm(),
+                    timeout_s=self.settings.command_timeout_s,
+                    retries=self.settings.command_retries,
+                    what="disarm",
+                )
             if not in_air and own.offboard_on_ground:
-                own.link.command(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
-                                 retries=self.settings.command_retries, what="HOLD")
+                own.link.command(
+                    own.autopilot.set_hold(),
+                    timeout_s=self.settings.command_timeout_s,
+                    retries=self.settings.command_retries,
+                    what="HOLD",
+                )
         except LinkTimeoutError as exc:
             self._event("error", f"{own.target.name}: could not be secured: {exc}")
         own.state = VehicleState.FAILED
         self.report.refused.append(own.target.name)
-        self._event("warning", f"{own.target.name} left out of the mission after refusing {what} "
-                               f"(on_command_refused: continue); the others go on and avoid it")
+        self._event(
+            "warning",
+            f"{own.target.name} left out of the mission after refusing {what} "
+            f"(on_command_refused: continue); the others go on and avoid it",
+        )
         if all(o.state == VehicleState.FAILED for o in self._own):
             raise CommandRejectedError(own.target.name, what, "every vehicle of the swarm refused or was left out")
 

@@ -19,8 +19,13 @@ SPEED_MARGIN_WINDOW_S = 1.0
 #: A foreign track reported below this altitude above the origin is on the ground, m.
 LANDED_TRACK_ALT_M = 1.0
 #: Traffic reports' filter: a transponder's GNSS position, noise measured over the same window.
-TRACK_FILTER = FilterParams(prior_pos_sigma_m=1.0, prior_vel_sigma_m_s=0.5, noise_window=20,
-                            vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S, vel_bias_tau_s=VEL_BIAS_TAU_S)
+TRACK_FILTER = FilterParams(
+    prior_pos_sigma_m=1.0,
+    prior_vel_sigma_m_s=0.5,
+    noise_window=20,
+    vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S,
+    vel_bias_tau_s=VEL_BIAS_TAU_S,
+)
 #: Traffic positions remembered (`SwarmFlight._traffic_enu_m`): a few ticks of every aircraft.
 TRAFFIC_ENU_MEMO = 256
 #: Each own vehicle is asked for a TIMESYNC round trip this often (the link latency), s.

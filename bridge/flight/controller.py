@@ -105,6 +105,7 @@ LOG = logging.getLogger(__name__)
 
 Clock = Callable[[], float]
 
+
 # --- the controller ------------------------------------------------------------------------
 class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing, StatusReporting):
     """Fly one swarm (see the module docstring)."""
@@ -143,8 +144,9 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self.params = replace(mission.avoidance, dt_s=self.period_s)
         # A velocity setpoint is good for about one ORCA horizon or two control periods, whichever
         # is shorter, and at least until the next step's setpoint can arrive.
-        self.setpoint_life_s = max(min(self.params.tau_s, 2.0 * self.period_s),
-                                   MIN_SETPOINT_LIFE_PERIODS * self.period_s)
+        self.setpoint_life_s = max(
+            min(self.params.tau_s, 2.0 * self.period_s), MIN_SETPOINT_LIFE_PERIODS * self.period_s
+        )
         self.report.setpoint_life_s = self.setpoint_life_s
         self._stalled = False
         """The `stall_step_at_s` test hook has fired."""
@@ -262,8 +264,9 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                         own.link.send_timesync()
                 active = [o for o in self._own if o.state == VehicleState.ACTIVE]
                 if not active and not any(o.state == VehicleState.REJOINING for o in self._own):
-                    raise LinkTimeoutError(f"telemetry of every vehicle of swarm {self.mission.own}",
-                                           self.settings.stale_after_s)
+                    raise LinkTimeoutError(
+                        f"telemetry of every vehicle of swarm {self.mission.own}", self.settings.stale_after_s
+                    )
                 if active:
                     try:
                         converged = self._plan_and_command(active, now_s)
@@ -307,10 +310,12 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             return
         typical_s = float(np.median(self._step_times_s[-window:]))
         if typical_s > self.setpoint_life_s:
-            text = (f"swarm {self.mission.own}: the planner fell behind in flight: its last {window} steps took "
-                    f"{typical_s * 1e3:.0f} ms (median), longer than a setpoint lives "
-                    f"({self.setpoint_life_s * 1e3:.0f} ms; control period {self.period_s * 1e3:.0f} ms): "
-                    "the machine is overloaded; vehicles held")
+            text = (
+                f"swarm {self.mission.own}: the planner fell behind in flight: its last {window} steps took "
+                f"{typical_s * 1e3:.0f} ms (median), longer than a setpoint lives "
+                f"({self.setpoint_life_s * 1e3:.0f} ms; control period {self.period_s * 1e3:.0f} ms): "
+                "the machine is overloaded; vehicles held"
+            )
             self._event("error", text)
             self.report.outcome = f"stopped: {text}"
             raise SwarmcoverError(text)
@@ -323,8 +328,10 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         for own in active:
             self._stream_hover(own)
         if self._planner_failures >= self.settings.max_planner_failures:
-            raise SwarmcoverError(f"swarm {self.mission.own}: the planner failed {self._planner_failures} "
-                                  f"steps in a row ({type(exc).__name__}: {exc}); vehicles held") from exc
+            raise SwarmcoverError(
+                f"swarm {self.mission.own}: the planner failed {self._planner_failures} "
+                f"steps in a row ({type(exc).__name__}: {exc}); vehicles held"
+            ) from exc
 
     def _update_own(self, now_s: float) -> None:
         """Freshness of every own vehicle: stale ones are held, recovered ones rejoin."""
@@ -349,12 +356,18 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                 own.link.set_stream_setpoint(None)
                 if self.mission.on_vehicle_lost == "hold":
                     self._send_hold_unchecked(own, now_s)
-                    self._event("warning", f"{own.target.name} stale (no telemetry for "
-                                           f"{self.settings.stale_after_s:.1f} s): HOLD sent, avoided")
+                    self._event(
+                        "warning",
+                        f"{own.target.name} stale (no telemetry for "
+                        f"{self.settings.stale_after_s:.1f} s): HOLD sent, avoided",
+                    )
                 else:
-                    self._event("warning", f"{own.target.name} stale (no telemetry for "
-                                           f"{self.settings.stale_after_s:.1f} s): setpoints stopped, left to "
-                                           f"its offboard-loss action, avoided")
+                    self._event(
+                        "warning",
+                        f"{own.target.name} stale (no telemetry for "
+                        f"{self.settings.stale_after_s:.1f} s): setpoints stopped, left to "
+                        f"its offboard-loss action, avoided",
+                    )
             elif own.state == VehicleState.STALE:
                 if fresh:
                     own.fresh_since_s = own.fresh_since_s or now_s
@@ -363,7 +376,8 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                 else:
                     own.fresh_since_s = None
                     if self.mission.on_vehicle_lost == "hold" and (
-                            own.hold_sent_s is None or now_s - own.hold_sent_s >= 1.0):
+                        own.hold_sent_s is None or now_s - own.hold_sent_s >= 1.0
+                    ):
                         self._send_hold_unchecked(own, now_s)  # repeat: the link may come back
             elif own.state == VehicleState.REJOINING:
                 assert own.streaming_since_s is not None
@@ -409,8 +423,11 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                 return pos, vel  # the filter predicts on; its uncertainty (and so the margin) grows
         if own.kf.resets != resets:
             self.report.filter_resets += 1
-            self._event("warning", f"{own.target.name}: position jumped beyond its noise "
-                                   f"{own.kf.params.reset_after} samples in a row; filter restarted there")
+            self._event(
+                "warning",
+                f"{own.target.name}: position jumped beyond its noise "
+                f"{own.kf.params.reset_after} samples in a row; filter restarted there",
+            )
         est = own.kf.estimate(t_s)
         own.last_pos_enu_m = est.pos_m
         own.last_pos_sample = PositionSample(est.pos_m, t_s, local.value.time_boot_s)
@@ -431,11 +448,15 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         own.link.set_stream_setpoint(None)
         own.state = VehicleState.FAILED
         what = "disarmed" if not armed else f"left OFFBOARD for {own.autopilot.mode_name(hb.value)}"
-        self._event("warning", f"{own.target.name}: the autopilot {what} on its own; no longer commanded, "
-                               f"avoided where it is")
+        self._event(
+            "warning", f"{own.target.name}: the autopilot {what} on its own; no longer commanded, avoided where it is"
+        )
         if all(o.state == VehicleState.FAILED for o in self._own):
-            raise CommandRejectedError(own.target.name, "OFFBOARD", f"every vehicle of swarm {self.mission.own} "
-                                                                    f"was taken over by its autopilot")
+            raise CommandRejectedError(
+                own.target.name,
+                "OFFBOARD",
+                f"every vehicle of swarm {self.mission.own} was taken over by its autopilot",
+            )
         return True
 
     def _rejoin(self, own: OwnVehicle, now_s: float) -> None:
@@ -490,9 +511,11 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         # Beyond what the positions' own noise makes of a 1-s difference, so a noisy GNSS is left
         # to the filter's margin and only an estimator in error counts.
         inconsistency_m_s = max(o.estimator_error_m_s() for o in active)
-        own_params = replace(self.mission.own_params, safety_margin_m=self._margin_m(
-            self.mission.own, now_s, age_s, speed_m_s=own_speed_m_s, sigma_m=sigma_m)
-            + self._inconsistency_margin_m(now_s, inconsistency_m_s))
+        own_params = replace(
+            self.mission.own_params,
+            safety_margin_m=self._margin_m(self.mission.own, now_s, age_s, speed_m_s=own_speed_m_s, sigma_m=sigma_m)
+            + self._inconsistency_margin_m(now_s, inconsistency_m_s),
+        )
         prev_margin = self.report.margin_max_m
         self.report.margin_max_m = max(prev_margin or 0.0, own_params.safety_margin_m)
         # Where the vehicles are now, by their filters (predicted past the telemetry's age).
@@ -506,8 +529,12 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             velocities.append(vel)
         t0 = time.perf_counter()
         stall_at_s = self.settings.stall_step_at_s
-        if (stall_at_s is not None and not self._stalled and self._flight_start_s is not None
-                and now_s - self._flight_start_s >= stall_at_s):
+        if (
+            stall_at_s is not None
+            and not self._stalled
+            and self._flight_start_s is not None
+            and now_s - self._flight_start_s >= stall_at_s
+        ):
             # Test hook (FlightSettings.stall_step_at_s): this step hangs like a compiling or
             # swapped-out planner; the setpoints streamed meanwhile must expire into holds.
             self._stalled = True
@@ -516,8 +543,16 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         slow_from_s = self.settings.slow_steps_from_s
         if slow_from_s is not None and self._flight_start_s is not None and now_s - self._flight_start_s >= slow_from_s:
             self.stop_event.wait(self.settings.slow_step_s)  # test hook (FlightSettings.slow_steps_from_s)
-        step = plan_step(positions, velocities, swarms, self.mission.area, density=self.mission.density,
-                         params=self._step_params(), plan_for=[0], free_space=self.mission.free_space)
+        step = plan_step(
+            positions,
+            velocities,
+            swarms,
+            self.mission.area,
+            density=self.mission.density,
+            params=self._step_params(),
+            plan_for=[0],
+            free_space=self.mission.free_space,
+        )
         self._plan_times_s.append(time.perf_counter() - t0)
         self.report.steps += 1
         vel_cmd = np.asarray(step.velocities_enu_m_s[0], dtype=float)
@@ -537,8 +572,10 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             for k, own in enumerate(active):
                 if not in_free[k] and own.target.name not in self._outside_warned:
                     self._outside_warned.add(own.target.name)
-                    self._event("warning", f"{own.target.name} in a no-fly zone or outside the area: "
-                                           "flying it out by the nearest way")
+                    self._event(
+                        "warning",
+                        f"{own.target.name} in a no-fly zone or outside the area: flying it out by the nearest way",
+                    )
             inside = np.ones_like(inside)
         # Good from the step's telemetry snapshot (`now_s`, not each report's receive time, which is
         # up to a telemetry period older and would expire healthy steps) for `setpoint_life_s`.
@@ -555,9 +592,13 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
                     self._outside_warned.add(own.target.name)
                     self._event("warning", f"{own.target.name} outside the area: flying it back")
             own.last_cmd_enu_m_s = np.array(vel, dtype=float)
-            own.link.set_stream_setpoint(self._velocity_setpoint(own, vel), expires_s=expires_s,
-                                         hold=partial(self._hover_setpoint, own),
-                                         telemetry_s=own.last_sample_s, step_s=now_s)
+            own.link.set_stream_setpoint(
+                self._velocity_setpoint(own, vel),
+                expires_s=expires_s,
+                hold=partial(self._hover_setpoint, own),
+                telemetry_s=own.last_sample_s,
+                step_s=now_s,
+            )
         if self._streamer is not None:
             self._streamer.kick()  # on the wire now, not at the streamer's next period
 
@@ -566,8 +607,9 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         if clearance is not None:
             prev = self.report.min_clearance_telemetry_m
             self.report.min_clearance_telemetry_m = clearance if prev is None else min(prev, clearance)
-        self._note_step(now_s, step=step, positions=positions[0], clearance=clearance,
-                        vehicles=[o.target.name for o in active])
+        self._note_step(
+            now_s, step=step, positions=positions[0], clearance=clearance, vehicles=[o.target.name for o in active]
+        )
         return self._converged(now_s)
 
     def _converged(self, now_s: float) -> bool:
@@ -582,13 +624,19 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         window_s = self.settings.converge_hold_s
         # Hysteresis: calm is entered below the radius fraction and only left
         # above `converge_exit_fraction`, so one noisy sample does not restart the hold.
-        fraction = (self.settings.converge_exit_fraction if self._calm_since_s is not None
-                    else self.settings.converge_radius_fraction)
+        fraction = (
+            self.settings.converge_exit_fraction
+            if self._calm_since_s is not None
+            else self.settings.converge_radius_fraction
+        )
         radius_m = fraction * min(s.radius_m for s in self.mission.swarms)
         with self._tracks_lock:
             views = self.tracks.views(now_s)
-        samples = {f"own:{o.target.name}": o.last_pos_enu_m for o in self._own
-                   if o.state == VehicleState.ACTIVE and o.last_pos_enu_m is not None}
+        samples = {
+            f"own:{o.target.name}": o.last_pos_enu_m
+            for o in self._own
+            if o.state == VehicleState.ACTIVE and o.last_pos_enu_m is not None
+        }
         samples.update({f"track:{v.key}": np.asarray(v.pos_enu_m, dtype=float) for v in views if not v.stale})
         calm = True
         for key, pos in samples.items():

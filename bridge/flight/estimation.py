@@ -86,8 +86,14 @@ class FilterParams:
     """Correlation time of that bias, s."""
 
     def __post_init__(self) -> None:
-        positive = (self.accel_psd_m2_s3, self.prior_pos_sigma_m, self.prior_vel_sigma_m_s,
-                    self.min_pos_sigma_m, self.min_vel_sigma_m_s, self.vel_bias_tau_s)
+        positive = (
+            self.accel_psd_m2_s3,
+            self.prior_pos_sigma_m,
+            self.prior_vel_sigma_m_s,
+            self.min_pos_sigma_m,
+            self.min_vel_sigma_m_s,
+            self.vel_bias_tau_s,
+        )
         if not all(v > 0.0 and math.isfinite(v) for v in positive):
             raise ValueError("filter noise parameters must be positive and finite")
         if not (self.vel_bias_sigma_m_s >= 0.0 and math.isfinite(self.vel_bias_sigma_m_s)):
@@ -135,8 +141,8 @@ class CvFilter:
         self._dim = 3 if self.params.vel_bias_sigma_m_s > 0.0 else 2
         self.x = np.zeros((self.params.axes, self._dim))
         self.P = np.zeros((self._dim, self._dim))
-        self._r_pos = self.params.prior_pos_sigma_m ** 2
-        self._r_vel = self.params.prior_vel_sigma_m_s ** 2
+        self._r_pos = self.params.prior_pos_sigma_m**2
+        self._r_vel = self.params.prior_vel_sigma_m_s**2
 
     # --- measurements ------------------------------------------------------------------------
     @property
@@ -152,8 +158,12 @@ class CvFilter:
     def vel_noise_m_s(self) -> float:
         return math.sqrt(self._r_vel)
 
-    def update(self, t_s: float, pos_m: NDArray[np.float64] | tuple[float, ...] | float,
-               vel_m_s: NDArray[np.float64] | tuple[float, ...] | float | None = None) -> bool:
+    def update(
+        self,
+        t_s: float,
+        pos_m: NDArray[np.float64] | tuple[float, ...] | float,
+        vel_m_s: NDArray[np.float64] | tuple[float, ...] | float | None = None,
+    ) -> bool:
         """Take one sample measured at `t_s`; False when the gate rejected it (or it is older
         than the last accepted sample)."""
         n = self.params.axes
@@ -168,13 +178,13 @@ class CvFilter:
         if t_s < self.t_s:
             return False  # reordered by the link: the filter has moved past it
         x, P = self._predicted(t_s)
-        h_pos = [1.0, 0.0, 0.0][:self._dim]
+        h_pos = [1.0, 0.0, 0.0][: self._dim]
         if z_v is None:
             H = np.array([h_pos])
             R = np.array([[self._r_pos]])
             z = z_p[:, None]
         else:
-            H = np.array([h_pos, [0.0, 1.0, 1.0][:self._dim]])  # z_v = v (+ b)
+            H = np.array([h_pos, [0.0, 1.0, 1.0][: self._dim]])  # z_v = v (+ b)
             R = np.diag([self._r_pos, self._r_vel])
             z = np.stack([z_p, z_v], axis=1)
         S = H @ P @ H.T + R
@@ -201,8 +211,9 @@ class CvFilter:
         self._match_noise(nu, P, H)
         return True
 
-    def _start(self, t_s: float, z_p: NDArray[np.float64], z_v: NDArray[np.float64] | None, *,
-               keep_noise: bool = False) -> None:
+    def _start(
+        self, t_s: float, z_p: NDArray[np.float64], z_v: NDArray[np.float64] | None, *, keep_noise: bool = False
+    ) -> None:
         self.t_s = t_s
         columns = [z_p, z_v if z_v is not None else np.zeros_like(z_p)]
         vel_var = self._r_vel if z_v is not None else 25.0  # unknown velocity: +-5 m/s
@@ -210,12 +221,16 @@ class CvFilter:
             self.P = np.diag([self._r_pos, vel_var])
         else:
             # v = z_v - b with b unknown (its stationary variance): v and b anti-correlated.
-            bias_var = self.params.vel_bias_sigma_m_s ** 2
+            bias_var = self.params.vel_bias_sigma_m_s**2
             columns.append(np.zeros_like(z_p))
             cross = -bias_var if z_v is not None else 0.0
-            self.P = np.array([[self._r_pos, 0.0, 0.0],
-                               [0.0, vel_var + (bias_var if z_v is not None else 0.0), cross],
-                               [0.0, cross, bias_var]])
+            self.P = np.array(
+                [
+                    [self._r_pos, 0.0, 0.0],
+                    [0.0, vel_var + (bias_var if z_v is not None else 0.0), cross],
+                    [0.0, cross, bias_var],
+                ]
+            )
         self.x = np.stack(columns, axis=1)
         self._rejected_in_row = 0
         self.accepted += 1
@@ -246,13 +261,13 @@ class CvFilter:
         q = self.params.accel_psd_m2_s3
         if self._dim == 2:
             F = np.array([[1.0, dt], [0.0, 1.0]])
-            Q = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
+            Q = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
         else:
             phi = math.exp(-dt / self.params.vel_bias_tau_s)
             F = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, phi]])
             Q = np.zeros((3, 3))
-            Q[:2, :2] = q * np.array([[dt ** 3 / 3.0, dt ** 2 / 2.0], [dt ** 2 / 2.0, dt]])
-            Q[2, 2] = self.params.vel_bias_sigma_m_s ** 2 * (1.0 - phi * phi)
+            Q[:2, :2] = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+            Q[2, 2] = self.params.vel_bias_sigma_m_s**2 * (1.0 - phi * phi)
         return self.x @ F.T, F @ self.P @ F.T + Q
 
     def estimate(self, t_s: float) -> FilterEstimate:
@@ -260,8 +275,9 @@ class CvFilter:
         if self.t_s is None:
             raise RuntimeError("the filter has no sample yet")
         x, P = self._predicted(t_s)
-        return FilterEstimate(pos_m=x[:, 0].copy(), vel_m_s=x[:, 1].copy(),
-                              pos_sigma_m=math.sqrt(max(0.0, float(P[0, 0]))))
+        return FilterEstimate(
+            pos_m=x[:, 0].copy(), vel_m_s=x[:, 1].copy(), pos_sigma_m=math.sqrt(max(0.0, float(P[0, 0])))
+        )
 
     def position_sigma_m(self, t_s: float) -> float:
         """1-sigma position uncertainty per axis predicted to `t_s`, metres."""
@@ -271,4 +287,4 @@ class CvFilter:
 def _matched(squares: deque[float], predicted_var: float, floor_sigma: float) -> float:
     """Covariance matching with the bias guard described in the module docstring."""
     mean_sq = float(np.mean(squares))
-    return max(mean_sq - predicted_var, 0.5 * mean_sq, floor_sigma ** 2)
+    return max(mean_sq - predicted_var, 0.5 * mean_sq, floor_sigma**2)

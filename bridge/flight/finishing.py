@@ -29,12 +29,17 @@ class Finishing(FlightParts):
 
     def _hold_all(self) -> None:
         """HOLD every own vehicle in the air; its setpoints stream until the HOLD is accepted."""
+
         def hold(own: OwnVehicle) -> None:
             if own.state in (VehicleState.LANDED, VehicleState.FAILED, VehicleState.CONNECTING, VehicleState.READY):
                 return
             try:
-                own.link.command_checked(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
-                                         retries=self.settings.command_retries, what="HOLD")
+                own.link.command_checked(
+                    own.autopilot.set_hold(),
+                    timeout_s=self.settings.command_timeout_s,
+                    retries=self.settings.command_retries,
+                    what="HOLD",
+                )
                 own.state = VehicleState.HOLD
             except (CommandRejectedError, LinkTimeoutError) as exc:
                 self._event("error", f"{own.target.name}: HOLD failed: {exc}")
@@ -50,20 +55,29 @@ class Finishing(FlightParts):
         def land(own: OwnVehicle) -> None:
             if own.state != VehicleState.HOLD:
                 return
-            own.link.command_checked(own.autopilot.land(), timeout_s=self.settings.command_timeout_s,
-                                     retries=self.settings.command_retries, what="LAND")
+            own.link.command_checked(
+                own.autopilot.land(),
+                timeout_s=self.settings.command_timeout_s,
+                retries=self.settings.command_retries,
+                what="LAND",
+            )
             own.state = VehicleState.LANDING
 
             def landed() -> bool:
                 ext = own.link.latest("ext_state")
                 return ext is not None and ext.value.landed_state == MavLandedState.ON_GROUND
+
             own.link.wait_until(landed, what="landing", timeout_s=self.settings.land_timeout_s)
             own.state = VehicleState.LANDED
             hb = own.link.latest("heartbeat")
             if hb is not None and hb.value.armed:
                 try:
-                    own.link.command_checked(own.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
-                                             retries=self.settings.command_retries, what="disarm")
+                    own.link.command_checked(
+                        own.autopilot.disarm(),
+                        timeout_s=self.settings.command_timeout_s,
+                        retries=self.settings.command_retries,
+                        what="disarm",
+                    )
                 except CommandRejectedError:
                     pass  # PX4 auto-disarms after landing; a refusal here is harmless
 
@@ -72,19 +86,31 @@ class Finishing(FlightParts):
 
     def _emergency_hold(self) -> None:
         """After an error: airborne vehicles HOLD, armed vehicles on the ground disarm."""
+
         def secure(own: OwnVehicle) -> None:
             try:
                 if own.state in (VehicleState.ARMED, VehicleState.ARMING):
-                    own.link.command(own.autopilot.disarm(), timeout_s=self.settings.command_timeout_s,
-                                     retries=1, what="disarm")
+                    own.link.command(
+                        own.autopilot.disarm(), timeout_s=self.settings.command_timeout_s, retries=1, what="disarm"
+                    )
                     if own.offboard_on_ground:
                         # Not left in OFFBOARD once its setpoints stop (disarmed on the ground).
-                        own.link.command(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
-                                         retries=1, what="HOLD")
-                elif own.state not in (VehicleState.CONNECTING, VehicleState.READY, VehicleState.LANDED,
-                                       VehicleState.HOLD, VehicleState.FAILED):
-                    own.link.command(own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s,
-                                     retries=self.settings.command_retries, what="HOLD")
+                        own.link.command(
+                            own.autopilot.set_hold(), timeout_s=self.settings.command_timeout_s, retries=1, what="HOLD"
+                        )
+                elif own.state not in (
+                    VehicleState.CONNECTING,
+                    VehicleState.READY,
+                    VehicleState.LANDED,
+                    VehicleState.HOLD,
+                    VehicleState.FAILED,
+                ):
+                    own.link.command(
+                        own.autopilot.set_hold(),
+                        timeout_s=self.settings.command_timeout_s,
+                        retries=self.settings.command_retries,
+                        what="HOLD",
+                    )
                     own.state = VehicleState.HOLD
             except LinkTimeoutError as exc:
                 self._event("error", f"{own.target.name}: could not be secured: {exc}")
@@ -105,8 +131,12 @@ class Finishing(FlightParts):
             self.report.observers[observer.name] = {"received": observer.stats.received, "sent": observer.stats.sent}
         if self._tracking_samples:
             errs = np.array(self._tracking_samples)
-            self.report.tracking_error_m_s = {"median": float(np.median(errs)), "p95": float(np.percentile(errs, 95)),
-                                              "max": float(errs.max()), "samples": int(errs.size)}
+            self.report.tracking_error_m_s = {
+                "median": float(np.median(errs)),
+                "p95": float(np.percentile(errs, 95)),
+                "max": float(errs.max()),
+                "samples": int(errs.size),
+            }
         if self._plan_times_s:
             times = np.array(self._plan_times_s) * 1000.0
             self.report.plan_time_mean_ms = float(times.mean())
@@ -160,12 +190,18 @@ class Finishing(FlightParts):
 
 def _latency_summary_ms(own_vehicles: Sequence[OwnVehicle]) -> dict[str, dict[str, float]]:
     """`FlightReport.setpoint_latency_ms` from every own link's recorded first sends."""
-    pooled = {"from_telemetry": [x for o in own_vehicles for x in o.link.stream_latency.from_telemetry_s],
-              "from_step": [x for o in own_vehicles for x in o.link.stream_latency.from_step_s]}
+    pooled = {
+        "from_telemetry": [x for o in own_vehicles for x in o.link.stream_latency.from_telemetry_s],
+        "from_step": [x for o in own_vehicles for x in o.link.stream_latency.from_step_s],
+    }
     summary: dict[str, dict[str, float]] = {}
     for key, samples in pooled.items():
         if samples:
             ms = np.asarray(samples, dtype=float) * 1000.0
-            summary[key] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
-                            "max": float(ms.max()), "n": float(ms.size)}
+            summary[key] = {
+                "p50": float(np.percentile(ms, 50)),
+                "p99": float(np.percentile(ms, 99)),
+                "max": float(ms.max()),
+                "n": float(ms.size),
+            }
     return summary

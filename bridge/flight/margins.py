@@ -24,8 +24,9 @@ LOG = logging.getLogger(__name__)
 class Margins(FlightParts):
     """`SwarmFlight`'s margins (a part of it: it uses the flight's filters, lag fit and report)."""
 
-    def _margin_m(self, swarm: str, now_s: float, age_s: float, *, speed_m_s: float = 0.0,
-                  sigma_m: float = 0.0) -> float:
+    def _margin_m(
+        self, swarm: str, now_s: float, age_s: float, *, speed_m_s: float = 0.0, sigma_m: float = 0.0
+    ) -> float:
         """Swarm `swarm`'s margin for telemetry `age_s` old or, measured, filters `sigma_m`
         uncertain (the recent largest of either), plus its speed margin for vehicles flying at
         `speed_m_s` (see `_speed_margin_m`)."""
@@ -80,8 +81,9 @@ class Margins(FlightParts):
         near zero; it is not counted below INCONSISTENCY_FLOOR_M_S (GNSS noise over the window)."""
         if self.mission.tracking_time_s <= 0.0:
             return 0.0
-        self.report.velocity_inconsistency_max_m_s = max(self.report.velocity_inconsistency_max_m_s or 0.0,
-                                                         inconsistency_m_s)
+        self.report.velocity_inconsistency_max_m_s = max(
+            self.report.velocity_inconsistency_max_m_s or 0.0, inconsistency_m_s
+        )
         worst = self._recent_inconsistency.update(now_s, inconsistency_m_s)
         if worst < INCONSISTENCY_FLOOR_M_S:
             return 0.0

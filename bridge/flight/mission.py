@@ -89,6 +89,7 @@ class SwarmMission:
                 return model
         params = next(s for s in self.swarms if s.name == swarm)
         return MarginModel(base_m=params.safety_margin_m)
+
     signing: LinkSigning | None = field(default=None, repr=False)
     """The signing of every link, or None (unsigned)."""
     free_space: FreeSpace | None = None
@@ -181,7 +182,6 @@ class FlightSettings:
     planner: this high above home (or the swarm altitude, if lower), m."""
 
 
-
 def vehicle_name(swarm: str, index: int) -> str:
     """How logs, tlogs and reports name a vehicle: ``S1-0`` (file-name safe)."""
     return f"{swarm}-{index}"
@@ -194,12 +194,18 @@ def swarm_mission_from_plan(plan: MissionPlan, swarm: str) -> SwarmMission:
 
     own = plan.swarm(swarm)  # ConfigError naming --swarm when there is none
     if plan.frame is None:
-        raise ConfigError("origin", "flying needs a geographic mission: give origin, or the area in "
-                                    "latlon_deg or a file")
+        raise ConfigError(
+            "origin", "flying needs a geographic mission: give origin, or the area in latlon_deg or a file"
+        )
     failsafe = plan.mission.failsafe
     vehicles = tuple(
-        VehicleTarget(name=vehicle_name(v.swarm, v.index), swarm=v.swarm, url=v.url, system_id=v.system_id,
-                      icao_address=v.icao_address)
+        VehicleTarget(
+            name=vehicle_name(v.swarm, v.index),
+            swarm=v.swarm,
+            url=v.url,
+            system_id=v.system_id,
+            icao_address=v.icao_address,
+        )
         for v in plan.vehicles
     )
     return SwarmMission(
@@ -220,8 +226,10 @@ def swarm_mission_from_plan(plan: MissionPlan, swarm: str) -> SwarmMission:
         offboard_loss_timeout_s=failsafe.offboard_loss_timeout_s,
         tracking_time_s=plan.mission.control.tracking_margin_time_s,
         takeoff=plan.mission.control.takeoff,
-        margins=tuple(margin_model_from_spec(spec, params, measured=plan.mission.control.measured_margin)
-                      for spec, params in zip(plan.mission.swarms, plan.swarm_params)),
+        margins=tuple(
+            margin_model_from_spec(spec, params, measured=plan.mission.control.measured_margin)
+            for spec, params in zip(plan.mission.swarms, plan.swarm_params)
+        ),
         signing=link_signing_from_plan(plan),
         free_space=plan.free_space,
     )
@@ -234,9 +242,18 @@ def margin_model_from_spec(spec: SwarmSpec, params: SwarmParams, *, measured: bo
     auto = getattr(spec, "auto_margin", None)
     if auto is None:
         if measured:
-            return MarginModel(base_m=params.safety_margin_m, k_sigma=MEASURED_MARGIN_K_SIGMA,
-                               speed_m_s=params.max_speed_m_s, measured=True)
+            return MarginModel(
+                base_m=params.safety_margin_m,
+                k_sigma=MEASURED_MARGIN_K_SIGMA,
+                speed_m_s=params.max_speed_m_s,
+                measured=True,
+            )
         return MarginModel(base_m=params.safety_margin_m)
-    return MarginModel(base_m=params.safety_margin_m, k_sigma=auto.k_sigma, pos_noise_m=auto.pos_noise_m,
-                       latency_s=auto.latency_s, speed_m_s=params.max_speed_m_s,
-                       max_auto_m=auto.max_m if auto.max_m is not None else float("inf"))
+    return MarginModel(
+        base_m=params.safety_margin_m,
+        k_sigma=auto.k_sigma,
+        pos_noise_m=auto.pos_noise_m,
+        latency_s=auto.latency_s,
+        speed_m_s=params.max_speed_m_s,
+        max_auto_m=auto.max_m if auto.max_m is not None else float("inf"),
+    )

@@ -32,8 +32,15 @@ LOG = logging.getLogger(__name__)
 class StatusReporting(FlightParts):
     """`SwarmFlight`'s status (a part of it)."""
 
-    def _note_step(self, now_s: float, *, step: StepResult, positions: np.ndarray, clearance: float | None,
-                   vehicles: Sequence[str] = ()) -> None:
+    def _note_step(
+        self,
+        now_s: float,
+        *,
+        step: StepResult,
+        positions: np.ndarray,
+        clearance: float | None,
+        vehicles: Sequence[str] = (),
+    ) -> None:
         """Keep the figures the status shows; the coverage cost, the cells and the targets only a
         few times a second (`STATUS_PLAN_PERIOD_S`)."""
         self._last_clearance = clearance
@@ -68,9 +75,15 @@ class StatusReporting(FlightParts):
                     status = self.status()
                 except Exception:  # the status log must never stop a flight
                     continue
-                LOG.info("[%s] %s: %d steps, clearance %s m, cost %s", self.mission.own, status.phase,
-                         status.steps, _fmt_opt(status.min_clearance_m), _fmt_opt(status.coverage_cost),
-                         extra={"swarm": self.mission.own, "status": dataclasses.asdict(status)})
+                LOG.info(
+                    "[%s] %s: %d steps, clearance %s m, cost %s",
+                    self.mission.own,
+                    status.phase,
+                    status.steps,
+                    _fmt_opt(status.min_clearance_m),
+                    _fmt_opt(status.coverage_cost),
+                    extra={"swarm": self.mission.own, "status": dataclasses.asdict(status)},
+                )
 
     def status(self) -> FlightStatus:
         """The swarm now (any thread)."""
@@ -82,18 +95,20 @@ class StatusReporting(FlightParts):
             vel = own.last_vel_enu_m_s
             sample = own.last_pos_sample  # one read: position and times of the same sample
             pos = None if sample is None else sample.pos_enu_m
-            vehicles.append(VehicleStatus(
-                name=own.target.name,
-                state=own.state.value,
-                mode=own.firmware.mode_name(hb.value) if hb and own.firmware else "-",
-                armed=bool(hb.value.armed) if hb else False,
-                link_age_s=own.link.link_age_s(),
-                pos_enu_m=None if pos is None else (float(pos[0]), float(pos[1])),
-                alt_m=None if gp is None else gp.value.alt_amsl_m - self.mission.frame.origin.alt_amsl_m,
-                speed_m_s=None if vel is None else float(np.linalg.norm(vel)),
-                pos_time_s=None if sample is None else sample.time_s,
-                pos_time_boot_s=None if sample is None else sample.time_boot_s,
-            ))
+            vehicles.append(
+                VehicleStatus(
+                    name=own.target.name,
+                    state=own.state.value,
+                    mode=own.firmware.mode_name(hb.value) if hb and own.firmware else "-",
+                    armed=bool(hb.value.armed) if hb else False,
+                    link_age_s=own.link.link_age_s(),
+                    pos_enu_m=None if pos is None else (float(pos[0]), float(pos[1])),
+                    alt_m=None if gp is None else gp.value.alt_amsl_m - self.mission.frame.origin.alt_amsl_m,
+                    speed_m_s=None if vel is None else float(np.linalg.norm(vel)),
+                    pos_time_s=None if sample is None else sample.time_s,
+                    pos_time_boot_s=None if sample is None else sample.time_boot_s,
+                )
+            )
         with self._tracks_lock:
             views = self.tracks.views(now_s)
         cell_vehicles, cells, targets = self._last_cells
@@ -114,8 +129,10 @@ class StatusReporting(FlightParts):
             cell_vehicles=cell_vehicles,
             cells_enu_m=cells,
             targets_enu_m=targets,
-            events=tuple(StatusEvent(t_s=float(e["t_s"]), level=str(e["level"]), text=str(e["text"]))
-                         for e in list(self.report.events)[-STATUS_EVENTS:]),
+            events=tuple(
+                StatusEvent(t_s=float(e["t_s"]), level=str(e["level"]), text=str(e["text"]))
+                for e in list(self.report.events)[-STATUS_EVENTS:]
+            ),
         )
 
     def _publish(self) -> None:
@@ -146,5 +163,3 @@ def _cells_and_targets(vehicles: Sequence[str], step: StepResult) -> CellsAndTar
 
 def _fmt_opt(value: float | None) -> str:
     return "-" if value is None else f"{value:.4g}"
-
-

@@ -78,7 +78,3 @@ class RecentMax:
         while self._items[0][0] < now_s - self.window_s:
             self._items.popleft()
         return self._items[0][1]
-
-
-
-

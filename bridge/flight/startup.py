@@ -44,21 +44,29 @@ class StartupSequence(FlightParts):
         self._phase = "connecting"
         for target in self.mission.own_vehicles:
             tlog = None if self.tlog_dir is None else self.tlog_dir / f"{target.name}.tlog"
-            link = self._link_factory(target.name, target.url, system_id=target.system_id, clock=self.clock,
-                                      tlog_path=tlog, signing=self.mission.signing)
+            link = self._link_factory(
+                target.name,
+                target.url,
+                system_id=target.system_id,
+                clock=self.clock,
+                tlog_path=tlog,
+                signing=self.mission.signing,
+            )
             link.add_traffic_listener(self._on_traffic)
             self._own.append(OwnVehicle(target=target, link=link))
             link.open()
         for url in self.mission.observe:
             # An observe feed is read-only: it never sends (no streamer, no commands), and
             # its traffic reports are taken from whichever system sends them.
-            observer = self._link_factory(f"observe:{url}", url, system_id=-1, clock=self.clock,
-                                          signing=self.mission.signing)
+            observer = self._link_factory(
+                f"observe:{url}", url, system_id=-1, clock=self.clock, signing=self.mission.signing
+            )
             observer.accept_any_system = True
             observer.add_traffic_listener(self._on_traffic)
             self._observers.append(observer.open())
-        self._streamer = SetpointStreamer([o.link for o in self._own], rate_hz=self.mission.rate_hz,
-                                          clock=self.clock).start()
+        self._streamer = SetpointStreamer(
+            [o.link for o in self._own], rate_hz=self.mission.rate_hz, clock=self.clock
+        ).start()
         missing = []
         deadline_s = self.clock() + self.settings.heartbeat_timeout_s
         require_signed = self.mission.signing is not None and self.mission.signing.require
@@ -69,16 +77,25 @@ class StartupSequence(FlightParts):
                 # An autopilot that cannot sign shows within a few of its heartbeats: stop
                 # waiting then, and say so below, rather than time out on silence.
                 return link.latest("heartbeat") is not None or (
-                    require_signed and link.stats.signing_rejected >= UNSIGNED_EVIDENCE
-                    and link.stats.unsigned_in >= UNSIGNED_EVIDENCE)
+                    require_signed
+                    and link.stats.signing_rejected >= UNSIGNED_EVIDENCE
+                    and link.stats.unsigned_in >= UNSIGNED_EVIDENCE
+                )
+
             try:
                 own.link.wait_until(answered, what="heartbeat", timeout_s=remaining)
             except LinkTimeoutError:
                 pass
             if own.link.latest("heartbeat") is None and not answered():
                 missing.append(f"{own.target.name} ({own.target.url}, system id {own.target.system_id})")
-        unsigned = [own for own in self._own if own.link.latest("heartbeat") is None and require_signed
-                    and own.link.stats.signing_rejected > 0 and own.link.stats.unsigned_in > 0]
+        unsigned = [
+            own
+            for own in self._own
+            if own.link.latest("heartbeat") is None
+            and require_signed
+            and own.link.stats.signing_rejected > 0
+            and own.link.stats.unsigned_in > 0
+        ]
         if unsigned:
             names = ", ".join(o.target.name for o in unsigned)
             raise PreflightError(
@@ -86,7 +103,8 @@ class StartupSequence(FlightParts):
                 f"({sum(o.link.stats.unsigned_in for o in unsigned)} unsigned datagrams rejected). The autopilot "
                 f"does not sign (PX4 v1.17 has no MAVLink 2 signing; ArduPilot signs once the key is set on it, with "
                 f"SETUP_SIGNING while disarmed), so signing.require: true cannot be honoured "
-                f"on it; fly it with signing.require: false (signed out, unsigned in accepted) or without signing")
+                f"on it; fly it with signing.require: false (signed out, unsigned in accepted) or without signing"
+            )
         if missing:
             raise LinkTimeoutError("heartbeat of " + ", ".join(missing), self.settings.heartbeat_timeout_s)
         # The firmware is known from the first heartbeat: refuse others before asking anything.
@@ -118,27 +136,37 @@ class StartupSequence(FlightParts):
 
         def configure(own: OwnVehicle) -> None:
             for msg_id, hz in requests:
-                ack = own.link.command(codecs.set_message_interval(int(msg_id), hz),
-                                       timeout_s=self.settings.command_timeout_s,
-                                       retries=self.settings.command_retries,
-                                       what=f"SET_MESSAGE_INTERVAL({_msg_name(msg_id)})")
+                ack = own.link.command(
+                    codecs.set_message_interval(int(msg_id), hz),
+                    timeout_s=self.settings.command_timeout_s,
+                    retries=self.settings.command_retries,
+                    what=f"SET_MESSAGE_INTERVAL({_msg_name(msg_id)})",
+                )
                 if ack.result != codecs.MavResult.ACCEPTED:
                     # A rate we could not set is not fatal: the preflight below checks that
                     # the telemetry itself arrives.
-                    self._event("warning", f"{own.target.name}: rate of {_msg_name(msg_id)} not set "
-                                           f"({ack.result_name})")
+                    self._event(
+                        "warning", f"{own.target.name}: rate of {_msg_name(msg_id)} not set ({ack.result_name})"
+                    )
             for msg_id in self.settings.unused_streams:
                 # Not read by the planner: parsing them cost each swarm process of a real PX4
                 # flight most of its CPU (PX4's onboard link sends ~400 messages/s per vehicle,
                 # ~290 of them ATTITUDE, HIGHRES_IMU, ATTITUDE_QUATERNION, ODOMETRY, ...). Other
                 # links (the ground station's) keep theirs; a refusal is harmless.
-                ack = own.link.command(codecs.stop_message(int(msg_id)), timeout_s=self.settings.command_timeout_s,
-                                       retries=self.settings.command_retries, what=f"SET_MESSAGE_INTERVAL({msg_id}, off)")
+                ack = own.link.command(
+                    codecs.stop_message(int(msg_id)),
+                    timeout_s=self.settings.command_timeout_s,
+                    retries=self.settings.command_retries,
+                    what=f"SET_MESSAGE_INTERVAL({msg_id}, off)",
+                )
                 if ack.result != codecs.MavResult.ACCEPTED:
                     LOG.debug("%s: stream %d not stopped (%s)", own.target.name, msg_id, ack.result_name)
-            own.link.command(codecs.request_message(int(MessageId.HOME_POSITION)),
-                             timeout_s=self.settings.command_timeout_s,
-                             retries=self.settings.command_retries, what="REQUEST_MESSAGE(HOME_POSITION)")
+            own.link.command(
+                codecs.request_message(int(MessageId.HOME_POSITION)),
+                timeout_s=self.settings.command_timeout_s,
+                retries=self.settings.command_retries,
+                what="REQUEST_MESSAGE(HOME_POSITION)",
+            )
 
         self._for_each(configure)
 
@@ -229,9 +257,11 @@ class StartupSequence(FlightParts):
 
     def _prearm_healthy(self, own: OwnVehicle) -> bool:
         """Wait (up to `telemetry_timeout_s`) for SYS_STATUS to report the pre-arm checks passing."""
+
         def healthy() -> bool:
             st = own.link.latest("sys_status")
             return st is not None and bool(st.value.sensors_health & codecs.SysStatusSensor.PREARM_CHECK)
+
         try:
             own.link.wait_until(healthy, what="pre-arm checks", timeout_s=self.settings.telemetry_timeout_s)
         except LinkTimeoutError:
@@ -244,14 +274,20 @@ class StartupSequence(FlightParts):
         set_names: list[str] = []
 
         def configure(own: OwnVehicle) -> None:
-            requests = own.autopilot.failsafe_params(offboard_loss_action=self.mission.offboard_loss_action,
-                                                     offboard_loss_timeout_s=self.mission.offboard_loss_timeout_s,
-                                                     control_period_s=self.period_s)
+            requests = own.autopilot.failsafe_params(
+                offboard_loss_action=self.mission.offboard_loss_action,
+                offboard_loss_timeout_s=self.mission.offboard_loss_timeout_s,
+                control_period_s=self.period_s,
+            )
             for req in requests:
                 try:
-                    got = own.link.param_set(req.name, req.value, param_type=req.param_type,
-                                             timeout_s=self.settings.command_timeout_s,
-                                             retries=self.settings.command_retries)
+                    got = own.link.param_set(
+                        req.name,
+                        req.value,
+                        param_type=req.param_type,
+                        timeout_s=self.settings.command_timeout_s,
+                        retries=self.settings.command_retries,
+                    )
                 except LinkTimeoutError as exc:
                     problems.append(f"{own.target.name}: {req.name} could not be set ({exc})")
                     continue
@@ -290,24 +326,40 @@ class StartupSequence(FlightParts):
             round_s = []
             for _ in range(max(1, self.settings.planner_check_steps)):
                 t1 = time.perf_counter()
-                plan_step(scene, still, mission.swarms, mission.area, density=mission.density, params=self.params,
-                          plan_for=[own], free_space=mission.free_space)
+                plan_step(
+                    scene,
+                    still,
+                    mission.swarms,
+                    mission.area,
+                    density=mission.density,
+                    params=self.params,
+                    plan_for=[own],
+                    free_space=mission.free_space,
+                )
                 round_s.append(time.perf_counter() - t1)
             if float(np.median(round_s)) < typical_s:
                 times_s, typical_s = round_s, float(np.median(round_s))
             if typical_s <= self.period_s:
                 break
         self.report.warmup_step_ms = [round(t * 1000.0, 3) for t in times_s]
-        self._log("planner warmed up in %.2f s; a step of %d vehicles takes %.1f ms (median of %d, worst %.1f ms), "
-                  "the control period is %.1f ms", self.report.warmup_s, sum(counts), typical_s * 1e3,
-                  len(times_s), max(times_s) * 1e3, self.period_s * 1e3)
+        self._log(
+            "planner warmed up in %.2f s; a step of %d vehicles takes %.1f ms (median of %d, worst %.1f ms), "
+            "the control period is %.1f ms",
+            self.report.warmup_s,
+            sum(counts),
+            typical_s * 1e3,
+            len(times_s),
+            max(times_s) * 1e3,
+            self.period_s * 1e3,
+        )
         if typical_s > self.period_s:
             raise PreflightError(
                 f"preflight failed, nothing armed: the planner cannot keep up on this machine: a step of this "
                 f"mission's size ({sum(counts)} vehicles) takes {typical_s * 1e3:.1f} ms (median of {len(times_s)} "
                 f"timed steps after warm-up, worst {max(times_s) * 1e3:.1f} ms), longer than the control period of "
                 f"{self.period_s * 1e3:.1f} ms (control.rate_hz {mission.rate_hz:g}); lower control.rate_hz or "
-                f"free the CPU")
+                f"free the CPU"
+            )
 
     # --- 4. arm and take off ----------------------------------------------------------------
     def _arm_and_take_off(self) -> None:
@@ -315,8 +367,9 @@ class StartupSequence(FlightParts):
         on_ground = [o for o in self._own if not o.airborne_at_start and o.state != VehicleState.FAILED]
         for own in on_ground:
             # ArduCopter takes off only in GUIDED: in it before arming (PX4 takes off from any mode).
-            if own.autopilot.takeoff_after_arming and not self._checked(own, own.autopilot.set_offboard(), "OFFBOARD",
-                                                                        by_policy=True):
+            if own.autopilot.takeoff_after_arming and not self._checked(
+                own, own.autopilot.set_offboard(), "OFFBOARD", by_policy=True
+            ):
                 continue
             if self._checked(own, own.autopilot.arm(), "arm", by_policy=True):
                 own.state = VehicleState.ARMED
@@ -325,19 +378,28 @@ class StartupSequence(FlightParts):
         self._phase = "takeoff"
         alt = self.mission.target_alt_amsl_m
         for own in on_ground:
-            if self._checked(own, own.autopilot.takeoff(alt_amsl_m=alt, home_alt_amsl_m=self._home_alt_amsl_m(own)),
-                             "takeoff", by_policy=True):
+            if self._checked(
+                own,
+                own.autopilot.takeoff(alt_amsl_m=alt, home_alt_amsl_m=self._home_alt_amsl_m(own)),
+                "takeoff",
+                by_policy=True,
+            ):
                 own.state = VehicleState.TAKING_OFF
         on_ground = [o for o in on_ground if o.state == VehicleState.TAKING_OFF]
         deadline_s = self.clock() + self.settings.takeoff_timeout_s
         for own in on_ground:
+
             def reached(own: OwnVehicle = own) -> bool:
                 if self.stop_event.is_set():
                     return True  # stopped: hold where it is now, do not finish the climb first
                 gp = own.link.latest("global")  # re-entrant: the predicate runs under the link's lock
                 return gp is not None and gp.value.alt_amsl_m >= alt - self.settings.altitude_tol_m
-            own.link.wait_until(reached, what=f"takeoff to {self.mission.altitude_m:.1f} m",
-                                timeout_s=max(0.1, deadline_s - self.clock()))
+
+            own.link.wait_until(
+                reached,
+                what=f"takeoff to {self.mission.altitude_m:.1f} m",
+                timeout_s=max(0.1, deadline_s - self.clock()),
+            )
         if not self.stop_event.is_set():
             self._log("all vehicles at %.1f m above the origin", self.mission.altitude_m)
 
@@ -360,8 +422,11 @@ class StartupSequence(FlightParts):
             else:
                 # On the ground: zero velocity, no climb, until every vehicle of the swarm is
                 # armed; a refusal then finds the others still on the ground (and disarms them).
-                own.link.set_stream_setpoint(self._ground_setpoint(own), expires_s=now_s + HOVER_SETPOINT_LIFE_S,
-                                             hold=partial(self._ground_setpoint, own))
+                own.link.set_stream_setpoint(
+                    self._ground_setpoint(own),
+                    expires_s=now_s + HOVER_SETPOINT_LIFE_S,
+                    hold=partial(self._ground_setpoint, own),
+                )
             own.streaming_since_s = now_s
             own.state = VehicleState.WARMING
         warm_until_s = now_s + self._warmup_s(flying) + 3 * self.period_s
@@ -386,8 +451,11 @@ class StartupSequence(FlightParts):
         ready = self._autopilot_takeoffs(ready)
         for own in ready:
             if not own.airborne_at_start:
-                self._event("info", f"{own.target.name} armed in OFFBOARD: climbing to "
-                                    f"{self.mission.altitude_m:.1f} m under the planner")
+                self._event(
+                    "info",
+                    f"{own.target.name} armed in OFFBOARD: climbing to "
+                    f"{self.mission.altitude_m:.1f} m under the planner",
+                )
             self._stream_hover(own)
             own.state = VehicleState.ACTIVE
             own.active_since_s = self.clock()
@@ -401,7 +469,9 @@ class StartupSequence(FlightParts):
         the ground on setpoints, and a setpoint during its takeoff aborts it, back onto the ground) get
         no setpoints, MAV_CMD_NAV_TAKEOFF to the swarm altitude, and are handed to the planner once
         `takeover_alt_m` up; the others stream their hover meanwhile. Returns the vehicles that flew."""
-        lifting = [o for o in ready if not o.airborne_at_start and o.firmware is not None and o.firmware.takeoff_after_arming]
+        lifting = [
+            o for o in ready if not o.airborne_at_start and o.firmware is not None and o.firmware.takeoff_after_arming
+        ]
         if not lifting:
             return ready
         for own in ready:
@@ -414,8 +484,9 @@ class StartupSequence(FlightParts):
         def lift(own: OwnVehicle) -> None:
             own.link.set_stream_setpoint(None)
             home_alt_m = self._home_alt_amsl_m(own)
-            if not self._checked(own, own.autopilot.takeoff(alt_amsl_m=alt, home_alt_amsl_m=home_alt_m),
-                                 "takeoff", by_policy=True):
+            if not self._checked(
+                own, own.autopilot.takeoff(alt_amsl_m=alt, home_alt_amsl_m=home_alt_m), "takeoff", by_policy=True
+            ):
                 refused.append(own)
                 return
             own.state = VehicleState.TAKING_OFF
@@ -426,8 +497,12 @@ class StartupSequence(FlightParts):
                     return True
                 gp = own.link.latest("global")
                 return gp is not None and gp.value.alt_amsl_m >= handover_amsl_m
-            own.link.wait_until(up, what=f"takeoff to {handover_amsl_m - home_alt_m:.1f} m above home",
-                                timeout_s=self.settings.takeoff_timeout_s)
+
+            own.link.wait_until(
+                up,
+                what=f"takeoff to {handover_amsl_m - home_alt_m:.1f} m above home",
+                timeout_s=self.settings.takeoff_timeout_s,
+            )
 
         self._for_each(lift)
         self._log("autopilot takeoffs done: %s handed to the planner", ", ".join(o.target.name for o in lifting))

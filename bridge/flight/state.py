@@ -24,8 +24,13 @@ from bridge.mission.geo import VehicleFrame
 #: The own vehicles' telemetry filter: the prior noise is a GNSS/EKF estimate's, measured within
 #: a second or two of 10 Hz telemetry (the window), so the margin at takeoff is not the prior's.
 #: The reported velocity is the autopilot's estimate and may be biased (`VEL_BIAS_SIGMA_M_S`).
-OWN_FILTER = FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20,
-                          vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S, vel_bias_tau_s=VEL_BIAS_TAU_S)
+OWN_FILTER = FilterParams(
+    prior_pos_sigma_m=0.5,
+    prior_vel_sigma_m_s=0.3,
+    noise_window=20,
+    vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S,
+    vel_bias_tau_s=VEL_BIAS_TAU_S,
+)
 #: Telemetry samples each own vehicle keeps for its estimator's consistency (3 s at 10 Hz), and
 #: the window the consistency is judged over, s.
 INCONSISTENCY_SAMPLES = 40
@@ -171,7 +176,8 @@ class OwnVehicle:
     """Kalman filter of its altitude (GLOBAL_POSITION_INT, AMSL): the altitude hold's input."""
     last_alt_sample_s: float | None = None
     samples: deque[tuple[float, np.ndarray, np.ndarray]] = field(
-        default_factory=lambda: deque(maxlen=INCONSISTENCY_SAMPLES))
+        default_factory=lambda: deque(maxlen=INCONSISTENCY_SAMPLES)
+    )
     """Its last telemetry samples as reported (time, position, velocity; mission ENU): their
     positions' own motion against their velocities is the estimator's consistency."""
 
@@ -231,7 +237,7 @@ class OwnVehicle:
         w_after = 1.0 - w_before
         residual = p[1:-1][ok] - (w_before[:, None] * p[:-2][ok] + w_after[:, None] * p[2:][ok])
         # var(residual) = sigma^2 (1 + w_before^2 + w_after^2) per axis for white position noise.
-        scaled = residual ** 2 / (1.0 + w_before ** 2 + w_after ** 2)[:, None]
+        scaled = residual**2 / (1.0 + w_before**2 + w_after**2)[:, None]
         return float(math.sqrt(float(np.mean(scaled))))
 
 
@@ -309,5 +315,3 @@ class FlightReport:
     def as_dict(self) -> dict[str, Any]:
         """Plain types for JSON."""
         return dict(self.__dict__)
-
-

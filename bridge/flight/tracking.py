@@ -157,8 +157,14 @@ class TrackTable:
 
     def max_pos_sigma_m(self, now_s: float, keys: list[int]) -> float:
         """The largest filter position uncertainty (1 sigma) among tracks `keys` at `now_s`."""
-        return max((self._filters[k].position_sigma_m(max(now_s, self._filters[k].t_s or now_s))
-                    for k in keys if k in self._filters and self._filters[k].started), default=0.0)
+        return max(
+            (
+                self._filters[k].position_sigma_m(max(now_s, self._filters[k].t_s or now_s))
+                for k in keys
+                if k in self._filters and self._filters[k].started
+            ),
+            default=0.0,
+        )
 
     @property
     def tracks_dropped(self) -> int:

@@ -64,7 +64,6 @@ class TrafficIntake(FlightParts):
             self._track_swarm[report.icao_address] = swarm
             self.tracks.update(track)
 
-
     def _traffic_enu_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """A traffic report's position in mission ENU, memoised: every own receiver relays the
         same broadcast of another aircraft, and pyproj's transform of one point was the largest
@@ -111,25 +110,43 @@ class TrafficIntake(FlightParts):
         for name in [s.name for s in self.mission.swarms if s.name in by_swarm]:
             group = by_swarm[name]
             # Their margin from the oldest report of the group (positions are dead-reckoned).
-            margin = self._margin_m(name, now_s, max(v.age_s for v in group),
-                                    speed_m_s=max(math.hypot(*v.vel_enu_m_s) for v in group),
-                                    sigma_m=max(v.pos_sigma_m for v in group))
-            out.append((replace(params_by_name[name], safety_margin_m=margin), np.array([v.pos_enu_m for v in group]),
-                        np.array([v.vel_enu_m_s for v in group])))
-        foreign_radius = max((s.radius_m for s in self.mission.swarms if s.name != self.mission.own),
-                             default=self.mission.own_params.radius_m)
+            margin = self._margin_m(
+                name,
+                now_s,
+                max(v.age_s for v in group),
+                speed_m_s=max(math.hypot(*v.vel_enu_m_s) for v in group),
+                sigma_m=max(v.pos_sigma_m for v in group),
+            )
+            out.append(
+                (
+                    replace(params_by_name[name], safety_margin_m=margin),
+                    np.array([v.pos_enu_m for v in group]),
+                    np.array([v.vel_enu_m_s for v in group]),
+                )
+            )
+        foreign_radius = max(
+            (s.radius_m for s in self.mission.swarms if s.name != self.mission.own),
+            default=self.mission.own_params.radius_m,
+        )
         for view in loners:
             known = swarm_of.get(view.key)
             radius = params_by_name[known].radius_m if known else foreign_radius
             # Stale: the inflation (max speed x age) covers the age; noise and fixed margin on top.
             noise = self.mission.margin_model(known).noise_m(view.pos_sigma_m) if known else 0.0
-            out.append((_obstacle_params(f"track-{view.key:06X}", radius, view.inflation_m + noise),
-                        np.array([view.pos_enu_m]), np.zeros((1, 2))))
+            out.append(
+                (
+                    _obstacle_params(f"track-{view.key:06X}", radius, view.inflation_m + noise),
+                    np.array([view.pos_enu_m]),
+                    np.zeros((1, 2)),
+                )
+            )
         with self._tracks_lock:
             own_views = {v.key: v for v in self._own_tracks.views(now_s)}
         for own in self._own:
-            if own.state in (VehicleState.STALE, VehicleState.REJOINING, VehicleState.WARMING,
-                             VehicleState.FAILED) and own.last_pos_enu_m is not None:
+            if (
+                own.state in (VehicleState.STALE, VehicleState.REJOINING, VehicleState.WARMING, VehicleState.FAILED)
+                and own.last_pos_enu_m is not None
+            ):
                 # An own vehicle we no longer control: where its siblings' receivers last heard
                 # it if that is fresher than its own telemetry, inflated by how far it could
                 # have flown since (it should be holding, but nobody has confirmed that).
@@ -141,12 +158,22 @@ class TrafficIntake(FlightParts):
                 inflation = min(self.mission.own_params.max_speed_m_s * age_s, self.tracks.params.max_inflation_m)
                 sigma = own.kf.position_sigma_m(own.kf.t_s) if own.kf.t_s is not None else 0.0  # = kf.started
                 inflation += self.mission.margin_model(self.mission.own).noise_m(sigma)
-                out.append((_obstacle_params(f"own-{own.target.name}", self.mission.own_params.radius_m, inflation),
-                            np.array([pos]), np.zeros((1, 2))))
+                out.append(
+                    (
+                        _obstacle_params(f"own-{own.target.name}", self.mission.own_params.radius_m, inflation),
+                        np.array([pos]),
+                        np.zeros((1, 2)),
+                    )
+                )
         return out
 
 
 def _obstacle_params(name: str, radius_m: float, inflation_m: float) -> SwarmParams:
     """A one-vehicle stand-in swarm that the planner assumes stays put, its radius inflated."""
-    return SwarmParams(name=name, radius_m=radius_m, max_speed_m_s=OBSTACLE_SPEED_M_S, gain=1.0,
-                       safety_margin_m=float(max(0.0, inflation_m)))
+    return SwarmParams(
+        name=name,
+        radius_m=radius_m,
+        max_speed_m_s=OBSTACLE_SPEED_M_S,
+        gain=1.0,
+        safety_margin_m=float(max(0.0, inflation_m)),
+    )

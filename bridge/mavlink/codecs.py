@@ -167,7 +167,10 @@ class SysStatusSensor(IntFlag):
 
 #: Sensors that must be healthy (when present) before arming.
 PREFLIGHT_SENSORS = (
-    SysStatusSensor.GYRO_3D | SysStatusSensor.ACCEL_3D | SysStatusSensor.ABSOLUTE_PRESSURE | SysStatusSensor.GPS
+    SysStatusSensor.GYRO_3D
+    | SysStatusSensor.ACCEL_3D
+    | SysStatusSensor.ABSOLUTE_PRESSURE
+    | SysStatusSensor.GPS
     | SysStatusSensor.PREARM_CHECK
 )
 
@@ -246,15 +249,26 @@ class PositionTargetLocalNed:
     def as_args(self) -> tuple[Any, ...]:
         """Positional arguments for pymavlink's `set_position_target_local_ned_send`."""
         return (
-            self.time_boot_ms, self.target_system, self.target_component, self.coordinate_frame,
-            self.type_mask, self.x, self.y, self.z, self.vx, self.vy, self.vz,
-            self.afx, self.afy, self.afz, self.yaw, self.yaw_rate,
+            self.time_boot_ms,
+            self.target_system,
+            self.target_component,
+            self.coordinate_frame,
+            self.type_mask,
+            self.x,
+            self.y,
+            self.z,
+            self.vx,
+            self.vy,
+            self.vz,
+            self.afx,
+            self.afy,
+            self.afz,
+            self.yaw,
+            self.yaw_rate,
         )
 
 
-def altitude_hold_vz_ned_m_s(
-    alt_m: float, target_alt_m: float, *, gain_per_s: float, max_speed_m_s: float
-) -> float:
+def altitude_hold_vz_ned_m_s(alt_m: float, target_alt_m: float, *, gain_per_s: float, max_speed_m_s: float) -> float:
     """Vertical velocity (NED, positive down) that brings `alt_m` to `target_alt_m`.
 
     A proportional correction, saturated at `max_speed_m_s`. Both altitudes must share a
@@ -288,8 +302,12 @@ def velocity_setpoint(
         target_component=int(target_component),
         coordinate_frame=int(MavFrame.LOCAL_NED),
         type_mask=int(VELOCITY_ONLY_TYPE_MASK),
-        x=0.0, y=0.0, z=0.0,
-        vx=float(vel[0]), vy=float(vel[1]), vz=float(vel[2]),
+        x=0.0,
+        y=0.0,
+        z=0.0,
+        vx=float(vel[0]),
+        vy=float(vel[1]),
+        vz=float(vel[2]),
     )
 
 
@@ -474,9 +492,7 @@ def decode_global_position(msg: Any) -> GlobalPosition:
         lon_deg=int(msg.lon) * DEG_PER_E7,
         alt_amsl_m=int(msg.alt) * M_PER_MM,
         relative_alt_m=int(msg.relative_alt) * M_PER_MM,
-        vel_ned_m_s=(
-            int(msg.vx) * M_S_PER_CM_S, int(msg.vy) * M_S_PER_CM_S, int(msg.vz) * M_S_PER_CM_S
-        ),
+        vel_ned_m_s=(int(msg.vx) * M_S_PER_CM_S, int(msg.vy) * M_S_PER_CM_S, int(msg.vz) * M_S_PER_CM_S),
         heading_deg=hdg,
     )
 

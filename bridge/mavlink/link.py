@@ -33,23 +33,23 @@ import select
 import struct
 import threading
 import time
-from collections import Counter, deque
+from collections import deque
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, BinaryIO, Generic, TypeVar
+from typing import Any, BinaryIO
 
 from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
+from bridge.mavlink.stats import LinkStats as LinkStats
+from bridge.mavlink.stats import Stamped as Stamped
 from bridge.mavlink.streamer import SetpointLatency, StreamSlot
 from bridge.mavlink.timesync import LATENCY_WINDOW_S, RoundTrips
 from bridge.mavlink.udp import check_udp_port_free
 
 LOG = logging.getLogger(__name__)
 
-T = TypeVar("T")
 Clock = Callable[[], float]
 
 #: Our own MAVLink identity: a GCS-like system id and MAV_COMP_ID_MISSIONPLANNER.
@@ -71,53 +71,6 @@ _SIGNATURE_REJECT_REASON = "Invalid signature"
 MAVLINK2_SIGNED_FLAG = 0x01
 #: Received but not needed by the controller: handled by doing nothing, off the "unknown" note.
 IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "AUTOPILOT_VERSION", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
-
-
-@dataclass(frozen=True)
-class Stamped(Generic[T]):
-    """A value with the monotonic time it was received."""
-
-    value: T
-    received_s: float
-
-
-@dataclass
-class LinkStats:
-    """Counters of one link (mutable; read a `snapshot()` for reporting)."""
-
-    received: int = 0
-    received_by_type: Counter[str] | None = None
-    foreign_system: int = 0
-    foreign_by_system: Counter[int] | None = None
-    """Messages ignored because they came from a system id other than the vehicle's, per id."""
-    bad_data: int = 0
-    datagrams_in: int = 0
-    foreign_address: int = 0
-    """Messages with the vehicle's system id from a second UDP address while it was live."""
-    signing_rejected: int = 0
-    """Inbound messages rejected by MAVLink 2 signing (unsigned, wrong key, or replayed)."""
-    unsigned_in: int = 0
-    """Datagrams whose first frame is MAVLink 2 without a signature (from anyone)."""
-    handler_errors: int = 0
-    sent: int = 0
-    setpoints_sent: int = 0
-    setpoints_expired: int = 0
-    """Streamer periods in which the setpoint had expired and a hold was sent in its place."""
-    commands_sent: int = 0
-    command_retries: int = 0
-    commands_rejected: int = 0
-    heartbeats_received: int = 0
-    sequence_lost: int = 0
-    first_setpoint_s: float | None = None
-    last_setpoint_s: float | None = None
-    timesync_sent: int = 0
-    timesync_answered: int = 0
-
-    def __post_init__(self) -> None:
-        if self.received_by_type is None:
-            self.received_by_type = Counter()
-        if self.foreign_by_system is None:
-            self.foreign_by_system = Counter()
 
 
 class VehicleLink:
@@ -205,8 +158,11 @@ class VehicleLink:
         if self.signing is not None:
             mav_signing.configure_connection(self._conn, self.signing)
             # The fingerprint, never the key: it says which key is in use and nothing more.
-            self.log.info("MAVLink 2 signing on (key %s, %s)", self.signing.key.fingerprint,
-                          "unsigned telemetry refused" if self.signing.require else "unsigned accepted")
+            self.log.info(
+                "MAVLink 2 signing on (key %s, %s)",
+                self.signing.key.fingerprint,
+                "unsigned telemetry refused" if self.signing.require else "unsigned accepted",
+            )
         if self.tlog_path is not None:
             self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
             self._tlog = self.tlog_path.open("wb")
@@ -237,9 +193,7 @@ class VehicleLink:
         self.close()
 
     # --- receiving ---------------------------------------------------------------------------
-    def add_traffic_listener(
-        self, listener: Callable[[VehicleLink, Stamped[codecs.TrafficReport]], None]
-    ) -> None:
+    def add_traffic_listener(self, listener: Callable[[VehicleLink, Stamped[codecs.TrafficReport]], None]) -> None:
         """Call `listener(link, stamped_report)` from the reader thread for every ADSB_VEHICLE."""
         self._traffic_listeners.append(listener)
 
@@ -450,8 +404,9 @@ class VehicleLink:
         with self._cond:
             return [s.value for s in self._statustexts if since_s is None or s.received_s >= since_s]
 
-    def param_set(self, name: str, value: float, *, param_type: codecs.MavParamType, timeout_s: float = 1.0,
-                  retries: int = 3) -> float:
+    def param_set(
+        self, name: str, value: float, *, param_type: codecs.MavParamType, timeout_s: float = 1.0, retries: int = 3
+    ) -> float:
         """PARAM_SET `name` and return the value the vehicle then reports (its PARAM_VALUE).
 
         Resends on silence up to `retries` times; raises LinkTimeoutError when no PARAM_VALUE of
@@ -459,15 +414,22 @@ class VehicleLink:
         """
         encoded = codecs.encode_param_value(value, param_type)
         return self._param_exchange(
-            name, lambda mav: mav.param_set_encode(self.system_id, self.component_id, name.encode("ascii"),
-                                                   encoded, int(param_type)), timeout_s=timeout_s, retries=retries)
+            name,
+            lambda mav: mav.param_set_encode(
+                self.system_id, self.component_id, name.encode("ascii"), encoded, int(param_type)
+            ),
+            timeout_s=timeout_s,
+            retries=retries,
+        )
 
     def param_get(self, name: str, *, timeout_s: float = 1.0, retries: int = 3) -> float:
         """PARAM_REQUEST_READ `name`; returns its value. Raises LinkTimeoutError on silence."""
         return self._param_exchange(
-            name, lambda mav: mav.param_request_read_encode(self.system_id, self.component_id,
-                                                            name.encode("ascii"), -1), timeout_s=timeout_s,
-            retries=retries)
+            name,
+            lambda mav: mav.param_request_read_encode(self.system_id, self.component_id, name.encode("ascii"), -1),
+            timeout_s=timeout_s,
+            retries=retries,
+        )
 
     def _param_exchange(self, name: str, build: Callable[[Any], Any], *, timeout_s: float, retries: int) -> float:
         """Send what `build` makes until a PARAM_VALUE of `name` comes back: its value."""
@@ -559,7 +521,11 @@ class VehicleLink:
         """Our own HEARTBEAT (as an onboard controller, so PX4 sees a live offboard client)."""
         self._send(
             lambda mav: mav.heartbeat_encode(
-                int(MavType.ONBOARD_CONTROLLER), int(MavAutopilot.INVALID), 0, 0, 4  # MAV_STATE_ACTIVE
+                int(MavType.ONBOARD_CONTROLLER),
+                int(MavAutopilot.INVALID),
+                0,
+                0,
+                4,  # MAV_STATE_ACTIVE
             )
         )
 

@@ -96,16 +96,20 @@ def parse_key_text(text: str) -> SigningKey:
         raw = b""
     if len(raw) == SIGNING_KEY_BYTES:
         return SigningKey(raw)
-    raise ValueError(f"must hold a {SIGNING_KEY_BYTES}-byte key as {SIGNING_KEY_HEX_DIGITS} hex digits "
-                     f"(or Mission Planner's base64 form)")
+    raise ValueError(
+        f"must hold a {SIGNING_KEY_BYTES}-byte key as {SIGNING_KEY_HEX_DIGITS} hex digits "
+        f"(or Mission Planner's base64 form)"
+    )
 
 
 def check_key_file_mode(path: Path) -> None:
     """Refuse a key file that its group or other users can read or write (ConfigError)."""
     mode = stat.S_IMODE(os.stat(path).st_mode)
     if mode & _SHARED_MODE_BITS:
-        raise ConfigError(KEY_FILE_FIELD, f"key file {path} is readable or writable by other users "
-                                          f"(mode {mode:04o}); restrict it: chmod 600 {path}")
+        raise ConfigError(
+            KEY_FILE_FIELD,
+            f"key file {path} is readable or writable by other users (mode {mode:04o}); restrict it: chmod 600 {path}",
+        )
 
 
 def read_key_file(path: Path) -> SigningKey:

@@ -98,9 +98,15 @@ class StreamSlot:
         """The current setpoint, its expiry and hold; None when not streaming."""
         return self._entry
 
-    def set(self, setpoint: PositionTargetLocalNed | None, *, expires_s: float | None = None,
-            hold: Callable[[], PositionTargetLocalNed] | None = None,
-            telemetry_s: float | None = None, step_s: float | None = None) -> None:
+    def set(
+        self,
+        setpoint: PositionTargetLocalNed | None,
+        *,
+        expires_s: float | None = None,
+        hold: Callable[[], PositionTargetLocalNed] | None = None,
+        telemetry_s: float | None = None,
+        step_s: float | None = None,
+    ) -> None:
         """Stream `setpoint` (None: stop streaming).
 
         `expires_s`: monotonic time on the link's clock after which a hold is sent instead
@@ -118,8 +124,9 @@ class StreamSlot:
         if math.isnan(expiry):
             raise ValueError("expires_s must be a time or None, got NaN")
         # One assignment of a frozen value: the streamer thread sees the old entry or the new one.
-        self._entry = StreamSetpoint(setpoint=setpoint, expires_s=expiry, hold=hold,
-                                     telemetry_s=telemetry_s, step_s=step_s)
+        self._entry = StreamSetpoint(
+            setpoint=setpoint, expires_s=expiry, hold=hold, telemetry_s=telemetry_s, step_s=step_s
+        )
 
     def for_period(self, now_s: float, *, sent_s: float | None = None) -> tuple[PositionTargetLocalNed | None, bool]:
         """What to send this period at `now_s`, and whether it is the hold of an expired setpoint:

@@ -22,7 +22,10 @@ def check_udp_port_free(url: str) -> None:
     try:
         probe.bind((parts[1], int(parts[2])))
     except OSError as exc:
-        raise ConfigError(url, f"UDP port {parts[2]} is already in use ({exc.strerror}): another "
-                               "planner, GCS or MAVProxy is listening there") from None
+        raise ConfigError(
+            url,
+            f"UDP port {parts[2]} is already in use ({exc.strerror}): another "
+            "planner, GCS or MAVProxy is listening there",
+        ) from None
     finally:
         probe.close()

@@ -134,8 +134,9 @@ def _geojson_polygon(geometry: Any, *, where: str, field: str) -> tuple[NDArray[
             geometry = {"type": "Polygon", "coordinates": coords[0]}
         else:
             raise ConfigError(
-                field, f"{where}: a MultiPolygon of {len(coords) if isinstance(coords, list) else '?'} "
-                "parts; the area must be a single polygon"
+                field,
+                f"{where}: a MultiPolygon of {len(coords) if isinstance(coords, list) else '?'} "
+                "parts; the area must be a single polygon",
             )
         kind = "Polygon"
     if kind != "Polygon":
@@ -144,8 +145,11 @@ def _geojson_polygon(geometry: Any, *, where: str, field: str) -> tuple[NDArray[
     if not isinstance(rings, list) or not rings:
         raise ConfigError(field, f"{where}: Polygon without coordinates")
     holes = tuple(
-        FileZone(where=f"{where}.coordinates[{k}]", kind="polygon",
-                 latlon_deg=_ring(ring, order="lonlat", where=f"{where}.coordinates[{k}]", field=field))
+        FileZone(
+            where=f"{where}.coordinates[{k}]",
+            kind="polygon",
+            latlon_deg=_ring(ring, order="lonlat", where=f"{where}.coordinates[{k}]", field=field),
+        )
         for k, ring in enumerate(rings[1:], start=1)
     )  # each hole a no-fly zone
     return _ring(rings[0], order="lonlat", where=f"{where}.coordinates[0]", field=field), holes
@@ -163,26 +167,38 @@ def read_geojson_area(path: str | Path, *, index: int | None = 0, field: str = "
         features = doc.get("features")
         if not isinstance(features, list):
             raise ConfigError(field, f"{path.name}: FeatureCollection without a features list")
-        no_fly = [(k, f) for k, f in enumerate(features) if _marked_no_fly(f, where=f"features[{k}]", path=path,
-                                                                            field=field)]
+        no_fly = [
+            (k, f) for k, f in enumerate(features) if _marked_no_fly(f, where=f"features[{k}]", path=path, field=field)
+        ]
         marked = {k for k, _ in no_fly}
         polygons = [
-            (k, f) for k, f in enumerate(features)
-            if k not in marked and isinstance(f, dict) and isinstance(f.get("geometry"), dict)
+            (k, f)
+            for k, f in enumerate(features)
+            if k not in marked
+            and isinstance(f, dict)
+            and isinstance(f.get("geometry"), dict)
             and f["geometry"].get("type") in ("Polygon", "MultiPolygon")
         ]
         if not polygons:
-            raise ConfigError(field, f"{path.name}: no Polygon feature in the FeatureCollection"
-                                     + (" other than its no-fly zones" if no_fly else ""))
+            raise ConfigError(
+                field,
+                f"{path.name}: no Polygon feature in the FeatureCollection"
+                + (" other than its no-fly zones" if no_fly else ""),
+            )
         if index >= len(polygons):
-            raise ConfigError("area.index", f"{path.name} has {len(polygons)} polygon feature(s), index {index} is out of range")
+            raise ConfigError(
+                "area.index", f"{path.name} has {len(polygons)} polygon feature(s), index {index} is out of range"
+            )
         k, feature = polygons[index]
         where = f"features[{k}].geometry"
         ring, holes = _geojson_polygon(feature["geometry"], where=where, field=field)
         holes = holes + tuple(_no_fly_feature(f, where=f"features[{j}].geometry", field=field) for j, f in no_fly)
-        unused = tuple(f"{path.name}: features[{j}] ({f['geometry'].get('type')}"
-                       f"{_feature_name(f)}) is not used (area.index picks features[{k}])"
-                       for j, f in polygons if j != k)
+        unused = tuple(
+            f"{path.name}: features[{j}] ({f['geometry'].get('type')}"
+            f"{_feature_name(f)}) is not used (area.index picks features[{k}])"
+            for j, f in polygons
+            if j != k
+        )
     elif kind == "Feature":
         where, unused = "geometry", ()
         ring, holes = _geojson_polygon(doc.get("geometry"), where=where, field=field)
@@ -206,8 +222,11 @@ def _marked_no_fly(feature: Any, *, where: str, path: Path, field: str) -> bool:
             return True
         if key == "no_fly" and value is False:
             continue
-        raise ConfigError(field, f"{path.name}: {where}.properties.{key} is {value!r:.40}; a no-fly zone is "
-                                 f"marked with {key}: {yes[0]!r}, and no other value is guessed at")
+        raise ConfigError(
+            field,
+            f"{path.name}: {where}.properties.{key} is {value!r:.40}; a no-fly zone is "
+            f"marked with {key}: {yes[0]!r}, and no other value is guessed at",
+        )
     return False
 
 
@@ -217,15 +236,23 @@ def _no_fly_feature(feature: dict[str, Any], *, where: str, field: str) -> FileZ
     geometry = feature.get("geometry")
     if not isinstance(geometry, dict) or geometry.get("type") != "Polygon":
         kind = geometry.get("type") if isinstance(geometry, dict) else None
-        raise ConfigError(field, f"{where}: a no-fly feature must be a Polygon, got {kind!r} "
-                                 "(split a MultiPolygon into one feature per part)")
+        raise ConfigError(
+            field,
+            f"{where}: a no-fly feature must be a Polygon, got {kind!r} "
+            "(split a MultiPolygon into one feature per part)",
+        )
     rings = geometry.get("coordinates")
     if not isinstance(rings, list) or not rings:
         raise ConfigError(field, f"{where}: Polygon without coordinates")
     if len(rings) > 1:
-        raise ConfigError(field, f"{where}: a no-fly zone with holes (free space inside a no-fly zone) is not supported")
-    return FileZone(where=f"{where}.coordinates[0]", kind="polygon",
-                    latlon_deg=_ring(rings[0], order="lonlat", where=f"{where}.coordinates[0]", field=field))
+        raise ConfigError(
+            field, f"{where}: a no-fly zone with holes (free space inside a no-fly zone) is not supported"
+        )
+    return FileZone(
+        where=f"{where}.coordinates[0]",
+        kind="polygon",
+        latlon_deg=_ring(rings[0], order="lonlat", where=f"{where}.coordinates[0]", field=field),
+    )
 
 
 def _feature_name(feature: dict[str, Any]) -> str:
@@ -260,22 +287,32 @@ def read_plan_area(
         raise ConfigError(field, f"{path.name} has no {what}")
     if index is None:
         if len(found) > 1:
-            raise ConfigError("area.index", f"{path.name} has {len(found)} {choice} regions "
-                                            f"({', '.join(w for w, _ in found)}); give area.index to pick one")
+            raise ConfigError(
+                "area.index",
+                f"{path.name} has {len(found)} {choice} regions "
+                f"({', '.join(w for w, _ in found)}); give area.index to pick one",
+            )
         index = 0
     if index >= len(found):
-        raise ConfigError("area.index", f"{path.name} has {len(found)} {choice} polygon(s), index {index} is out of range")
+        raise ConfigError(
+            "area.index", f"{path.name} has {len(found)} {choice} polygon(s), index {index} is out of range"
+        )
     zones = _plan_zones(doc, path=path, field=field)
     where, points = found[index]
     ring = _ring(points, order="latlon", where=where, field=field)
     if choice == "survey" and fences:
         _survey_inside_fence(ring, fences, where=where, path=path, field=field)
-    return AreaPolygon(latlon_deg=ring, source=f"{path.name}: {where}",
-                       unused=_plan_unused(doc, path=path, used=where, fences=fences, surveys=surveys), zones=zones)
+    return AreaPolygon(
+        latlon_deg=ring,
+        source=f"{path.name}: {where}",
+        unused=_plan_unused(doc, path=path, used=where, fences=fences, surveys=surveys),
+        zones=zones,
+    )
 
 
-def _plan_unused(doc: dict[str, Any], *, path: Path, used: str, fences: list[tuple[str, Any]],
-                 surveys: list[tuple[str, Any]]) -> tuple[str, ...]:
+def _plan_unused(
+    doc: dict[str, Any], *, path: Path, used: str, fences: list[tuple[str, Any]], surveys: list[tuple[str, Any]]
+) -> tuple[str, ...]:
     """What a plan holds beside the polygon used: other polygons, rally points, mission items."""
     notes = [f"{path.name}: {w} is not used (the area is {used})" for w, _ in (*fences, *surveys) if w != used]
     rally = doc.get("rallyPoints")
@@ -285,11 +322,12 @@ def _plan_unused(doc: dict[str, Any], *, path: Path, used: str, fences: list[tup
     mission = doc.get("mission")
     items = mission.get("items") if isinstance(mission, dict) else None
     if isinstance(items, list):
-        others = [k for k, item in enumerate(items) if not (isinstance(item, dict)
-                  and f"mission.items[{k}]" in used)]
+        others = [k for k, item in enumerate(items) if not (isinstance(item, dict) and f"mission.items[{k}]" in used)]
         if others:
-            notes.append(f"{path.name}: mission.items {others[:8]}{' ...' if len(others) > 8 else ''} "
-                         f"({len(others)} item(s)) are not flown; swarmcover flies its own plan over the area")
+            notes.append(
+                f"{path.name}: mission.items {others[:8]}{' ...' if len(others) > 8 else ''} "
+                f"({len(others)} item(s)) are not flown; swarmcover flies its own plan over the area"
+            )
     return tuple(notes)
 
 
@@ -301,7 +339,9 @@ def _plan_circle(item: Any, *, where: str, path: Path, field: str) -> tuple[NDAr
     if not (isinstance(center, list) and len(center) >= 2 and all(_number(c) for c in center[:2])):
         raise ConfigError(field, f"{path.name}: {where}.circle.center: expected [lat, lon], got {center!r:.60}")
     if not (_number(radius) and radius > 0.0):
-        raise ConfigError(field, f"{path.name}: {where}.circle.radius: expected a positive number of metres, got {radius!r:.40}")
+        raise ConfigError(
+            field, f"{path.name}: {where}.circle.radius: expected a positive number of metres, got {radius!r:.40}"
+        )
     return np.array([[float(center[0]), float(center[1])]]), float(radius)
 
 
@@ -337,8 +377,9 @@ def _plan_zones(doc: dict[str, Any], *, path: Path, field: str) -> tuple[FileZon
     return tuple(zones)
 
 
-def _survey_inside_fence(ring: NDArray[np.float64], fences: list[tuple[str, Any]], *, where: str,
-                         path: Path, field: str) -> None:
+def _survey_inside_fence(
+    ring: NDArray[np.float64], fences: list[tuple[str, Any]], *, where: str, path: Path, field: str
+) -> None:
     """A survey polygon flown inside a plan whose inclusion fence it leaves would cross the fence."""
     from shapely.geometry import Polygon  # imported here: only plans with a fence and a survey need it
 
@@ -348,8 +389,11 @@ def _survey_inside_fence(ring: NDArray[np.float64], fences: list[tuple[str, Any]
         fence = Polygon(fence_ring)
         if fence.is_valid and survey.is_valid and fence.buffer(1e-9).contains(survey):
             return
-    raise ConfigError(field, f"{path.name}: {where} is not inside the plan's inclusion geofence "
-                             f"({', '.join(w for w, _ in fences)}); the vehicles would leave the fence")
+    raise ConfigError(
+        field,
+        f"{path.name}: {where} is not inside the plan's inclusion geofence "
+        f"({', '.join(w for w, _ in fences)}); the vehicles would leave the fence",
+    )
 
 
 def _plan_fences(doc: dict[str, Any], *, path: Path, field: str) -> list[tuple[str, Any]]:
@@ -390,7 +434,9 @@ def _plan_surveys(doc: dict[str, Any], *, path: Path, field: str) -> list[tuple[
         if "polygon" in item:
             found.append((f"mission.items[{k}].polygon", item["polygon"]))
         elif isinstance(item.get("TransectStyleComplexItem"), dict) and "polygon" in item["TransectStyleComplexItem"]:
-            found.append((f"mission.items[{k}].TransectStyleComplexItem.polygon", item["TransectStyleComplexItem"]["polygon"]))
+            found.append(
+                (f"mission.items[{k}].TransectStyleComplexItem.polygon", item["TransectStyleComplexItem"]["polygon"])
+            )
     return found
 
 
@@ -426,15 +472,19 @@ def read_kml_area(path: str | Path, *, index: int | None = 0, field: str = "area
     try:
         safe_xml.fromstring(data, forbid_dtd=True)
     except DefusedXmlException as exc:
-        raise ConfigError(field, f"{path.name}: refused, the XML declares a DTD or entities "
-                                 f"({type(exc).__name__}); a KML area needs neither") from None
+        raise ConfigError(
+            field,
+            f"{path.name}: refused, the XML declares a DTD or entities "
+            f"({type(exc).__name__}); a KML area needs neither",
+        ) from None
     except safe_xml.ParseError as exc:
         raise ConfigError(field, f"{path.name} is not well-formed XML ({exc})") from None
     try:
         doc = kml.KML.from_string(data)  # type: ignore[arg-type]  # annotated str; bytes keep the file's own encoding declaration
     except Exception as exc:  # fastkml raises several kinds for a malformed document
-        raise ConfigError(field, f"{path.name} is not a KML document fastkml reads ({type(exc).__name__}: "
-                                 f"{str(exc)[:80]})") from None
+        raise ConfigError(
+            field, f"{path.name} is not a KML document fastkml reads ({type(exc).__name__}: {str(exc)[:80]})"
+        ) from None
     placemarks: list[tuple[str, Any]] = []
 
     def walk(node: Any, where: str) -> None:
@@ -450,7 +500,9 @@ def read_kml_area(path: str | Path, *, index: int | None = 0, field: str = "area
         raise ConfigError(field, f"{path.name}: no Placemark with a Polygon")
     index = 0 if index is None else index
     if index >= len(polygons):
-        raise ConfigError("area.index", f"{path.name} has {len(polygons)} Polygon placemark(s), index {index} is out of range")
+        raise ConfigError(
+            "area.index", f"{path.name} has {len(polygons)} Polygon placemark(s), index {index} is out of range"
+        )
     where, chosen = polygons[index]
     geometry = chosen.geometry
 
@@ -458,11 +510,19 @@ def read_kml_area(path: str | Path, *, index: int | None = 0, field: str = "area
         return _ring([list(c) for c in coords], order="lonlat", where=at, field=field)
 
     outer = ring(geometry.exterior.coords, f"{where}/outerBoundaryIs")
-    zones = tuple(FileZone(where=f"{where}/innerBoundaryIs[{k}]", kind="polygon",
-                           latlon_deg=ring(inner.coords, f"{where}/innerBoundaryIs[{k}]"))
-                  for k, inner in enumerate(geometry.interiors))
-    unused = tuple(f"{path.name}: {w} ({type(getattr(p, 'geometry', None)).__name__}"
-                   f"{' ' + repr(str(p.name)[:40]) if getattr(p, 'name', None) else ''}) is not used"
-                   for w, p in placemarks if p is not chosen)
+    zones = tuple(
+        FileZone(
+            where=f"{where}/innerBoundaryIs[{k}]",
+            kind="polygon",
+            latlon_deg=ring(inner.coords, f"{where}/innerBoundaryIs[{k}]"),
+        )
+        for k, inner in enumerate(geometry.interiors)
+    )
+    unused = tuple(
+        f"{path.name}: {w} ({type(getattr(p, 'geometry', None)).__name__}"
+        f"{' ' + repr(str(p.name)[:40]) if getattr(p, 'name', None) else ''}) is not used"
+        for w, p in placemarks
+        if p is not chosen
+    )
     name = f" {str(chosen.name)[:40]!r}" if getattr(chosen, "name", None) else ""
     return AreaPolygon(latlon_deg=outer, source=f"{path.name}: {where}{name}", unused=unused, zones=zones)

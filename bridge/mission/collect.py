@@ -71,8 +71,13 @@ def closing_vertex_dropped(v: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def site_distance_checks(
-    points: NDArray[np.float64], field: str, frame: MissionFrame, origin_given: bool, errs: Collector,
-    *, per_point: bool = True,
+    points: NDArray[np.float64],
+    field: str,
+    frame: MissionFrame,
+    origin_given: bool,
+    errs: Collector,
+    *,
+    per_point: bool = True,
 ) -> bool:
     ok = True
     o = frame.origin

@@ -67,12 +67,17 @@ def resolve_connections(mission: Mission, errs: Collector) -> list[list[tuple[st
                     elif endpoint.kind == "connect" and port is not None and endpoint.host is not None:
                         key = (endpoint.host, port)
                         if key in seen_connect:
-                            errs.add(url_field, f"duplicate host and port {endpoint.host}:{port} (also {seen_connect[key]})")
+                            errs.add(
+                                url_field, f"duplicate host and port {endpoint.host}:{port} (also {seen_connect[key]})"
+                            )
                         seen_connect.setdefault(key, url_field)
             icao = vehicle.icao_address if vehicle.icao_address is not None else SITL_ICAO_BASE + sysid
             if icao in seen_icao:
-                errs.add(f"{base}.icao_address", f"duplicate ICAO address 0x{icao:X} (also {seen_icao[icao]}): "
-                                                 f"the other swarms could not tell the two apart")
+                errs.add(
+                    f"{base}.icao_address",
+                    f"duplicate ICAO address 0x{icao:X} (also {seen_icao[icao]}): "
+                    f"the other swarms could not tell the two apart",
+                )
             else:
                 seen_icao[icao] = f"{base}.icao_address"
             sid_field = f"{base}.system_id"
@@ -91,7 +96,9 @@ def resolve_connections(mission: Mission, errs: Collector) -> list[list[tuple[st
                 errs.add(field, endpoint)
                 continue
             if url.strip() in seen_url and seen_url[url.strip()].endswith(".url"):
-                errs.add(field, f"is a vehicle's own link ({seen_url[url.strip()]}); observe feeds are extra read-only links")
+                errs.add(
+                    field, f"is a vehicle's own link ({seen_url[url.strip()]}); observe feeds are extra read-only links"
+                )
                 continue
             if endpoint.kind == "listen" and endpoint.port is not None:
                 if endpoint.port in seen_listen:

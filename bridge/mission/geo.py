@@ -182,9 +182,7 @@ class MissionFrame:
         if pos.shape[-1:] == (2,):
             pos = np.concatenate([pos, np.zeros(pos.shape[:-1] + (1,))], axis=-1)
         pos = _as_points(pos, 3, "pos_enu_m")
-        lon, lat, alt = self._transformer.transform(
-            pos[..., 0], pos[..., 1], pos[..., 2], direction="INVERSE"
-        )
+        lon, lat, alt = self._transformer.transform(pos[..., 0], pos[..., 1], pos[..., 2], direction="INVERSE")
         lon = (np.asarray(lon) + 180.0) % 360.0 - 180.0  # keep longitudes in [-180, 180)
         return np.stack(np.broadcast_arrays(np.asarray(lat), lon, np.asarray(alt)), axis=-1)
 
@@ -205,9 +203,7 @@ class VehicleFrame:
     """Rotation from the home's tangent-plane ENU axes to the mission ENU axes, (3, 3)."""
 
     @classmethod
-    def from_home(
-        cls, lat_deg: float, lon_deg: float, alt_amsl_m: float, mission_frame: MissionFrame
-    ) -> VehicleFrame:
+    def from_home(cls, lat_deg: float, lon_deg: float, alt_amsl_m: float, mission_frame: MissionFrame) -> VehicleFrame:
         """The local frame of a vehicle whose home is at (lat, lon, alt_amsl)."""
         home = GeodeticPoint(lat_deg, lon_deg, alt_amsl_m)
         home_enu = mission_frame.geodetic_to_enu(lat_deg, lon_deg, alt_amsl_m)
@@ -229,7 +225,9 @@ class VehicleFrame:
 
     def local_ned_vel_to_mission_enu(self, vel_ned_m_s: ArrayLike) -> NDArray[np.float64]:
         """Local NED velocity (..., 3) -> mission ENU velocity (..., 3), m/s (rotation only)."""
-        vel_enu_m_s: NDArray[np.float64] = ned_to_enu(_as_points(vel_ned_m_s, 3, "vel_ned_m_s")) @ self.rot_mission_from_local.T
+        vel_enu_m_s: NDArray[np.float64] = (
+            ned_to_enu(_as_points(vel_ned_m_s, 3, "vel_ned_m_s")) @ self.rot_mission_from_local.T
+        )
         return vel_enu_m_s
 
     def mission_enu_vel_to_local_ned(self, vel_enu_m_s: ArrayLike) -> NDArray[np.float64]:

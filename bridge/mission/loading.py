@@ -131,8 +131,7 @@ def _reason(err: ErrorDetails) -> str:
     if kind == "finite_number":
         return f"must be a finite number, got {_short(value)}"
     if kind in ("greater_than", "greater_than_equal", "less_than", "less_than_equal"):
-        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<",
-              "less_than_equal": "<="}[kind]
+        op = {"greater_than": ">", "greater_than_equal": ">=", "less_than": "<", "less_than_equal": "<="}[kind]
         bound = next(iter(ctx.values())) if ctx else "?"
         return f"must be {op} {bound}, got {_short(value)}"
     if kind in ("tuple_type", "list_type"):
@@ -146,8 +145,10 @@ def _reason(err: ErrorDetails) -> str:
     if kind == "literal_error":
         return f"must be one of {ctx.get('expected', '?')}, got {_short(value)}"
     if kind == "string_pattern_mismatch":
-        return (f"{_short(value)} is not a valid name (letters, digits, '_', '.', '-', "
-                "starting with a letter or digit, at most 32 characters)")
+        return (
+            f"{_short(value)} is not a valid name (letters, digits, '_', '.', '-', "
+            "starting with a letter or digit, at most 32 characters)"
+        )
     if kind == "string_too_short":
         return "must not be empty"
     if kind == "value_error":
@@ -166,8 +167,7 @@ def errors_from_validation(exc: ValidationError) -> list[ConfigError]:
         # pydantic checks a list's length on the items that validated, so a list whose only
         # item is wrong is also reported as too short: keep the item's error alone.
         if err["type"] == "too_short" and any(
-            len(o["loc"]) > len(err["loc"]) and tuple(o["loc"][: len(err["loc"])]) == tuple(err["loc"])
-            for o in errors
+            len(o["loc"]) > len(err["loc"]) and tuple(o["loc"][: len(err["loc"])]) == tuple(err["loc"]) for o in errors
         ):
             continue
         field = format_loc(err["loc"])

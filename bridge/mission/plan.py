@@ -253,4 +253,6 @@ class MissionPlan:
         for s in self.swarms:
             if s.name == name:
                 return s
-        raise ConfigError("--swarm", f"no swarm {name!r} in the mission (swarms: {', '.join(s.name for s in self.swarms)})")
+        raise ConfigError(
+            "--swarm", f"no swarm {name!r} in the mission (swarms: {', '.join(s.name for s in self.swarms)})"
+        )

@@ -150,7 +150,10 @@ def _starts(
                 continue
             if frame is None:
                 if mission.area.enu_m is not None:  # else the area's own error says it all
-                    errs.add(field, "a geodetic start needs a geodetic mission: give origin (or the area in latlon_deg or a file)")
+                    errs.add(
+                        field,
+                        "a geodetic start needs a geodetic mission: give origin (or the area in latlon_deg or a file)",
+                    )
                 row.append(None)
                 continue
             problem = checks.swap_or_distance_problem(
@@ -188,8 +191,7 @@ def _check_starts_in_area(
             if d < ra + rb - 1e-9:
                 errs.add(
                     fb,
-                    f"{lb}'s disc overlaps {la}'s at the start: centres {d:.3f} m apart, "
-                    f"radii sum {ra + rb:.3f} m",
+                    f"{lb}'s disc overlaps {la}'s at the start: centres {d:.3f} m apart, radii sum {ra + rb:.3f} m",
                 )
                 break
 
@@ -223,8 +225,10 @@ def _check_start_regions(mission: Mission, area_enu: NDArray[np.float64] | None,
         problems = checks.polygon_problems(region, what="start region")
         if not problems:
             # Monte Carlo draws starts uniformly in a convex region.
-            problems = [p.replace("area is", "start region is").replace("; swarmcover covers convex areas", "")
-                        for p in checks.convexity_problems(region)]
+            problems = [
+                p.replace("area is", "start region is").replace("; swarmcover covers convex areas", "")
+                for p in checks.convexity_problems(region)
+            ]
         for p in problems:
             errs.add(field, p)
         if problems or area_poly is None:
@@ -320,14 +324,19 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
     area_enu, area_source, frame, origin_given, _ = _area(mission, base, errs, file_zones)
     starts = _starts(mission, frame, origin_given, errs)
     connections = resolve_connections(mission, errs)
-    zones = zones_from_file(file_zones, frame, origin_given, area_source, errs) + zones_from_yaml(mission, frame, origin_given, errs)
+    zones = zones_from_file(file_zones, frame, origin_given, area_source, errs) + zones_from_yaml(
+        mission, frame, origin_given, errs
+    )
     free_space: FreeSpace | None = None
     ordered_zones: tuple[ZonePlan, ...] = ()
     area: ConvexArea | None = None
     if area_enu is not None and (mission.area.exclusions or file_zones or checks.convexity_problems(area_enu)):
         # Zones or a non-convex outer ring: the planner gets F, and the hull of its outer ring.
-        area_field = next(k for k in ("area.enu_m", "area.latlon_deg", "area.file")
-                          if getattr(mission.area, k.split(".")[1]) is not None)
+        area_field = next(
+            k
+            for k in ("area.enu_m", "area.latlon_deg", "area.file")
+            if getattr(mission.area, k.split(".")[1]) is not None
+        )
         if check_zones_in_area(area_enu, zones, errs) and len(zones) == len(mission.area.exclusions) + len(file_zones):
             free_space, ordered_zones = build_free_space(area_enu, zones, area_field, errs)
         if free_space is not None:
@@ -335,8 +344,7 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
     elif area_enu is not None:
         area = _build_area(area_enu, errs)
     if area is not None:
-        _check_fit(mission, area.vertices_enu_m,
-                   free_space.area_m2 if free_space is not None else area.area_m2, errs)
+        _check_fit(mission, area.vertices_enu_m, free_space.area_m2 if free_space is not None else area.area_m2, errs)
         _check_starts_in_area(mission, starts, area, errs)
     if free_space is not None:
         check_free_space(mission, starts, free_space, ordered_zones, errs)
@@ -368,8 +376,14 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
             assert start is not None
             vehicles.append(
                 VehiclePlan(
-                    swarm=spec.name, index=v, global_index=g, start_enu_m=frozen_array(start),
-                    url=url, system_id=sysid, port=port, faults=vehicle_faults(mission.sitl, vehicle.faults),
+                    swarm=spec.name,
+                    index=v,
+                    global_index=g,
+                    start_enu_m=frozen_array(start),
+                    url=url,
+                    system_id=sysid,
+                    port=port,
+                    faults=vehicle_faults(mission.sitl, vehicle.faults),
                     icao_address=vehicle.icao_address if vehicle.icao_address is not None else SITL_ICAO_BASE + sysid,
                 )
             )
@@ -378,13 +392,18 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
         swarms.append(
             SwarmPlan(
                 params=SwarmParams(
-                    name=spec.name, radius_m=spec.radius_m, max_speed_m_s=spec.max_speed_m_s,
-                    gain=spec.gain, safety_margin_m=spec.safety_margin_m,
+                    name=spec.name,
+                    radius_m=spec.radius_m,
+                    max_speed_m_s=spec.max_speed_m_s,
+                    gain=spec.gain,
+                    safety_margin_m=spec.safety_margin_m,
                 ),
                 starts_enu_m=frozen_array([v.start_enu_m for v in vehicles]),
                 vehicles=tuple(vehicles),
                 altitude_m=spec.altitude_m,
-                start_region_enu_m=frozen_array(closing_vertex_dropped(np.array(region, dtype=float))) if region else None,
+                start_region_enu_m=frozen_array(closing_vertex_dropped(np.array(region, dtype=float)))
+                if region
+                else None,
                 observe=tuple(spec.observe),
             )
         )

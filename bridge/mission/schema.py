@@ -102,7 +102,9 @@ class ExclusionSpec(_Spec):
 
     @model_validator(mode="after")
     def _one_shape(self) -> ExclusionSpec:
-        given = [k for k in ("enu_m", "latlon_deg", "center_enu_m", "center_latlon_deg") if getattr(self, k) is not None]
+        given = [
+            k for k in ("enu_m", "latlon_deg", "center_enu_m", "center_latlon_deg") if getattr(self, k) is not None
+        ]
         if len(given) != 1:
             raise ValueError(
                 "give exactly one of enu_m or latlon_deg (a polygon) or center_enu_m or "
@@ -146,8 +148,7 @@ class AreaSpec(_Spec):
         given = [k for k in ("enu_m", "latlon_deg", "file") if getattr(self, k) is not None]
         if len(given) != 1:
             raise ValueError(
-                "give exactly one of enu_m, latlon_deg or file"
-                + (f" (got {', '.join(given)})" if given else "")
+                "give exactly one of enu_m, latlon_deg or file" + (f" (got {', '.join(given)})" if given else "")
             )
         if self.polygon is not None and self.file is None:
             raise ValueError("polygon selects a polygon of a .plan file; it needs file")
@@ -246,9 +247,7 @@ class ControlSpec(_Spec):
     """`paper`: Algorithm 1 as stated; `safe`: with the post-LP safety pass."""
     reference: Literal["preferred", "current"] = "preferred"
     """Half-planes from estimated preferred velocities (Algorithm 1) or current ones (ORCA)."""
-    foreign_responsibility: Annotated[
-        float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=1.0)
-    ] = 0.5
+    foreign_responsibility: Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=1.0)] = 0.5
     """Share of avoidance taken toward another swarm's vehicle (1/2: assumption 2)."""
     estimated_gain: Gain | None = None
     """Gain used to estimate other vehicles' preferred velocities; null: each swarm's own."""

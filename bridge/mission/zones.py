@@ -30,16 +30,23 @@ if TYPE_CHECKING:
 __all__ = ["build_free_space", "check_free_space", "check_zones_in_area", "zones_from_file", "zones_from_yaml"]
 
 
-def zones_from_yaml(mission: Mission, frame: MissionFrame | None, origin_given: bool, errs: Collector) -> list[ZonePlan]:
+def zones_from_yaml(
+    mission: Mission, frame: MissionFrame | None, origin_given: bool, errs: Collector
+) -> list[ZonePlan]:
     """The `area.exclusions` zones in ENU metres; a zone with a bad coordinate is reported and left out."""
     zones: list[ZonePlan] = []
     for k, spec in enumerate(mission.area.exclusions):
         base = f"area.exclusions[{k}]"
-        key = next(n for n in ("enu_m", "latlon_deg", "center_enu_m", "center_latlon_deg") if getattr(spec, n) is not None)
+        key = next(
+            n for n in ("enu_m", "latlon_deg", "center_enu_m", "center_latlon_deg") if getattr(spec, n) is not None
+        )
         raw = np.array(getattr(spec, key), dtype=float).reshape(-1, 2)
         if key.endswith("latlon_deg"):
             if frame is None:
-                errs.add(f"{base}.{key}", "a geodetic zone needs a geodetic mission: give origin (or the area in latlon_deg or a file)")
+                errs.add(
+                    f"{base}.{key}",
+                    "a geodetic zone needs a geodetic mission: give origin (or the area in latlon_deg or a file)",
+                )
                 continue
             if not check_latlon_points(raw, f"{base}.{key}", errs):
                 continue
@@ -47,20 +54,31 @@ def zones_from_yaml(mission: Mission, frame: MissionFrame | None, origin_given: 
                 continue
             raw = frame.latlon_to_enu(raw)
         if spec.kind == "circle":
-            zones.append(ZonePlan(source=base, field=f"{base}.radius_m", kind="circle", vertices_enu_m=None,
-                                  centre_enu_m=frozen_array(raw[0]), radius_m=float(spec.radius_m or 0.0)))
+            zones.append(
+                ZonePlan(
+                    source=base,
+                    field=f"{base}.radius_m",
+                    kind="circle",
+                    vertices_enu_m=None,
+                    centre_enu_m=frozen_array(raw[0]),
+                    radius_m=float(spec.radius_m or 0.0),
+                )
+            )
             continue
         ring = closing_vertex_dropped(raw)
         problems = checks.polygon_problems(ring, what="zone")
         for problem in problems:
             errs.add(f"{base}.{key}", problem)
         if not problems:
-            zones.append(ZonePlan(source=base, field=f"{base}.{key}", kind="polygon", vertices_enu_m=frozen_array(ring)))
+            zones.append(
+                ZonePlan(source=base, field=f"{base}.{key}", kind="polygon", vertices_enu_m=frozen_array(ring))
+            )
     return zones
 
 
-def zones_from_file(file_zones: list[FileZone], frame: MissionFrame | None, origin_given: bool, source: str,
-                errs: Collector) -> list[ZonePlan]:
+def zones_from_file(
+    file_zones: list[FileZone], frame: MissionFrame | None, origin_given: bool, source: str, errs: Collector
+) -> list[ZonePlan]:
     """An area file's zones (geofence exclusions, GeoJSON holes) in ENU metres; errors on `area.file`."""
     name = source.split(":")[0]
     zones: list[ZonePlan] = []
@@ -74,8 +92,16 @@ def zones_from_file(file_zones: list[FileZone], frame: MissionFrame | None, orig
             continue
         enu = frame.latlon_to_enu(fz.latlon_deg)
         if fz.kind == "circle":
-            zones.append(ZonePlan(source=where, field="area.file", kind="circle", vertices_enu_m=None,
-                                  centre_enu_m=frozen_array(enu[0]), radius_m=float(fz.radius_m or 0.0)))
+            zones.append(
+                ZonePlan(
+                    source=where,
+                    field="area.file",
+                    kind="circle",
+                    vertices_enu_m=None,
+                    centre_enu_m=frozen_array(enu[0]),
+                    radius_m=float(fz.radius_m or 0.0),
+                )
+            )
             continue
         ring = closing_vertex_dropped(enu)
         problems = checks.polygon_problems(ring, what=f"{where}: zone")
@@ -97,20 +123,27 @@ def check_zones_in_area(area_enu: NDArray[np.float64], zones: list[ZonePlan], er
             if not outer.intersects(poly):
                 errs.add(z.field, f"{z.prefix}the zone lies outside the area (the inclusion region)")
             else:
-                errs.add(z.field, f"{z.prefix}the zone is not inside the area (the inclusion region): "
-                                  f"{poly.difference(outer).area:.3g} m^2 of it lies outside")
+                errs.add(
+                    z.field,
+                    f"{z.prefix}the zone is not inside the area (the inclusion region): "
+                    f"{poly.difference(outer).area:.3g} m^2 of it lies outside",
+                )
     for b in range(1, len(zones)):
         for a in range(b):
             if polys[a].intersects(polys[b]):
                 ok = False
-                errs.add(zones[b].field, f"{zones[b].prefix}the zone overlaps {zones[a].source} "
-                                         f"({polys[a].intersection(polys[b]).area:.3g} m^2 in common); merge them into one")
+                errs.add(
+                    zones[b].field,
+                    f"{zones[b].prefix}the zone overlaps {zones[a].source} "
+                    f"({polys[a].intersection(polys[b]).area:.3g} m^2 in common); merge them into one",
+                )
                 break
     return ok
 
 
-def build_free_space(area_enu: NDArray[np.float64], zones: list[ZonePlan], area_field: str,
-                      errs: Collector) -> tuple[FreeSpace | None, tuple[ZonePlan, ...]]:
+def build_free_space(
+    area_enu: NDArray[np.float64], zones: list[ZonePlan], area_field: str, errs: Collector
+) -> tuple[FreeSpace | None, tuple[ZonePlan, ...]]:
     """F = the area minus the zones; its holes ordered polygons first, then circles, as the zones returned."""
     from planner.errors import FreeSpaceError
     from planner.freespace import FreeSpace
@@ -120,7 +153,8 @@ def build_free_space(area_enu: NDArray[np.float64], zones: list[ZonePlan], area_
     ordered = tuple(polygons + circles)
     try:
         fs = FreeSpace.from_vertices(
-            area_enu, holes=[z.ring_enu_m for z in polygons],
+            area_enu,
+            holes=[z.ring_enu_m for z in polygons],
             circles=[z.circle_enu_m for z in circles],
         )
     except FreeSpaceError as exc:
@@ -140,8 +174,13 @@ def build_free_space(area_enu: NDArray[np.float64], zones: list[ZonePlan], area_
     return fs, ordered
 
 
-def check_free_space(mission: Mission, starts: list[list[NDArray[np.float64] | None]], fs: FreeSpace,
-                      zones: tuple[ZonePlan, ...], errs: Collector) -> None:
+def check_free_space(
+    mission: Mission,
+    starts: list[list[NDArray[np.float64] | None]],
+    fs: FreeSpace,
+    zones: tuple[ZonePlan, ...],
+    errs: Collector,
+) -> None:
     """Starts inside F's outer ring with their discs clear of every zone; room for the largest disc."""
     from planner.errors import FreeSpaceError
 
@@ -154,14 +193,19 @@ def check_free_space(mission: Mission, starts: list[list[NDArray[np.float64] | N
             key = "start_enu_m" if swarm.vehicles[v].start_enu_m is not None else "start_latlon_deg"
             inside_hull = float(fs.hull_area.boundary_distance_m(p)) >= -1e-9  # else reported already
             if not convex_outer and inside_hull and not outer.covers(shapely.Point(p)):
-                errs.add(f"swarms[{s}].vehicles[{v}].{key}",
-                         f"start ({p[0]:.3f}, {p[1]:.3f}) m is outside the area by {outer.distance(shapely.Point(p)):.3f} m")
+                errs.add(
+                    f"swarms[{s}].vehicles[{v}].{key}",
+                    f"start ({p[0]:.3f}, {p[1]:.3f}) m is outside the area by {outer.distance(shapely.Point(p)):.3f} m",
+                )
             for z in zones:
                 d = z.distance_m(p)
                 if d < swarm.radius_m - 1e-9:
                     where = "inside the zone" if d <= 0.0 else f"{d:.3f} m from the zone"
-                    errs.add(z.field, f"{z.prefix}the zone overlaps {swarm.name}-{v}'s start disc: its centre "
-                                      f"({p[0]:.3f}, {p[1]:.3f}) m is {where}, radius {swarm.radius_m:g} m")
+                    errs.add(
+                        z.field,
+                        f"{z.prefix}the zone overlaps {swarm.name}-{v}'s start disc: its centre "
+                        f"({p[0]:.3f}, {p[1]:.3f}) m is {where}, radius {swarm.radius_m:g} m",
+                    )
     s_big = max(range(len(mission.swarms)), key=lambda s: mission.swarms[s].radius_m)
     try:
         fs.check_room_for(mission.swarms[s_big].radius_m)

@@ -45,9 +45,9 @@ def parse_web_address(text: str) -> WebAddress:
         raise ConfigError(OPTION, "is empty; give PORT, :PORT or HOST:PORT (e.g. 127.0.0.1:8080)")
     if value.startswith("["):  # [IPv6]:PORT
         close = value.find("]")
-        if close < 0 or value[close + 1:close + 2] != ":":
+        if close < 0 or value[close + 1 : close + 2] != ":":
             raise ConfigError(OPTION, f"{text!r} is not [IPv6]:PORT (e.g. [::1]:8080)")
-        host, port_text = value[1:close], value[close + 2:]
+        host, port_text = value[1:close], value[close + 2 :]
         _check_ip(host, text)
     elif value.count(":") > 1:
         raise ConfigError(OPTION, f"{text!r}: write an IPv6 address in brackets, [::1]:8080")
@@ -84,7 +84,16 @@ def _check_host(host: str, text: str) -> None:
     except ValueError:
         pass
     labels = host.split(".")
-    if all(label and len(label) <= 63 and label.replace("-", "").isalnum() and label.isascii()
-           and not label.startswith("-") for label in labels) and not host.replace(".", "").isdigit():
+    if (
+        all(
+            label
+            and len(label) <= 63
+            and label.replace("-", "").isalnum()
+            and label.isascii()
+            and not label.startswith("-")
+            for label in labels
+        )
+        and not host.replace(".", "").isdigit()
+    ):
         return
     raise ConfigError(OPTION, f"{text!r}: {host!r} is neither an IP address nor a host name")

@@ -68,24 +68,50 @@ def vehicle_entries(scene: Scene, statuses: Mapping[str, Status], now_s: float) 
         for name in swarm.vehicles:
             v = by_name.get(name)
             if v is None:
-                out.append({"swarm": swarm.name, "name": name, "pos_enu_m": None, "mode": "-", "armed": False,
-                            "link_age_s": None, "state": "unknown", "stale": True, "alt_m": None,
-                            "speed_m_s": None, "radius_m": swarm.radius_m, "pos_time_s": None,
-                            "pos_time_boot_s": None})
+                out.append(
+                    {
+                        "swarm": swarm.name,
+                        "name": name,
+                        "pos_enu_m": None,
+                        "mode": "-",
+                        "armed": False,
+                        "link_age_s": None,
+                        "state": "unknown",
+                        "stale": True,
+                        "alt_m": None,
+                        "speed_m_s": None,
+                        "radius_m": swarm.radius_m,
+                        "pos_time_s": None,
+                        "pos_time_boot_s": None,
+                    }
+                )
                 continue
             age = v.get("link_age_s")
             link_age_s = None if age is None else float(age) + (status_age_s if math.isfinite(status_age_s) else 0.0)
-            stale = (v.get("state") in STALE_STATES or link_age_s is None or link_age_s > STALE_LINK_AGE_S
-                     or status_age_s > STATUS_SILENT_S)
+            stale = (
+                v.get("state") in STALE_STATES
+                or link_age_s is None
+                or link_age_s > STALE_LINK_AGE_S
+                or status_age_s > STATUS_SILENT_S
+            )
             pos = v.get("pos_enu_m")
-            out.append({
-                "swarm": swarm.name, "name": name,
-                "pos_enu_m": None if pos is None else [float(pos[0]), float(pos[1])],
-                "mode": v.get("mode", "-"), "armed": bool(v.get("armed")),
-                "link_age_s": link_age_s, "state": v.get("state", "unknown"), "stale": stale,
-                "alt_m": v.get("alt_m"), "speed_m_s": v.get("speed_m_s"), "radius_m": swarm.radius_m,
-                "pos_time_s": v.get("pos_time_s"), "pos_time_boot_s": v.get("pos_time_boot_s"),
-            })
+            out.append(
+                {
+                    "swarm": swarm.name,
+                    "name": name,
+                    "pos_enu_m": None if pos is None else [float(pos[0]), float(pos[1])],
+                    "mode": v.get("mode", "-"),
+                    "armed": bool(v.get("armed")),
+                    "link_age_s": link_age_s,
+                    "state": v.get("state", "unknown"),
+                    "stale": stale,
+                    "alt_m": v.get("alt_m"),
+                    "speed_m_s": v.get("speed_m_s"),
+                    "radius_m": swarm.radius_m,
+                    "pos_time_s": v.get("pos_time_s"),
+                    "pos_time_boot_s": v.get("pos_time_boot_s"),
+                }
+            )
     return out
 
 
@@ -97,7 +123,7 @@ def closest_pair(vehicles: Sequence[Mapping[str, Any]]) -> tuple[float | None, l
     best: tuple[float, list[str]] | None = None
     for i in range(len(placed)):
         a = placed[i]
-        for b in placed[i + 1:]:
+        for b in placed[i + 1 :]:
             d = math.hypot(a["pos_enu_m"][0] - b["pos_enu_m"][0], a["pos_enu_m"][1] - b["pos_enu_m"][1])
             gap = d - float(a["radius_m"]) - float(b["radius_m"])
             if best is None or gap < best[0]:
@@ -108,19 +134,36 @@ def closest_pair(vehicles: Sequence[Mapping[str, Any]]) -> tuple[float | None, l
 def swarm_entry(scene_swarm: Any, status: Status | None, now_s: float) -> dict[str, Any]:
     """One swarm as `/api/state` lists it."""
     if status is None:
-        return {"name": scene_swarm.name, "colour": scene_swarm.colour, "phase": "no status yet", "steps": 0,
-                "cells_enu_m": [], "cell_vehicles": [], "targets_enu_m": [], "cost": None, "converged": False,
-                "calm_s": None, "converge_hold_s": None, "min_clearance_m": None, "status_age_s": None,
-                "elapsed_s": None}
+        return {
+            "name": scene_swarm.name,
+            "colour": scene_swarm.colour,
+            "phase": "no status yet",
+            "steps": 0,
+            "cells_enu_m": [],
+            "cell_vehicles": [],
+            "targets_enu_m": [],
+            "cost": None,
+            "converged": False,
+            "calm_s": None,
+            "converge_hold_s": None,
+            "min_clearance_m": None,
+            "status_age_s": None,
+            "elapsed_s": None,
+        }
     return {
-        "name": scene_swarm.name, "colour": scene_swarm.colour,
-        "phase": status.get("phase", "-"), "steps": int(status.get("steps", 0)),
+        "name": scene_swarm.name,
+        "colour": scene_swarm.colour,
+        "phase": status.get("phase", "-"),
+        "steps": int(status.get("steps", 0)),
         "cells_enu_m": [list(map(list, c)) for c in status.get("cells_enu_m", ())],
         "cell_vehicles": list(status.get("cell_vehicles", ())),
         "targets_enu_m": [list(t) for t in status.get("targets_enu_m", ())],
-        "cost": status.get("coverage_cost"), "converged": bool(status.get("converged", False)),
-        "calm_s": status.get("calm_s"), "converge_hold_s": status.get("converge_hold_s"),
-        "min_clearance_m": status.get("min_clearance_m"), "status_age_s": round(_age_s(status, now_s), 3),
+        "cost": status.get("coverage_cost"),
+        "converged": bool(status.get("converged", False)),
+        "calm_s": status.get("calm_s"),
+        "converge_hold_s": status.get("converge_hold_s"),
+        "min_clearance_m": status.get("min_clearance_m"),
+        "status_age_s": round(_age_s(status, now_s), 3),
         "elapsed_s": status.get("elapsed_s"),
     }
 
@@ -140,8 +183,14 @@ def changes(previous: Status | None, status: Status, seen_events: set[tuple[floa
             level = "warning" if v.get("state") in WARNING_STATES else "info"
             out.append({"swarm": swarm, "vehicle": v["name"], "level": level, "text": f"{v['name']}: {v.get('state')}"})
         if old is not None and bool(old.get("armed")) != bool(v.get("armed")):
-            out.append({"swarm": swarm, "vehicle": v["name"], "level": "info",
-                        "text": f"{v['name']}: {'armed' if v.get('armed') else 'disarmed'} ({v.get('mode')})"})
+            out.append(
+                {
+                    "swarm": swarm,
+                    "vehicle": v["name"],
+                    "level": "info",
+                    "text": f"{v['name']}: {'armed' if v.get('armed') else 'disarmed'} ({v.get('mode')})",
+                }
+            )
     for e in status.get("events", ()):
         key = (float(e.get("t_s", 0.0)), str(e.get("text", "")))
         if key not in seen_events:
@@ -164,7 +213,8 @@ class StateBoard:
         self._stale: dict[str, bool] = {}
         self._events: deque[dict[str, Any]] = deque(maxlen=EVENTS_KEPT)
         self._history: dict[str, deque[tuple[float, float]]] = {
-            s.name: deque(maxlen=COST_HISTORY_POINTS) for s in scene.swarms}
+            s.name: deque(maxlen=COST_HISTORY_POINTS) for s in scene.swarms
+        }
         self._snapshot = self._build(self.clock(), seq=0)
 
     @property
@@ -199,10 +249,22 @@ class StateBoard:
                 continue
             if self._stale.get(v["name"]) is not None and self._stale[v["name"]] != v["stale"]:
                 age = v["link_age_s"]
-                text = (f"{v['name']}: no telemetry for {age:.1f} s" if v["stale"] and age is not None
-                        else f"{v['name']}: stale" if v["stale"] else f"{v['name']}: telemetry again")
-                self._events.append({"t_s": t_s, "swarm": v["swarm"], "vehicle": v["name"],
-                                     "level": "warning" if v["stale"] else "info", "text": text})
+                text = (
+                    f"{v['name']}: no telemetry for {age:.1f} s"
+                    if v["stale"] and age is not None
+                    else f"{v['name']}: stale"
+                    if v["stale"]
+                    else f"{v['name']}: telemetry again"
+                )
+                self._events.append(
+                    {
+                        "t_s": t_s,
+                        "swarm": v["swarm"],
+                        "vehicle": v["name"],
+                        "level": "warning" if v["stale"] else "info",
+                        "text": text,
+                    }
+                )
             self._stale[v["name"]] = v["stale"]
         clearance, pair = closest_pair(vehicles)
         state = {

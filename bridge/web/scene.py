@@ -61,13 +61,19 @@ def colour_of(index: int) -> str:
     return SWARM_COLOURS[index % len(SWARM_COLOURS)]
 
 
-def build_scene(mission: str, area_enu_m: ArrayLike, zones_enu_m: Sequence[ArrayLike],
-                swarms: Sequence[tuple[str, float, Sequence[str]]]) -> Scene:
+def build_scene(
+    mission: str,
+    area_enu_m: ArrayLike,
+    zones_enu_m: Sequence[ArrayLike],
+    swarms: Sequence[tuple[str, float, Sequence[str]]],
+) -> Scene:
     """A Scene from plain parts: `swarms` is ``(name, radius_m, vehicle names)`` in mission order."""
     return Scene(
         mission=mission,
         area_enu_m=ring(area_enu_m),
         zones_enu_m=tuple(ring(z) for z in zones_enu_m),
-        swarms=tuple(SceneSwarm(name=name, colour=colour_of(k), radius_m=float(radius_m), vehicles=tuple(names))
-                     for k, (name, radius_m, names) in enumerate(swarms)),
+        swarms=tuple(
+            SceneSwarm(name=name, colour=colour_of(k), radius_m=float(radius_m), vehicles=tuple(names))
+            for k, (name, radius_m, names) in enumerate(swarms)
+        ),
     )

@@ -83,8 +83,11 @@ class WebServer:
         self._thread = threading.Thread(target=self._run, daemon=True, name="web")
         self._thread.start()
         if not self._ready.wait(START_TIMEOUT_S):
-            raise ConfigError(OPTION, f"the web server did not start on {self.address.host}:{self.address.port} "
-                                      f"within {START_TIMEOUT_S:.0f} s")
+            raise ConfigError(
+                OPTION,
+                f"the web server did not start on {self.address.host}:{self.address.port} "
+                f"within {START_TIMEOUT_S:.0f} s",
+            )
         if self._error is not None:
             raise ConfigError(OPTION, f"cannot listen on {self.address.host}:{self.address.port}: {self._error}")
         return self
@@ -144,8 +147,12 @@ class WebServer:
 
     @staticmethod
     def _bytes(body: bytes, content_type: str) -> web.Response:
-        return web.Response(body=body, content_type=content_type, charset="utf-8",
-                            headers={"Cache-Control": "no-store", "X-Content-Type-Options": "nosniff"})
+        return web.Response(
+            body=body,
+            content_type=content_type,
+            charset="utf-8",
+            headers={"Cache-Control": "no-store", "X-Content-Type-Options": "nosniff"},
+        )
 
     async def _index(self, request: web.Request) -> web.Response:
         return self._bytes(self._files["index.html"], STATIC_FILES["index.html"])
@@ -169,8 +176,9 @@ class WebServer:
         if self.streams >= MAX_STREAMS:
             raise web.HTTPServiceUnavailable(text=f"at most {MAX_STREAMS} streams")
         assert self._closing is not None
-        response = web.StreamResponse(headers={"Content-Type": "text/event-stream", "Cache-Control": "no-store",
-                                               "X-Accel-Buffering": "no"})
+        response = web.StreamResponse(
+            headers={"Content-Type": "text/event-stream", "Cache-Control": "no-store", "X-Accel-Buffering": "no"}
+        )
         await response.prepare(request)
         self.streams += 1
         sent_seq = -1

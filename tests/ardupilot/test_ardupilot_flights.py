@@ -34,9 +34,11 @@ def example2_on_free_ports(directory: Path, *, signing_key: Path | None = None) 
 
     base = free_udp_port_block(8)
     ports = iter(range(base, base + 8))
-    text = re.sub(r"\{start_enu_m: \[(\d+), (\d+)\]\}",
-                  lambda m: f"{{start_enu_m: [{m.group(1)}, {m.group(2)}], url: 'udpin:127.0.0.1:{next(ports)}'}}",
-                  EXAMPLE2.read_text(encoding="utf-8"))
+    text = re.sub(
+        r"\{start_enu_m: \[(\d+), (\d+)\]\}",
+        lambda m: f"{{start_enu_m: [{m.group(1)}, {m.group(2)}], url: 'udpin:127.0.0.1:{next(ports)}'}}",
+        EXAMPLE2.read_text(encoding="utf-8"),
+    )
     if signing_key is not None:
         text = text.replace("\nswarms:", f"\nsigning: {{key_file: {signing_key}, require: true}}\nswarms:", 1)
     path = directory / "paper_example2_geo.yaml"
@@ -46,7 +48,7 @@ def example2_on_free_ports(directory: Path, *, signing_key: Path | None = None) 
 
 def max_boundary_excess_m(summary: dict, out: Path, mission: Path) -> float:
     """How far (m) any vehicle's true centre went outside the area in the whole recording."""
-    from bridge.apps.demo import read_ground_truth
+    from bridge.apps.flown import read_ground_truth
     from bridge.mission import load_and_resolve
     from planner.metrics import boundary_excess_m
 
@@ -60,8 +62,24 @@ def max_boundary_excess_m(summary: dict, out: Path, mission: Path) -> float:
 def test_demo_example2_on_eight_real_arducopter_instances(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     mission = example2_on_free_ports(tmp_path)
-    proc = subprocess.run([*SWARMCOVER, "demo", str(mission), "--autopilot", "ardupilot", "--out", str(out),
-                           "--no-live", "--timeout", "300"], cwd=REPO, capture_output=True, text=True, timeout=420)
+    proc = subprocess.run(
+        [
+            *SWARMCOVER,
+            "demo",
+            str(mission),
+            "--autopilot",
+            "ardupilot",
+            "--out",
+            str(out),
+            "--no-live",
+            "--timeout",
+            "300",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=420,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["autopilot"] == "ardupilot"
@@ -134,10 +152,13 @@ class PlannerLinkAttacker:
                 mav.signing.sign_outgoing = True
                 mav.signing.link_id = 0
                 mav.signing.timestamp = int((time.time() - 1420070400) * 100_000)
-            msgs = [mavlink2.MAVLink_command_long_message(system_id, 1, 176, 0, 1, 9, 0, 0, 0, 0, 0),  # LAND
-                    mavlink2.MAVLink_command_long_message(system_id, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),  # DISARM!
-                    mavlink2.MAVLink_set_position_target_local_ned_message(0, system_id, 1, 1, 0x0DC7, 0, 0, 0,
-                                                                           0.0, 3.0, 0.0, 0, 0, 0, 0, 0)]
+            msgs = [
+                mavlink2.MAVLink_command_long_message(system_id, 1, 176, 0, 1, 9, 0, 0, 0, 0, 0),  # LAND
+                mavlink2.MAVLink_command_long_message(system_id, 1, 400, 0, 0, 21196, 0, 0, 0, 0, 0),  # DISARM!
+                mavlink2.MAVLink_set_position_target_local_ned_message(
+                    0, system_id, 1, 1, 0x0DC7, 0, 0, 0, 0.0, 3.0, 0.0, 0, 0, 0, 0, 0
+                ),
+            ]
             out += [m.pack(mav) for m in msgs]
         return out
 
@@ -163,7 +184,8 @@ def test_stalled_planner_step_holds_real_arducopter_vehicles(tmp_path: Path, ard
     the vehicles stop within life + brake time, not after GUID_TIMEOUT of flying the last velocity
     on; and unsigned or wrongly signed LAND, DISARM and setpoints from someone else on the planner
     links change nothing on real ArduCopter (which obeys them unsigned when no key is set)."""
-    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.apps.demo import Backend
+    from bridge.apps.flown import read_ground_truth
     from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
     from bridge.mission import load_and_resolve
     from bridge.procs import popen_child
@@ -178,10 +200,16 @@ def test_stalled_planner_step_holds_real_arducopter_vehicles(tmp_path: Path, ard
     attacker = None
     try:
         truth_t0_s = backend.truth_t0_s
-        other = popen_child([*SWARMCOVER, "fly", str(mission), "--swarm", "S2", "--duration", "18", "--no-live"],
-                            stdout=subprocess.DEVNULL, stderr=(tmp_path / "s2.log").open("wb"))
-        flight = SwarmFlight(swarm_mission_from_plan(plan, "S1"), duration_s=14.0,
-                             settings=FlightSettings(stall_step_at_s=AP_STALL_AT_S, stall_for_s=AP_STALL_FOR_S))
+        other = popen_child(
+            [*SWARMCOVER, "fly", str(mission), "--swarm", "S2", "--duration", "18", "--no-live"],
+            stdout=subprocess.DEVNULL,
+            stderr=(tmp_path / "s2.log").open("wb"),
+        )
+        flight = SwarmFlight(
+            swarm_mission_from_plan(plan, "S1"),
+            duration_s=14.0,
+            settings=FlightSettings(stall_step_at_s=AP_STALL_AT_S, stall_for_s=AP_STALL_FOR_S),
+        )
         attacker = PlannerLinkAttacker(flight).start()
         report = flight.run()
         attacker.join()
@@ -208,15 +236,37 @@ def test_stalled_planner_step_holds_real_arducopter_vehicles(tmp_path: Path, ard
     assert (truth["mode"][during][:, s1] == "GUIDED").all(), set(truth["mode"][during][:, s1].ravel())
     assert truth["armed"][during][:, s1].all()
     print(f"attacker: {attacker.sent} unsigned or wrongly signed packets in {b_s - a_s:.1f} s, no effect")
-    check_stalled_planner_held(report, plan, truth, truth_t0_s=truth_t0_s, period_s=flight.period_s,
-                               stall_for_s=AP_STALL_FOR_S, brake_s=AP_BRAKE_S,
-                               hover_wander_m_s=AP_HOVER_WANDER_M_S, resumes=False)
+    check_stalled_planner_held(
+        report,
+        plan,
+        truth,
+        truth_t0_s=truth_t0_s,
+        period_s=flight.period_s,
+        stall_for_s=AP_STALL_FOR_S,
+        brake_s=AP_BRAKE_S,
+        hover_wander_m_s=AP_HOVER_WANDER_M_S,
+        resumes=False,
+    )
 
 
 @pytest.mark.parametrize("field", ["--ardupilot"])
 def test_missing_ardupilot_build_is_exit_2_naming_the_option(tmp_path: Path, field: str) -> None:
-    proc = subprocess.run([*SWARMCOVER, "demo", "--autopilot", "ardupilot", field, str(tmp_path / "nowhere"),
-                           "--out", str(tmp_path / "o"), "--no-live"], cwd=REPO, capture_output=True, text=True,
-                          timeout=60)
+    proc = subprocess.run(
+        [
+            *SWARMCOVER,
+            "demo",
+            "--autopilot",
+            "ardupilot",
+            field,
+            str(tmp_path / "nowhere"),
+            "--out",
+            str(tmp_path / "o"),
+            "--no-live",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert proc.returncode == 2, proc.stdout + proc.stderr
     assert "--ardupilot" in proc.stdout + proc.stderr

@@ -38,8 +38,14 @@ def _hb(custom_mode: int, *, base_mode: int = 1 | 128, autopilot: int = 3) -> He
 
 
 def test_copter_mode_numbers_are_arducopters_mode_h() -> None:
-    assert (CopterMode.STABILIZE, CopterMode.GUIDED, CopterMode.LOITER, CopterMode.RTL, CopterMode.LAND,
-            CopterMode.BRAKE) == (0, 4, 5, 6, 9, 17)
+    assert (
+        CopterMode.STABILIZE,
+        CopterMode.GUIDED,
+        CopterMode.LOITER,
+        CopterMode.RTL,
+        CopterMode.LAND,
+        CopterMode.BRAKE,
+    ) == (0, 4, 5, 6, 9, 17)
 
 
 def test_mode_predicates_and_names_read_custom_mode_directly() -> None:
@@ -151,8 +157,9 @@ def test_missing_ardupilot_is_a_usage_error_that_says_how_to_get_it(tmp_path: Pa
 
 def test_fleet_keeps_the_missions_system_ids_homes_and_planner_ports(tmp_path: Path) -> None:
     plan = _plan(tmp_path)
-    fleet, relays = fleet_from_plan(plan, find_ardupilot(_fake_build(tmp_path / "ap"), env={}), truth_csv=None,
-                                    log_dir=None)
+    fleet, relays = fleet_from_plan(
+        plan, find_ardupilot(_fake_build(tmp_path / "ap"), env={}), truth_csv=None, log_dir=None
+    )
     assert relays == []
     specs = fleet.vehicles
     assert [s.system_id for s in specs] == [1, 7]  # any id: ArduCopter takes --sysid
@@ -173,8 +180,9 @@ def test_fleet_refuses_a_remote_url_and_builtin_fault_knobs_naming_the_field(tmp
 
 def test_refuse_arm_and_a_link_cut_are_real_ardupilot_faults(tmp_path: Path) -> None:
     install = find_ardupilot(_fake_build(tmp_path / "ap"), env={})
-    fleet, relays = fleet_from_plan(_plan(tmp_path, ", faults: {refuse_arm: true, link_cut_at_s: 30}"), install,
-                                    truth_csv=None, log_dir=None)
+    fleet, relays = fleet_from_plan(
+        _plan(tmp_path, ", faults: {refuse_arm: true, link_cut_at_s: 30}"), install, truth_csv=None, log_dir=None
+    )
     try:
         first, second = fleet.vehicles
         assert first.refuse_arm and not second.refuse_arm

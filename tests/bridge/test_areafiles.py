@@ -37,11 +37,17 @@ def test_geojson_polygon_is_read_in_lat_lon_order_without_the_closing_vertex(tmp
 
 
 def test_geojson_feature_and_collection(tmp_path: Path) -> None:
-    feature = {"type": "Feature", "properties": {"name": "field"},
-               "geometry": {"type": "Polygon", "coordinates": [lonlat_ring()]}}
+    feature = {
+        "type": "Feature",
+        "properties": {"name": "field"},
+        "geometry": {"type": "Polygon", "coordinates": [lonlat_ring()]},
+    }
     assert np.array_equal(read_area_file(write_json(tmp_path, "f.geojson", feature)).latlon_deg, RING_LATLON)
-    shifted = {"type": "Feature", "properties": {},
-               "geometry": {"type": "Polygon", "coordinates": [[[x + 1.0, y] for x, y in lonlat_ring()]]}}
+    shifted = {
+        "type": "Feature",
+        "properties": {},
+        "geometry": {"type": "Polygon", "coordinates": [[[x + 1.0, y] for x, y in lonlat_ring()]]},
+    }
     point = {"type": "Feature", "properties": {}, "geometry": {"type": "Point", "coordinates": [0, 0]}}
     fc = {"type": "FeatureCollection", "features": [point, feature, shifted]}
     path = write_json(tmp_path, "fc.json", fc)
@@ -81,8 +87,9 @@ def test_geojson_errors_are_config_errors(tmp_path: Path, doc: Any, reason: str)
 def test_geojson_polygon_holes_are_no_fly_zones(tmp_path: Path) -> None:
     # A hole is a no-fly zone, not a reason to refuse the file.
     hole = [[lon, lat] for lat, lon in SMALL]
-    poly = read_geojson_area(write_json(tmp_path, "park.geojson", {"type": "Polygon",
-                                                                   "coordinates": [lonlat_ring(), hole]}))
+    poly = read_geojson_area(
+        write_json(tmp_path, "park.geojson", {"type": "Polygon", "coordinates": [lonlat_ring(), hole]})
+    )
     assert [(z.where, z.kind) for z in poly.zones] == [("(geometry).coordinates[1]", "polygon")]
     assert np.array_equal(poly.zones[0].latlon_deg, SMALL)
 
@@ -122,25 +129,46 @@ def test_kml_that_is_not_xml_names_the_file(tmp_path: Path) -> None:
 
 
 # --- QGroundControl plan ---------------------------------------------------------------------------
-def plan(*, polygons: list[dict[str, Any]] | None = None, survey: list[list[float]] | None = None,
-         fence_v1: list[list[float]] | None = None) -> dict[str, Any]:
+def plan(
+    *,
+    polygons: list[dict[str, Any]] | None = None,
+    survey: list[list[float]] | None = None,
+    fence_v1: list[list[float]] | None = None,
+) -> dict[str, Any]:
     fence: dict[str, Any] = {"circles": [], "version": 2, "polygons": polygons or []}
     if fence_v1 is not None:
         fence = {"polygon": fence_v1, "version": 1}
     items: list[dict[str, Any]] = [{"type": "SimpleItem", "command": 22, "params": [0, 0, 0, None, 45.5, -73.6, 20]}]
     if survey is not None:
-        items.append({"type": "ComplexItem", "complexItemType": "survey", "polygon": survey,
-                      "TransectStyleComplexItem": {"version": 1}, "version": 4})
-    return {"fileType": "Plan", "version": 1, "groundStation": "QGroundControl", "geoFence": fence,
-            "mission": {"items": items, "version": 2}, "rallyPoints": {"points": [], "version": 2}}
+        items.append(
+            {
+                "type": "ComplexItem",
+                "complexItemType": "survey",
+                "polygon": survey,
+                "TransectStyleComplexItem": {"version": 1},
+                "version": 4,
+            }
+        )
+    return {
+        "fileType": "Plan",
+        "version": 1,
+        "groundStation": "QGroundControl",
+        "geoFence": fence,
+        "mission": {"items": items, "version": 2},
+        "rallyPoints": {"points": [], "version": 2},
+    }
 
 
 SMALL = [[45.4998, -73.6002], [45.4998, -73.5998], [45.5002, -73.5998], [45.5002, -73.6002]]
 
 
 def test_plan_geofence_picks_the_inclusion_polygon(tmp_path: Path) -> None:
-    doc = plan(polygons=[{"inclusion": True, "polygon": SMALL, "version": 1},
-                         {"inclusion": True, "polygon": RING_LATLON, "version": 1}])
+    doc = plan(
+        polygons=[
+            {"inclusion": True, "polygon": SMALL, "version": 1},
+            {"inclusion": True, "polygon": RING_LATLON, "version": 1},
+        ]
+    )
     poly = read_plan_area(write_json(tmp_path, "p.plan", doc), index=1)
     assert np.array_equal(poly.latlon_deg, RING_LATLON)
     assert "geoFence.polygons[1]" in poly.source
@@ -149,14 +177,20 @@ def test_plan_geofence_picks_the_inclusion_polygon(tmp_path: Path) -> None:
 def test_plan_exclusion_polygons_and_circles_are_zones_not_dropped(tmp_path: Path) -> None:
     # Exclusions become zones: never skipped silently (which would fly through them), never refused.
     doc = plan()
-    doc["geoFence"] = {"version": 2, "polygons": [
-        {"inclusion": False, "polygon": SMALL, "version": 1},
-        {"inclusion": True, "polygon": RING_LATLON, "version": 1}],
-        "circles": [{"inclusion": False, "circle": {"center": [45.5, -73.6], "radius": 20}, "version": 1}]}
+    doc["geoFence"] = {
+        "version": 2,
+        "polygons": [
+            {"inclusion": False, "polygon": SMALL, "version": 1},
+            {"inclusion": True, "polygon": RING_LATLON, "version": 1},
+        ],
+        "circles": [{"inclusion": False, "circle": {"center": [45.5, -73.6], "radius": 20}, "version": 1}],
+    }
     poly = read_plan_area(write_json(tmp_path, "zones.plan", doc))
     assert np.array_equal(poly.latlon_deg, RING_LATLON)
     assert [(z.where, z.kind, z.radius_m) for z in poly.zones] == [
-        ("geoFence.polygons[0]", "polygon", None), ("geoFence.circles[0]", "circle", 20.0)]
+        ("geoFence.polygons[0]", "polygon", None),
+        ("geoFence.circles[0]", "circle", 20.0),
+    ]
     assert np.array_equal(poly.zones[1].latlon_deg, [[45.5, -73.6]])
 
 
@@ -171,8 +205,9 @@ def test_plan_inclusion_circle_is_an_inclusion_region_needing_an_index(tmp_path:
     assert "geoFence.circles[0] (inscribed polygon)" in circle.source and circle.latlon_deg.shape == (64, 2)
     from pyproj import Geod
 
-    _, _, dist = Geod(ellps="WGS84").inv(np.full(64, -73.6), np.full(64, 45.5), circle.latlon_deg[:, 1],
-                                         circle.latlon_deg[:, 0])
+    _, _, dist = Geod(ellps="WGS84").inv(
+        np.full(64, -73.6), np.full(64, 45.5), circle.latlon_deg[:, 1], circle.latlon_deg[:, 0]
+    )
     assert np.allclose(dist, 200.0, atol=1e-6)  # every vertex on the circle: the area only shrinks
 
 
@@ -241,8 +276,13 @@ def test_shipped_area_files_read() -> None:
 
 def test_unused_parts_of_a_plan_and_a_feature_collection_are_named(tmp_path: Path) -> None:
     # Nothing in an area file is left out without saying so.
-    doc = plan(polygons=[{"inclusion": True, "polygon": RING_LATLON, "version": 1},
-                         {"inclusion": True, "polygon": SMALL, "version": 1}], survey=SMALL)
+    doc = plan(
+        polygons=[
+            {"inclusion": True, "polygon": RING_LATLON, "version": 1},
+            {"inclusion": True, "polygon": SMALL, "version": 1},
+        ],
+        survey=SMALL,
+    )
     doc["rallyPoints"]["points"] = [[45.5, -73.6, 20.0]]
     poly = read_plan_area(write_json(tmp_path, "p.plan", doc), index=0)
     text = "\n".join(poly.unused)
@@ -251,8 +291,16 @@ def test_unused_parts_of_a_plan_and_a_feature_collection_are_named(tmp_path: Pat
     assert "rallyPoints (1 point(s)) are not used" in text
     assert "mission.items [0, 1] (2 item(s)) are not flown" in text
     ring = [[lon, lat] for lat, lon in RING_LATLON]
-    fc = {"type": "FeatureCollection", "features": [
-        {"type": "Feature", "properties": {"name": "field"}, "geometry": {"type": "Polygon", "coordinates": [ring]}},
-        {"type": "Feature", "properties": {"name": "pond"}, "geometry": {"type": "Polygon", "coordinates": [ring]}}]}
+    fc = {
+        "type": "FeatureCollection",
+        "features": [
+            {
+                "type": "Feature",
+                "properties": {"name": "field"},
+                "geometry": {"type": "Polygon", "coordinates": [ring]},
+            },
+            {"type": "Feature", "properties": {"name": "pond"}, "geometry": {"type": "Polygon", "coordinates": [ring]}},
+        ],
+    }
     poly = read_geojson_area(write_json(tmp_path, "a.geojson", fc))
     assert poly.unused == ("a.geojson: features[1] (Polygon 'pond') is not used (area.index picks features[0])",)

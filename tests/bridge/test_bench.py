@@ -21,18 +21,35 @@ from bridge.apps.cli import main
 pytest.importorskip("pyrvo")
 
 ROW_KEYS = {
-    "stage", "scene", "swarms", "vehicles_per_swarm", "vehicles", "median_ms", "repeats",
-    "per_vehicle_us", "baseline", "baseline_median_ms", "ratio",
+    "stage",
+    "scene",
+    "swarms",
+    "vehicles_per_swarm",
+    "vehicles",
+    "median_ms",
+    "repeats",
+    "per_vehicle_us",
+    "baseline",
+    "baseline_median_ms",
+    "ratio",
 }
 
 
 @pytest.fixture(scope="module")
 def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("bench") / "bench.json"
-    status = main([
-        "bench", "--quick", "--sizes", "2x4,3x10", "--json", str(out),
-        "--markdown", str(out.with_suffix(".md")),
-    ])
+    status = main(
+        [
+            "bench",
+            "--quick",
+            "--sizes",
+            "2x4,3x10",
+            "--json",
+            str(out),
+            "--markdown",
+            str(out.with_suffix(".md")),
+        ]
+    )
     return status, out
 
 
@@ -48,9 +65,7 @@ def test_bench_quick_exits_zero_and_writes_rows_with_documented_keys(quick_run) 
         assert row["median_ms"] is None or row["median_ms"] > 0
         assert row["repeats"] >= 1 or row["median_ms"] is None
     seen = {(r["stage"], r["scene"]) for r in rows}
-    assert seen == {
-        (s, k) for s in ("tessellation", "orca", "step", "fast_step") for k in ("dense", "sparse")
-    }
+    assert seen == {(s, k) for s in ("tessellation", "orca", "step", "fast_step") for k in ("dense", "sparse")}
     step_sizes = {(r["swarms"], r["vehicles_per_swarm"]) for r in rows if r["stage"] == "step"}
     assert step_sizes == {(2, 4), (3, 10)}
 
@@ -59,7 +74,10 @@ def test_bench_baselines_named_and_ratios_consistent(quick_run) -> None:
     _, out = quick_run
     for row in json.loads(out.read_text()):
         expected = {
-            "tessellation": "shapely", "orca": "pyrvo", "step": None, "fast_step": "shapely+pyrvo",
+            "tessellation": "shapely",
+            "orca": "pyrvo",
+            "step": None,
+            "fast_step": "shapely+pyrvo",
         }[row["stage"]]
         assert row["baseline"] == expected
         if expected is not None and row["median_ms"] is not None:
@@ -164,8 +182,14 @@ def test_measure_excludes_warmup_and_respects_repeat_bounds() -> None:
 def test_fit_exponents_recovers_power_law() -> None:
     rows = [
         bench.BenchRow(
-            stage="step", scene="dense", swarms=10, vehicles_per_swarm=n, vehicles=10 * n,
-            median_ms=0.5 * n * math.log(n), repeats=3, per_vehicle_us=None,
+            stage="step",
+            scene="dense",
+            swarms=10,
+            vehicles_per_swarm=n,
+            vehicles=10 * n,
+            median_ms=0.5 * n * math.log(n),
+            repeats=3,
+            per_vehicle_us=None,
         )
         for n in (100, 1000, 3000, 10000)
     ]

@@ -37,8 +37,12 @@ def cluster() -> Iterator[distributed.LocalCluster]:
     # dashboard_address ":0": any free port on the host (127.0.0.1); None still took 8787 here,
     # which clashes with any other cluster on the machine.
     with distributed.LocalCluster(
-        n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-        dashboard_address=":0", silence_logs=40,
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=":0",
+        silence_logs=40,
     ) as local:
         yield local
 
@@ -71,7 +75,10 @@ def _free_tcp_port() -> int:
 
 
 def test_dask_campaign_files_equal_the_serial_files(
-    cluster: distributed.LocalCluster, mission: Path, serial: tuple[bytes, bytes], tmp_path: Path,
+    cluster: distributed.LocalCluster,
+    mission: Path,
+    serial: tuple[bytes, bytes],
+    tmp_path: Path,
     capsys: pytest.CaptureFixture[str],
 ) -> None:
     runs_csv, summary_json = _campaign(tmp_path / "dask", mission, capsys, "--scheduler", cluster.scheduler_address)
@@ -81,13 +88,17 @@ def test_dask_campaign_files_equal_the_serial_files(
 
 
 def test_local_process_campaign_files_equal_the_serial_files(
-    mission: Path, serial: tuple[bytes, bytes], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    mission: Path,
+    serial: tuple[bytes, bytes],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     assert _campaign(tmp_path / "procs", mission, capsys, "--workers", "2") == serial
 
 
 def test_rows_do_not_depend_on_worker_history_or_completion_order(
-    cluster: distributed.LocalCluster, mission: Path,
+    cluster: distributed.LocalCluster,
+    mission: Path,
 ) -> None:
     setup = _campaign_setup(load_and_resolve(mission), max_steps=MAX_STEPS, baseline=False)
     expected = run_rows(setup, runs=RUNS, seed=9)
@@ -96,8 +107,9 @@ def test_rows_do_not_depend_on_worker_history_or_completion_order(
         # Twice on the same (now warm) workers: nothing a run leaves behind changes the next one.
         for _ in range(2):
             seen.clear()
-            got = run_rows(setup, runs=RUNS, seed=9, client=client,
-                           progress=lambda done, total, row: seen.append(row["run"]))
+            got = run_rows(
+                setup, runs=RUNS, seed=9, client=client, progress=lambda done, total, row: seen.append(row["run"])
+            )
             assert got == expected
             assert sorted(seen) == list(range(RUNS))
     assert [r["run"] for r in expected] == list(range(RUNS))
@@ -106,7 +118,8 @@ def test_rows_do_not_depend_on_worker_history_or_completion_order(
 
 
 def test_a_failing_run_on_the_cluster_stops_the_campaign_with_its_error(
-    cluster: distributed.LocalCluster, tmp_path: Path,
+    cluster: distributed.LocalCluster,
+    tmp_path: Path,
 ) -> None:
     m = paper_mission()
     # Four discs of radius 0.2 m cannot be 0.4 m apart in a 0.3 m square: every run's draw fails.
@@ -118,10 +131,14 @@ def test_a_failing_run_on_the_cluster_stops_the_campaign_with_its_error(
             run_rows(setup, runs=3, seed=0, client=client)
 
 
-@pytest.mark.parametrize("address", ["127.0.0.1:8786", "http://127.0.0.1:8786", "tcp://127.0.0.1",
-                                     "tcp://127.0.0.1:99999", "tcp://:8786"])
+@pytest.mark.parametrize(
+    "address", ["127.0.0.1:8786", "http://127.0.0.1:8786", "tcp://127.0.0.1", "tcp://127.0.0.1:99999", "tcp://:8786"]
+)
 def test_malformed_scheduler_address_exits_2_before_any_run(
-    address: str, mission: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    address: str,
+    mission: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     out = tmp_path / "bad"
     code = main(["montecarlo", str(mission), "--runs", "2", "--out", str(out), "--scheduler", address])
@@ -140,13 +157,27 @@ def test_parse_scheduler_address_keeps_host_and_port() -> None:
 
 
 def test_unreachable_scheduler_exits_1_within_the_timeout(
-    mission: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    mission: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     out = tmp_path / "nobody"
     port = _free_tcp_port()  # nothing listens there
     t0 = time.monotonic()
-    code = main(["montecarlo", str(mission), "--runs", "2", "--out", str(out),
-                 "--scheduler", f"tcp://127.0.0.1:{port}", "--connect-timeout", "1"])
+    code = main(
+        [
+            "montecarlo",
+            str(mission),
+            "--runs",
+            "2",
+            "--out",
+            str(out),
+            "--scheduler",
+            f"tcp://127.0.0.1:{port}",
+            "--connect-timeout",
+            "1",
+        ]
+    )
     elapsed_s = time.monotonic() - t0
     _, err = capsys.readouterr()
     assert code == 1
@@ -157,16 +188,33 @@ def test_unreachable_scheduler_exits_1_within_the_timeout(
 
 
 def test_workers_and_scheduler_together_is_a_usage_error(
-    mission: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    mission: Path,
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
-    code = main(["montecarlo", str(mission), "--runs", "2", "--out", str(tmp_path / "x"),
-                 "--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"])
+    code = main(
+        [
+            "montecarlo",
+            str(mission),
+            "--runs",
+            "2",
+            "--out",
+            str(tmp_path / "x"),
+            "--workers",
+            "2",
+            "--scheduler",
+            "tcp://127.0.0.1:8786",
+        ]
+    )
     _, err = capsys.readouterr()
     assert code == 2 and "--workers" in err
 
 
 def test_campaign_on_dask_scheduler_and_worker_subprocesses(
-    mission: Path, serial: tuple[bytes, bytes], tmp_path: Path, capsys: pytest.CaptureFixture[str],
+    mission: Path,
+    serial: tuple[bytes, bytes],
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
 ) -> None:
     """`dask scheduler` and `dask worker` as their own processes, as a real cluster runs them."""
     dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent))
@@ -175,13 +223,18 @@ def test_campaign_on_dask_scheduler_and_worker_subprocesses(
     port = _free_tcp_port()
     address = f"tcp://127.0.0.1:{port}"
     logs = (tmp_path / "scheduler.log").open("wb"), (tmp_path / "worker.log").open("wb")
-    scheduler = subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port),
-                                  "--no-dashboard"], stdout=logs[0], stderr=subprocess.STDOUT)
-    worker = subprocess.Popen([dask_cli, "worker", address, "--nworkers", "2", "--nthreads", "1",
-                               "--host", "127.0.0.1", "--no-dashboard"], stdout=logs[1], stderr=subprocess.STDOUT)
+    scheduler = subprocess.Popen(
+        [dask_cli, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        stdout=logs[0],
+        stderr=subprocess.STDOUT,
+    )
+    worker = subprocess.Popen(
+        [dask_cli, "worker", address, "--nworkers", "2", "--nthreads", "1", "--host", "127.0.0.1", "--no-dashboard"],
+        stdout=logs[1],
+        stderr=subprocess.STDOUT,
+    )
     try:
-        assert _campaign(tmp_path / "sub", mission, capsys, "--scheduler", address,
-                         "--connect-timeout", "30") == serial
+        assert _campaign(tmp_path / "sub", mission, capsys, "--scheduler", address, "--connect-timeout", "30") == serial
     finally:
         for proc in (worker, scheduler):
             proc.terminate()

@@ -22,7 +22,8 @@ def _params(command: str) -> dict[str, Any]:
 def test_sitl_path_options_read_the_same_in_every_command(option: str) -> None:
     params = [_params(command)[option] for command in COMMANDS]
     assert {(tuple(p.opts), p.help, p.default, p.show_default) for p in params} == {
-        ((f"--{option}",), params[0].help, None, False)}
+        ((f"--{option}",), params[0].help, None, False)
+    }
 
 
 def test_autopilot_option_defaults_to_builtin_and_names_every_kind() -> None:

@@ -33,7 +33,8 @@ def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, 
 
 
 def test_every_command_module_registers_and_a_missing_one_fails_loudly(
-        monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
     code, stdout, _ = run(["--help"], capsys)
     assert code == 0
     for command in ("version", "validate", "simulate", "montecarlo", "fly", "demo", "sitl", "bench", "faults"):
@@ -47,14 +48,24 @@ def test_every_command_module_registers_and_a_missing_one_fails_loudly(
 
 def test_simulate_writes_summary_trajectory_and_png(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "out"
-    code, stdout, err = run(["simulate", str(write_yaml(tmp_path, small_mission())), "--out", str(out),
-                             "--max-steps", "40"], capsys)
+    code, stdout, err = run(
+        ["simulate", str(write_yaml(tmp_path, small_mission())), "--out", str(out), "--max-steps", "40"], capsys
+    )
     assert code == 0, err
     assert "40 steps" in stdout
 
     summary = json.loads((out / "summary.json").read_text())
-    for key in ("min_clearance_m", "min_clearance_sampled_m", "collisions", "boundary_violations",
-                "converged", "steps", "infeasible_steps", "swarms", "mission"):
+    for key in (
+        "min_clearance_m",
+        "min_clearance_sampled_m",
+        "collisions",
+        "boundary_violations",
+        "converged",
+        "steps",
+        "infeasible_steps",
+        "swarms",
+        "mission",
+    ):
         assert key in summary
     assert summary["steps"] == 40 and summary["max_steps"] == 40
     assert summary["avoidance"]["enabled"] is True
@@ -85,7 +96,8 @@ def test_simulate_writes_summary_trajectory_and_png(tmp_path: Path, capsys: pyte
     last = traj["step"] == 40
     assert np.allclose(
         np.column_stack([traj["e"][s2 & last], traj["n"][s2 & last]]),
-        summary["swarms"]["S2"]["final_positions_enu_m"], atol=1e-8,
+        summary["swarms"]["S2"]["final_positions_enu_m"],
+        atol=1e-8,
     )
 
     png = out / "trajectories.png"
@@ -95,7 +107,7 @@ def test_simulate_writes_summary_trajectory_and_png(tmp_path: Path, capsys: pyte
     # Not a blank canvas: each swarm is drawn in its web-view colour (S1 blue, S2 vermilion).
     rgb = image[..., :3]
     for colour in colour_of(0), colour_of(1):
-        want = np.array([int(colour[k:k + 2], 16) / 255.0 for k in (1, 3, 5)])
+        want = np.array([int(colour[k : k + 2], 16) / 255.0 for k in (1, 3, 5)])
         assert (np.abs(rgb - want).max(axis=-1) < 0.08).sum() > 100, colour
     stages = imread(out / "stages.png")
     assert stages.shape[1] > 2 * stages.shape[0]  # three panels side by side
@@ -103,8 +115,18 @@ def test_simulate_writes_summary_trajectory_and_png(tmp_path: Path, capsys: pyte
 
 def test_simulate_no_avoidance_flag(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     out = tmp_path / "plain"
-    code, _, err = run(["simulate", str(write_yaml(tmp_path, small_mission())), "--out", str(out),
-                        "--no-avoidance", "--max-steps", "5"], capsys)
+    code, _, err = run(
+        [
+            "simulate",
+            str(write_yaml(tmp_path, small_mission())),
+            "--out",
+            str(out),
+            "--no-avoidance",
+            "--max-steps",
+            "5",
+        ],
+        capsys,
+    )
     assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["avoidance"]["enabled"] is False and summary["steps"] == 5
@@ -130,10 +152,26 @@ def test_simulate_refuses_a_file_as_out_dir(tmp_path: Path, capsys: pytest.Captu
     assert code == 2 and "--out" in err
 
 
-def _mc(tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, seed: int, *extra: str) -> tuple[dict, list[dict]]:
+def _mc(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], name: str, seed: int, *extra: str
+) -> tuple[dict, list[dict]]:
     out = tmp_path / name
-    code, stdout, err = run(["montecarlo", str(write_yaml(tmp_path, small_mission())), "--runs", "3",
-                             "--seed", str(seed), "--out", str(out), "--max-steps", "25", *extra], capsys)
+    code, stdout, err = run(
+        [
+            "montecarlo",
+            str(write_yaml(tmp_path, small_mission())),
+            "--runs",
+            "3",
+            "--seed",
+            str(seed),
+            "--out",
+            str(out),
+            "--max-steps",
+            "25",
+            *extra,
+        ],
+        capsys,
+    )
     assert code == 0, err
     assert "3 runs" in stdout
     summary = json.loads((out / "summary.json").read_text())
@@ -181,8 +219,9 @@ def test_simulate_geographic_mission_reports_final_latlon(tmp_path: Path, capsys
     from bridge.mission.geo import MissionFrame
 
     out = tmp_path / "geo"
-    code, _, err = run(["simulate", str(ROOT / "configs/paper_example2_geo.yaml"), "--out", str(out),
-                        "--max-steps", "20"], capsys)
+    code, _, err = run(
+        ["simulate", str(ROOT / "configs/paper_example2_geo.yaml"), "--out", str(out), "--max-steps", "20"], capsys
+    )
     assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
     origin = summary["mission"]["origin"]
@@ -198,8 +237,10 @@ def test_simulate_geographic_mission_reports_final_latlon(tmp_path: Path, capsys
 def test_paper_montecarlo_campaign_through_the_cli(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """The paper's 100-run Monte Carlo from the shipped config: no collision, no boundary violation."""
     out = tmp_path / "mc100"
-    code, _, err = run(["montecarlo", str(ROOT / "configs/paper_montecarlo.yaml"), "--runs", "100",
-                        "--seed", "1", "--out", str(out)], capsys)
+    code, _, err = run(
+        ["montecarlo", str(ROOT / "configs/paper_montecarlo.yaml"), "--runs", "100", "--seed", "1", "--out", str(out)],
+        capsys,
+    )
     assert code == 0, err
     summary = json.loads((out / "summary.json").read_text())
     assert summary["runs"] == 100

@@ -33,13 +33,28 @@ def test_velocity_only_type_mask_is_0x0dc7_ignoring_position_accel_and_yaw() -> 
     assert mask == 0x0DC7 == 3527
     # bits 0-2 position, 6-8 acceleration, 10-11 yaw and yaw rate set; 3-5 velocity and 9 force clear
     assert [bool(mask & (1 << b)) for b in range(12)] == [
-        True, True, True, False, False, False, True, True, True, False, True, True,
+        True,
+        True,
+        True,
+        False,
+        False,
+        False,
+        True,
+        True,
+        True,
+        False,
+        True,
+        True,
     ]
     assert mask == (
-        mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
-        | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+        mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_Z_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE
+        | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
     )
 
 
@@ -54,7 +69,7 @@ def test_velocity_setpoint_goes_on_the_wire_in_local_ned_with_the_velocity_only_
     # Payload layout of message 84: time_boot_ms u32 first, type_mask u16 after the 11 floats.
     frame = bytes(wire.get_msgbuf())
     assert frame[0] == 0xFD and frame[7:10] == (84).to_bytes(3, "little")  # MAVLink 2, msgid 84
-    payload = frame[10:10 + frame[1]]
+    payload = frame[10 : 10 + frame[1]]
     assert payload[0:4] == (12345).to_bytes(4, "little")
     assert payload[48:50] == (3527).to_bytes(2, "little")
     assert payload[50:53] == bytes([3, 1, 1])
@@ -67,10 +82,14 @@ def test_velocity_setpoint_refuses_non_finite_values() -> None:
 
 @settings(deadline=None, max_examples=50)
 @given(
-    alt=st.floats(-100, 500), target=st.floats(-100, 500),
-    gain=st.floats(0.1, 5.0), vmax=st.floats(0.1, 5.0),
+    alt=st.floats(-100, 500),
+    target=st.floats(-100, 500),
+    gain=st.floats(0.1, 5.0),
+    vmax=st.floats(0.1, 5.0),
 )
-def test_altitude_hold_climbs_toward_target_within_speed_limit(alt: float, target: float, gain: float, vmax: float) -> None:
+def test_altitude_hold_climbs_toward_target_within_speed_limit(
+    alt: float, target: float, gain: float, vmax: float
+) -> None:
     vz_down = codecs.altitude_hold_vz_ned_m_s(alt, target, gain_per_s=gain, max_speed_m_s=vmax)
     assert abs(vz_down) <= vmax + 1e-12
     if target > alt + 1e-9:
@@ -81,8 +100,15 @@ def test_altitude_hold_climbs_toward_target_within_speed_limit(alt: float, targe
 
 def test_global_position_int_scalings() -> None:
     msg = mavlink.MAVLink_global_position_int_message(
-        time_boot_ms=2500, lat=473977420, lon=85455940, alt=488123, relative_alt=10250,
-        vx=-150, vy=275, vz=-20, hdg=9000,
+        time_boot_ms=2500,
+        lat=473977420,
+        lon=85455940,
+        alt=488123,
+        relative_alt=10250,
+        vx=-150,
+        vy=275,
+        vz=-20,
+        hdg=9000,
     )
     gp = codecs.decode_global_position(_roundtrip(msg))
     assert gp.time_boot_s == 2.5
@@ -98,8 +124,16 @@ def test_global_position_int_scalings() -> None:
 
 def test_home_and_local_position_decode_to_metres() -> None:
     home = mavlink.MAVLink_home_position_message(
-        latitude=-337000000, longitude=1512000000, altitude=25000, x=0.5, y=-0.25, z=0.0,
-        q=[1, 0, 0, 0], approach_x=0, approach_y=0, approach_z=0,
+        latitude=-337000000,
+        longitude=1512000000,
+        altitude=25000,
+        x=0.5,
+        y=-0.25,
+        z=0.0,
+        q=[1, 0, 0, 0],
+        approach_x=0,
+        approach_y=0,
+        approach_z=0,
     )
     h = codecs.decode_home_position(_roundtrip(home))
     assert (h.lat_deg, h.lon_deg, h.alt_amsl_m) == pytest.approx((-33.7, 151.2, 25.0))
@@ -112,10 +146,23 @@ def test_home_and_local_position_decode_to_metres() -> None:
 
 def test_adsb_vehicle_decodes_velocity_from_heading_and_speed() -> None:
     msg = mavlink.MAVLink_adsb_vehicle_message(
-        ICAO_address=0xABC123, lat=473977420, lon=85455940, altitude_type=1, altitude=498000,
-        heading=9000, hor_velocity=250, ver_velocity=-50, callsign=b"SWB-3", emitter_type=14,
-        tslc=1, flags=int(codecs.AdsbFlags.VALID_COORDS | codecs.AdsbFlags.VALID_ALTITUDE
-                          | codecs.AdsbFlags.VALID_HEADING | codecs.AdsbFlags.VALID_VELOCITY),
+        ICAO_address=0xABC123,
+        lat=473977420,
+        lon=85455940,
+        altitude_type=1,
+        altitude=498000,
+        heading=9000,
+        hor_velocity=250,
+        ver_velocity=-50,
+        callsign=b"SWB-3",
+        emitter_type=14,
+        tslc=1,
+        flags=int(
+            codecs.AdsbFlags.VALID_COORDS
+            | codecs.AdsbFlags.VALID_ALTITUDE
+            | codecs.AdsbFlags.VALID_HEADING
+            | codecs.AdsbFlags.VALID_VELOCITY
+        ),
         squawk=0,
     )
     tr = codecs.decode_traffic_report(_roundtrip(msg))

@@ -33,8 +33,13 @@ SHIPPED = sorted((ROOT / "configs").glob("*.yaml"))
 
 def test_configs_are_shipped() -> None:
     names = {p.name for p in SHIPPED}
-    for required in ("paper_example1.yaml", "paper_example2.yaml", "paper_montecarlo.yaml",
-                     "paper_3x10.yaml", "paper_example2_geo.yaml"):
+    for required in (
+        "paper_example1.yaml",
+        "paper_example2.yaml",
+        "paper_montecarlo.yaml",
+        "paper_3x10.yaml",
+        "paper_example2_geo.yaml",
+    ):
         assert required in names
 
 
@@ -156,8 +161,9 @@ def test_area_file_is_read_relative_to_the_mission(tmp_path: Path) -> None:
 
 def test_non_uniform_densities_are_built(tmp_path: Path) -> None:
     m = paper_mission()
-    m["density"] = {"gaussian_mixture": {"components": [
-        {"weight": 2.0, "mean_enu_m": [4, 4], "cov_enu_m2": [[1, 0.2], [0.2, 2]]}]}}
+    m["density"] = {
+        "gaussian_mixture": {"components": [{"weight": 2.0, "mean_enu_m": [4, 4], "cov_enu_m2": [[1, 0.2], [0.2, 2]]}]}
+    }
     plan = load_and_resolve(write_yaml(tmp_path, m))
     assert isinstance(plan.density, GaussianMixtureDensity)
     m["density"] = {"raster": {"origin_enu_m": [0, 0], "cell_size_m": 1.0, "values": [[1.0] * 8] * 8}}
@@ -177,8 +183,13 @@ def test_density_without_mass_in_the_area_is_refused(tmp_path: Path) -> None:
 
 def test_sitl_knobs_and_faults_pass_through_as_plain_data(tmp_path: Path) -> None:
     m = paper_mission()
-    m["sitl"] = {"gcs_port": 14550, "adsb_range_m": 300.0, "telemetry_rate_hz": 10, "physics_rate_hz": 50,
-                 "faults": {"loss_in": 0.1, "latency_s": 0.05}}
+    m["sitl"] = {
+        "gcs_port": 14550,
+        "adsb_range_m": 300.0,
+        "telemetry_rate_hz": 10,
+        "physics_rate_hz": 50,
+        "faults": {"loss_in": 0.1, "latency_s": 0.05},
+    }
     m["swarms"][1]["vehicles"][0]["faults"] = {"refuse_arm": True, "loss_in": 0.0}
     m["signing"] = {"key_file": "key.hex"}
     (tmp_path / "key.hex").write_text("00112233445566778899aabbccddeeff" * 2 + "\n")

@@ -18,8 +18,7 @@ def _track(seconds: float, *, pos_sigma_m: float, vel_sigma_m_s: float, seed: in
     if turn_at_s is not None:
         vel[t >= turn_at_s] = [0.0, 2.0]
     pos = np.cumsum(vel, axis=0) / RATE_HZ
-    return (t, pos, vel, pos + rng.normal(0.0, pos_sigma_m, pos.shape),
-            vel + rng.normal(0.0, vel_sigma_m_s, vel.shape))
+    return (t, pos, vel, pos + rng.normal(0.0, pos_sigma_m, pos.shape), vel + rng.normal(0.0, vel_sigma_m_s, vel.shape))
 
 
 def test_filter_measures_the_noise_and_beats_the_raw_position() -> None:
@@ -32,11 +31,11 @@ def test_filter_measures_the_noise_and_beats_the_raw_position() -> None:
             est = kf.estimate(t[k])
             err = est.pos_m - pos[k]
             errors.append(err)
-            nees.append(float(err @ err) / (2 * est.pos_sigma_m ** 2))
+            nees.append(float(err @ err) / (2 * est.pos_sigma_m**2))
     assert kf.rejected <= 3 and kf.resets == 0  # a 99.9 % gate refuses about 1 in 1000 honest samples
     errors = np.array(errors)
     raw_rms = 1.0
-    rms = float(np.sqrt(np.mean(errors ** 2)))
+    rms = float(np.sqrt(np.mean(errors**2)))
     assert rms < 0.35 * raw_rms, rms  # a 1 m noise is smoothed to a third or less
     assert kf.pos_noise_m == pytest.approx(1.0, rel=0.25)  # measured, not configured
     assert kf.vel_noise_m_s == pytest.approx(0.1, rel=0.5)
@@ -127,9 +126,19 @@ def test_a_biased_reported_velocity_does_not_move_the_position_estimate(seed: in
     # the reported velocity: the planner then saw a pair 1 m apart that was in contact.
     t, pos, vel, z_p, z_v = _biased_track(60.0, bias_sigma_m_s=0.25, tau_s=2.5, pos_sigma_m=0.05, seed=seed)
     errors = {}
-    for name, params in (("plain", FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20)),
-                         ("bias", FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20,
-                                               vel_bias_sigma_m_s=0.3, vel_bias_tau_s=3.0))):
+    for name, params in (
+        ("plain", FilterParams(prior_pos_sigma_m=0.5, prior_vel_sigma_m_s=0.3, noise_window=20)),
+        (
+            "bias",
+            FilterParams(
+                prior_pos_sigma_m=0.5,
+                prior_vel_sigma_m_s=0.3,
+                noise_window=20,
+                vel_bias_sigma_m_s=0.3,
+                vel_bias_tau_s=3.0,
+            ),
+        ),
+    ):
         kf = CvFilter(params)
         pos_err, vel_err = [], []
         for k in range(t.size):

@@ -12,8 +12,9 @@ import pytest
 from bridge.flight.state import OwnVehicle
 
 
-def _vehicle(moving_m_s: float, reported_m_s: float, *, seconds: float = 3.0, noise_m: float = 0.0,
-             seed: int = 0) -> OwnVehicle:
+def _vehicle(
+    moving_m_s: float, reported_m_s: float, *, seconds: float = 3.0, noise_m: float = 0.0, seed: int = 0
+) -> OwnVehicle:
     rng = np.random.default_rng(seed)
     own = OwnVehicle.__new__(OwnVehicle)  # only its telemetry samples matter here
     own.samples = OwnVehicle.__dataclass_fields__["samples"].default_factory()
@@ -42,8 +43,9 @@ def test_the_position_noise_comes_from_the_positions_alone() -> None:
     # White noise on the positions is measured whatever the velocity reports say...
     for noise_m in (0.05, 1.0):
         for moving, reported in ((1.0, 1.0), (1.15, 0.35)):
-            measured = np.mean([_vehicle(moving, reported, noise_m=noise_m, seed=s).position_noise_m()
-                                for s in range(10)])
+            measured = np.mean(
+                [_vehicle(moving, reported, noise_m=noise_m, seed=s).position_noise_m() for s in range(10)]
+            )
             assert measured == pytest.approx(noise_m, rel=0.15), (noise_m, moving, reported)
     # ...and an estimate in error is not noise: it leaves the inconsistency beyond the noise floor.
     clean = _vehicle(1.15, 0.35)

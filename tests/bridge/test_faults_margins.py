@@ -59,8 +59,14 @@ def test_auto_margin_in_the_mission_reaches_every_swarm_model(tmp_path: Path) ->
     mission = swarm_mission_from_plan(plan, "S1")
     for name in ("S1", "S2"):
         model = mission.margin_model(name)
-        assert (model.base_m, model.k_sigma, model.pos_noise_m, model.latency_s, model.speed_m_s, model.max_auto_m) \
-            == (0.5, 3.0, 0.5, 0.1, 3.0, 2.5)
+        assert (model.base_m, model.k_sigma, model.pos_noise_m, model.latency_s, model.speed_m_s, model.max_auto_m) == (
+            0.5,
+            3.0,
+            0.5,
+            0.1,
+            3.0,
+            2.5,
+        )
     # No auto_margin: measured in flight by default, or off when asked.
     bare = swarm_mission_from_plan(load_and_resolve(_mission(tmp_path, None)), "S1").margin_model("S2")
     assert bare == MarginModel(base_m=0.5, k_sigma=3.0, speed_m_s=3.0, measured=True)
@@ -71,13 +77,17 @@ def test_auto_margin_in_the_mission_reaches_every_swarm_model(tmp_path: Path) ->
     assert swarm_mission_from_plan(load_and_resolve(off), "S1").margin_model("S2") == MarginModel(base_m=0.5)
 
 
-@pytest.mark.parametrize(("auto", "field"), [
-    ({"k_sigma": -1.0}, "swarms[0].auto_margin.k_sigma"),
-    ({"pos_noise_m": math.nan}, "swarms[0].auto_margin.pos_noise_m"),
-    ({"sigma": 1.0}, "swarms[0].auto_margin.sigma"),
-])
-def test_bad_auto_margin_is_refused_naming_the_field(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                                     auto: dict, field: str) -> None:
+@pytest.mark.parametrize(
+    ("auto", "field"),
+    [
+        ({"k_sigma": -1.0}, "swarms[0].auto_margin.k_sigma"),
+        ({"pos_noise_m": math.nan}, "swarms[0].auto_margin.pos_noise_m"),
+        ({"sigma": 1.0}, "swarms[0].auto_margin.sigma"),
+    ],
+)
+def test_bad_auto_margin_is_refused_naming_the_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], auto: dict, field: str
+) -> None:
     data = yaml.safe_load(_mission(tmp_path, None).read_text(encoding="utf-8"))
     data["swarms"][0]["auto_margin"] = auto
     path = tmp_path / "bad.yaml"
@@ -95,8 +105,9 @@ def test_foreign_swarm_and_stale_track_get_the_margin_of_their_age(tmp_path: Pat
     for vehicle, age_s in ((s2[0], 0.4), (s2[1], 5.0)):
         key = SITL_ICAO_BASE + vehicle.system_id
         flight._track_swarm[key] = "S2"
-        flight.tracks.update(TrackReport(key=key, pos_enu_m=(50.0, 60.0 + age_s), vel_enu_m_s=(0.0, 0.0),
-                                         alt_m=5.0, t_s=now[0] - age_s))
+        flight.tracks.update(
+            TrackReport(key=key, pos_enu_m=(50.0, 60.0 + age_s), vel_enu_m_s=(0.0, 0.0), alt_m=5.0, t_s=now[0] - age_s)
+        )
     obstacles = flight._obstacles(now[0], active=[])
     fresh = [p for p, pos, _ in obstacles if p.name == "S2"]
     assert len(fresh) == 1

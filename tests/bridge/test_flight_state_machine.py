@@ -41,8 +41,14 @@ PERIOD_S = 0.1
 FAKE_LIMIT_S = 150.0
 
 
-def _mission_yaml(tmp_path: Path, *, area: list[list[float]], starts: dict[str, tuple[float, float]],
-                  on_vehicle_lost: str = "hold", on_command_refused: str = "hold_all") -> Any:
+def _mission_yaml(
+    tmp_path: Path,
+    *,
+    area: list[list[float]],
+    starts: dict[str, tuple[float, float]],
+    on_vehicle_lost: str = "hold",
+    on_command_refused: str = "hold_all",
+) -> Any:
     vehicles = "\n".join(f"      - {{start_enu_m: [{e}, {n}]}}" for e, n in starts.values())
     text = f"""\
 name: fake-state-machine
@@ -103,13 +109,25 @@ class Flown:
         return {v.name: v.state for v in self.flight.status().vehicles}
 
 
-def _fly(mission: Any, starts: dict[str, tuple[float, float]], *, duration_s: float | None,
-         script: Any = None, settings: FlightSettings | None = None) -> Flown:
+def _fly(
+    mission: Any,
+    starts: dict[str, tuple[float, float]],
+    *,
+    duration_s: float | None,
+    script: Any = None,
+    settings: FlightSettings | None = None,
+) -> Flown:
     clock = FakeClock()
     stop = FakeStopEvent(clock)
     fleet = FakeFleet.for_mission(mission, clock, starts_enu_m=starts)
-    flight = SwarmFlight(mission, settings=settings or FlightSettings(), duration_s=duration_s, stop_event=stop,
-                         clock=clock, link_factory=fleet)
+    flight = SwarmFlight(
+        mission,
+        settings=settings or FlightSettings(),
+        duration_s=duration_s,
+        stop_event=stop,
+        clock=clock,
+        link_factory=fleet,
+    )
     flown = Flown(flight=flight, fleet=fleet, clock=clock)
 
     def sample() -> None:
@@ -131,14 +149,17 @@ def _fly(mission: Any, starts: dict[str, tuple[float, float]], *, duration_s: fl
     return flown
 
 
-def _silence_s1_1(fleet: FakeFleet, t0_s: float, stop: Any = None, *, from_s: float = 5.0, until_s: float = 8.0) -> None:
+def _silence_s1_1(
+    fleet: FakeFleet, t0_s: float, stop: Any = None, *, from_s: float = 5.0, until_s: float = 8.0
+) -> None:
     fleet.vehicles[2].silence(t0_s + from_s, t0_s + until_s)
 
 
 # --- (a) a vehicle gone silent is held, avoided, and rejoins once its telemetry is back ----------
 @pytest.mark.parametrize("on_vehicle_lost", ["hold", "continue"])
-def test_a_silent_vehicle_goes_stale_and_rejoins_when_its_telemetry_returns(tmp_path: Path,
-                                                                            on_vehicle_lost: str) -> None:
+def test_a_silent_vehicle_goes_stale_and_rejoins_when_its_telemetry_returns(
+    tmp_path: Path, on_vehicle_lost: str
+) -> None:
     mission = _mission_yaml(tmp_path, area=SQUARE, starts=THREE, on_vehicle_lost=on_vehicle_lost)
     flown = _fly(mission, THREE, duration_s=13.0, script=_silence_s1_1)
     assert flown.error is None, flown.error
@@ -147,7 +168,7 @@ def test_a_silent_vehicle_goes_stale_and_rejoins_when_its_telemetry_returns(tmp_
 
     # The state machine, as status() showed it: stale, rejoining, active again, held at the end.
     states = [s for s in flown.states("S1-1") if s != "warming"]
-    assert states[states.index("active"):] == ["active", "stale", "rejoining", "active", "hold"], states
+    assert states[states.index("active") :] == ["active", "stale", "rejoining", "active", "hold"], states
     for other in ("S1-0", "S1-2"):
         assert [s for s in flown.states(other) if s != "warming"][-2:] == ["active", "hold"], flown.states(other)
     # When, by the report's events (fake s from the start, the control step's own time):
@@ -249,8 +270,11 @@ def test_a_refused_rejoin_under_continue_leaves_that_vehicle_out_and_the_others_
     assert all(c.vel_ned_m_s is None for c in flown.fleet.links["S1-1"].stream_changes if c.t_s > t0 + refused_s)
     # The others went on: planned and commanded every period until the duration, then held.
     for name in ("S1-0", "S1-2"):
-        after = [c for c in flown.fleet.links[name].stream_changes
-                 if t0 + refused_s < c.t_s < t0 + ACTIVE_AT_S + 13.0 - PERIOD_S]
+        after = [
+            c
+            for c in flown.fleet.links[name].stream_changes
+            if t0 + refused_s < c.t_s < t0 + ACTIVE_AT_S + 13.0 - PERIOD_S
+        ]
         assert len(after) >= 10 * (ACTIVE_AT_S + 13.0 - refused_s) - 3 and all(c.vel_ned_m_s for c in after)
         assert [s for s in flown.states(name) if s != "warming"][-2:] == ["active", "hold"]
 

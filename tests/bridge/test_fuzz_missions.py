@@ -33,12 +33,21 @@ Path_ = tuple[str | int, ...]
 #: Validating 1e308 overflows inside numpy on the way to the error: expected, not a finding.
 pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 
-FUZZ = settings(deadline=None, max_examples=120, suppress_health_check=[HealthCheck.function_scoped_fixture,
-                                                                         HealthCheck.too_slow])
+FUZZ = settings(
+    deadline=None, max_examples=120, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
 #: Keys without which no mission is valid, as paths into the base missions.
-REQUIRED = [("name",), ("area",), ("swarms",), ("swarms", 0, "radius_m"), ("swarms", 1, "max_speed_m_s"),
-            ("swarms", 0, "vehicles"), ("swarms", 1, "vehicles", 0, "start_enu_m"), ("area", "enu_m"),
-            ("area", "latlon_deg")]
+REQUIRED = [
+    ("name",),
+    ("area",),
+    ("swarms",),
+    ("swarms", 0, "radius_m"),
+    ("swarms", 1, "max_speed_m_s"),
+    ("swarms", 0, "vehicles"),
+    ("swarms", 1, "vehicles", 0, "start_enu_m"),
+    ("area", "enu_m"),
+    ("area", "latlon_deg"),
+]
 
 
 def base_missions() -> dict[str, dict[str, Any]]:
@@ -117,11 +126,18 @@ HUGE = st.sampled_from([10**400, -(10**400), 1e308, -1e308, 2**64])
 TEXT = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs",)), min_size=1, max_size=12)
 #: Unicode keys: any letter, mark, number, symbol or space, but no control or line-break
 #: characters (YAML folds those, so the key read back is not the key written).
-KEY_TEXT = st.text(alphabet=st.characters(codec="utf-8", exclude_categories=("Cs", "Cc", "Zl", "Zp")),
-                   min_size=1, max_size=12)
-WRONG_SHAPES = st.one_of(st.none(), st.booleans(), TEXT, st.just({}), st.just([]),
-                         st.dictionaries(TEXT, st.integers(), min_size=1, max_size=2),
-                         st.lists(TEXT, min_size=1, max_size=3))
+KEY_TEXT = st.text(
+    alphabet=st.characters(codec="utf-8", exclude_categories=("Cs", "Cc", "Zl", "Zp")), min_size=1, max_size=12
+)
+WRONG_SHAPES = st.one_of(
+    st.none(),
+    st.booleans(),
+    TEXT,
+    st.just({}),
+    st.just([]),
+    st.dictionaries(TEXT, st.integers(), min_size=1, max_size=2),
+    st.lists(TEXT, min_size=1, max_size=3),
+)
 
 
 @st.composite
@@ -136,10 +152,14 @@ def mutated_mission(draw: st.DrawFn) -> tuple[dict[str, Any], Path_, str]:
         if kind == "huge":
             # Surely wrong where a size must fit the area, a point must lie in range, or a
             # physical quantity has a ceiling (dt_s, tau_s, rate_hz, max_speed_m_s, gain).
-            assume(path[-1] in ("radius_m", "lat_deg", "lon_deg", "alt_amsl_m", "dt_s", "tau_s",
-                                "rate_hz", "max_speed_m_s", "gain")
-                   or "start_enu_m" in path or "latlon_deg" in path or "enu_m" in path
-                   or "start_region_enu_m" in path)
+            assume(
+                path[-1]
+                in ("radius_m", "lat_deg", "lon_deg", "alt_amsl_m", "dt_s", "tau_s", "rate_hz", "max_speed_m_s", "gain")
+                or "start_enu_m" in path
+                or "latlon_deg" in path
+                or "enu_m" in path
+                or "start_region_enu_m" in path
+            )
         set_at(mission, path, value)
     elif kind == "wrong_type":
         path = draw(st.sampled_from(paths))

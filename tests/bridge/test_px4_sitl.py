@@ -127,8 +127,7 @@ def test_refused_arm_becomes_a_real_px4_prearm_failure(tmp_path: Path) -> None:
 
 def test_a_link_cut_puts_a_relay_between_px4_and_its_planner(tmp_path: Path) -> None:
     plan = _plan(tmp_path, extra0=", faults: {link_cut_at_s: 30.0}")
-    fleet, relays = fleet_from_plan(plan, find_px4(_fake_build(tmp_path / "px4"), env={}), truth_csv=None,
-                                    log_dir=None)
+    fleet, relays = fleet_from_plan(plan, find_px4(_fake_build(tmp_path / "px4"), env={}), truth_csv=None, log_dir=None)
     try:
         assert len(relays) == 1 and relays[0].planner_port == 14540
         assert fleet.vehicles[0].offboard_remote_port == relays[0].relay_port
@@ -138,11 +137,14 @@ def test_a_link_cut_puts_a_relay_between_px4_and_its_planner(tmp_path: Path) -> 
             relay.stop()
 
 
-@pytest.mark.parametrize(("extra", "field"), [
-    (", system_id: 7", "swarms[0].vehicles[1].system_id"),
-    (", faults: {loss_in: 0.2}", "swarms[0].vehicles[1].faults.loss_in"),
-    (", url: 'udpout:10.0.0.2:14541'", "swarms[0].vehicles[1].url"),
-])
+@pytest.mark.parametrize(
+    ("extra", "field"),
+    [
+        (", system_id: 7", "swarms[0].vehicles[1].system_id"),
+        (", faults: {loss_in: 0.2}", "swarms[0].vehicles[1].faults.loss_in"),
+        (", url: 'udpout:10.0.0.2:14541'", "swarms[0].vehicles[1].url"),
+    ],
+)
 def test_what_px4_sitl_cannot_be_is_refused_naming_the_field(tmp_path: Path, extra: str, field: str) -> None:
     plan = _plan(tmp_path, extra1=extra)
     with pytest.raises(ConfigError) as err:
@@ -152,8 +154,9 @@ def test_what_px4_sitl_cannot_be_is_refused_naming_the_field(tmp_path: Path, ext
 
 def test_an_unpatched_build_refuses_ports_it_cannot_send_to(tmp_path: Path) -> None:
     plan = _plan(tmp_path, extra1=", url: 'udpin:127.0.0.1:15000'")
-    fleet, _ = fleet_from_plan(plan, find_px4(_fake_build(tmp_path / "px4", ports_patch=False), env={}),
-                               truth_csv=None, log_dir=None)
+    fleet, _ = fleet_from_plan(
+        plan, find_px4(_fake_build(tmp_path / "px4", ports_patch=False), env={}), truth_csv=None, log_dir=None
+    )
     with pytest.raises(ConfigError, match="PX4_OFFBOARD_REMOTE_PORT"):
         fleet._check_ports()
 
@@ -166,10 +169,18 @@ def test_duplicate_icao_addresses_are_refused(tmp_path: Path) -> None:
 
 
 def test_traffic_report_decodes_to_where_the_vehicle_is() -> None:
-    spec = Px4VehicleSpec(name="S2-1", instance=5, home_lat_deg=52.0, home_lon_deg=13.0, home_alt_amsl_m=45.0,
-                          offboard_remote_port=14545, icao_address=0xC0FFEE06)
-    sample = TruthSample(received_s=0.0, lat_deg=52.4736123, lon_deg=13.4012345, alt_amsl_m=65.25,
-                         vel_ned_m_s=(1.0, -1.0, -0.5))
+    spec = Px4VehicleSpec(
+        name="S2-1",
+        instance=5,
+        home_lat_deg=52.0,
+        home_lon_deg=13.0,
+        home_alt_amsl_m=45.0,
+        offboard_remote_port=14545,
+        icao_address=0xC0FFEE06,
+    )
+    sample = TruthSample(
+        received_s=0.0, lat_deg=52.4736123, lon_deg=13.4012345, alt_amsl_m=65.25, vel_ned_m_s=(1.0, -1.0, -0.5)
+    )
     from pymavlink.dialects.v20 import common as mavlink2
 
     packer = mavlink2.MAVLink(None, srcSystem=200, srcComponent=1)
@@ -209,16 +220,21 @@ def test_int32_params_travel_byte_wise_as_px4_sends_them(value: int) -> None:
 def test_px4_strategy_asks_for_hold_on_offboard_loss() -> None:
     from bridge.autopilots.px4 import Px4Autopilot
 
-    requests = {r.name: r.value for r in Px4Autopilot().failsafe_params(offboard_loss_action="hold",
-                                                                          offboard_loss_timeout_s=1.0)}
+    requests = {
+        r.name: r.value
+        for r in Px4Autopilot().failsafe_params(offboard_loss_action="hold", offboard_loss_timeout_s=1.0)
+    }
     assert requests == {"COM_OBL_RC_ACT": 5.0, "COM_OF_LOSS_T": 1.0}
     assert os.environ.get("PX4_PARAM_COM_OBL_RC_ACT") is None  # set over MAVLink, not at boot
 
 
 def _north_pair_mission(tmp_path: Path, north_a_m: float, north_b_m: float) -> object:
     path = tmp_path / "pair.yaml"
-    path.write_text(MISSION.format(extra0="", extra1="").replace("[10, 10]", f"[10, {north_a_m}]")
-                    .replace("[20, 10]", f"[10, {north_b_m}]"))
+    path.write_text(
+        MISSION.format(extra0="", extra1="")
+        .replace("[10, 10]", f"[10, {north_a_m}]")
+        .replace("[20, 10]", f"[10, {north_b_m}]")
+    )
     return load_and_resolve(path)
 
 
@@ -230,18 +246,23 @@ def test_starts_that_sih_float32_homes_would_overlap_are_refused_naming_the_vehi
     import numpy as np
 
     lat0, m_per_deg = 52.4735, 111_250.0
+
     def rounded_gap_m(north_m: float) -> float:
         a = np.float32(lat0 + north_m / m_per_deg)
         b = np.float32(lat0 + (north_m + 4.05) / m_per_deg)
         return (float(b) - float(a)) * m_per_deg
+
     norths = np.arange(5.0, 50.0, 0.037)
     overlapping = next(n for n in norths if rounded_gap_m(n) < 3.9)
     apart = next(n for n in norths if rounded_gap_m(n) > 4.1)
     install = find_px4(_fake_build(tmp_path / "px4"), env={})
     with pytest.raises(ConfigError) as err:
-        fleet_from_plan(_north_pair_mission(tmp_path, overlapping, overlapping + 4.05), install,
-                        truth_csv=None, log_dir=None)
+        fleet_from_plan(
+            _north_pair_mission(tmp_path, overlapping, overlapping + 4.05), install, truth_csv=None, log_dir=None
+        )
     assert err.value.field == "swarms[0].vehicles[1]"
     assert "float32" in str(err.value) and "S1-0" in str(err.value)
-    fleet, _ = fleet_from_plan(_north_pair_mission(tmp_path, apart, apart + 4.05), install, truth_csv=None, log_dir=None)
+    fleet, _ = fleet_from_plan(
+        _north_pair_mission(tmp_path, apart, apart + 4.05), install, truth_csv=None, log_dir=None
+    )
     assert len(fleet.vehicles) == 2

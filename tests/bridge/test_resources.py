@@ -38,6 +38,9 @@ def test_every_file_in_configs_is_declared_as_package_data() -> None:
 def test_every_python_package_is_listed_for_the_wheel() -> None:
     # pyproject.toml lists the packages by name (package-dir maps configs/ beside them).
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = {p.parent.relative_to(ROOT).as_posix().replace("/", ".")
-             for top in ("planner", "bridge", "sitl") for p in (ROOT / top).rglob("__init__.py")}
+    found = {
+        p.parent.relative_to(ROOT).as_posix().replace("/", ".")
+        for top in ("planner", "bridge", "sitl")
+        for p in (ROOT / top).rglob("__init__.py")
+    }
     assert found <= listed, sorted(found - listed)

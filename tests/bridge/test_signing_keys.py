@@ -46,17 +46,33 @@ def signed_mission(tmp_path: Path, key_text: str, *, mode: int = 0o600, require:
     return mission
 
 
-@pytest.mark.parametrize("text", [KEY.hex(), KEY.hex().upper() + "\n",
-                                  " ".join(KEY.hex()[i:i + 8] for i in range(0, 64, 8)),
-                                  base64.b64encode(KEY).decode() + "\n"],
-                         ids=["hex", "upper hex", "hex in groups", "Mission Planner base64"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        KEY.hex(),
+        KEY.hex().upper() + "\n",
+        " ".join(KEY.hex()[i : i + 8] for i in range(0, 64, 8)),
+        base64.b64encode(KEY).decode() + "\n",
+    ],
+    ids=["hex", "upper hex", "hex in groups", "Mission Planner base64"],
+)
 def test_key_file_forms_give_the_same_secret(tmp_path: Path, text: str) -> None:
     assert read_key_file(write_key(tmp_path / "k", text)).secret == KEY
 
 
-@pytest.mark.parametrize("text", ["", "abc", KEY.hex()[:-2], KEY.hex() + "00", "zz" * 32,
-                                  base64.b64encode(KEY[:31]).decode(), base64.b64encode(KEY + b"x").decode(),
-                                  "not base64 at all!"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        "abc",
+        KEY.hex()[:-2],
+        KEY.hex() + "00",
+        "zz" * 32,
+        base64.b64encode(KEY[:31]).decode(),
+        base64.b64encode(KEY + b"x").decode(),
+        "not base64 at all!",
+    ],
+)
 def test_malformed_keys_are_refused_without_quoting_them(text: str) -> None:
     with pytest.raises(ValueError) as exc:
         parse_key_text(text)
@@ -101,8 +117,7 @@ def test_key_of_wrong_length_is_a_programming_error() -> None:
         SigningKey(b"short")
 
 
-def test_world_readable_key_file_fails_validate_with_exit_2(tmp_path: Path,
-                                                            capsys: pytest.CaptureFixture[str]) -> None:
+def test_world_readable_key_file_fails_validate_with_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     mission = signed_mission(tmp_path, KEY.hex(), mode=0o644)
     code = main(["validate", str(mission)])
     out, err = capsys.readouterr()
@@ -111,8 +126,9 @@ def test_world_readable_key_file_fails_validate_with_exit_2(tmp_path: Path,
     assert KEY.hex() not in out + err
 
 
-def test_world_readable_key_file_stops_fly_before_any_socket(tmp_path: Path,
-                                                             capsys: pytest.CaptureFixture[str]) -> None:
+def test_world_readable_key_file_stops_fly_before_any_socket(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     # Refused while the mission is resolved: no link is opened, so nothing can be armed.
     mission = signed_mission(tmp_path, KEY.hex(), mode=0o644)
     code = main(["fly", str(mission), "--swarm", "S1", "--no-live"])

@@ -34,8 +34,7 @@ def test_stale_track_keeps_last_position_and_grows_by_max_speed_times_age() -> N
 @settings(deadline=None, max_examples=50)
 @given(ages=st.lists(st.floats(0.0, 50.0), min_size=2, max_size=10))
 def test_inflation_never_shrinks_as_a_track_ages(ages: list[float]) -> None:
-    table = TrackTable(TrackingParams(stale_after_s=1.0, drop_after_s=60.0, max_speed_m_s=3.0,
-                                      max_inflation_m=100.0))
+    table = TrackTable(TrackingParams(stale_after_s=1.0, drop_after_s=60.0, max_speed_m_s=3.0, max_inflation_m=100.0))
     table.update(_report(1, 0.0))
     inflations = [table.views(a)[0].inflation_m for a in sorted(ages)]
     assert all(b >= a for a, b in zip(inflations, inflations[1:]))

@@ -96,28 +96,60 @@ SCHEMA_CASES = [
     ("negative margin", _set("swarms.0.safety_margin_m", -0.1), "swarms[0].safety_margin_m", "must be >= 0"),
     ("responsibility above 1", _set("control.foreign_responsibility", 1.5), "control.foreign_responsibility", "<= 1"),
     ("unknown planner", _set("control.planner", "fast"), "control.planner", "must be one of"),
-    ("start with one number", _set("swarms.0.vehicles.1.start_enu_m", [2.0]), "swarms[0].vehicles[1].start_enu_m", "pair"),
-    ("start with three numbers", _set("swarms.0.vehicles.1.start_enu_m", [2.0, 1.0, 3.0]), "swarms[0].vehicles[1].start_enu_m", "too many"),
+    (
+        "start with one number",
+        _set("swarms.0.vehicles.1.start_enu_m", [2.0]),
+        "swarms[0].vehicles[1].start_enu_m",
+        "pair",
+    ),
+    (
+        "start with three numbers",
+        _set("swarms.0.vehicles.1.start_enu_m", [2.0, 1.0, 3.0]),
+        "swarms[0].vehicles[1].start_enu_m",
+        "too many",
+    ),
     ("no vehicles", _set("swarms.1.vehicles", []), "swarms[1].vehicles", "at least 1"),
     ("no swarms", _set("swarms", []), "swarms", "at least 1"),
     ("two area sources", _set("area.latlon_deg", [[45.0, -73.0]] * 3), "area", "exactly one of"),
-    ("no start", _set("swarms.0.vehicles.0", {"url": "udpin:127.0.0.1:14600"}), "swarms[0].vehicles[0]", "exactly one of start_enu_m"),
+    (
+        "no start",
+        _set("swarms.0.vehicles.0", {"url": "udpin:127.0.0.1:14600"}),
+        "swarms[0].vehicles[0]",
+        "exactly one of start_enu_m",
+    ),
     ("system id out of range", _set("swarms.0.vehicles.0.system_id", 256), "swarms[0].vehicles[0].system_id", "<= 255"),
     ("bad swarm name", _set("swarms.0.name", "S 1!"), "swarms[0].name", "not a valid name"),
     ("failsafe enum", _set("failsafe", {"on_vehicle_lost": "land"}), "failsafe.on_vehicle_lost", "must be one of"),
     ("sitl fault probability", _set("sitl", {"faults": {"loss_in": 1.5}}), "sitl.faults.loss_in", "<= 1"),
-    ("vehicle fault type", _set("swarms.0.vehicles.0.faults", {"refuse_arm": "yes"}), "swarms[0].vehicles[0].faults.refuse_arm", "true or false"),
+    (
+        "vehicle fault type",
+        _set("swarms.0.vehicles.0.faults", {"refuse_arm": "yes"}),
+        "swarms[0].vehicles[0].faults.refuse_arm",
+        "true or false",
+    ),
     ("sitl unknown knob", _set("sitl", {"gcs_prt": 14550}), "sitl.gcs_prt", "did you mean 'gcs_port'"),
     ("density typo", _set("density", "uniformm"), "density", "uniform"),
-    ("raster not rectangular", _set("density", {"raster": {"origin_enu_m": [0, 0], "cell_size_m": 1, "values": [[1, 2], [1]]}}),
-     "density.raster.values", "same number"),
-    ("gaussian covariance not SPD", _set("density", {"gaussian_mixture": {"components": [
-        {"weight": 1, "mean_enu_m": [4, 4], "cov_enu_m2": [[1, 2], [2, 1]]}]}}),
-     "density.gaussian_mixture.components[0].cov_enu_m2", "positive definite"),
+    (
+        "raster not rectangular",
+        _set("density", {"raster": {"origin_enu_m": [0, 0], "cell_size_m": 1, "values": [[1, 2], [1]]}}),
+        "density.raster.values",
+        "same number",
+    ),
+    (
+        "gaussian covariance not SPD",
+        _set(
+            "density",
+            {"gaussian_mixture": {"components": [{"weight": 1, "mean_enu_m": [4, 4], "cov_enu_m2": [[1, 2], [2, 1]]}]}},
+        ),
+        "density.gaussian_mixture.components[0].cov_enu_m2",
+        "positive definite",
+    ),
 ]
 
 
-@pytest.mark.parametrize(("mutation", "field", "reason"), [c[1:] for c in SCHEMA_CASES], ids=[c[0] for c in SCHEMA_CASES])
+@pytest.mark.parametrize(
+    ("mutation", "field", "reason"), [c[1:] for c in SCHEMA_CASES], ids=[c[0] for c in SCHEMA_CASES]
+)
 def test_schema_errors_exit_2_naming_the_field(
     tmp_path: Path, capsys: pytest.CaptureFixture[str], mutation: Mutation, field: str, reason: str
 ) -> None:
@@ -189,8 +221,9 @@ def test_latitude_out_of_range_looks_swapped(tmp_path: Path, capsys: pytest.Capt
     # Tokyo written [lon, lat]: the "latitude" 139.7 is out of range, the swapped pair is fine.
     m = geo_mission()
     m.pop("origin")
-    m["area"]["latlon_deg"] = [[139.7 + dlon, 35.7 + dlat] for dlat, dlon in
-                               ([-3e-4, -5e-4], [-3e-4, 5e-4], [3e-4, 5e-4], [3e-4, -5e-4])]
+    m["area"]["latlon_deg"] = [
+        [139.7 + dlon, 35.7 + dlat] for dlat, dlon in ([-3e-4, -5e-4], [-3e-4, 5e-4], [3e-4, 5e-4], [3e-4, -5e-4])
+    ]
     expect_error(write_yaml(tmp_path, m), capsys, "area.latlon_deg[0]", reason="looks like [lon, lat] order")
 
 
@@ -244,7 +277,9 @@ def test_start_latlon_swapped(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 def test_geodetic_start_in_a_local_mission(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = paper_mission()
     m["swarms"][0]["vehicles"][0] = {"start_latlon_deg": [45.5, -73.6]}
-    expect_error(write_yaml(tmp_path, m), capsys, "swarms[0].vehicles[0].start_latlon_deg", reason="needs a geodetic mission")
+    expect_error(
+        write_yaml(tmp_path, m), capsys, "swarms[0].vehicles[0].start_latlon_deg", reason="needs a geodetic mission"
+    )
 
 
 # --- vehicles in the area ------------------------------------------------------------------------
@@ -332,7 +367,9 @@ def test_duplicate_system_ids(tmp_path: Path, capsys: pytest.CaptureFixture[str]
 def test_invalid_url(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = paper_mission()
     m["swarms"][0]["vehicles"][3]["url"] = "http://127.0.0.1:14540"
-    expect_error(write_yaml(tmp_path, m), capsys, "swarms[0].vehicles[3].url", reason="not a pymavlink connection string")
+    expect_error(
+        write_yaml(tmp_path, m), capsys, "swarms[0].vehicles[3].url", reason="not a pymavlink connection string"
+    )
 
 
 def test_port_out_of_range(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -402,8 +439,11 @@ def test_simulate_refuses_a_bad_mission_before_running(tmp_path: Path, capsys: p
     assert not out.exists()
 
 
-@pytest.mark.parametrize(("content", "reason"), [(None, "not found"), ("abc123", "64 hex digits"),
-                                                 ("zz" * 32, "64 hex digits")], ids=["missing", "short", "not hex"])
+@pytest.mark.parametrize(
+    ("content", "reason"),
+    [(None, "not found"), ("abc123", "64 hex digits"), ("zz" * 32, "64 hex digits")],
+    ids=["missing", "short", "not hex"],
+)
 def test_signing_key_file(tmp_path: Path, capsys: pytest.CaptureFixture[str], content: str | None, reason: str) -> None:
     if content is not None:
         (tmp_path / "key.hex").write_text(content)
@@ -414,16 +454,16 @@ def test_signing_key_file(tmp_path: Path, capsys: pytest.CaptureFixture[str], co
         assert content not in err  # a key is a secret: never echoed
 
 
-def test_plan_with_a_no_fly_zone_is_listed_by_validate_and_refused_by_fly(tmp_path: Path,
-                                                                          capsys: pytest.CaptureFixture[str]) -> None:
+def test_plan_with_a_no_fly_zone_is_listed_by_validate_and_refused_by_fly(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     """A geofence exclusion is never dropped (which would fly through it): `validate` lists
     it as a zone, and the flight mission every `fly --swarm` process plans in carries it."""
     plan = json.loads((ROOT / "configs/areas/plains_of_abraham.plan").read_text(encoding="utf-8"))
     inclusion = plan["geoFence"]["polygons"][0]["polygon"]
     lat = sum(p[0] for p in inclusion) / len(inclusion)
     lon = sum(p[1] for p in inclusion) / len(inclusion)
-    plan["geoFence"]["circles"] = [{"inclusion": False, "circle": {"center": [lat, lon], "radius": 15.0},
-                                    "version": 1}]
+    plan["geoFence"]["circles"] = [{"inclusion": False, "circle": {"center": [lat, lon], "radius": 15.0}, "version": 1}]
     (tmp_path / "areas").mkdir()
     (tmp_path / "areas" / "plains_of_abraham.plan").write_text(json.dumps(plan), encoding="utf-8")
     mission = tmp_path / "mission.yaml"

@@ -24,10 +24,18 @@ def _square_mission(zones: list[dict[str, Any]], *, radius_m: float = 0.2) -> di
         "name": "square-zones",
         "area": {"enu_m": SQUARE, "exclusions": zones},
         "swarms": [
-            {"name": "A", "radius_m": radius_m, "max_speed_m_s": 1.0,
-             "vehicles": [{"start_enu_m": [0.5, 0.5]}, {"start_enu_m": [1.5, 0.5]}]},
-            {"name": "B", "radius_m": radius_m, "max_speed_m_s": 1.0,
-             "vehicles": [{"start_enu_m": [9.5, 9.5]}, {"start_enu_m": [8.5, 9.5]}]},
+            {
+                "name": "A",
+                "radius_m": radius_m,
+                "max_speed_m_s": 1.0,
+                "vehicles": [{"start_enu_m": [0.5, 0.5]}, {"start_enu_m": [1.5, 0.5]}],
+            },
+            {
+                "name": "B",
+                "radius_m": radius_m,
+                "max_speed_m_s": 1.0,
+                "vehicles": [{"start_enu_m": [9.5, 9.5]}, {"start_enu_m": [8.5, 9.5]}],
+            },
         ],
     }
 
@@ -75,39 +83,52 @@ def test_a_start_outside_a_non_convex_area_names_the_start(tmp_path: Path, capsy
 def test_a_zone_over_a_start_disc_names_the_zone(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     # Centre 0.1 m from the zone, radius 0.2 m: the disc reaches into it (the inflated start).
     zones = [{"center_enu_m": [5, 5], "radius_m": 1.0}, {"enu_m": [[1.6, 0.1], [3, 0.1], [3, 2], [1.6, 2]]}]
-    err = expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[1].enu_m",
-                       reason="overlaps A-1's start disc")
+    err = expect_error(
+        write_yaml(tmp_path, _square_mission(zones)),
+        capsys,
+        "area.exclusions[1].enu_m",
+        reason="overlaps A-1's start disc",
+    )
     assert "area.exclusions[0]" not in err
 
 
 def test_a_circle_zone_over_a_start_names_its_radius(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"center_enu_m": [2.5, 2.0], "radius_m": 1.65}]  # 0.15 m from A[1], radius 0.2 m
-    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[0].radius_m",
-                 reason="start disc")
+    expect_error(
+        write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[0].radius_m", reason="start disc"
+    )
 
 
 def test_a_zone_outside_the_area_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"enu_m": [[20, 20], [22, 20], [22, 22]]}]
-    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[0].enu_m",
-                 reason="lies outside the area")
+    expect_error(
+        write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[0].enu_m", reason="lies outside the area"
+    )
 
 
 def test_a_zone_across_the_boundary_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"center_enu_m": [5.0, 9.5], "radius_m": 1.0}]
-    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[0].radius_m",
-                 reason="not inside the area")
+    expect_error(
+        write_yaml(tmp_path, _square_mission(zones)),
+        capsys,
+        "area.exclusions[0].radius_m",
+        reason="not inside the area",
+    )
 
 
 def test_overlapping_zones_are_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"center_enu_m": [5.0, 5.0], "radius_m": 1.0}, {"enu_m": [[5, 5], [7, 5], [7, 7], [5, 7]]}]
-    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[1].enu_m",
-                 reason="overlaps area.exclusions[0]")
+    expect_error(
+        write_yaml(tmp_path, _square_mission(zones)),
+        capsys,
+        "area.exclusions[1].enu_m",
+        reason="overlaps area.exclusions[0]",
+    )
 
 
 def test_a_zone_splitting_the_area_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"enu_m": [[0, 5], [5, 4], [10, 5], [5, 6]]}]  # a diamond touching both sides
-    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions",
-                 reason="several pieces")
+    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions", reason="several pieces")
 
 
 def test_no_room_for_the_discs_names_the_largest_radius(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -120,18 +141,25 @@ def test_no_room_for_the_discs_names_the_largest_radius(tmp_path: Path, capsys: 
 
 def test_a_geodetic_zone_in_a_local_mission_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"center_latlon_deg": [46.8, -71.2], "radius_m": 1.0}]
-    expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions[0].center_latlon_deg",
-                 reason="needs a geodetic mission")
+    expect_error(
+        write_yaml(tmp_path, _square_mission(zones)),
+        capsys,
+        "area.exclusions[0].center_latlon_deg",
+        reason="needs a geodetic mission",
+    )
 
 
 @pytest.mark.parametrize(
     ("zone", "reason"),
-    [({"center_enu_m": [5, 5]}, "needs radius_m"),
-     ({"enu_m": [[1, 1], [2, 1], [2, 2]], "radius_m": 1.0}, "radius_m belongs to a circle"),
-     ({"enu_m": [[1, 1], [2, 1], [2, 2]], "center_enu_m": [5, 5], "radius_m": 1.0}, "exactly one of")],
+    [
+        ({"center_enu_m": [5, 5]}, "needs radius_m"),
+        ({"enu_m": [[1, 1], [2, 1], [2, 2]], "radius_m": 1.0}, "radius_m belongs to a circle"),
+        ({"enu_m": [[1, 1], [2, 1], [2, 2]], "center_enu_m": [5, 5], "radius_m": 1.0}, "exactly one of"),
+    ],
 )
-def test_a_malformed_zone_names_it(tmp_path: Path, capsys: pytest.CaptureFixture[str], zone: dict[str, Any],
-                                   reason: str) -> None:
+def test_a_malformed_zone_names_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], zone: dict[str, Any], reason: str
+) -> None:
     expect_error(write_yaml(tmp_path, _square_mission([zone])), capsys, "area.exclusions[0]", reason=reason)
 
 
@@ -256,15 +284,22 @@ def _latlon(enu: tuple[float, float]) -> list[float]:
 
 def test_a_plan_exclusion_over_a_start_names_area_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     circle = {"inclusion": False, "circle": {"center": _latlon((-30.0, -45.0)), "radius": 3.0}, "version": 1}
-    expect_error(_abraham(tmp_path, {"circles": [circle]}), capsys, "area.file",
-                 reason="geoFence.circles[0]: the zone overlaps red-0's start disc")
+    expect_error(
+        _abraham(tmp_path, {"circles": [circle]}),
+        capsys,
+        "area.file",
+        reason="geoFence.circles[0]: the zone overlaps red-0's start disc",
+    )
 
 
-def test_a_plan_exclusion_polygon_and_circle_are_both_listed(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_plan_exclusion_polygon_and_circle_are_both_listed(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     square = [_latlon(p) for p in ((-5, -5), (5, -5), (5, 5), (-5, 5))]
     circle = {"inclusion": False, "circle": {"center": _latlon((0.0, -20.0)), "radius": 4.0}, "version": 1}
-    code, out, err = run_validate(_abraham(tmp_path, {"polygons": [{"inclusion": False, "polygon": square}],
-                                                      "circles": [circle]}), capsys)
+    code, out, err = run_validate(
+        _abraham(tmp_path, {"polygons": [{"inclusion": False, "polygon": square}], "circles": [circle]}), capsys
+    )
     assert code == 0, err
     assert "2 no-fly zone(s) respected" in out
     assert "zone plains_of_abraham.plan: geoFence.polygons[1]: polygon" in out
@@ -298,8 +333,7 @@ def _park_collection(tmp_path: Path, marker: dict[str, Any], *, geometry: dict[s
     square = [_latlon(p)[::-1] for p in ((-5, -5), (5, -5), (5, 5), (-5, 5), (-5, -5))]
     features = [
         {"type": "Feature", "properties": {"name": "park"}, "geometry": {"type": "Polygon", "coordinates": [outer]}},
-        {"type": "Feature", "properties": marker,
-         "geometry": geometry or {"type": "Polygon", "coordinates": [square]}},
+        {"type": "Feature", "properties": marker, "geometry": geometry or {"type": "Polygon", "coordinates": [square]}},
     ]
     (tmp_path / "park.geojson").write_text(json.dumps({"type": "FeatureCollection", "features": features}))
     data = yaml_load(ROOT / "configs/plan_abraham_3swarms.yaml")
@@ -308,8 +342,9 @@ def _park_collection(tmp_path: Path, marker: dict[str, Any], *, geometry: dict[s
 
 
 @pytest.mark.parametrize("marker", [{"zone": "no-fly", "name": "kiosk"}, {"no_fly": True}])
-def test_a_feature_marked_no_fly_is_a_zone_not_a_candidate_area(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                                                 marker: dict[str, Any]) -> None:
+def test_a_feature_marked_no_fly_is_a_zone_not_a_candidate_area(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], marker: dict[str, Any]
+) -> None:
     code, out, err = run_validate(_park_collection(tmp_path, marker), capsys)
     assert code == 0, err
     assert "1 no-fly zone(s) respected" in out
@@ -317,21 +352,30 @@ def test_a_feature_marked_no_fly_is_a_zone_not_a_candidate_area(tmp_path: Path, 
     assert "is not used" not in out + err  # the zone is not mistaken for another candidate area
 
 
-@pytest.mark.parametrize(("marker", "geometry", "reason"), [
-    ({"zone": "maybe"}, None, "no other value is guessed at"),
-    ({"no_fly": "yes"}, None, "no other value is guessed at"),
-    ({"zone": "no-fly"}, {"type": "Point", "coordinates": [-71.2, 46.8]}, "must be a Polygon"),
-])
-def test_an_unclear_no_fly_feature_is_refused_naming_it(tmp_path: Path, capsys: pytest.CaptureFixture[str],
-                                                         marker: dict[str, Any], geometry: dict[str, Any] | None,
-                                                         reason: str) -> None:
+@pytest.mark.parametrize(
+    ("marker", "geometry", "reason"),
+    [
+        ({"zone": "maybe"}, None, "no other value is guessed at"),
+        ({"no_fly": "yes"}, None, "no other value is guessed at"),
+        ({"zone": "no-fly"}, {"type": "Point", "coordinates": [-71.2, 46.8]}, "must be a Polygon"),
+    ],
+)
+def test_an_unclear_no_fly_feature_is_refused_naming_it(
+    tmp_path: Path,
+    capsys: pytest.CaptureFixture[str],
+    marker: dict[str, Any],
+    geometry: dict[str, Any] | None,
+    reason: str,
+) -> None:
     expect_error(_park_collection(tmp_path, marker, geometry=geometry), capsys, "area.file", reason=reason)
 
 
 def _kml_mission(tmp_path: Path, body: str, *, prolog: str = "") -> Path:
     (tmp_path / "park.kml").write_text(
         f'<?xml version="1.0" encoding="UTF-8"?>\n{prolog}<kml xmlns="http://www.opengis.net/kml/2.2">'
-        f"<Document><name>park</name>{body}</Document></kml>\n", encoding="utf-8")
+        f"<Document><name>park</name>{body}</Document></kml>\n",
+        encoding="utf-8",
+    )
     data = yaml_load(ROOT / "configs/plan_abraham_3swarms.yaml")
     data["area"] = {"file": "park.kml"}
     return write_yaml(tmp_path, data)
@@ -342,15 +386,18 @@ def _kml_ring(points: list[tuple[float, float]]) -> str:
     return " ".join(f"{lon:.8f},{lat:.8f},0" for lat, lon in (_latlon(p) for p in closed))
 
 
-def test_a_kml_polygon_is_the_area_and_its_inner_boundaries_are_zones(tmp_path: Path,
-                                                                       capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_kml_polygon_is_the_area_and_its_inner_boundaries_are_zones(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
     outer = _kml_ring([(-60, -60), (60, -60), (60, 60), (-60, 60)])
     inner = _kml_ring([(-5, -5), (-5, 5), (5, 5), (5, -5)])
-    body = (f"<Folder><Placemark><name>field</name><Polygon><outerBoundaryIs><LinearRing><coordinates>{outer}"
-            f"</coordinates></LinearRing></outerBoundaryIs><innerBoundaryIs><LinearRing><coordinates>{inner}"
-            "</coordinates></LinearRing></innerBoundaryIs></Polygon></Placemark>"
-            "<Placemark><name>car park</name><Point><coordinates>-71.2,46.8</coordinates></Point></Placemark>"
-            "</Folder>")
+    body = (
+        f"<Folder><Placemark><name>field</name><Polygon><outerBoundaryIs><LinearRing><coordinates>{outer}"
+        f"</coordinates></LinearRing></outerBoundaryIs><innerBoundaryIs><LinearRing><coordinates>{inner}"
+        "</coordinates></LinearRing></innerBoundaryIs></Polygon></Placemark>"
+        "<Placemark><name>car park</name><Point><coordinates>-71.2,46.8</coordinates></Point></Placemark>"
+        "</Folder>"
+    )
     code, out, err = run_validate(_kml_mission(tmp_path, body), capsys)
     assert code == 0, err
     assert "1 no-fly zone(s) respected" in out
@@ -358,10 +405,13 @@ def test_a_kml_polygon_is_the_area_and_its_inner_boundaries_are_zones(tmp_path: 
     assert "Placemark[1] (Point 'car park') is not used" in out + err  # said, not dropped
 
 
-def test_a_kml_with_an_entity_expansion_is_refused_before_parsing(tmp_path: Path,
-                                                                   capsys: pytest.CaptureFixture[str]) -> None:
-    laughs = ('<!DOCTYPE kml [<!ENTITY a "haha"><!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">'
-              '<!ENTITY c "&b;&b;&b;&b;&b;&b;&b;&b;&b;&b;"><!ENTITY d "&c;&c;&c;&c;&c;&c;&c;&c;&c;&c;">]>\n')
+def test_a_kml_with_an_entity_expansion_is_refused_before_parsing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    laughs = (
+        '<!DOCTYPE kml [<!ENTITY a "haha"><!ENTITY b "&a;&a;&a;&a;&a;&a;&a;&a;&a;&a;">'
+        '<!ENTITY c "&b;&b;&b;&b;&b;&b;&b;&b;&b;&b;"><!ENTITY d "&c;&c;&c;&c;&c;&c;&c;&c;&c;&c;">]>\n'
+    )
     body = "<Placemark><name>&d;</name></Placemark>"
     expect_error(_kml_mission(tmp_path, body, prolog=laughs), capsys, "area.file", reason="DTD or entities")
 

@@ -72,13 +72,18 @@ class SitlBackend:
         self.ports = [base + i for i in range(count)]
         home = GeodeticPoint(HOME_LAT_DEG, HOME_LON_DEG, HOME_ALT_AMSL_M)
         # PX4 emits no traffic of its own: the simulated receivers are off, as on the PX4 side.
-        self.manifest = manifest_for_count(count, home, spacing_m=SPACING_M, base_port=base, gcs_port=None,
-                                           adsb=AdsbConfig(range_m=0.0))
+        self.manifest = manifest_for_count(
+            count, home, spacing_m=SPACING_M, base_port=base, gcs_port=None, adsb=AdsbConfig(range_m=0.0)
+        )
         ctx = multiprocessing.get_context("spawn")
         self._truth = ctx.Array("d", count * _TRUTH_FIELDS)
         self._ready, self._stop = ctx.Event(), ctx.Event()
-        self._proc = ctx.Process(target=_sitl_child, args=(self.manifest, self._truth, self._ready, self._stop),
-                                 daemon=True, name="conformance-sitl")
+        self._proc = ctx.Process(
+            target=_sitl_child,
+            args=(self.manifest, self._truth, self._ready, self._stop),
+            daemon=True,
+            name="conformance-sitl",
+        )
 
     def start(self) -> SitlBackend:
         self._proc.start()
@@ -100,7 +105,7 @@ class SitlBackend:
     def truth(self, index: int) -> Truth | None:
         k = index * _TRUTH_FIELDS
         with self._truth.get_lock():
-            v = self._truth[k:k + _TRUTH_FIELDS]
+            v = self._truth[k : k + _TRUTH_FIELDS]
         return Truth(time.monotonic(), (v[0], v[1], v[2]), (v[3], v[4], v[5]))
 
 
@@ -147,8 +152,7 @@ class Px4Backend:
             lon = HOME_LON_DEG + k * SPACING_M / (111_320.0 * 0.6763)
             self.specs.append(Px4VehicleSpec(f"c{k}", inst, HOME_LAT_DEG, lon, HOME_ALT_AMSL_M, port, 0xC0FFEE00 + k))
         self.log_dir = Path(tempfile.mkdtemp(prefix="swarmcover-conformance-"))
-        self.fleet = Px4Fleet(install, self.specs, gcs_port=None, truth_csv=None, traffic=None,
-                              log_dir=self.log_dir)
+        self.fleet = Px4Fleet(install, self.specs, gcs_port=None, truth_csv=None, traffic=None, log_dir=self.log_dir)
 
     def start(self) -> Px4Backend:
         self.fleet.start()
@@ -169,4 +173,8 @@ class Px4Backend:
         tr = self.fleet.monitor.latest().get(spec.name)
         if tr is None:
             return None
-        return Truth(tr.received_s, ned_from_home_m(tr, (spec.home_lat_deg, spec.home_lon_deg, spec.home_alt_amsl_m)), tuple(tr.vel_ned_m_s))
+        return Truth(
+            tr.received_s,
+            ned_from_home_m(tr, (spec.home_lat_deg, spec.home_lon_deg, spec.home_alt_amsl_m)),
+            tuple(tr.vel_ned_m_s),
+        )

@@ -39,8 +39,7 @@ def mode_name(custom_mode: int) -> str:
     """PX4's display name of HEARTBEAT.custom_mode ('OFFBOARD', 'AUTO.LOITER', ...)."""
     main, sub = (custom_mode >> 16) & 0xFF, (custom_mode >> 24) & 0xFF
     mains = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED"}
-    subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET",
-            9: "PRECLAND"}
+    subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET", 9: "PRECLAND"}
     name = mains.get(main, f"MAIN{main}")
     return f"AUTO.{subs.get(sub, sub)}" if main == 4 else name
 
@@ -51,9 +50,12 @@ class Client:
     def __init__(self, port: int, system_id: int) -> None:
         self.port = port
         self.system_id = system_id
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=CLIENT_SYSTEM_ID,
-                                               source_component=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER,
-                                               dialect="common")
+        self.conn = mavutil.mavlink_connection(
+            f"udpin:127.0.0.1:{port}",
+            source_system=CLIENT_SYSTEM_ID,
+            source_component=mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER,
+            dialect="common",
+        )
         self.conn.mav.robust_parsing = True
         self._lock = threading.Lock()
         self._by_type: dict[str, list[Received]] = {}
@@ -96,8 +98,15 @@ class Client:
             log = self._by_type.get(kind, [])[start:]
         return [r for r in log if not from_vehicle or r.msg.get_srcSystem() == self.system_id]
 
-    def wait_for(self, kind: str, timeout_s: float, predicate: Callable[[object], bool] = lambda m: True, *,
-                 since_s: float | None = None, from_vehicle: bool = True) -> Received | None:
+    def wait_for(
+        self,
+        kind: str,
+        timeout_s: float,
+        predicate: Callable[[object], bool] = lambda m: True,
+        *,
+        since_s: float | None = None,
+        from_vehicle: bool = True,
+    ) -> Received | None:
         since = time.monotonic() if since_s is None else since_s
         end = time.monotonic() + timeout_s
         while True:
@@ -137,8 +146,9 @@ class Client:
         return None
 
     def set_mode(self, main: int, sub: int = 0) -> int | None:
-        return self.command(mavlink2.MAV_CMD_DO_SET_MODE, float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED),
-                            float(main), float(sub))
+        return self.command(
+            mavlink2.MAV_CMD_DO_SET_MODE, float(mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(main), float(sub)
+        )
 
     def arm(self, arm: bool = True) -> int | None:
         return self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
@@ -146,15 +156,34 @@ class Client:
     def wait_mode(self, name: str, timeout_s: float) -> float | None:
         """Seconds until the heartbeat shows mode `name` (None on timeout)."""
         t0 = time.monotonic()
-        r = self.wait_for("HEARTBEAT", timeout_s, lambda m: m.get_srcComponent() == 1
-                          and mode_name(m.custom_mode) == name, since_s=t0 - 0.01)
+        r = self.wait_for(
+            "HEARTBEAT",
+            timeout_s,
+            lambda m: m.get_srcComponent() == 1 and mode_name(m.custom_mode) == name,
+            since_s=t0 - 0.01,
+        )
         return None if r is None else r.t_s - t0
 
     # --- setpoints ----------------------------------------------------------------------------
     def send_velocity(self, vn: float, ve: float, vd: float) -> None:
         self.conn.mav.set_position_target_local_ned_send(
-            0, self.system_id, 1, mavlink2.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK,
-            0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0)
+            0,
+            self.system_id,
+            1,
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            VELOCITY_ONLY_MASK,
+            0.0,
+            0.0,
+            0.0,
+            vn,
+            ve,
+            vd,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+            0.0,
+        )
         self.last_setpoint_s = time.monotonic()
 
     def stream_velocity(self, vel_ned_m_s: tuple[float, float, float] | None) -> None:
@@ -177,8 +206,19 @@ class Client:
             if poll and tick % 2 == 0:
                 # PX4 refuses a faster HEARTBEAT stream (MAV_RESULT_FAILED) but answers
                 # MAV_CMD_REQUEST_MESSAGE: 10 Hz heartbeats while a mode change is timed.
-                self.conn.mav.command_long_send(self.system_id, 1, mavlink2.MAV_CMD_REQUEST_MESSAGE, 0,
-                                                float(mavlink2.MAVLINK_MSG_ID_HEARTBEAT), 0, 0, 0, 0, 0, 0)
+                self.conn.mav.command_long_send(
+                    self.system_id,
+                    1,
+                    mavlink2.MAV_CMD_REQUEST_MESSAGE,
+                    0,
+                    float(mavlink2.MAVLINK_MSG_ID_HEARTBEAT),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
 
     def poll_heartbeats(self, on: bool) -> None:
         """Ask for a HEARTBEAT every 0.1 s (on) or stop asking."""
@@ -209,6 +249,7 @@ class Client:
         wire = value
         if param_type == mavlink2.MAV_PARAM_TYPE_INT32:
             wire = struct.unpack("<f", struct.pack("<i", int(value)))[0]
+
         def echoes(m: object) -> bool:
             # The echo of this set, not a late PARAM_VALUE of the value before (PX4 also sends a
             # changed parameter again on its own): the value must be the one set.

@@ -22,10 +22,17 @@ from tests.conformance.backends import Px4Backend, SitlBackend
 from tests.conformance.run import VEHICLES, run_scripts
 
 #: Quantities without which a PX4 run counts as starved and is repeated once.
-REQUIRED = {"ground_rules_takeoff_steps_loss": ("takeoff_delay_s", "step_n1_sse_m_s", "loss_hold_time_s",
-                                                "loss_land_time_s", "land_ground_to_disarm_s"),
-            "telemetry_params_adsb_rtl": ("adsb_relayed_count", "loss_default_time_s", "rtl_max_height_m"),
-            "mavsdk_offboard_start": ("leg_north_m", "left_offboard_s")}
+REQUIRED = {
+    "ground_rules_takeoff_steps_loss": (
+        "takeoff_delay_s",
+        "step_n1_sse_m_s",
+        "loss_hold_time_s",
+        "loss_land_time_s",
+        "land_ground_to_disarm_s",
+    ),
+    "telemetry_params_adsb_rtl": ("adsb_relayed_count", "loss_default_time_s", "rtl_max_height_m"),
+    "mavsdk_offboard_start": ("leg_north_m", "left_offboard_s"),
+}
 
 
 #: Below this ratio of autopilot time to wall time over a whole script, or below the second

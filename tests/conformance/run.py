@@ -68,9 +68,11 @@ def main(argv: list[str] | None = None) -> int:
     if args.backend == "px4":
         from bridge.backends.px4 import find_px4
         from tests.conformance.backends import Px4Backend
+
         backend = Px4Backend(find_px4(None), n)
     else:
         from tests.conformance.backends import SitlBackend
+
         backend = SitlBackend(n)
     backend.start()
     try:

@@ -115,9 +115,15 @@ def step_metrics(t_s: np.ndarray, v: np.ndarray, *, t0_s: float, v_from: float, 
     }
 
 
-def _mode_change_s(client: Client, name_is: Callable[[str], bool], since_s: float, timeout_s: float) -> tuple[float, str] | tuple[None, None]:
-    r = client.wait_for("HEARTBEAT", timeout_s, lambda m: m.get_srcComponent() == 1 and name_is(mode_name(m.custom_mode)),
-                        since_s=since_s)
+def _mode_change_s(
+    client: Client, name_is: Callable[[str], bool], since_s: float, timeout_s: float
+) -> tuple[float, str] | tuple[None, None]:
+    r = client.wait_for(
+        "HEARTBEAT",
+        timeout_s,
+        lambda m: m.get_srcComponent() == 1 and name_is(mode_name(m.custom_mode)),
+        since_s=since_s,
+    )
     if r is None:
         return None, None
     return r.t_s, mode_name(r.msg.custom_mode)
@@ -207,8 +213,9 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
         client.wait_heartbeat()
         out["boot_mode"] = client.mode()
         out["ack_fast_heartbeat"] = _fast_heartbeat(client)
-        client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED),
-                       1e6 / 30.0)  # PX4's default on this link; the step figures use it
+        client.command(
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED), 1e6 / 30.0
+        )  # PX4's default on this link; the step figures use it
         for unused in (mavlink2.MAVLINK_MSG_ID_ATTITUDE, mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT):
             # Not used here: PX4 sends them at 100 and 50 Hz, and parsing them costs the suite CPU.
             client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(unused), -1.0)
@@ -223,10 +230,12 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
         out["arm_refusal_texts"] = client.statustexts(t)
         out["ack_hold_ground"] = client.set_mode(AUTO_MAIN, LOITER_SUB)
         out["ack_unknown_mode"] = client.set_mode(UNKNOWN_MAIN)
-        out["ack_takeoff_disarmed"] = client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan,
-                                                     math.nan, math.nan)
-        out["ack_land_disarmed"] = client.command(mavlink2.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan,
-                                                  math.nan)
+        out["ack_takeoff_disarmed"] = client.command(
+            mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan
+        )
+        out["ack_land_disarmed"] = client.command(
+            mavlink2.MAV_CMD_NAV_LAND, 0, 0, 0, math.nan, math.nan, math.nan, math.nan
+        )
         # One setpoint, then OFFBOARD at once (MAVSDK's Offboard.start() after one set_velocity_ned).
         client.send_velocity(0.0, 0.0, 0.0)
         time.sleep(0.1)
@@ -244,8 +253,9 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
         # Takeoff from Hold: PX4's MIS_TAKEOFF_ALT at MPC_TKO_SPEED.
         out["ack_arm_hold"] = client.arm()
         t_cmd = time.monotonic()
-        out["ack_takeoff"] = client.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
-                                            math.nan)
+        out["ack_takeoff"] = client.command(
+            mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan
+        )
         _mode_change_s(client, lambda n: n == "AUTO.TAKEOFF", t_cmd - 0.05, 3.0)
         t_done, mode = _mode_change_s(client, lambda n: n != "AUTO.TAKEOFF", t_cmd + 0.2, 30.0)
         out["mode_after_takeoff"] = mode
@@ -305,8 +315,12 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
         if tt.size and est_t.size:
             diff = np.hypot(np.interp(tt, est_t, est_v[:, 0]) - vv[:, 0], np.interp(tt, est_t, est_v[:, 1]) - vv[:, 1])
             out["steps_truth_minus_estimate_p95_m_s"] = float(np.percentile(diff, 95))
-        out["series_est"] = [[round(a - starts[0][1], 3), round(b, 3), round(c, 3)] for a, b, c in zip(est_t, est_v[:, 0], est_v[:, 1])]
-        out["series_all"] = [[round(a - starts[0][1], 3), round(b, 3), round(c, 3)] for a, b, c in zip(tt, vv[:, 0], vv[:, 1])]
+        out["series_est"] = [
+            [round(a - starts[0][1], 3), round(b, 3), round(c, 3)] for a, b, c in zip(est_t, est_v[:, 0], est_v[:, 1])
+        ]
+        out["series_all"] = [
+            [round(a - starts[0][1], 3), round(b, 3), round(c, 3)] for a, b, c in zip(tt, vv[:, 0], vv[:, 1])
+        ]
 
         # Offboard loss with COM_OBL_RC_ACT = 5 (Hold).
         p = client.param_set("COM_OBL_RC_ACT", 5, INT32)
@@ -336,8 +350,9 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
             # wall time (2.0-2.6 s when PX4 keeps real time).
             ap_ground_s, ap_disarm_s = autopilot_clock_s(client, t_ground), autopilot_clock_s(client, t_disarm)
             out["land_ground_to_disarm_wall_s"] = t_disarm - t_ground
-            out["land_ground_to_disarm_s"] = (None if ap_ground_s is None or ap_disarm_s is None
-                                              else ap_disarm_s - ap_ground_s)
+            out["land_ground_to_disarm_s"] = (
+                None if ap_ground_s is None or ap_disarm_s is None else ap_disarm_s - ap_ground_s
+            )
             out["land_disarmed"] = client.armed() is False
         out["texts"] = client.statustexts(-math.inf)
         out["realtime_factor"] = realtime_factor(client)
@@ -349,8 +364,17 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
 
 # --- script 2 ---------------------------------------------------------------------------------
 #: Messages whose default rates on the offboard link are measured (the bridge relies on them).
-RATE_MESSAGES = ("HEARTBEAT", "SYS_STATUS", "EXTENDED_SYS_STATE", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT",
-                 "ATTITUDE", "HOME_POSITION", "GPS_RAW_INT", "BATTERY_STATUS")
+RATE_MESSAGES = (
+    "HEARTBEAT",
+    "SYS_STATUS",
+    "EXTENDED_SYS_STATE",
+    "LOCAL_POSITION_NED",
+    "GLOBAL_POSITION_INT",
+    "ATTITUDE",
+    "HOME_POSITION",
+    "GPS_RAW_INT",
+    "BATTERY_STATUS",
+)
 
 
 def _rate_hz(client: Client, kind: str, t0_s: float, t1_s: float) -> float:
@@ -388,10 +412,12 @@ def telemetry_params_adsb_rtl(client: Client, truth: TruthFn) -> dict:
         for kind in RATE_MESSAGES:
             out[f"rate_default_{kind}_hz"] = _rate_hz(client, kind, t0, t1)
         # SET_MESSAGE_INTERVAL: 5 Hz LOCAL_POSITION_NED, 20 Hz GLOBAL_POSITION_INT, an unknown id.
-        out["ack_interval_lpn"] = client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                 float(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED), 200_000.0)
-        out["ack_interval_gpi"] = client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL,
-                                                 float(mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 50_000.0)
+        out["ack_interval_lpn"] = client.command(
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED), 200_000.0
+        )
+        out["ack_interval_gpi"] = client.command(
+            mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT), 50_000.0
+        )
         out["ack_interval_unknown"] = client.command(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, 9999.0, 100_000.0)
         time.sleep(0.5)
         t0 = time.monotonic()
@@ -400,13 +426,27 @@ def telemetry_params_adsb_rtl(client: Client, truth: TruthFn) -> dict:
         out["rate_set_LOCAL_POSITION_NED_hz"] = _rate_hz(client, "LOCAL_POSITION_NED", t0, t1)
         out["rate_set_GLOBAL_POSITION_INT_hz"] = _rate_hz(client, "GLOBAL_POSITION_INT", t0, t1)
         out["ack_fast_heartbeat"] = _fast_heartbeat(client)
-        out["ack_request_home"] = client.command(mavlink2.MAV_CMD_REQUEST_MESSAGE,
-                                                 float(mavlink2.MAVLINK_MSG_ID_HOME_POSITION))
+        out["ack_request_home"] = client.command(
+            mavlink2.MAV_CMD_REQUEST_MESSAGE, float(mavlink2.MAVLINK_MSG_ID_HOME_POSITION)
+        )
 
         # Parameters: read types, byte-wise INT32, PARAM_SET echoes, an unknown name.
-        for name in ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT", "MIS_TAKEOFF_ALT", "MPC_TKO_SPEED",
-                     "COM_DISARM_LAND", "RTL_RETURN_ALT", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC",
-                     "MPC_XY_VEL_D_ACC", "MPC_TILTMAX_AIR", "MPC_LAND_SPEED", "RTL_CONE_ANG", "COM_DISARM_PRFLT"):
+        for name in (
+            "COM_OF_LOSS_T",
+            "COM_OBL_RC_ACT",
+            "NAV_RCL_ACT",
+            "MIS_TAKEOFF_ALT",
+            "MPC_TKO_SPEED",
+            "COM_DISARM_LAND",
+            "RTL_RETURN_ALT",
+            "MPC_XY_VEL_P_ACC",
+            "MPC_XY_VEL_I_ACC",
+            "MPC_XY_VEL_D_ACC",
+            "MPC_TILTMAX_AIR",
+            "MPC_LAND_SPEED",
+            "RTL_CONE_ANG",
+            "COM_DISARM_PRFLT",
+        ):
             p = client.param_read(name)
             out[f"param_{name}_type"] = None if p is None else int(p.param_type)
             out[f"param_{name}_value"] = None if p is None else param_number(p)
@@ -427,14 +467,31 @@ def telemetry_params_adsb_rtl(client: Client, truth: TruthFn) -> dict:
         t_sent = time.monotonic()
         for k in range(5):
             client.conn.mav.adsb_vehicle_send(
-                ADSB_ICAO, int(47.40 * 1e7), int(8.55 * 1e7), mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC, 520_000, 9000,
-                1500, 50, ADSB_CALLSIGN, mavlink2.ADSB_EMITTER_TYPE_UAV, 1,
-                mavlink2.ADSB_FLAGS_VALID_COORDS | mavlink2.ADSB_FLAGS_VALID_ALTITUDE | mavlink2.ADSB_FLAGS_VALID_CALLSIGN
-                | mavlink2.ADSB_FLAGS_VALID_VELOCITY | mavlink2.ADSB_FLAGS_VALID_HEADING, 0)
+                ADSB_ICAO,
+                int(47.40 * 1e7),
+                int(8.55 * 1e7),
+                mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC,
+                520_000,
+                9000,
+                1500,
+                50,
+                ADSB_CALLSIGN,
+                mavlink2.ADSB_EMITTER_TYPE_UAV,
+                1,
+                mavlink2.ADSB_FLAGS_VALID_COORDS
+                | mavlink2.ADSB_FLAGS_VALID_ALTITUDE
+                | mavlink2.ADSB_FLAGS_VALID_CALLSIGN
+                | mavlink2.ADSB_FLAGS_VALID_VELOCITY
+                | mavlink2.ADSB_FLAGS_VALID_HEADING,
+                0,
+            )
             time.sleep(0.2)
         time.sleep(0.5)
-        relayed = [r for r in client.messages("ADSB_VEHICLE", since_s=t_sent, from_vehicle=False)
-                   if r.msg.ICAO_address == ADSB_ICAO]
+        relayed = [
+            r
+            for r in client.messages("ADSB_VEHICLE", since_s=t_sent, from_vehicle=False)
+            if r.msg.ICAO_address == ADSB_ICAO
+        ]
         out["adsb_relayed_count"] = len(relayed)
         if relayed:
             m = relayed[0].msg

@@ -38,13 +38,24 @@ def _same(results: dict, script: str, key: str) -> None:
 # --- modes, arming, acks ----------------------------------------------------------------------
 ACK_AND_MODE_KEYS = (
     "boot_mode",
-    "ack_offboard_ground_no_setpoint", "modes_after_offboard_ground_no_setpoint",
-    "ack_arm_offboard_no_setpoint", "armed_after_arm_offboard_no_setpoint",
-    "ack_hold_ground", "ack_unknown_mode", "ack_takeoff_disarmed", "ack_land_disarmed",
-    "ack_offboard_one_setpoint", "modes_after_offboard_one_setpoint",
-    "ack_arm_offboard_stale_setpoint", "armed_after_arm_stale",
-    "ack_arm_hold", "ack_takeoff", "mode_after_takeoff",
-    "ack_offboard_air_no_setpoint", "modes_after_offboard_air_no_setpoint", "ack_offboard_air_stream",
+    "ack_offboard_ground_no_setpoint",
+    "modes_after_offboard_ground_no_setpoint",
+    "ack_arm_offboard_no_setpoint",
+    "armed_after_arm_offboard_no_setpoint",
+    "ack_hold_ground",
+    "ack_unknown_mode",
+    "ack_takeoff_disarmed",
+    "ack_land_disarmed",
+    "ack_offboard_one_setpoint",
+    "modes_after_offboard_one_setpoint",
+    "ack_arm_offboard_stale_setpoint",
+    "armed_after_arm_stale",
+    "ack_arm_hold",
+    "ack_takeoff",
+    "mode_after_takeoff",
+    "ack_offboard_air_no_setpoint",
+    "modes_after_offboard_air_no_setpoint",
+    "ack_offboard_air_stream",
     "ack_fast_heartbeat",
 )
 
@@ -67,7 +78,9 @@ def test_offboard_accepted_after_one_setpoint_and_arming_refused_without_one(con
 #: time until Hold (s). PX4's spread over four runs: 4.8-5.4 s, 0.50-0.74 m/s, 2.25-2.45 m, 6.7-8.0 s;
 #: since then PX4 has held its takeoff at 2.72 m once (a CI run), hence 0.45 m on the height.
 TAKEOFF_TOLERANCES = (
-    ("takeoff_delay_s", 0.8), ("takeoff_climb_rate_m_s", 0.3), ("takeoff_final_height_m", 0.45),
+    ("takeoff_delay_s", 0.8),
+    ("takeoff_climb_rate_m_s", 0.3),
+    ("takeoff_final_height_m", 0.45),
     ("takeoff_duration_s", 2.5),
 )
 
@@ -82,7 +95,11 @@ STEP_NAMES = ("n0.5", "n1", "rev1", "turn1", "n3")
 #: Tolerances on the figures of each step, measured on the velocity the autopilot reports
 #: (PX4 tracks its estimate; the estimate's error to the truth is not modelled, see docs/SITL.md).
 STEP_TOLERANCES = (
-    ("delay_s", 0.35), ("rise_10_63_s", 0.6), ("frac_at_1s", 0.2), ("frac_at_3s", 0.2), ("overshoot", 0.15),
+    ("delay_s", 0.35),
+    ("rise_10_63_s", 0.6),
+    ("frac_at_1s", 0.2),
+    ("frac_at_3s", 0.2),
+    ("overshoot", 0.15),
 )
 #: Steady-state error (m/s) after 5 s, as a fraction of the step plus a floor.
 SSE_TOL_FRACTION, SSE_TOL_FLOOR_M_S = 0.1, 0.1
@@ -153,10 +170,12 @@ def test_offboard_loss_with_px4_defaults_returns_and_lands_at_home(conformance_r
         want_m = px4_return_height_m(r["rtl_start_dist_m"], r["rtl_start_height_m"])
         assert abs(r["rtl_max_height_m"] - want_m) <= RTL_HEIGHT_TOL_M, (
             f"{name}: RTL climbed to {r['rtl_max_height_m']:.2f} m from {r['rtl_start_dist_m']:.2f} m out at "
-            f"{r['rtl_start_height_m']:.2f} m; PX4's rule gives {want_m:.2f} m")
+            f"{r['rtl_start_height_m']:.2f} m; PX4's rule gives {want_m:.2f} m"
+        )
         returning_m = r["rtl_height_when_returning_m"]
         assert returning_m is not None and abs(returning_m - want_m) <= RTL_HEIGHT_TOL_M, (
-            f"{name}: started home at {returning_m} m; PX4's rule gives {want_m:.2f} m")
+            f"{name}: started home at {returning_m} m; PX4's rule gives {want_m:.2f} m"
+        )
     for name in ("px4", "sitl"):
         assert conformance_results[name][TELEMETRY]["rtl_end_dist_m"] < 1.0, name
     _close(conformance_results, TELEMETRY, "rtl_loss_to_disarm_s", 7.0)
@@ -172,8 +191,7 @@ def test_land_and_auto_disarm_within_tolerance_of_px4(conformance_results) -> No
 #: Default rates the bridge relies on (Hz) and their tolerance. PX4's onboard link streams
 #: LOCAL_POSITION_NED at 30 Hz, GLOBAL_POSITION_INT at 50, ATTITUDE at 100: `sitl/` does not
 #: (10 Hz, cheap for 50 vehicles); the bridge sets the rates it needs with SET_MESSAGE_INTERVAL.
-RATE_TOLERANCES_HZ = (("HEARTBEAT", 0.25), ("SYS_STATUS", 0.6), ("EXTENDED_SYS_STATE", 0.6),
-                      ("HOME_POSITION", 0.3))
+RATE_TOLERANCES_HZ = (("HEARTBEAT", 0.25), ("SYS_STATUS", 0.6), ("EXTENDED_SYS_STATE", 0.6), ("HOME_POSITION", 0.3))
 
 
 @pytest.mark.parametrize(("kind", "tol"), RATE_TOLERANCES_HZ)
@@ -181,23 +199,38 @@ def test_default_message_rate_within_tolerance_of_px4(conformance_results, kind,
     _close(conformance_results, TELEMETRY, f"rate_default_{kind}_hz", tol)
 
 
-@pytest.mark.parametrize(("key", "requested_hz"), (("rate_set_LOCAL_POSITION_NED_hz", 5.0),
-                                                   ("rate_set_GLOBAL_POSITION_INT_hz", 20.0)))
+@pytest.mark.parametrize(
+    ("key", "requested_hz"), (("rate_set_LOCAL_POSITION_NED_hz", 5.0), ("rate_set_GLOBAL_POSITION_INT_hz", 20.0))
+)
 def test_set_message_interval_gives_the_requested_rate_on_both(conformance_results, key, requested_hz) -> None:
     for name in ("px4", "sitl"):
         got = conformance_results[name][TELEMETRY][key]
         assert abs(got - requested_hz) <= 0.1 * requested_hz, f"{name}: {got:.2f} Hz for {requested_hz} Hz"
 
 
-@pytest.mark.parametrize("key", ("ack_interval_lpn", "ack_interval_gpi", "ack_interval_unknown", "ack_fast_heartbeat",
-                                 "ack_request_home"))
+@pytest.mark.parametrize(
+    "key", ("ack_interval_lpn", "ack_interval_gpi", "ack_interval_unknown", "ack_fast_heartbeat", "ack_request_home")
+)
 def test_message_interval_acks_match_px4(conformance_results, key) -> None:
     _same(conformance_results, TELEMETRY, key)
 
 
-PARAMS = ("COM_OF_LOSS_T", "COM_OBL_RC_ACT", "NAV_RCL_ACT", "MIS_TAKEOFF_ALT", "MPC_TKO_SPEED", "COM_DISARM_LAND",
-          "RTL_RETURN_ALT", "MPC_XY_VEL_P_ACC", "MPC_XY_VEL_I_ACC", "MPC_XY_VEL_D_ACC", "MPC_TILTMAX_AIR",
-          "MPC_LAND_SPEED", "RTL_CONE_ANG", "COM_DISARM_PRFLT")
+PARAMS = (
+    "COM_OF_LOSS_T",
+    "COM_OBL_RC_ACT",
+    "NAV_RCL_ACT",
+    "MIS_TAKEOFF_ALT",
+    "MPC_TKO_SPEED",
+    "COM_DISARM_LAND",
+    "RTL_RETURN_ALT",
+    "MPC_XY_VEL_P_ACC",
+    "MPC_XY_VEL_I_ACC",
+    "MPC_XY_VEL_D_ACC",
+    "MPC_TILTMAX_AIR",
+    "MPC_LAND_SPEED",
+    "RTL_CONE_ANG",
+    "COM_DISARM_PRFLT",
+)
 
 
 @pytest.mark.parametrize("name", PARAMS)
@@ -207,8 +240,16 @@ def test_parameter_type_and_default_match_px4(conformance_results, name) -> None
     assert sitl == pytest.approx(px4, rel=1e-6), (name, sitl, px4)
 
 
-@pytest.mark.parametrize("key", ("param_unknown_answered", "param_set_real_echo", "param_set_int_echo",
-                                 "param_after_restore", "param_of_loss_t_after_restore"))
+@pytest.mark.parametrize(
+    "key",
+    (
+        "param_unknown_answered",
+        "param_set_real_echo",
+        "param_set_int_echo",
+        "param_after_restore",
+        "param_of_loss_t_after_restore",
+    ),
+)
 def test_parameter_protocol_matches_px4(conformance_results, key) -> None:
     _same(conformance_results, TELEMETRY, key)
 

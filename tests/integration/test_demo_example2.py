@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge.apps.demo import check_tlog
+from bridge.apps.flown import check_tlog
 from bridge.mission import load_and_resolve
 from planner.sim import simulate
 from tests.integration.test_fly_mission_files import mission_variant, swarmcover, vehicle_count
@@ -54,8 +54,7 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, obje
     n = vehicle_count()
     mission = mission_variant(tmp, free_udp_port_block(n), faults={i: dict(PX4_VELOCITY_ESTIMATE) for i in range(n)})
     out = tmp / "out"
-    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240",
-                        timeout_s=330)
+    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240", timeout_s=330)
     return mission, out, result
 
 
@@ -88,8 +87,14 @@ def test_demo_final_positions_agree_with_offline_simulate(demo_run) -> None:
     assert max(agreement["swarm_centroid_error_m"].values()) < CENTROID_TOL_M, agreement
     # Independent of the demo's own comparison: simulate here and compare with flight.csv's end.
     plan = load_and_resolve(mission)
-    offline = simulate(plan.starts_enu_m, plan.swarm_params, plan.area, density=plan.density,
-                       params=plan.avoidance, max_steps=plan.max_steps)
+    offline = simulate(
+        plan.starts_enu_m,
+        plan.swarm_params,
+        plan.area,
+        density=plan.density,
+        params=plan.avoidance,
+        max_steps=plan.max_steps,
+    )
     flown = {}
     for line in (out / "flight.csv").read_text().splitlines()[1:]:
         step, _, swarm, vehicle, e, n, _, _ = line.split(",")
@@ -106,8 +111,9 @@ def test_demo_summary_has_every_simulate_key_and_link_statistics(demo_run) -> No
     mission, out, result = demo_run
     summary = json.loads((out / "summary.json").read_text())
     plan = load_and_resolve(mission)
-    offline = simulate(plan.starts_enu_m, plan.swarm_params, plan.area, density=plan.density,
-                       params=plan.avoidance, max_steps=5)
+    offline = simulate(
+        plan.starts_enu_m, plan.swarm_params, plan.area, density=plan.density, params=plan.avoidance, max_steps=5
+    )
     assert set(offline.summary()) <= set(summary)
     assert set(summary["links"]) == {f"{v.swarm}-{v.index}" for v in plan.vehicles}
     for stats in summary["links"].values():

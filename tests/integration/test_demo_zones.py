@@ -33,8 +33,7 @@ def demo_run(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, obje
     tmp = tmp_path_factory.mktemp("demo-zones")
     mission = mission_variant(tmp, free_udp_port_block(vehicle_count(SOURCE)), source=SOURCE)
     out = tmp / "out"
-    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240",
-                        timeout_s=330)
+    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240", timeout_s=330)
     return mission, out, result
 
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 import pytest
 
-from bridge.apps.faults import COM_OF_LOSS_T_S, HOLD_MARGIN_S, STALE_BOUND_S, fault_cases, run_case, summary_table
+from bridge.apps.fault_cases import fault_cases
+from bridge.apps.faults import COM_OF_LOSS_T_S, HOLD_MARGIN_S, STALE_BOUND_S, run_case, summary_table
 
 CASES = {c.name: c for c in fault_cases()}
 VEHICLES = 8

@@ -27,23 +27,40 @@ HOME = GeodeticPoint(47.397742, 8.545594, 488.0)
 VELOCITY_ONLY_MASK = 0b0000_1101_1100_0111
 
 
-def _send_setpoints(sock: socket.socket, addr: tuple[str, int], *, count: int, period_s: float,
-                    target_system: int) -> float:
+def _send_setpoints(
+    sock: socket.socket, addr: tuple[str, int], *, count: int, period_s: float, target_system: int
+) -> float:
     """Send `count` velocity setpoints (and a heartbeat each) to `addr`; returns the time spent."""
     mav = mavlink2.MAVLink(None, 255, 190)
     t0 = time.monotonic()
     for k in range(count):
         hb = mav.heartbeat_encode(mavlink2.MAV_TYPE_GCS, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         sp = mav.set_position_target_local_ned_encode(
-            k * 100, target_system, 1, mavlink2.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK,
-            0, 0, 0, 1.0, 0.0, 0.0, 0, 0, 0, 0, 0)
+            k * 100,
+            target_system,
+            1,
+            mavlink2.MAV_FRAME_LOCAL_NED,
+            VELOCITY_ONLY_MASK,
+            0,
+            0,
+            0,
+            1.0,
+            0.0,
+            0.0,
+            0,
+            0,
+            0,
+            0,
+            0,
+        )
         sock.sendto(hb.pack(mav) + sp.pack(mav), addr)
         time.sleep(period_s)
     return time.monotonic() - t0
 
 
 def test_simulator_logs_every_setpoint_it_reads_with_its_read_times(
-    tmp_path: Path, free_udp_base_port: Callable[[int], int],
+    tmp_path: Path,
+    free_udp_base_port: Callable[[int], int],
 ) -> None:
     base = free_udp_base_port(2)
     log = tmp_path / "setpoints.csv"
@@ -52,8 +69,9 @@ def test_simulator_logs_every_setpoint_it_reads_with_its_read_times(
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as client:
         client.bind(("127.0.0.1", base))  # vehicle 1 streams here; we send from the same socket
         with SimulatorHandle(manifest) as sim:
-            spent_s = _send_setpoints(client, ("127.0.0.1", sim.bound_port(1)), count=count, period_s=period_s,
-                                      target_system=1)
+            spent_s = _send_setpoints(
+                client, ("127.0.0.1", sim.bound_port(1)), count=count, period_s=period_s, target_system=1
+            )
             deadline = time.monotonic() + 5.0
             while sim.vehicle(1).events.setpoints < count and time.monotonic() < deadline:
                 time.sleep(0.02)
@@ -75,7 +93,8 @@ def test_simulator_logs_every_setpoint_it_reads_with_its_read_times(
 
 
 def test_setpoint_log_is_off_unless_the_manifest_asks(
-    tmp_path: Path, free_udp_base_port: Callable[[int], int],
+    tmp_path: Path,
+    free_udp_base_port: Callable[[int], int],
 ) -> None:
     base = free_udp_base_port(1)
     manifest = replace(manifest_for_count(1, HOME, base_port=base), gcs_port=None)
@@ -92,9 +111,22 @@ def test_fleet_benchmark_flies_a_small_fleet_and_reports_jitter_and_cpu(tmp_path
     """bench_fleet_scale.py end to end on 2 swarms x 3 vehicles for a few seconds."""
     out = tmp_path / "fleet.json"
     proc = subprocess.run(
-        [sys.executable, str(ROOT / "benchmarks" / "bench_fleet_scale.py"), "--swarms", "2", "--per-swarm", "3",
-         "--seconds", "6", "--json", str(out)],
-        cwd=ROOT, capture_output=True, text=True, timeout=240,
+        [
+            sys.executable,
+            str(ROOT / "benchmarks" / "bench_fleet_scale.py"),
+            "--swarms",
+            "2",
+            "--per-swarm",
+            "3",
+            "--seconds",
+            "6",
+            "--json",
+            str(out),
+        ],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=240,
     )
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     result = json.loads(out.read_text())
@@ -115,4 +147,6 @@ def test_fleet_benchmark_flies_a_small_fleet_and_reports_jitter_and_cpu(tmp_path
         # The step kicks the streamer: its setpoints leave within the step, not up to a period
         # (100 ms) later at the streamer's phase, which would put the median near 50 ms.
         assert lat["from_step"]["p50"] < 40.0
-    assert result["setpoint_latency_pooled_ms"]["from_step_p99"] >= result["setpoint_latency_pooled_ms"]["from_step_p50"]
+    assert (
+        result["setpoint_latency_pooled_ms"]["from_step_p99"] >= result["setpoint_latency_pooled_ms"]["from_step_p50"]
+    )

@@ -97,8 +97,7 @@ def test_messages_from_other_system_ids_and_garbage_are_counted_and_ignored(link
 def test_command_is_retried_when_unanswered_then_acked(link_and_vehicle) -> None:
     link, vehicle = link_and_vehicle
     vehicle.acks = [None, mavlink.MAV_RESULT_ACCEPTED]  # the first try is lost
-    ack = link.command_checked(codecs.CommandLong.of(codecs.MavCmd.COMPONENT_ARM_DISARM, 1.0),
-                               timeout_s=0.3, retries=2)
+    ack = link.command_checked(codecs.CommandLong.of(codecs.MavCmd.COMPONENT_ARM_DISARM, 1.0), timeout_s=0.3, retries=2)
     assert ack.result == codecs.MavResult.ACCEPTED
     assert link.stats.command_retries == 1
     sent = [m for m in vehicle.received if m.get_type() == "COMMAND_LONG"]
@@ -118,8 +117,9 @@ def test_denied_command_raises_naming_vehicle_and_result(link_and_vehicle) -> No
     link, vehicle = link_and_vehicle
     vehicle.acks = [mavlink.MAV_RESULT_DENIED]
     with pytest.raises(CommandRejectedError, match="v1 refused arm: DENIED"):
-        link.command_checked(codecs.CommandLong.of(codecs.MavCmd.COMPONENT_ARM_DISARM, 1.0),
-                             timeout_s=0.5, retries=0, what="arm")
+        link.command_checked(
+            codecs.CommandLong.of(codecs.MavCmd.COMPONENT_ARM_DISARM, 1.0), timeout_s=0.5, retries=0, what="arm"
+        )
 
 
 def test_streamer_sends_velocity_setpoints_at_the_rate_and_heartbeats(link_and_vehicle) -> None:
@@ -155,7 +155,9 @@ def test_fly_names_every_vehicle_that_never_answers(tmp_path, free_udp_base_port
     assert all(stats["commands_sent"] == 0 for stats in flight.report.links.values())
 
 
-def test_fly_refuses_an_autopilot_it_has_no_strategy_for_before_commanding_anything(tmp_path, free_udp_base_port) -> None:
+def test_fly_refuses_an_autopilot_it_has_no_strategy_for_before_commanding_anything(
+    tmp_path, free_udp_base_port
+) -> None:
     from bridge.errors import PreflightError
     from bridge.flight.controller import FlightSettings, SwarmFlight
 

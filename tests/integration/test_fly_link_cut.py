@@ -25,11 +25,9 @@ STALE_BOUND_S = 1.0 + 0.3  # stale_after_s + up to three control periods
 
 @pytest.mark.slow
 def test_link_cut_vehicle_is_held_and_avoided(tmp_path: Path, free_udp_base_port) -> None:
-    mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()),
-                              faults={0: {"link_cut_at_s": CUT_AT_S}})
+    mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()), faults={0: {"link_cut_at_s": CUT_AT_S}})
     out = tmp_path / "out"
-    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240",
-                        timeout_s=330)
+    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "240", timeout_s=330)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["collisions"] == 0 and summary["min_clearance_m"] >= 0.0
@@ -45,5 +43,7 @@ def test_link_cut_vehicle_is_held_and_avoided(tmp_path: Path, free_udp_base_port
     assert offboard_before, "the cut came before the vehicle was in OFFBOARD: move CUT_AT_S"
     held = [float(r["time_s"]) for r in rows if float(r["time_s"]) >= CUT_AT_S and r["mode"] == "AUTO.LOITER"]
     assert held and held[0] - CUT_AT_S <= COM_OF_LOSS_T_S + HOLD_MARGIN_S
-    print(f"cut vehicle in hold {held[0] - CUT_AT_S:.2f} s after the cut; "
-          f"min clearance {summary['min_clearance_m']:.3f} m")
+    print(
+        f"cut vehicle in hold {held[0] - CUT_AT_S:.2f} s after the cut; "
+        f"min clearance {summary['min_clearance_m']:.3f} m"
+    )

@@ -97,8 +97,9 @@ def wait_for_truth(path: Path, predicate, *, timeout_s: float, what: str) -> dic
 
 def swarmcover(*args: str, timeout_s: float = 300.0) -> subprocess.CompletedProcess[str]:
     """Run the real CLI in a subprocess."""
-    return subprocess.run([sys.executable, "-m", "bridge.apps.cli", *args], capture_output=True, text=True,
-                          timeout=timeout_s)
+    return subprocess.run(
+        [sys.executable, "-m", "bridge.apps.cli", *args], capture_output=True, text=True, timeout=timeout_s
+    )
 
 
 def heartbeat_modes(ports: list[int], *, timeout_s: float = 5.0) -> dict[int, tuple[int, bool]]:

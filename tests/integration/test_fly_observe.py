@@ -109,8 +109,18 @@ def test_fly_takes_traffic_from_an_observe_feed(tmp_path: Path, free_udp_base_po
         sim = SimulatorProcess(write_manifest(manifest, tmp_path / "manifest.json")).start()
         try:
             report_path = tmp_path / "report.json"
-            result = swarmcover("fly", str(mission), "--swarm", "S1", "--duration", "1", "--no-live",
-                                "--report", str(report_path), timeout_s=120)
+            result = swarmcover(
+                "fly",
+                str(mission),
+                "--swarm",
+                "S1",
+                "--duration",
+                "1",
+                "--no-live",
+                "--report",
+                str(report_path),
+                timeout_s=120,
+            )
         finally:
             sim.stop()
     assert result.returncode == 0, result.stderr[-2000:]

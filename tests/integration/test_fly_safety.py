@@ -44,8 +44,7 @@ def _start_sim(tmp_path: Path, mission: Path) -> tuple[SimulatorProcess, Path]:
 
 
 def test_refusing_vehicle_stops_fly_before_anything_is_armed(tmp_path: Path, free_udp_base_port) -> None:
-    mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()),
-                              faults={REFUSING: {"refuse_arm": True}})
+    mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()), faults={REFUSING: {"refuse_arm": True}})
     sim, truth = _start_sim(tmp_path, mission)
     try:
         result = swarmcover("fly", str(mission), "--swarm", "S1", "--no-live", timeout_s=120)
@@ -59,8 +58,7 @@ def test_refusing_vehicle_stops_fly_before_anything_is_armed(tmp_path: Path, fre
 
 
 def test_arm_refused_by_ack_stops_the_mission_and_disarms_the_others(tmp_path: Path, free_udp_base_port) -> None:
-    mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()),
-                              faults={REFUSING: {"refuse_arm": True}})
+    mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()), faults={REFUSING: {"refuse_arm": True}})
     sim, truth = _start_sim(tmp_path, mission)
     try:
         plan = load_and_resolve(mission)
@@ -70,8 +68,12 @@ def test_arm_refused_by_ack_stops_the_mission_and_disarms_the_others(tmp_path: P
         assert info.value.vehicle == "S1-1" and info.value.command == "arm"
         assert info.value.result in ("DENIED", "TEMPORARILY_REJECTED", "FAILED")
         # The vehicle armed before the refusal was disarmed again, then switched out of OFFBOARD (a disarmed vehicle may stay in it on PX4 v1.17).
-        wait_for_truth(truth, lambda rows: all(r["armed"] == "0" and r["mode"] != "OFFBOARD" for r in rows.values()),
-                       timeout_s=10, what="every vehicle disarmed and out of OFFBOARD")
+        wait_for_truth(
+            truth,
+            lambda rows: all(r["armed"] == "0" and r["mode"] != "OFFBOARD" for r in rows.values()),
+            timeout_s=10,
+            what="every vehicle disarmed and out of OFFBOARD",
+        )
     finally:
         sim.stop()
     # S1-0 had been armed before the refusal (its window may be shorter than the truth's
@@ -86,13 +88,22 @@ def test_sigint_during_flight_leaves_every_vehicle_in_hold(tmp_path: Path, free_
     mission = mission_variant(tmp_path, base)
     sim, truth = _start_sim(tmp_path, mission)
     try:
-        fly = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--no-live"],
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        fly = subprocess.Popen(
+            [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--no-live"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+        )
         try:
             # In OFFBOARD and up (the OFFBOARD takeoff climbs under the planner).
-            wait_for_truth(truth, lambda rows: len(rows) == 8 and all(
-                r["mode"] == "OFFBOARD" and float(r["down_m"]) < -4.0 for r in rows.values()),
-                timeout_s=60, what="every vehicle in OFFBOARD above 4 m")
+            wait_for_truth(
+                truth,
+                lambda rows: (
+                    len(rows) == 8 and all(r["mode"] == "OFFBOARD" and float(r["down_m"]) < -4.0 for r in rows.values())
+                ),
+                timeout_s=60,
+                what="every vehicle in OFFBOARD above 4 m",
+            )
             fly.send_signal(signal.SIGINT)
             output, _ = fly.communicate(timeout=60)
         finally:
@@ -101,8 +112,12 @@ def test_sigint_during_flight_leaves_every_vehicle_in_hold(tmp_path: Path, free_
         assert fly.returncode == 0, output[-2000:]
         assert "stopped by operator" in output
         # Ground truth: in HOLD, armed, in the air, a few seconds later still (no offboard loss).
-        latest = wait_for_truth(truth, lambda rows: all(r["mode"] == "AUTO.LOITER" for r in rows.values()),
-                                timeout_s=10, what="every vehicle in AUTO.LOITER")
+        latest = wait_for_truth(
+            truth,
+            lambda rows: all(r["mode"] == "AUTO.LOITER" for r in rows.values()),
+            timeout_s=10,
+            what="every vehicle in AUTO.LOITER",
+        )
         assert all(r["armed"] == "1" and float(r["down_m"]) < -3.0 for r in latest.values())
         # The vehicles' own heartbeats say the same (PX4's custom_mode of AUTO.LOITER).
         modes = heartbeat_modes(list(range(base, base + 8)))
@@ -113,21 +128,35 @@ def test_sigint_during_flight_leaves_every_vehicle_in_hold(tmp_path: Path, free_
 
 
 @pytest.mark.slow
-def test_supervisor_killed_then_restarted_planners_take_over_airborne_vehicles(tmp_path: Path, free_udp_base_port) -> None:
+def test_supervisor_killed_then_restarted_planners_take_over_airborne_vehicles(
+    tmp_path: Path, free_udp_base_port
+) -> None:
     base = free_udp_base_port(vehicle_count())
     mission = mission_variant(tmp_path, base)
     sim, truth = _start_sim(tmp_path, mission)
     try:
-        fly = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--no-live"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        fly = subprocess.Popen(
+            [sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--no-live"],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+        )
         try:
-            wait_for_truth(truth, lambda rows: len(rows) == 8 and all(
-                r["mode"] == "OFFBOARD" and float(r["down_m"]) < -4.0 for r in rows.values()),
-                timeout_s=60, what="every vehicle in OFFBOARD above 4 m")
+            wait_for_truth(
+                truth,
+                lambda rows: (
+                    len(rows) == 8 and all(r["mode"] == "OFFBOARD" and float(r["down_m"]) < -4.0 for r in rows.values())
+                ),
+                timeout_s=60,
+                what="every vehicle in OFFBOARD above 4 m",
+            )
             fly.kill()  # SIGKILL: no chance to forward anything
             fly.wait(timeout=10)
-            latest = wait_for_truth(truth, lambda rows: all(r["mode"] == "AUTO.LOITER" for r in rows.values()),
-                                    timeout_s=20, what="every vehicle in AUTO.LOITER after the supervisor died")
+            latest = wait_for_truth(
+                truth,
+                lambda rows: all(r["mode"] == "AUTO.LOITER" for r in rows.values()),
+                timeout_s=20,
+                what="every vehicle in AUTO.LOITER after the supervisor died",
+            )
             assert all(r["armed"] == "1" for r in latest.values())
         finally:
             if fly.poll() is None:

@@ -25,8 +25,7 @@ AGREEMENT_TOL_M = 2.0
 def test_three_swarms_from_a_plan_file_fly_to_convergence(tmp_path: Path, free_udp_base_port) -> None:
     mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count(SOURCE)), source=SOURCE)
     out = tmp_path / "out"
-    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "400",
-                        timeout_s=500)
+    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--timeout", "400", timeout_s=500)
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["mission"]["name"] == "abraham-plan-3-swarms"

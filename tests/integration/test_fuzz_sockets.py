@@ -26,8 +26,9 @@ from sitl.manifest import manifest_for_count
 from sitl.simulator import SimulatorHandle
 
 HOME = GeodeticPoint(47.397742, 8.545594, 488.0)
-FUZZ = settings(deadline=None, max_examples=60,
-                suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+FUZZ = settings(
+    deadline=None, max_examples=60, suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow]
+)
 #: Bytes of a MAVLink 2 header holding the message id: a flip there can name an unknown message,
 #: which pymavlink returns as UNKNOWN before checking the CRC (the bridge counts it as bad data,
 #: the simulator ignores it as an unknown type); the other damages are CRC or framing errors.
@@ -55,8 +56,9 @@ def sample_frames(system_id: int) -> list[bytes]:
 @st.composite
 def damaged_datagram(draw: st.DrawFn, *, system_id: int) -> tuple[str, bytes]:
     frame = draw(st.sampled_from(sample_frames(system_id)))
-    kind = draw(st.sampled_from(["crc", "length_longer", "length_shorter", "truncated", "magic", "flip",
-                                 "glued", "random"]))
+    kind = draw(
+        st.sampled_from(["crc", "length_longer", "length_shorter", "truncated", "magic", "flip", "glued", "random"])
+    )
     buf = bytearray(frame)
     if kind == "crc":
         k = len(buf) - draw(st.integers(1, 2))

@@ -20,8 +20,13 @@ REPO = Path(__file__).resolve().parents[2]
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_sitl_command_leaves_no_simulator_behind(tmp_path: Path, free_udp_base_port, how: signal.Signals) -> None:
     mission = mission_variant(tmp_path, free_udp_base_port(8))
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "sitl", str(mission)], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bridge.apps.cli", "sitl", str(mission)],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     children: list[psutil.Process] = []
     try:
         assert proc.stdout is not None
@@ -46,9 +51,24 @@ def test_sitl_command_leaves_no_simulator_behind(tmp_path: Path, free_udp_base_p
 @pytest.mark.parametrize("how", [signal.SIGTERM, signal.SIGINT, signal.SIGKILL])
 def test_montecarlo_worker_processes_end_with_it(tmp_path: Path, how: signal.Signals) -> None:
     """`montecarlo --workers 2` starts a process pool; no worker outlives the command."""
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "montecarlo", str(REPO / "configs/paper_montecarlo.yaml"),
-                             "--runs", "400", "--workers", "2", "--out", str(tmp_path / "mc")], cwd=REPO,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bridge.apps.cli",
+            "montecarlo",
+            str(REPO / "configs/paper_montecarlo.yaml"),
+            "--runs",
+            "400",
+            "--workers",
+            "2",
+            "--out",
+            str(tmp_path / "mc"),
+        ],
+        cwd=REPO,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     children: list[psutil.Process] = []
     try:
         deadline = time.monotonic() + 60.0

@@ -49,9 +49,13 @@ class _Truth:
         while not self.stop.wait(MONITOR_PERIOD_S):
             now_s = time.monotonic()
             truths = [self.sim.truth(sid) for sid in self.system_ids]
-            enu = np.asarray(self.plan.frame.geodetic_to_enu(
-                np.array([t.lat_deg for t in truths]), np.array([t.lon_deg for t in truths]),
-                np.array([t.alt_amsl_m for t in truths])))[:, :2]
+            enu = np.asarray(
+                self.plan.frame.geodetic_to_enu(
+                    np.array([t.lat_deg for t in truths]),
+                    np.array([t.lon_deg for t in truths]),
+                    np.array([t.alt_amsl_m for t in truths]),
+                )
+            )[:, :2]
             speed = np.array([np.hypot(t.vel_ned_m_s[0], t.vel_ned_m_s[1]) for t in truths])
             airborne = all(not t.landed for t in truths)
             self.samples.append((now_s, enu, speed, airborne))
@@ -59,6 +63,7 @@ class _Truth:
 
 #: PX4's velocity loop (sitl's default model) brakes from 2 m/s to under 0.5 m/s in about 1.2 s.
 BRAKE_S = 2.0
+
 
 def test_stalled_planner_step_holds_the_swarm_within_the_setpoint_life(tmp_path: Path, free_udp_base_port) -> None:
     mission = mission_variant(tmp_path, free_udp_base_port(vehicle_count()))
@@ -72,11 +77,27 @@ def test_stalled_planner_step_holds_the_swarm_within_the_setpoint_life(tmp_path:
     truth.thread.start()
     other = None
     try:
-        other = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "fly", str(mission), "--swarm", "S2",
-                                  "--duration", "14", "--no-live"],
-                                 stdout=subprocess.DEVNULL, stderr=open(tmp_path / "s2.log", "wb"))
-        flight = SwarmFlight(swarm_mission_from_plan(plan, "S1"), duration_s=10.0,
-                             settings=FlightSettings(stall_step_at_s=STALL_AT_S, stall_for_s=STALL_FOR_S))
+        other = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "bridge.apps.cli",
+                "fly",
+                str(mission),
+                "--swarm",
+                "S2",
+                "--duration",
+                "14",
+                "--no-live",
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=open(tmp_path / "s2.log", "wb"),
+        )
+        flight = SwarmFlight(
+            swarm_mission_from_plan(plan, "S1"),
+            duration_s=10.0,
+            settings=FlightSettings(stall_step_at_s=STALL_AT_S, stall_for_s=STALL_FOR_S),
+        )
         report = flight.run()
         other.wait(timeout=60)
     finally:
@@ -109,14 +130,19 @@ def test_stalled_planner_step_holds_the_swarm_within_the_setpoint_life(tmp_path:
     # PX4's velocity loop brakes over seconds (its integrator unwinds the drag compensation), so
     # two seconds later the speed is well under half of what a replayed velocity would keep.
     held_from_s = stall_s + life_s + period_s + TRUTH_LAG_S
-    assert s1_max_speed(held_from_s + BRAKE_S, stall_s + STALL_FOR_S - 0.05) < 0.5 * s1_max_speed(stall_s - 1.0, stall_s)
+    assert s1_max_speed(held_from_s + BRAKE_S, stall_s + STALL_FOR_S - 0.05) < 0.5 * s1_max_speed(
+        stall_s - 1.0, stall_s
+    )
     # And flying again once the planner is back.
     assert s1_max_speed(stall_s + STALL_FOR_S + 0.5, stall_s + STALL_FOR_S + 2.0) > 0.1
 
     # Ground truth clearance of every pair, while all are airborne, above the floor.
     i, j = np.triu_indices(len(system_ids), k=1)
-    lowest = min(float((np.linalg.norm(enu[i] - enu[j], axis=1) - radii[i] - radii[j]).min())
-                 for _, enu, _, airborne in truth.samples if airborne)
+    lowest = min(
+        float((np.linalg.norm(enu[i] - enu[j], axis=1) - radii[i] - radii[j]).min())
+        for _, enu, _, airborne in truth.samples
+        if airborne
+    )
     assert lowest >= floor_m, f"true clearance {lowest:.3f} m below the floor {floor_m} m"
 
     # The report: each S1 vehicle held for about the stall, the stalled step the worst step.

@@ -20,8 +20,9 @@ def test_peer_receives_the_velocity_until_expiry_then_a_hold_at_the_stream_rate(
     link, vehicle = link_and_vehicle
     streamer = SetpointStreamer([link], rate_hz=20.0)
     set_s = time.monotonic()
-    link.set_stream_setpoint(codecs.velocity_setpoint(np.array([1.0, -1.0, 0.25]), target_system=1),
-                             expires_s=set_s + 0.5)
+    link.set_stream_setpoint(
+        codecs.velocity_setpoint(np.array([1.0, -1.0, 0.25]), target_system=1), expires_s=set_s + 0.5
+    )
     streamer.start()
     try:
         time.sleep(1.5)
@@ -57,8 +58,7 @@ def test_a_kick_sends_the_new_setpoint_at_once_and_the_timer_only_fills_a_missin
     try:
         time.sleep(0.15)  # after the first period's send, 0.35 s before the timer's next
         step_s = time.monotonic()
-        link.set_stream_setpoint(codecs.velocity_setpoint(np.array([3.0, 0.0, 0.0]), target_system=1),
-                                 step_s=step_s)
+        link.set_stream_setpoint(codecs.velocity_setpoint(np.array([3.0, 0.0, 0.0]), target_system=1), step_s=step_s)
         streamer.kick()
         while time.monotonic() - step_s < 1.0:
             arrivals.append((time.monotonic() - step_s, len(velocities())))

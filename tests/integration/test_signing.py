@@ -83,8 +83,13 @@ print(json.dumps({"sent": sent}))
 
 def attack(port: int, mode: str, what: list[list[object]], *, key: bytes = KEY) -> int:
     """Run the attacker process; returns the number of frames it sent."""
-    out = subprocess.run([sys.executable, "-c", ATTACKER, str(port), mode, json.dumps(what), key.hex()],
-                         capture_output=True, text=True, timeout=30, check=True)
+    out = subprocess.run(
+        [sys.executable, "-c", ATTACKER, str(port), mode, json.dumps(what), key.hex()],
+        capture_output=True,
+        text=True,
+        timeout=30,
+        check=True,
+    )
     return int(json.loads(out.stdout.strip().splitlines()[-1])["sent"])
 
 
@@ -148,20 +153,26 @@ def test_replayed_signed_frames_are_rejected(signed_sim) -> None:
 def test_airborne_vehicle_under_a_signed_bridge_ignores_hostile_disarm_mode_and_setpoints(signed_sim) -> None:
     sim, port = signed_sim
     px4 = Px4Autopilot()
-    link = VehicleLink("v1", f"udpin:127.0.0.1:{port}", system_id=1,
-                       signing=LinkSigning(SigningKey(KEY), require=True)).open()
+    link = VehicleLink(
+        "v1", f"udpin:127.0.0.1:{port}", system_id=1, signing=LinkSigning(SigningKey(KEY), require=True)
+    ).open()
     streamer = SetpointStreamer([link], rate_hz=20.0).start()
     try:
         link.wait_for("heartbeat", timeout_s=5.0)
         assert link.command_checked(px4.arm(), timeout_s=1.0).result == MavResult.ACCEPTED
         link.command_checked(px4.takeoff(alt_amsl_m=HOME.alt_amsl_m + 2.0), timeout_s=1.0)
         # PX4 v1.17 climbs about 4 s after the command and hands over to Hold a few decimetres short.
-        wait_truth(sim, lambda t: t.mode == "AUTO.LOITER" and -t.pos_ned_m[2] > 1.5, timeout_s=15.0,
-                   what="takeoff towards 2 m and hold")
+        wait_truth(
+            sim,
+            lambda t: t.mode == "AUTO.LOITER" and -t.pos_ned_m[2] > 1.5,
+            timeout_s=15.0,
+            what="takeoff towards 2 m and hold",
+        )
         held = sim.truth(1)
         base = rejected(sim)
-        sent = attack(sim.bound_port(1), "unsigned", [["arm", 0], ["mode", 4, 6], ["mode", 6, 0],
-                                                      ["setpoint", 0.0, 3.0]])
+        sent = attack(
+            sim.bound_port(1), "unsigned", [["arm", 0], ["mode", 4, 6], ["mode", 6, 0], ["setpoint", 0.0, 3.0]]
+        )
         sent += attack(sim.bound_port(1), "wrong", [["arm", 0], ["mode", 4, 6], ["setpoint", 3.0, 0.0]])
         time.sleep(0.3)
         after = sim.truth(1)
@@ -181,8 +192,9 @@ def test_airborne_vehicle_under_a_signed_bridge_ignores_hostile_disarm_mode_and_
 
 def test_bridge_requiring_signatures_ignores_unsigned_telemetry(signed_sim) -> None:
     sim, port = signed_sim
-    link = VehicleLink("v1", f"udpin:127.0.0.1:{port}", system_id=1,
-                       signing=LinkSigning(SigningKey(KEY), require=True)).open()
+    link = VehicleLink(
+        "v1", f"udpin:127.0.0.1:{port}", system_id=1, signing=LinkSigning(SigningKey(KEY), require=True)
+    ).open()
     try:
         link.wait_for("global", timeout_s=5.0)
         # Same system id as the vehicle, so only the signature tells them apart.
@@ -201,8 +213,9 @@ def test_bridge_requiring_signatures_ignores_unsigned_telemetry(signed_sim) -> N
 def test_bridge_not_requiring_signatures_takes_unsigned_telemetry(signed_sim) -> None:
     # `require: false`: we still sign, but accept what is not signed (a mixed fleet).
     sim, port = signed_sim
-    link = VehicleLink("v1", f"udpin:127.0.0.1:{port}", system_id=1,
-                       signing=LinkSigning(SigningKey(KEY), require=False)).open()
+    link = VehicleLink(
+        "v1", f"udpin:127.0.0.1:{port}", system_id=1, signing=LinkSigning(SigningKey(KEY), require=False)
+    ).open()
     try:
         link.wait_for("global", timeout_s=5.0)
         sent = attack(port, "unsigned", [["position", 1], ["position", 1]])
@@ -234,8 +247,20 @@ def small_signed_mission(tmp_path: Path, base_port: int, *, key_mode: int = 0o60
 def test_signed_demo_flies_and_never_logs_the_key(tmp_path: Path, free_udp_base_port) -> None:
     mission = small_signed_mission(tmp_path, free_udp_base_port(2))
     out = tmp_path / "out"
-    result = swarmcover("demo", str(mission), "--out", str(out), "--no-live", "--duration", "8",
-                        "--timeout", "90", "--log-level", "DEBUG", timeout_s=150)
+    result = swarmcover(
+        "demo",
+        str(mission),
+        "--out",
+        str(out),
+        "--no-live",
+        "--duration",
+        "8",
+        "--timeout",
+        "90",
+        "--log-level",
+        "DEBUG",
+        timeout_s=150,
+    )
     assert result.returncode == 0, result.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["whole_recording"]["min_clearance_m"] >= 0.0
@@ -278,8 +303,9 @@ def test_link_signing_timestamps_follow_the_wall_clock(signed_sim) -> None:
     # stamps must never be ahead of it. Simulated by winding this link's counter back: the
     # next command is still accepted (its stamp is now, past the last one the vehicle saw).
     sim, port = signed_sim
-    link = VehicleLink("v1", f"udpin:127.0.0.1:{port}", system_id=1,
-                       signing=LinkSigning(SigningKey(KEY), require=True)).open()
+    link = VehicleLink(
+        "v1", f"udpin:127.0.0.1:{port}", system_id=1, signing=LinkSigning(SigningKey(KEY), require=True)
+    ).open()
     try:
         link.wait_for("heartbeat", timeout_s=5.0)
         assert link.command(Px4Autopilot().set_hold(), timeout_s=1.0, retries=1) is not None

@@ -35,9 +35,17 @@ def test_mavproxy_sees_both_vehicles_on_the_watch_port(free_udp_base_port, tmp_p
     manifest = replace(manifest_for_count(2, HOME, base_port=base), gcs_port=base + 2)
     with SimulatorHandle(manifest) as sim:
         proc = subprocess.Popen(
-            [exe, f"--master=udpin:127.0.0.1:{base + 2}", "--non-interactive",
-             f"--state-basedir={tmp_path}", "--default-modules="],
-            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, text=True,
+            [
+                exe,
+                f"--master=udpin:127.0.0.1:{base + 2}",
+                "--non-interactive",
+                f"--state-basedir={tmp_path}",
+                "--default-modules=",
+            ],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            text=True,
             cwd=tmp_path,
         )
         seen: list[str] = []

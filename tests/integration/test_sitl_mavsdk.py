@@ -38,12 +38,12 @@ LEG_TOL_M = 0.35
 REPORT_TOL_M = 0.3
 
 
-
 def _perfect_follower(manifest):
     """The simulator's "first_order" velocity model with no lag: this test checks the client's
     commands and conversions corner by corner against a perfect follower; PX4's own velocity
     response (which misses such corners by metres) is checked in tests/conformance."""
     return replace(manifest, vehicles=tuple(replace(v, velocity_model="first_order") for v in manifest.vehicles))
+
 
 def _wait(predicate, timeout_s: float, what: str) -> None:
     t0 = time.monotonic()
@@ -63,9 +63,9 @@ def _ned(tel: Telemetry) -> tuple[float, float, float]:
 
 def test_mavsdk_flies_a_square_in_offboard(free_udp_base_port) -> None:
     port = free_udp_base_port(1)
-    manifest = _perfect_follower(replace(
-        manifest_for_count(1, HOME, base_port=port, params=QUICK_PARAMS), gcs_port=None
-    ))
+    manifest = _perfect_follower(
+        replace(manifest_for_count(1, HOME, base_port=port, params=QUICK_PARAMS), gcs_port=None)
+    )
     with SimulatorHandle(manifest) as sim:
         drone = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
@@ -83,8 +83,11 @@ def test_mavsdk_flies_a_square_in_offboard(free_udp_base_port) -> None:
             action.arm()
             _wait(tel.armed, 3.0, "armed")
             action.takeoff()
-            _wait(lambda: tel.in_air() and tel.position().relative_altitude_m > TAKEOFF_ALT_M - 0.35,
-                  15.0, "takeoff altitude")  # PX4: off the ground ~4.3 s after the command, Hold 0.3 m short
+            _wait(
+                lambda: tel.in_air() and tel.position().relative_altitude_m > TAKEOFF_ALT_M - 0.35,
+                15.0,
+                "takeoff altitude",
+            )  # PX4: off the ground ~4.3 s after the command, Hold 0.3 m short
             _wait(lambda: tel.flight_mode() == FlightMode.HOLD, 3.0, "hold after takeoff")
 
             # MAVSDK's usual flow: one setpoint, then start (PX4 checks the last setpoint's age).

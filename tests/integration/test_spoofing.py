@@ -98,9 +98,25 @@ def test_spoofed_telemetry_from_other_system_ids_is_ignored_counted_and_unanswer
     ids = {v.port: v.system_id for v in plan.vehicles}
     assert len(ids) == 2
     out = tmp_path / "out"
-    proc = subprocess.Popen([sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--out", str(out),
-                             "--no-live", "--duration", "8", "--timeout", "90"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "bridge.apps.cli",
+            "demo",
+            str(mission),
+            "--out",
+            str(out),
+            "--no-live",
+            "--duration",
+            "8",
+            "--timeout",
+            "90",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     spoofer = Spoofer()
     try:
         deadline = time.monotonic() + 60

@@ -22,9 +22,26 @@ REPO = Path(__file__).resolve().parents[2]
 def test_example2_with_one_swarm_on_px4_and_one_on_arducopter(tmp_path: Path) -> None:
     out = tmp_path / "demo"
     mission = example2_on_free_ports(tmp_path)
-    proc = subprocess.run([sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--autopilot",
-                           "S1=px4,S2=ardupilot", "--out", str(out), "--no-live", "--timeout", "300"],
-                          cwd=REPO, capture_output=True, text=True, timeout=420)
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "bridge.apps.cli",
+            "demo",
+            str(mission),
+            "--autopilot",
+            "S1=px4,S2=ardupilot",
+            "--out",
+            str(out),
+            "--no-live",
+            "--timeout",
+            "300",
+        ],
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=420,
+    )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["converged"], summary["swarm_reports"]

@@ -36,9 +36,7 @@ def _random_scene(seed: int, counts: list[int], radius: float = 0.2):
     total = sum(counts)
     while len(pts) < total:
         p = rng.uniform([0.0, 0.0], [8.0, 8.0])
-        if PENTAGON.boundary_distance_m(p) >= radius and all(
-            np.linalg.norm(p - q) >= 2 * radius for q in pts
-        ):
+        if PENTAGON.boundary_distance_m(p) >= radius and all(np.linalg.norm(p - q) >= 2 * radius for q in pts):
             pts.append(p)
     pts_arr = np.array(pts)
     bounds = np.concatenate([[0], np.cumsum(counts)])
@@ -107,11 +105,24 @@ def test_bad_avoidance_params_name_the_field(kwargs, field) -> None:
 def test_mismatched_inputs_are_rejected() -> None:
     swarms = _swarms()
     with pytest.raises(PlannerInputError, match="velocities_enu_m_s"):
-        plan_step([S1_START, S2_START], [np.zeros((4, 2)), np.zeros((3, 2))], swarms, PENTAGON,
-                  density=DENSITY, params=AvoidanceParams())
+        plan_step(
+            [S1_START, S2_START],
+            [np.zeros((4, 2)), np.zeros((3, 2))],
+            swarms,
+            PENTAGON,
+            density=DENSITY,
+            params=AvoidanceParams(),
+        )
     with pytest.raises(PlannerInputError, match="plan_for"):
-        plan_step([S1_START, S2_START], [np.zeros((4, 2))] * 2, swarms, PENTAGON,
-                  density=DENSITY, params=AvoidanceParams(), plan_for=["S9"])
+        plan_step(
+            [S1_START, S2_START],
+            [np.zeros((4, 2))] * 2,
+            swarms,
+            PENTAGON,
+            density=DENSITY,
+            params=AvoidanceParams(),
+            plan_for=["S9"],
+        )
 
 
 # --- the batched step equals the literal per-vehicle loop ------------------------------
@@ -176,8 +187,11 @@ def test_dense_scene_has_infeasible_lps_and_batched_still_equals_literal() -> No
 def test_plan_for_one_swarm_commands_what_the_whole_step_commands(case: str, gains) -> None:
     # With different gains every planner assumes its own gain for the others (assumption 2),
     # so each has its own view; planning everyone at once must still match each planner.
-    swarms = [SwarmParams("A", 0.2, 1.0, gains[0]), SwarmParams("B", 0.25, 1.2, gains[1]),
-              SwarmParams("C", 0.2, 0.7, gains[2])]
+    swarms = [
+        SwarmParams("A", 0.2, 1.0, gains[0]),
+        SwarmParams("B", 0.25, 1.2, gains[1]),
+        SwarmParams("C", 0.2, 0.7, gains[2]),
+    ]
     pos, vel = _random_scene(11, [4, 3, 5], radius=0.3)
     params = PARAM_CASES[case]
     everyone = plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=params)
@@ -254,8 +268,14 @@ def test_velocities_stay_within_max_speed_and_the_area() -> None:
 
 def test_no_avoidance_commands_plain_lloyd() -> None:
     swarms = _swarms()
-    step = plan_step([S1_START, S2_START], [np.zeros((4, 2))] * 2, swarms, PENTAGON,
-                     density=DENSITY, params=AvoidanceParams(enabled=False))
+    step = plan_step(
+        [S1_START, S2_START],
+        [np.zeros((4, 2))] * 2,
+        swarms,
+        PENTAGON,
+        density=DENSITY,
+        params=AvoidanceParams(enabled=False),
+    )
     for s in range(2):
         expected = lloyd_velocity([S1_START, S2_START][s], step.centroids_enu_m[s], gain=1.0, max_speed_m_s=1.0)
         np.testing.assert_array_equal(step.velocities_enu_m_s[s], expected)
@@ -265,10 +285,12 @@ def test_safe_mode_without_the_pass_is_the_lp_on_inflated_radii() -> None:
     # The ablation switch: "safe" without the pass is "paper" with radii grown by the margin.
     pos, vel = _random_scene(4, [4, 5])
     margin = 0.05
-    no_pass = plan_step(pos, vel, _swarms(), PENTAGON, density=DENSITY,
-                        params=AvoidanceParams(safety_pass=False, safe_margin_m=margin))
-    paper_big = plan_step(pos, vel, _swarms(radius_m=0.2 + margin), PENTAGON, density=DENSITY,
-                          params=AvoidanceParams(mode="paper"))
+    no_pass = plan_step(
+        pos, vel, _swarms(), PENTAGON, density=DENSITY, params=AvoidanceParams(safety_pass=False, safe_margin_m=margin)
+    )
+    paper_big = plan_step(
+        pos, vel, _swarms(radius_m=0.2 + margin), PENTAGON, density=DENSITY, params=AvoidanceParams(mode="paper")
+    )
     for s in range(2):
         np.testing.assert_array_equal(no_pass.velocities_enu_m_s[s], paper_big.velocities_enu_m_s[s])
         np.testing.assert_array_equal(no_pass.velocities_enu_m_s[s], no_pass.lp_velocities_enu_m_s[s])
@@ -328,8 +350,13 @@ def test_fast_path_equals_reference_path_on_dense_scenes(seed: int, case: str) -
     # many vehicles of the 20 m square, and the packed grid makes LPs infeasible.
     counts = [[20, 15, 15], [30, 30], [12, 12, 12, 12], [25, 20]][seed]
     swarms = [
-        SwarmParams(name=f"S{k}", radius_m=0.2 + 0.03 * k, max_speed_m_s=1.0 + 0.2 * k,
-                    gain=1.0 + 0.25 * k, safety_margin_m=0.01 * (k % 2))
+        SwarmParams(
+            name=f"S{k}",
+            radius_m=0.2 + 0.03 * k,
+            max_speed_m_s=1.0 + 0.2 * k,
+            gain=1.0 + 0.25 * k,
+            safety_margin_m=0.01 * (k % 2),
+        )
         for k in range(len(counts))
     ]
     pos, vel = _dense_square_scene(seed, counts, spacing_m=0.6)
@@ -346,14 +373,16 @@ def test_fast_path_equals_reference_path_on_dense_scenes(seed: int, case: str) -
 @pytest.mark.parametrize("gains", [(1.0, 1.0, 1.0), (1.0, 1.5, 0.8)])
 @pytest.mark.parametrize("case", ["paper-preferred", "safe", "safe-current"])
 def test_fast_path_equals_reference_path_for_each_planner(case: str, gains) -> None:
-    swarms = [SwarmParams("A", 0.2, 1.0, gains[0]), SwarmParams("B", 0.25, 1.2, gains[1]),
-              SwarmParams("C", 0.2, 0.7, gains[2])]
+    swarms = [
+        SwarmParams("A", 0.2, 1.0, gains[0]),
+        SwarmParams("B", 0.25, 1.2, gains[1]),
+        SwarmParams("C", 0.2, 0.7, gains[2]),
+    ]
     pos, vel = _dense_square_scene(7, [15, 10, 12], spacing_m=0.65)
     params = replace(PARAM_CASES[case], tau_s=1.0)
     for name in ["A", "B", "C"]:
         fast = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=[name])
-        slow = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=[name],
-                         fast=False)
+        slow = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=[name], fast=False)
         _assert_same_full_step(fast, slow)
 
 
@@ -378,9 +407,13 @@ def test_fast_path_equals_reference_path_on_random_settings(seed: int) -> None:
     pos, vel = _dense_square_scene(seed, counts, spacing_m=float(rng.uniform(0.45, 1.5)))
     vel = [v * float(rng.uniform(0.0, 3.0)) for v in vel]
     swarms = [
-        SwarmParams(name=f"S{k}", radius_m=float(rng.uniform(0.1, 0.22)),
-                    max_speed_m_s=float(rng.uniform(0.5, 2.0)), gain=float(rng.uniform(0.5, 2.0)),
-                    safety_margin_m=float(rng.choice([0.0, 0.01])))
+        SwarmParams(
+            name=f"S{k}",
+            radius_m=float(rng.uniform(0.1, 0.22)),
+            max_speed_m_s=float(rng.uniform(0.5, 2.0)),
+            gain=float(rng.uniform(0.5, 2.0)),
+            safety_margin_m=float(rng.choice([0.0, 0.01])),
+        )
         for k in range(len(counts))
     ]
     params = AvoidanceParams(
@@ -393,6 +426,5 @@ def test_fast_path_equals_reference_path_on_random_settings(seed: int) -> None:
     )
     plan_for = None if rng.random() < 0.5 else [int(rng.integers(len(counts)))]
     fast = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=plan_for)
-    slow = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=plan_for,
-                     fast=False)
+    slow = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=plan_for, fast=False)
     _assert_same_full_step(fast, slow)

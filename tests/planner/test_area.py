@@ -21,9 +21,7 @@ def test_pentagon_is_ccw_with_outward_unit_normals():
     # Every vertex lies on its own edge line and on the next edge's line.
     v = area.vertices_enu_m
     np.testing.assert_allclose(np.einsum("ij,ij->i", area.edge_normals, v), area.edge_offsets)
-    np.testing.assert_allclose(
-        np.einsum("ij,ij->i", area.edge_normals, np.roll(v, -1, axis=0)), area.edge_offsets
-    )
+    np.testing.assert_allclose(np.einsum("ij,ij->i", area.edge_normals, np.roll(v, -1, axis=0)), area.edge_offsets)
     # Outward: the centroid is strictly inside every edge.
     assert (area.edge_normals @ area.centroid_enu_m < area.edge_offsets).all()
     assert area.area_m2 == pytest.approx(42.5)
@@ -80,7 +78,10 @@ def test_contains_and_boundary_distance():
         ([(0, 0), (1, 1), (0, 0), (1, 1)], r"at least 3 distinct vertices, got 2"),
         ([(0, 0), (1, 1), (1, 0), (0, 1)], r"not simple \(self-intersecting\): edge 0-1 .* meets edge 2-3"),
         ([(0, 0), (2, 0), (1, 0), (1, 1)], r"not simple: at vertex 1 \(2, 0\) the boundary folds back"),
-        ([(0, 0), (4, 0), (2, 1), (4, 4), (0, 4)], r"vertex 2 \(2, 1\) makes the polygon non-convex: it lies 2 m inside"),
+        (
+            [(0, 0), (4, 0), (2, 1), (4, 4), (0, 4)],
+            r"vertex 2 \(2, 1\) makes the polygon non-convex: it lies 2 m inside",
+        ),
         ([(0, 0), (1, 0), (2, 0)], r"zero area: all 3 vertices lie on one line"),
         ([(0, 0), (1, 1), (3, 3), (2, 2)], r"zero area: all 4 vertices lie on one line"),
         ([(0, 0), (1, float("nan")), (0, 1)], r"area vertex 1 \(1.0, nan\) is not finite"),
@@ -116,9 +117,7 @@ def test_arrays_are_read_only():
 def convex_polygons(draw):
     """Convex hulls of random integer-grid points (millimetres), often with collinear points."""
     n = draw(st.integers(3, 12))
-    coords = draw(
-        st.lists(st.tuples(st.integers(-5000, 5000), st.integers(-5000, 5000)), min_size=n, max_size=n)
-    )
+    coords = draw(st.lists(st.tuples(st.integers(-5000, 5000), st.integers(-5000, 5000)), min_size=n, max_size=n))
     pts = np.array(coords, dtype=float) / 1000.0
     hull = shapely.MultiPoint(pts).convex_hull
     if hull.geom_type != "Polygon" or hull.area < 1e-3:

@@ -34,8 +34,9 @@ HEXAGON = ConvexArea.from_vertices(
 )
 
 
-def _scene(seed: int, n: int, *, box_m: float, radius_m: float, floor_m: float,
-           speed_m_s: float, closer: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _scene(
+    seed: int, n: int, *, box_m: float, radius_m: float, floor_m: float, speed_m_s: float, closer: int = 0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """`n` discs in a `box_m` square, pairwise at least `2 r + floor` apart except `closer`
     pairs placed inside the floor; velocities uniform in the speed disc (many closing pairs)."""
     rng = np.random.default_rng(seed)
@@ -83,8 +84,9 @@ def _check_floor_kept(pos: np.ndarray, safe_vel: np.ndarray, radii: np.ndarray, 
 def test_pass_keeps_the_floor_along_every_step_on_dense_scenes(
     seed: int, n: int, floor_m: float, speed_m_s: float, closer: int
 ) -> None:
-    pos, vel, radii = _scene(seed, n, box_m=4.0 + 0.3 * n, radius_m=0.2, floor_m=floor_m,
-                             speed_m_s=speed_m_s, closer=closer)
+    pos, vel, radii = _scene(
+        seed, n, box_m=4.0 + 0.3 * n, radius_m=0.2, floor_m=floor_m, speed_m_s=speed_m_s, closer=closer
+    )
     result = safety_pass(pos, vel, radii, dt_s=DT_S, min_clearance_m=floor_m)
     _check_floor_kept(pos, result.velocities_enu_m_s, radii, floor_m)
     assert unsafe_pairs(pos, result.velocities_enu_m_s, radii, dt_s=DT_S, min_clearance_m=floor_m) == []
@@ -135,8 +137,14 @@ def test_default_floor_is_five_percent_of_the_smallest_radius_and_paper_mode_has
     assert clearance_floor_m(swarms, AvoidanceParams(mode="paper", min_clearance_m=0.3)) == 0.0
 
 
-def _dense_swarms(seed: int, *, n_swarms: int, per_swarm: int, radius_m: float, floor_m: float,
-                  ) -> list[np.ndarray]:
+def _dense_swarms(
+    seed: int,
+    *,
+    n_swarms: int,
+    per_swarm: int,
+    radius_m: float,
+    floor_m: float,
+) -> list[np.ndarray]:
     rng = np.random.default_rng(seed)
     pos: list[np.ndarray] = []
     need = 2.0 * radius_m + floor_m
@@ -145,7 +153,7 @@ def _dense_swarms(seed: int, *, n_swarms: int, per_swarm: int, radius_m: float, 
         if HEXAGON.boundary_distance_m(p) > radius_m and all(np.linalg.norm(p - q) >= need for q in pos):
             pos.append(p)
     arr = np.array(pos)
-    return [arr[s * per_swarm:(s + 1) * per_swarm] for s in range(n_swarms)]
+    return [arr[s * per_swarm : (s + 1) * per_swarm] for s in range(n_swarms)]
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -180,6 +188,6 @@ def test_dense_four_swarm_flight_never_goes_below_the_floor() -> None:
         p = rng.uniform(-side_m, side_m, 2)
         if area.boundary_distance_m(p) > 0.45 and all(np.linalg.norm(p - q) >= 0.9 + floor for q in pos):
             pos.append(p)
-    starts = [np.array(pos[s * 12:(s + 1) * 12]) for s in range(4)]
+    starts = [np.array(pos[s * 12 : (s + 1) * 12]) for s in range(4)]
     result = simulate(starts, swarms, area, density=UniformDensity(), params=params, max_steps=150)
     assert result.summary()["min_clearance_m"] >= floor - TOL_M

@@ -35,8 +35,12 @@ STRIP_B = np.array([(4.3, 1.0), (7.5, 1.0)])
 
 def _strip_run(on: bool, steps: int = 200):
     return simulate(
-        [STRIP_A, STRIP_B], STRIP_SWARMS, STRIP, density=DENSITY,
-        params=AvoidanceParams(deadlock_resolution=on), max_steps=steps,
+        [STRIP_A, STRIP_B],
+        STRIP_SWARMS,
+        STRIP,
+        density=DENSITY,
+        params=AvoidanceParams(deadlock_resolution=on),
+        max_steps=steps,
     )
 
 
@@ -86,8 +90,9 @@ def _dense_scene(seed: int):
     swarms = tuple(SwarmParams(f"S{k}", 0.45, 1.0, 1.0) for k in range(3))
     params = AvoidanceParams()
     region = np.asarray(area.vertices_enu_m)
-    starts = sample_starts(run_generator(seed, 0), [region] * 3, swarms, [8] * 3, area,
-                           min_gap_m=clearance_floor_m(swarms, params))
+    starts = sample_starts(
+        run_generator(seed, 0), [region] * 3, swarms, [8] * 3, area, min_gap_m=clearance_floor_m(swarms, params)
+    )
     return area, swarms, params, starts
 
 
@@ -143,8 +148,7 @@ def test_switch_off_gives_the_plain_lp() -> None:
     pos = _pressed()
     vel = [np.zeros((2, 2)), np.zeros((2, 2))]
     on = plan_step(pos, vel, STRIP_SWARMS, STRIP, density=DENSITY, params=AvoidanceParams())
-    off = plan_step(pos, vel, STRIP_SWARMS, STRIP, density=DENSITY,
-                    params=AvoidanceParams(deadlock_resolution=False))
+    off = plan_step(pos, vel, STRIP_SWARMS, STRIP, density=DENSITY, params=AvoidanceParams(deadlock_resolution=False))
     assert not np.concatenate(off.sidestepped).any() and not np.concatenate(off.held).any()
     assert abs(off.velocities_enu_m_s[0][1][1]) < 1e-12  # without: no sideways motion at all
     assert on.velocities_enu_m_s[0][1][1] < -0.1  # with: a clear step to the right (south)
@@ -210,10 +214,14 @@ def test_blocked_swap_turns_clockwise_and_a_blocked_shared_goal_holds() -> None:
 
 @pytest.mark.parametrize(
     "kwargs, field",
-    [({"angle_rad": 0.0}, "angle_rad"), ({"max_progress": 1.5}, "max_progress"),
-     ({"head_on_angle_rad": 2.0}, "head_on_angle_rad"), ({"min_speed_m_s": 0.0}, "min_speed_m_s"),
-     ({"hold_distance_m": -1.0}, "hold_distance_m"),
-     ({"pushed_back_distance_m": np.nan}, "pushed_back_distance_m")],
+    [
+        ({"angle_rad": 0.0}, "angle_rad"),
+        ({"max_progress": 1.5}, "max_progress"),
+        ({"head_on_angle_rad": 2.0}, "head_on_angle_rad"),
+        ({"min_speed_m_s": 0.0}, "min_speed_m_s"),
+        ({"hold_distance_m": -1.0}, "hold_distance_m"),
+        ({"pushed_back_distance_m": np.nan}, "pushed_back_distance_m"),
+    ],
 )
 def test_bad_rule_names_the_field(kwargs, field) -> None:
     with pytest.raises(PlannerInputError, match=field):
@@ -226,8 +234,7 @@ def test_starts_respect_a_min_gap() -> None:
     d = np.linalg.norm(allp[:, None] - allp[None], axis=2) + np.eye(len(allp)) * 1e9
     assert d.min() >= 0.9 + clearance_floor_m(swarms, params) - 1e-12
     with pytest.raises(PlannerInputError, match="min_gap_m"):
-        sample_starts(run_generator(1, 0), [np.asarray(area.vertices_enu_m)], swarms[:1], [2], area,
-                      min_gap_m=-1.0)
+        sample_starts(run_generator(1, 0), [np.asarray(area.vertices_enu_m)], swarms[:1], [2], area, min_gap_m=-1.0)
 
 
 def test_replace_keeps_the_rule() -> None:

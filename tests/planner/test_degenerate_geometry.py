@@ -33,14 +33,27 @@ def swarm(name: str, *, radius_m: float = 0.2, max_speed_m_s: float = 1.0, gain:
     return SwarmParams(name=name, radius_m=radius_m, max_speed_m_s=max_speed_m_s, gain=gain)
 
 
-def check_step(positions: list[np.ndarray], swarms: list[SwarmParams], area: ConvexArea,
-               params: AvoidanceParams, *, velocities: list[np.ndarray] | None = None) -> None:
+def check_step(
+    positions: list[np.ndarray],
+    swarms: list[SwarmParams],
+    area: ConvexArea,
+    params: AvoidanceParams,
+    *,
+    velocities: list[np.ndarray] | None = None,
+) -> None:
     """Plan every swarm at once and each swarm alone; all velocities finite and within the limit."""
     if velocities is None:
         velocities = [np.zeros_like(p) for p in positions]
     for plan_for in (None, *range(len(swarms))):
-        result = plan_step(positions, velocities, swarms, area, density=UniformDensity(), params=params,
-                           plan_for=None if plan_for is None else [plan_for])
+        result = plan_step(
+            positions,
+            velocities,
+            swarms,
+            area,
+            density=UniformDensity(),
+            params=params,
+            plan_for=None if plan_for is None else [plan_for],
+        )
         for s, vel in enumerate(result.velocities_enu_m_s):
             if vel is None:
                 assert plan_for is not None and s != plan_for
@@ -56,8 +69,12 @@ points_in_square = st.tuples(st.floats(0.0, 10.0), st.floats(0.0, 10.0))
 
 
 @FUZZ
-@given(shared=st.lists(points_in_square, min_size=1, max_size=4, unique=True), params=PARAMS,
-       speed=SPEED, others=st.lists(points_in_square, min_size=0, max_size=3, unique=True))
+@given(
+    shared=st.lists(points_in_square, min_size=1, max_size=4, unique=True),
+    params=PARAMS,
+    speed=SPEED,
+    others=st.lists(points_in_square, min_size=0, max_size=3, unique=True),
+)
 def test_coincident_vehicles_of_different_swarms(shared, params, speed, others) -> None:
     # Swarm A and B each have a vehicle at every shared point: contact, zero distance.
     a = np.array(shared, dtype=float)
@@ -71,13 +88,14 @@ def test_coincident_vehicles_of_different_swarms(shared, params, speed, others) 
 def test_vehicle_on_the_boundary_edge_or_vertex(data, params) -> None:
     where = data.draw(st.sampled_from(["edge", "vertex"]))
     t = data.draw(st.floats(0.0, 10.0))
-    point = {"edge": data.draw(st.sampled_from([[t, 0.0], [10.0, t], [t, 10.0], [0.0, t]])),
-             "vertex": data.draw(st.sampled_from([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]]))}[where]
+    point = {
+        "edge": data.draw(st.sampled_from([[t, 0.0], [10.0, t], [t, 10.0], [0.0, t]])),
+        "vertex": data.draw(st.sampled_from([[0.0, 0.0], [10.0, 0.0], [10.0, 10.0], [0.0, 10.0]])),
+    }[where]
     own = np.array([point, [5.0, 5.0]], dtype=float)
     other = np.array([data.draw(points_in_square)], dtype=float)
     velocity = np.array([[data.draw(st.floats(-1, 1)), data.draw(st.floats(-1, 1))], [0.0, 0.0]])
-    check_step([own, other], [swarm("A"), swarm("B")], SQUARE, params,
-               velocities=[velocity, np.zeros((1, 2))])
+    check_step([own, other], [swarm("A"), swarm("B")], SQUARE, params, velocities=[velocity, np.zeros((1, 2))])
 
 
 @FUZZ
@@ -99,8 +117,14 @@ def test_many_vehicles_in_a_tiny_area(n, side_m, seed, params) -> None:
 
 
 @FUZZ
-@given(length_m=st.floats(10.0, 1000.0), width_m=st.floats(1e-4, 0.05), n=st.integers(1, 6),
-       seed=st.integers(0, 2**16), params=PARAMS, shape=st.sampled_from(["rectangle", "needle"]))
+@given(
+    length_m=st.floats(10.0, 1000.0),
+    width_m=st.floats(1e-4, 0.05),
+    n=st.integers(1, 6),
+    seed=st.integers(0, 2**16),
+    params=PARAMS,
+    shape=st.sampled_from(["rectangle", "needle"]),
+)
 def test_sliver_shaped_area(length_m, width_m, n, seed, params, shape) -> None:
     if shape == "rectangle":
         vertices = [[0.0, 0.0], [length_m, 0.0], [length_m, width_m], [0.0, width_m]]

@@ -69,8 +69,14 @@ def _quad_moments(value_at, poly: np.ndarray, about: np.ndarray, epsrel: float =
     for k in range(4):
         for y0, y1 in zip(ys[:-1], ys[1:]):
             val, _ = integrate.dblquad(
-                f, y0, y1, lambda y: x_range(y)[0], lambda y: x_range(y)[1], args=(k,),
-                epsabs=0.0, epsrel=epsrel,
+                f,
+                y0,
+                y1,
+                lambda y: x_range(y)[0],
+                lambda y: x_range(y)[1],
+                args=(k,),
+                epsabs=0.0,
+                epsrel=epsrel,
             )
             out[k] += val
     return out[0], out[1:3], out[3]
@@ -197,13 +203,31 @@ def test_gaussian_value_at_integrates_like_the_weights():
     [
         (dict(weights=[0.0], means_enu_m=[[0, 0]], covariances_enu_m2=[np.eye(2)]), "weights must be finite and > 0"),
         (dict(weights=[-1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[np.eye(2)]), "weights must be finite and > 0"),
-        (dict(weights=[1.0], means_enu_m=[[0, 0, 0]], covariances_enu_m2=[np.eye(2)]), r"means_enu_m must have shape \(1, 2\)"),
+        (
+            dict(weights=[1.0], means_enu_m=[[0, 0, 0]], covariances_enu_m2=[np.eye(2)]),
+            r"means_enu_m must have shape \(1, 2\)",
+        ),
         (dict(weights=[1.0], means_enu_m=[[np.nan, 0]], covariances_enu_m2=[np.eye(2)]), "means_enu_m must be finite"),
-        (dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[[[1, 2], [2, 1]]]), r"covariances_enu_m2\[0\] is not positive definite"),
-        (dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[[[1, 0], [0, 0]]]), r"covariances_enu_m2\[0\] is not positive definite"),
-        (dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[[[1, 0.5], [0, 1]]]), r"covariances_enu_m2\[0\] is not symmetric"),
-        (dict(weights=[1.0, 1.0], means_enu_m=[[0, 0], [1, 1]], covariances_enu_m2=[np.eye(2)]), r"covariances_enu_m2 must have shape \(2, 2, 2\)"),
-        (dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[np.eye(2)], floor_per_m2=-1.0), "floor_per_m2 must be finite and >= 0"),
+        (
+            dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[[[1, 2], [2, 1]]]),
+            r"covariances_enu_m2\[0\] is not positive definite",
+        ),
+        (
+            dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[[[1, 0], [0, 0]]]),
+            r"covariances_enu_m2\[0\] is not positive definite",
+        ),
+        (
+            dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[[[1, 0.5], [0, 1]]]),
+            r"covariances_enu_m2\[0\] is not symmetric",
+        ),
+        (
+            dict(weights=[1.0, 1.0], means_enu_m=[[0, 0], [1, 1]], covariances_enu_m2=[np.eye(2)]),
+            r"covariances_enu_m2 must have shape \(2, 2, 2\)",
+        ),
+        (
+            dict(weights=[1.0], means_enu_m=[[0, 0]], covariances_enu_m2=[np.eye(2)], floor_per_m2=-1.0),
+            "floor_per_m2 must be finite and >= 0",
+        ),
         (dict(weights=[], means_enu_m=[], covariances_enu_m2=[]), "weights must be a non-empty"),
     ],
 )
@@ -261,7 +285,10 @@ def test_raster_is_zero_outside_its_grid():
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [
-        (dict(origin_enu_m=[0, 0], cell_size_m=1.0, values=[[1.0, -0.5]]), r"values must be >= 0, got -0.5 at row 0, column 1"),
+        (
+            dict(origin_enu_m=[0, 0], cell_size_m=1.0, values=[[1.0, -0.5]]),
+            r"values must be >= 0, got -0.5 at row 0, column 1",
+        ),
         (dict(origin_enu_m=[0, 0], cell_size_m=1.0, values=[[1.0, np.nan]]), "values must be finite"),
         (dict(origin_enu_m=[0, 0], cell_size_m=1.0, values=[1.0, 2.0]), r"values must be a non-empty \(ny, nx\) array"),
         (dict(origin_enu_m=[0, 0], cell_size_m=0.0, values=[[1.0]]), "cell_size_m must be finite and > 0"),

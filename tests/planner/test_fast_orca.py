@@ -49,8 +49,13 @@ def reference(pos, vel, pref, radius, max_speed, nb, *, tau, dt, share, area=Non
         parts, n_hard = [], 0
         if area is not None:
             hard = boundary_halfplanes(
-                pos[i], area.edge_normals, area.edge_offsets, dt_s=dt,
-                max_speed_m_s=float(max_speed[i]), margin_m=margin, return_speed_fraction=fraction,
+                pos[i],
+                area.edge_normals,
+                area.edge_offsets,
+                dt_s=dt,
+                max_speed_m_s=float(max_speed[i]),
+                margin_m=margin,
+                return_speed_fraction=fraction,
             )
             parts.append(hard)
             n_hard = len(hard)
@@ -58,8 +63,15 @@ def reference(pos, vel, pref, radius, max_speed, nb, *, tau, dt, share, area=Non
         row = nb[i, :c]
         parts.append(
             orca_halfplanes(
-                pos[i], vel[i], float(radius[i]), pos[row].reshape(-1, 2), vel[row].reshape(-1, 2),
-                radius[row], tau_s=tau, dt_s=dt, responsibility=share[i, :c],
+                pos[i],
+                vel[i],
+                float(radius[i]),
+                pos[row].reshape(-1, 2),
+                vel[row].reshape(-1, 2),
+                radius[row],
+                tau_s=tau,
+                dt_s=dt,
+                responsibility=share[i, :c],
             )
         )
         res = solve_velocity(HalfPlanes.concatenate(*parts), pref[i], float(max_speed[i]), n_hard=n_hard)
@@ -72,8 +84,17 @@ def fast(
 ) -> FastOrcaResult:
     edges = {} if area is None else {"edge_normals": area.edge_normals, "edge_offsets": area.edge_offsets}
     return orca_velocities_fast(
-        pos, vel, pref_enu_m_s=pref, radius_m=radius, max_speed_m_s=max_speed, neighbours=nb,
-        tau_s=tau, dt_s=dt, responsibility=share, margin_m=margin, return_speed_fraction=fraction,
+        pos,
+        vel,
+        pref_enu_m_s=pref,
+        radius_m=radius,
+        max_speed_m_s=max_speed,
+        neighbours=nb,
+        tau_s=tau,
+        dt_s=dt,
+        responsibility=share,
+        margin_m=margin,
+        return_speed_fraction=fraction,
         **edges,
     )
 
@@ -171,7 +192,12 @@ def test_vehicles_outside_the_area_and_beyond_the_margin_return_as_the_reference
     for margin, fraction in ((0.0, 0.5), (0.3, 0.8)):
         assert_agree(
             (pos, vel, pref, 0.2, rng.uniform(0.0, 1.5, len(pos)), nb),
-            tau=1.0, dt=0.1, share=0.5, area=area, margin=margin, fraction=fraction,
+            tau=1.0,
+            dt=0.1,
+            share=0.5,
+            area=area,
+            margin=margin,
+            fraction=fraction,
         )
 
 

@@ -58,8 +58,9 @@ def _dense_square_scene(seed: int, counts: list[int], *, spacing_m: float, centr
 
 
 def _fast(pos, vel, swarms, area, params, plan_for=None):
-    planner = StepPlanner(swarms, area, density=DENSITY, params=params,
-                          vehicle_counts=[len(p) for p in pos], plan_for=plan_for)
+    planner = StepPlanner(
+        swarms, area, density=DENSITY, params=params, vehicle_counts=[len(p) for p in pos], plan_for=plan_for
+    )
     return planner, planner.step_per_swarm(pos, vel)
 
 
@@ -93,11 +94,11 @@ def _assert_matches(planner: StepPlanner, fast, step, pos, *, atol: float = 1e-9
         if sl is None:
             continue
         for name in ("velocities_enu_m_s", "lp_velocities_enu_m_s", "max_violation_m_s"):
-            np.testing.assert_allclose(getattr(fast, name)[rows], getattr(step, name)[s], atol=atol,
-                                       rtol=0, err_msg=f"{name}[{s}]")
+            np.testing.assert_allclose(
+                getattr(fast, name)[rows], getattr(step, name)[s], atol=atol, rtol=0, err_msg=f"{name}[{s}]"
+            )
         for name in ("infeasible", "safety_limited", "safety_stopped", "sidestepped", "held"):
-            np.testing.assert_array_equal(getattr(fast, name)[rows], getattr(step, name)[s],
-                                          err_msg=f"{name}[{s}]")
+            np.testing.assert_array_equal(getattr(fast, name)[rows], getattr(step, name)[s], err_msg=f"{name}[{s}]")
 
 
 @pytest.mark.parametrize("reference_path", [True, False], ids=["fast", "reference"])
@@ -116,13 +117,18 @@ def test_paper_scene_2x4_equals_plan_step(case: str, reference_path: bool) -> No
 def test_random_scenes_and_settings_equal_plan_step(seed: int) -> None:
     rng = np.random.default_rng(seed)
     counts = [int(c) for c in rng.integers(1, 14, size=int(rng.integers(1, 5)))]
-    pos, vel = _dense_square_scene(seed, counts, spacing_m=float(rng.uniform(0.42, 1.5)),
-                                   centre_m=float(rng.uniform(4.0, 16.0)))
+    pos, vel = _dense_square_scene(
+        seed, counts, spacing_m=float(rng.uniform(0.42, 1.5)), centre_m=float(rng.uniform(4.0, 16.0))
+    )
     vel = [v * float(rng.uniform(0.0, 3.0)) for v in vel]
     swarms = [
-        SwarmParams(name=f"S{k}", radius_m=float(rng.uniform(0.1, 0.22)),
-                    max_speed_m_s=float(rng.uniform(0.5, 2.0)), gain=float(rng.uniform(0.5, 2.0)),
-                    safety_margin_m=float(rng.choice([0.0, 0.01])))
+        SwarmParams(
+            name=f"S{k}",
+            radius_m=float(rng.uniform(0.1, 0.22)),
+            max_speed_m_s=float(rng.uniform(0.5, 2.0)),
+            gain=float(rng.uniform(0.5, 2.0)),
+            safety_margin_m=float(rng.choice([0.0, 0.01])),
+        )
         for k in range(len(counts))
     ]
     params = AvoidanceParams(
@@ -139,8 +145,9 @@ def test_random_scenes_and_settings_equal_plan_step(seed: int) -> None:
     planner, fast = _fast(pos, vel, swarms, SQUARE, params, plan_for)
     assert fast.compiled
     for reference_path in (False, True):
-        step = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params,
-                         plan_for=plan_for, fast=not reference_path)
+        step = plan_step(
+            pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=plan_for, fast=not reference_path
+        )
         _assert_matches(planner, fast, step, pos)
 
 
@@ -167,8 +174,11 @@ def test_dense_10x100_scene_equals_plan_step_with_infeasible_lps_and_the_pass_ac
     pos, vel = _dense_square_scene(3, [100] * 10, spacing_m=0.55, centre_m=10.0)
     area = ConvexArea.from_vertices([(-10, -10), (30, -10), (30, 30), (-10, 30)])
     swarms = _swarms(10)
-    for params in (AvoidanceParams(tau_s=1.0), AvoidanceParams(tau_s=1.0, reference="current"),
-                   AvoidanceParams(tau_s=1.0, mode="paper")):
+    for params in (
+        AvoidanceParams(tau_s=1.0),
+        AvoidanceParams(tau_s=1.0, reference="current"),
+        AvoidanceParams(tau_s=1.0, mode="paper"),
+    ):
         planner, fast = _fast(pos, vel, swarms, area, params)
         step = plan_step(pos, vel, swarms, area, density=DENSITY, params=params)
         _assert_matches(planner, fast, step, pos)
@@ -184,10 +194,15 @@ def _hexagon_scene(seed: int):
     area = ConvexArea.from_vertices(np.column_stack([side_m * np.cos(angles), side_m * np.sin(angles)]))
     swarms = [SwarmParams(f"S{k}", 0.45, 1.0, 1.0) for k in range(3)]
     region = np.asarray(area.vertices_enu_m)
-    starts = sample_starts(run_generator(seed, 0), [region] * 3, swarms, [8] * 3, area,
-                           min_gap_m=clearance_floor_m(swarms, AvoidanceParams()))
+    starts = sample_starts(
+        run_generator(seed, 0),
+        [region] * 3,
+        swarms,
+        [8] * 3,
+        area,
+        min_gap_m=clearance_floor_m(swarms, AvoidanceParams()),
+    )
     return area, swarms, starts
-
 
 
 @pytest.mark.parametrize("scene", ["strip-swap", "hexagon-crowd"])
@@ -196,7 +211,11 @@ def test_deadlock_sidesteps_and_holds_as_plan_step_along_a_flight(scene: str) ->
     # equals plan_step's, the flight fed by plan_step's velocities.
     if scene == "strip-swap":
         area, swarms = STRIP, [SwarmParams("A", 0.2, 1.0, 1.0), SwarmParams("B", 0.2, 1.0, 1.0)]
-        starts, steps, wanted = [np.array([(0.5, 1.0), (3.7, 1.0)]), np.array([(4.3, 1.0), (7.5, 1.0)])], 40, {"sidestepped"}
+        starts, steps, wanted = (
+            [np.array([(0.5, 1.0), (3.7, 1.0)]), np.array([(4.3, 1.0), (7.5, 1.0)])],
+            40,
+            {"sidestepped"},
+        )
     else:
         (area, swarms, starts), steps, wanted = _hexagon_scene(3), 90, {"held"}
     params = AvoidanceParams()
@@ -255,8 +274,11 @@ def test_the_buffers_are_reused_and_inputs_are_checked() -> None:
         StepPlanner(swarms, PENTAGON, density=gaussian, params=AvoidanceParams(), vehicle_counts=[4, 4])
 
 
-@pytest.mark.parametrize("params", [AvoidanceParams(), AvoidanceParams(mode="paper", reference="current"),
-                                    AvoidanceParams(enabled=False)], ids=["safe", "paper-current", "lloyd"])
+@pytest.mark.parametrize(
+    "params",
+    [AvoidanceParams(), AvoidanceParams(mode="paper", reference="current"), AvoidanceParams(enabled=False)],
+    ids=["safe", "paper-current", "lloyd"],
+)
 def test_every_step_of_a_compiled_simulation_is_plan_steps(params: AvoidanceParams) -> None:
     # Along the whole run, to convergence: each step of the compiled loop equals plan_step from
     # the same instant. (Two whole trajectories need not agree: the LP's least-violating fallback
@@ -267,10 +289,14 @@ def test_every_step_of_a_compiled_simulation_is_plan_steps(params: AvoidancePara
     assert run.steps > 50
     for k in range(run.steps):
         pos, vel = run.positions_enu_m[k], run.velocities_enu_m_s[k]
-        step = plan_step([pos[:4], pos[4:]], [vel[:4], vel[4:]], swarms, PENTAGON, density=DENSITY,
-                         params=params)
-        np.testing.assert_allclose(run.velocities_enu_m_s[k + 1], np.concatenate(step.velocities_enu_m_s),
-                                   atol=1e-9, rtol=0, err_msg=f"step {k}")
+        step = plan_step([pos[:4], pos[4:]], [vel[:4], vel[4:]], swarms, PENTAGON, density=DENSITY, params=params)
+        np.testing.assert_allclose(
+            run.velocities_enu_m_s[k + 1],
+            np.concatenate(step.velocities_enu_m_s),
+            atol=1e-9,
+            rtol=0,
+            err_msg=f"step {k}",
+        )
         for name in ("infeasible", "safety_limited", "safety_stopped"):
             np.testing.assert_array_equal(getattr(run, name)[k], np.concatenate(getattr(step, name)))
         costs = [coverage_cost(p, t, DENSITY) for p, t in zip((pos[:4], pos[4:]), step.tessellations)]
@@ -282,8 +308,7 @@ def test_simulate_compiled_and_plan_step_fly_the_same_lloyd_trajectory() -> None
     swarms = _swarms()
     params = AvoidanceParams(enabled=False)
     a = simulate([S1_START, S2_START], swarms, PENTAGON, density=DENSITY, params=params, max_steps=3000)
-    b = simulate([S1_START, S2_START], swarms, PENTAGON, density=DENSITY, params=params, max_steps=3000,
-                 compiled=False)
+    b = simulate([S1_START, S2_START], swarms, PENTAGON, density=DENSITY, params=params, max_steps=3000, compiled=False)
     assert a.converged and b.converged and a.steps == b.steps and a.settle_step == b.settle_step
     np.testing.assert_allclose(a.positions_enu_m, b.positions_enu_m, atol=1e-9, rtol=0)
     np.testing.assert_allclose(a.cost_history, b.cost_history, rtol=1e-9, atol=1e-12)
@@ -326,8 +351,12 @@ def test_lloyd_dead_band_zeroes_the_same_vehicles_in_every_path() -> None:
     off_m = np.linalg.norm(np.asarray(tessellate(pos[0], PENTAGON, DENSITY).centroids_enu_m[0]) - pos[0][0])
     assert 0.1 * band_m < off_m < 0.9 * band_m
     vel = [np.zeros((4, 2)), np.zeros((4, 2))]
-    for params, zeroed in ((AvoidanceParams(), True), (AvoidanceParams(lloyd_deadband=0.0), False),
-                           (AvoidanceParams(mode="paper"), False), (AvoidanceParams(enabled=False), False)):
+    for params, zeroed in (
+        (AvoidanceParams(), True),
+        (AvoidanceParams(lloyd_deadband=0.0), False),
+        (AvoidanceParams(mode="paper"), False),
+        (AvoidanceParams(enabled=False), False),
+    ):
         steps = [plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=params, fast=f) for f in (True, False)]
         steps.append(plan_step_reference(pos, vel, swarms, PENTAGON, density=DENSITY, params=params))
         planner, fast = _fast(pos, vel, swarms, PENTAGON, params)
@@ -339,9 +368,11 @@ def test_lloyd_dead_band_zeroes_the_same_vehicles_in_every_path() -> None:
         _assert_matches(planner, fast, steps[0], pos)
 
 
-@pytest.mark.parametrize("params", [AvoidanceParams(), AvoidanceParams(reference="current", tau_s=1.0),
-                                    AvoidanceParams(mode="paper", boundary=False)],
-                         ids=["safe", "current-tau-1", "paper-no-boundary"])
+@pytest.mark.parametrize(
+    "params",
+    [AvoidanceParams(), AvoidanceParams(reference="current", tau_s=1.0), AvoidanceParams(mode="paper", boundary=False)],
+    ids=["safe", "current-tau-1", "paper-no-boundary"],
+)
 def test_spread_out_and_collinear_scenes_equal_plan_step(params: AvoidanceParams) -> None:
     # The step's cell grids (a third of the neighbour distance for the LPs, about one vehicle a
     # cell for the safety pass): clusters 130 m apart give more cells than vehicles (the

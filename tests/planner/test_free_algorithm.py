@@ -18,9 +18,7 @@ from planner.reference import plan_step_reference
 from planner.sim import simulate
 
 L_SHAPE = [(0, 0), (40, 0), (40, 15), (15, 15), (15, 40), (0, 40)]
-FIELD = FreeSpace.from_vertices(
-    L_SHAPE, holes=[[(22, 4), (30, 4), (30, 10), (22, 10)]], circles=[((7.0, 28.0), 3.0)]
-)
+FIELD = FreeSpace.from_vertices(L_SHAPE, holes=[[(22, 4), (30, 4), (30, 10), (22, 10)]], circles=[((7.0, 28.0), 3.0)])
 SWARMS = [SwarmParams(f"s{k}", 0.5, 2.0, 1.0 + 0.2 * k) for k in range(3)]
 
 
@@ -30,8 +28,13 @@ def starts_3x4() -> list[np.ndarray]:
 
 def fields(step):
     return [
-        step.velocities_enu_m_s, step.lp_velocities_enu_m_s, step.preferred_enu_m_s,
-        step.centroids_enu_m, step.infeasible, step.safety_limited, step.held,
+        step.velocities_enu_m_s,
+        step.lp_velocities_enu_m_s,
+        step.preferred_enu_m_s,
+        step.centroids_enu_m,
+        step.infeasible,
+        step.safety_limited,
+        step.held,
     ]
 
 
@@ -43,7 +46,9 @@ def test_no_free_space_is_exactly_todays_step():
     swarms = SWARMS[:2]
     for fast in (True, False):
         a = plan_step(pos, vel, swarms, area, density=UniformDensity(), params=AvoidanceParams(), fast=fast)
-        b = plan_step(pos, vel, swarms, area, density=UniformDensity(), params=AvoidanceParams(), fast=fast, free_space=None)
+        b = plan_step(
+            pos, vel, swarms, area, density=UniformDensity(), params=AvoidanceParams(), fast=fast, free_space=None
+        )
         for x, y in zip(fields(a), fields(b)):
             for u, w in zip(x, y):
                 np.testing.assert_array_equal(u, w)
@@ -59,7 +64,7 @@ def random_free_scene(rng: np.random.Generator, counts=(3, 2)):
         if region.covers(shapely.Point(p)) and all(np.hypot(*(p - q)) > 1.1 for q in pts):
             pts.append(p)
     bounds = np.cumsum((0,) + tuple(counts))
-    pos = [np.array(pts[bounds[s]:bounds[s + 1]]) for s in range(len(counts))]
+    pos = [np.array(pts[bounds[s] : bounds[s + 1]]) for s in range(len(counts))]
     vel = [rng.uniform(-1, 1, size=(c, 2)) for c in counts]
     return pos, vel
 
@@ -101,7 +106,9 @@ def test_preferred_velocity_goes_around_a_zone_not_through_it():
     # One vehicle south-east of the zone, its target behind it.
     pos = [np.array([(35.0, 2.0)]), np.array([(5.0, 35.0)])]
     vel = [np.zeros((1, 2)), np.zeros((1, 2))]
-    step = plan_step(pos, vel, SWARMS[:2], FIELD.hull_area, density=UniformDensity(), params=AvoidanceParams(), free_space=FIELD)
+    step = plan_step(
+        pos, vel, SWARMS[:2], FIELD.hull_area, density=UniformDensity(), params=AvoidanceParams(), free_space=FIELD
+    )
     w = step.waypoints_enu_m[0][0]
     assert not np.allclose(w, step.centroids_enu_m[0][0])
     u = step.preferred_enu_m_s[0][0]
@@ -113,8 +120,13 @@ def test_three_swarms_on_an_l_with_two_zones_converge_without_collision_or_zone_
     params = AvoidanceParams()
     t0 = time.perf_counter()
     res = simulate(
-        starts_3x4(), SWARMS, FIELD.hull_area, density=UniformDensity(), params=params,
-        max_steps=1000, free_space=FIELD,
+        starts_3x4(),
+        SWARMS,
+        FIELD.hull_area,
+        density=UniformDensity(),
+        params=params,
+        max_steps=1000,
+        free_space=FIELD,
     )
     elapsed = time.perf_counter() - t0
     summary = res.summary()
@@ -134,7 +146,15 @@ def test_start_inside_a_zone_is_refused():
     starts = starts_3x4()
     starts[0][0] = (25.0, 6.0)
     with pytest.raises(FreeSpaceError, match="start 0 .*hole 0"):
-        simulate(starts, SWARMS, FIELD.hull_area, density=UniformDensity(), params=AvoidanceParams(), max_steps=1, free_space=FIELD)
+        simulate(
+            starts,
+            SWARMS,
+            FIELD.hull_area,
+            density=UniformDensity(),
+            params=AvoidanceParams(),
+            max_steps=1,
+            free_space=FIELD,
+        )
 
 
 def test_zone_violations_are_continuous_between_samples():
@@ -162,8 +182,13 @@ def test_paper_example_2_in_the_pentagon_with_a_central_no_fly_disc():
     ]
     swarms = [SwarmParams(f"S{k + 1}", 0.2, 1.0, 1.0) for k in range(2)]
     res = simulate(
-        starts, swarms, pentagon, density=UniformDensity(), params=AvoidanceParams(),
-        max_steps=1500, free_space=free,
+        starts,
+        swarms,
+        pentagon,
+        density=UniformDensity(),
+        params=AvoidanceParams(),
+        max_steps=1500,
+        free_space=free,
     )
     summary = res.summary()
     assert res.converged
@@ -185,9 +210,15 @@ def test_monte_carlo_starts_and_runs_in_the_free_space():
     starts = sample_starts(rng, regions, SWARMS, (4, 4, 4), FIELD.hull_area, free_space=FIELD)
     FIELD.check_starts(np.concatenate(starts), 0.5)
     setup = CampaignSetup(
-        swarms=tuple(SWARMS), vehicle_counts=(4, 4, 4), start_regions_enu_m=regions,
-        area=FIELD.hull_area, density=UniformDensity(), params=AvoidanceParams(), max_steps=1000,
-        baseline=False, free_space=FIELD,
+        swarms=tuple(SWARMS),
+        vehicle_counts=(4, 4, 4),
+        start_regions_enu_m=regions,
+        area=FIELD.hull_area,
+        density=UniformDensity(),
+        params=AvoidanceParams(),
+        max_steps=1000,
+        baseline=False,
+        free_space=FIELD,
     )
     result = run_campaign(setup, runs=2, seed=11)
     assert result.summary["runs_with_collision"] == 0
@@ -198,13 +229,33 @@ def test_monte_carlo_starts_and_runs_in_the_free_space():
 def test_rooms_joined_by_a_passage_too_narrow_for_the_discs_settle_on_their_own_side():
     # F is one piece, F eroded by the discs is two: the mass beyond the 0.8 m passage is out of
     # reach, and the vehicles whose cells reach into it settle at the passage's mouth.
-    outer = [(0, 0), (10, 0), (10, 4.6), (12, 4.6), (12, 0), (22, 0), (22, 10), (12, 10),
-             (12, 5.4), (10, 5.4), (10, 10), (0, 10)]
+    outer = [
+        (0, 0),
+        (10, 0),
+        (10, 4.6),
+        (12, 4.6),
+        (12, 0),
+        (22, 0),
+        (22, 10),
+        (12, 10),
+        (12, 5.4),
+        (10, 5.4),
+        (10, 10),
+        (0, 10),
+    ]
     free = FreeSpace.from_vertices(outer, circles=[((5.0, 5.0), 1.5)])
     assert free.inflated(0.5).geom_type == "MultiPolygon"
     swarms = [SwarmParams(f"s{k}", 0.5, 2.0, 1.0) for k in range(2)]
     starts = [np.array([(1.0 + 1.2 * i, 1.0) for i in range(4)]), np.array([(1.0 + 1.2 * i, 9.0) for i in range(3)])]
-    res = simulate(starts, swarms, free.hull_area, density=UniformDensity(), params=AvoidanceParams(), max_steps=1000, free_space=free)
+    res = simulate(
+        starts,
+        swarms,
+        free.hull_area,
+        density=UniformDensity(),
+        params=AvoidanceParams(),
+        max_steps=1000,
+        free_space=free,
+    )
     summary = res.summary()
     assert res.converged
     assert summary["collisions"] == 0 and summary["zone_violations"] == 0
@@ -219,8 +270,15 @@ def test_a_vehicle_behind_the_corner_of_the_l_flies_around_it_to_its_mass():
     free = FreeSpace.from_vertices(L_SHAPE)
     density = GaussianMixtureDensity([100.0], [[34.0, 7.0]], [[[4.0, 0.0], [0.0, 4.0]]])
     swarm = [SwarmParams("solo", 0.5, 2.0, 1.0)]
-    res = simulate([np.array([(5.0, 35.0)])], swarm, free.hull_area, density=density,
-                   params=AvoidanceParams(), max_steps=1000, free_space=free)
+    res = simulate(
+        [np.array([(5.0, 35.0)])],
+        swarm,
+        free.hull_area,
+        density=density,
+        params=AvoidanceParams(),
+        max_steps=1000,
+        free_space=free,
+    )
     assert res.converged
     assert res.summary()["zone_violations"] == 0
     path = res.positions_enu_m[:, 0]
@@ -262,8 +320,15 @@ def test_final_cost_on_the_l_matches_an_independent_grid_lloyd():
         if region.covers(shapely.Point(p)) and all(np.hypot(*(p - q)) > 1.2 for q in starts):
             starts.append(p)
     starts = np.array(starts)
-    res = simulate([starts], SWARMS[:1], FIELD.hull_area, density=UniformDensity(), params=AvoidanceParams(),
-                   max_steps=2000, free_space=FIELD)
+    res = simulate(
+        [starts],
+        SWARMS[:1],
+        FIELD.hull_area,
+        density=UniformDensity(),
+        params=AvoidanceParams(),
+        max_steps=2000,
+        free_space=FIELD,
+    )
     assert res.converged
     reference = _grid_lloyd_cost(FIELD, starts, clearance_m=0.55)
     assert res.cost_history[-1, 0] == pytest.approx(reference, rel=0.01)
@@ -286,9 +351,15 @@ def test_monte_carlo_on_the_l_with_two_zones_has_no_collision_and_no_zone_violat
 
     whole = np.array([(0.0, 0.0), (40.0, 0.0), (40.0, 40.0), (0.0, 40.0)])
     setup = CampaignSetup(
-        swarms=tuple(SWARMS), vehicle_counts=(4, 4, 4), start_regions_enu_m=(whole, whole, whole),
-        area=FIELD.hull_area, density=UniformDensity(), params=AvoidanceParams(), max_steps=1000,
-        baseline=False, free_space=FIELD,
+        swarms=tuple(SWARMS),
+        vehicle_counts=(4, 4, 4),
+        start_regions_enu_m=(whole, whole, whole),
+        area=FIELD.hull_area,
+        density=UniformDensity(),
+        params=AvoidanceParams(),
+        max_steps=1000,
+        baseline=False,
+        free_space=FIELD,
     )
     summary = run_campaign(setup, runs=L_MC_RUNS, seed=5).summary
     assert summary["runs_with_collision"] == 0

@@ -55,7 +55,8 @@ def test_target_beyond_a_hole_routes_around_the_hole():
 
 def test_random_paths_never_cross_an_inflated_zone():
     free = FreeSpace.from_vertices(
-        L_SHAPE, holes=[[(22, 4), (30, 4), (30, 10), (22, 10)], [(3, 3), (9, 3), (6, 9)]],
+        L_SHAPE,
+        holes=[[(22, 4), (30, 4), (30, 10), (22, 10)], [(3, 3), (9, 3), (6, 9)]],
         circles=[((7.0, 28.0), 3.0)],
     )
     graph = roadmap(free, R)

@@ -43,7 +43,10 @@ def test_circle_polygon_contains_the_disc_within_the_chord_error():
         (dict(outer_enu_m=L_SHAPE, holes=[[(30, 10), (45, 10), (45, 12)]]), ["hole 0", "crosses"]),
         (dict(outer_enu_m=L_SHAPE, holes=[ZONE, [(30, 5), (35, 5), (35, 8)]]), ["hole 0", "hole 1", "overlapping"]),
         (dict(outer_enu_m=L_SHAPE, holes=[[(2, 2), (8, 2), (5, 9), (8, 2.5)]]), ["hole 0", "self-intersecting"]),
-        (dict(outer_enu_m=L_SHAPE, holes=[[(15, 0), (15, 15), (0, 15), (0, 14), (14, 14), (14, 0)]]), ["several pieces"]),
+        (
+            dict(outer_enu_m=L_SHAPE, holes=[[(15, 0), (15, 15), (0, 15), (0, 14), (14, 14), (14, 0)]]),
+            ["several pieces"],
+        ),
         (dict(outer_enu_m=L_SHAPE, circles=[((100.0, 0.0), 1.0)]), ["circle 0", "outside"]),
         (dict(outer_enu_m=L_SHAPE, circles=[((7.0, 7.0), -1.0)]), ["circle 0", "radius"]),
     ],

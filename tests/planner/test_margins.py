@@ -23,11 +23,12 @@ RADIUS_M = 0.3
 
 
 def _head_on(margin_m: float, mode: str = "safe"):
-    swarms = [SwarmParams(name=f"S{k}", radius_m=RADIUS_M, max_speed_m_s=1.0, gain=1.0, safety_margin_m=margin_m)
-              for k in (1, 2)]
+    swarms = [
+        SwarmParams(name=f"S{k}", radius_m=RADIUS_M, max_speed_m_s=1.0, gain=1.0, safety_margin_m=margin_m)
+        for k in (1, 2)
+    ]
     starts = [np.array([[1.0, 5.0]]), np.array([[9.0, 5.2]])]
-    return simulate(starts, swarms, SQUARE, density=UniformDensity(), params=AvoidanceParams(mode=mode),
-                    max_steps=800)
+    return simulate(starts, swarms, SQUARE, density=UniformDensity(), params=AvoidanceParams(mode=mode), max_steps=800)
 
 
 @pytest.mark.parametrize("margin_m", [0.25, 1.0])

@@ -29,8 +29,13 @@ SWARMS = (SwarmParams("S1", 0.2, 1.0, 1.0), SwarmParams("S2", 0.2, 1.0, 1.0))
 
 def _setup(**overrides) -> CampaignSetup:
     base = dict(
-        swarms=SWARMS, vehicle_counts=(4, 4), start_regions_enu_m=REGIONS, area=PENTAGON,
-        density=UniformDensity(), params=AvoidanceParams(), max_steps=15,
+        swarms=SWARMS,
+        vehicle_counts=(4, 4),
+        start_regions_enu_m=REGIONS,
+        area=PENTAGON,
+        density=UniformDensity(),
+        params=AvoidanceParams(),
+        max_steps=15,
     )
     base.update(overrides)
     return CampaignSetup(**base)
@@ -70,8 +75,7 @@ def test_starts_cover_the_region_uniformly_enough() -> None:
 def test_crowded_region_is_a_clear_error_naming_the_swarm() -> None:
     tiny = (np.array([[2.0, 1.0], [2.6, 1.0], [2.6, 1.6], [2.0, 1.6]]), REGIONS[1])
     with pytest.raises(PlannerInputError, match="'S1'"):
-        sample_starts(np.random.default_rng(0), tiny, SWARMS, (9, 1), PENTAGON,
-                      tries_per_vehicle=200, max_attempts=3)
+        sample_starts(np.random.default_rng(0), tiny, SWARMS, (9, 1), PENTAGON, tries_per_vehicle=200, max_attempts=3)
     outside = (np.array([[10.0, 10.0], [11.0, 10.0], [11.0, 11.0]]), REGIONS[1])
     with pytest.raises(PlannerInputError, match="S1"):
         sample_starts(np.random.default_rng(0), outside, SWARMS, (1, 1), PENTAGON)
@@ -94,10 +98,32 @@ def test_a_run_does_not_depend_on_the_order_runs_are_computed() -> None:
 
 def test_campaign_summary_counts_rows() -> None:
     rows = [
-        dict(run=1, collisions=0, min_clearance_m=0.3, min_clearance_sampled_m=0.35, boundary_violations=0,
-             converged=True, steps=100, settle_step=90, infeasible_steps=2, safety_stopped_steps=0, cost_increase=0.1),
-        dict(run=0, collisions=2, min_clearance_m=-0.01, min_clearance_sampled_m=0.01, boundary_violations=1,
-             converged=False, steps=300, settle_step=None, infeasible_steps=0, safety_stopped_steps=4, cost_increase=0.3),
+        dict(
+            run=1,
+            collisions=0,
+            min_clearance_m=0.3,
+            min_clearance_sampled_m=0.35,
+            boundary_violations=0,
+            converged=True,
+            steps=100,
+            settle_step=90,
+            infeasible_steps=2,
+            safety_stopped_steps=0,
+            cost_increase=0.1,
+        ),
+        dict(
+            run=0,
+            collisions=2,
+            min_clearance_m=-0.01,
+            min_clearance_sampled_m=0.01,
+            boundary_violations=1,
+            converged=False,
+            steps=300,
+            settle_step=None,
+            infeasible_steps=0,
+            safety_stopped_steps=4,
+            cost_increase=0.3,
+        ),
     ]
     summary = summarise_runs(rows)
     assert summary["runs"] == 2 and summary["runs_with_collision"] == 1

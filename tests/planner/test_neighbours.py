@@ -139,8 +139,10 @@ def test_a_vehicle_beyond_the_limit_has_a_line_that_permits_the_whole_disc(seed,
     direction = rng.normal(size=2)
     rel = direction / np.linalg.norm(direction) * (limits.neighbour_dist_m + beyond)
     # Reference velocities anywhere within each vehicle's speed limit.
-    vel = [v_max[i] * np.sqrt(rng.uniform()) * np.array([np.cos(a), np.sin(a)])
-           for i, a in enumerate(rng.uniform(0, 2 * np.pi, 2))]
+    vel = [
+        v_max[i] * np.sqrt(rng.uniform()) * np.array([np.cos(a), np.sin(a)])
+        for i, a in enumerate(rng.uniform(0, 2 * np.pi, 2))
+    ]
     line = orca_halfplanes(
         np.zeros(2), vel[0], r[0], rel[None], vel[1][None], r[1], tau_s=tau, dt_s=0.1, responsibility=share
     )
@@ -186,9 +188,17 @@ def test_limited_stage_equals_all_pairs_on_a_dense_scene(reference):
     def run(table):
         share = np.where(swarm_of[np.maximum(table, 0)] == swarm_of[:, None], 0.5, 0.8)
         return orca_velocities_fast(
-            pos, vel_ref, pref_enu_m_s=pref, radius_m=r, max_speed_m_s=v_max, neighbours=table,
-            tau_s=tau, dt_s=dt, responsibility=share,
-            edge_normals=area.edge_normals, edge_offsets=area.edge_offsets,
+            pos,
+            vel_ref,
+            pref_enu_m_s=pref,
+            radius_m=r,
+            max_speed_m_s=v_max,
+            neighbours=table,
+            tau_s=tau,
+            dt_s=dt,
+            responsibility=share,
+            edge_normals=area.edge_normals,
+            edge_offsets=area.edge_offsets,
         )
 
     a, b = run(limited.indices), run(everyone.indices)

@@ -130,7 +130,12 @@ def our_step(rings, pos, vel, pref, radius, max_speed, tau, tau_obst, dt, orders
     out, feasible, lines_all = [], [], []
     for i in range(len(pos)):
         obst = obstacle_halfplanes(
-            pos[i], vel[i], radius, obstacles, tau_obst_s=tau_obst, max_speed_m_s=max_speed,
+            pos[i],
+            vel[i],
+            radius,
+            obstacles,
+            tau_obst_s=tau_obst,
+            max_speed_m_s=max_speed,
             order=None if orders is None else orders[i],
         )
         others = np.array([j for j in range(len(pos)) if j != i])

@@ -38,8 +38,12 @@ def closest_approach_m(rel_pos: np.ndarray, rel_vel: np.ndarray, horizon_s: floa
 def pair_lines(pos_a, vel_a, pos_b, vel_b, *, radius=R, tau=2.0, dt=0.1, share=0.5):
     """A's and B's half-plane for each other (B's from its own point of view)."""
     pos_a, vel_a, pos_b, vel_b = map(np.asarray, (pos_a, vel_a, pos_b, vel_b))
-    line_a = orca_halfplanes(pos_a, vel_a, radius, pos_b[None], vel_b[None], radius, tau_s=tau, dt_s=dt, responsibility=share)
-    line_b = orca_halfplanes(pos_b, vel_b, radius, pos_a[None], vel_a[None], radius, tau_s=tau, dt_s=dt, responsibility=share)
+    line_a = orca_halfplanes(
+        pos_a, vel_a, radius, pos_b[None], vel_b[None], radius, tau_s=tau, dt_s=dt, responsibility=share
+    )
+    line_b = orca_halfplanes(
+        pos_b, vel_b, radius, pos_a[None], vel_a[None], radius, tau_s=tau, dt_s=dt, responsibility=share
+    )
     return line_a, line_b
 
 
@@ -177,7 +181,17 @@ def test_orca_rejects_bad_input_naming_the_argument(kwargs, field):
         "responsibility": 0.5,
     }
     args.update(kwargs)
-    positional = [args.pop(k) for k in ("pos_enu_m", "vel_ref_enu_m_s", "radius_m", "other_pos_enu_m", "other_vel_ref_enu_m_s", "other_radius_m")]
+    positional = [
+        args.pop(k)
+        for k in (
+            "pos_enu_m",
+            "vel_ref_enu_m_s",
+            "radius_m",
+            "other_pos_enu_m",
+            "other_vel_ref_enu_m_s",
+            "other_radius_m",
+        )
+    ]
     with pytest.raises(PlannerInputError, match=field):
         orca_halfplanes(*positional, **args)
 
@@ -293,7 +307,17 @@ def test_batch_construction_equals_one_call_per_agent(seed, n, k_max):
     batch = orca_halfplanes_batch(pos, vel, radii, neighbours, tau_s=1.5, dt_s=0.1, responsibility=share)
     for i in range(n):
         row = neighbours[i][neighbours[i] >= 0]
-        one = orca_halfplanes(pos[i], vel[i], radii[i], pos[row].reshape(-1, 2), vel[row].reshape(-1, 2), radii[row], tau_s=1.5, dt_s=0.1, responsibility=share[i, : len(row)])
+        one = orca_halfplanes(
+            pos[i],
+            vel[i],
+            radii[i],
+            pos[row].reshape(-1, 2),
+            vel[row].reshape(-1, 2),
+            radii[row],
+            tau_s=1.5,
+            dt_s=0.1,
+            responsibility=share[i, : len(row)],
+        )
         mine = batch.for_agent(i)
         assert np.array_equal(mine.points, one.points) and np.array_equal(mine.directions, one.directions)
 
@@ -439,7 +463,13 @@ def test_boundary_margin_that_empties_the_area_is_an_input_error():
     ],
 )
 def test_boundary_rejects_bad_input_naming_the_argument(kwargs, field):
-    args = {"pos_enu_m": [0.0, 0.0], "edge_normals": [[1.0, 0.0]], "edge_offsets": [1.0], "dt_s": 0.1, "max_speed_m_s": 1.0}
+    args = {
+        "pos_enu_m": [0.0, 0.0],
+        "edge_normals": [[1.0, 0.0]],
+        "edge_offsets": [1.0],
+        "dt_s": 0.1,
+        "max_speed_m_s": 1.0,
+    }
     args.update(kwargs)
     with pytest.raises(PlannerInputError, match=field):
         boundary_halfplanes(args.pop("pos_enu_m"), args.pop("edge_normals"), args.pop("edge_offsets"), **args)
@@ -465,7 +495,15 @@ def convex_polygon(draw):
 
 
 @settings(deadline=None, max_examples=150)
-@given(convex_polygon(), st.floats(-1.2, 1.2), st.floats(-1.2, 1.2), st.floats(-3, 3), st.floats(-3, 3), st.just(0.0) | st.floats(0.01, 2.0), st.floats(0.02, 0.5))
+@given(
+    convex_polygon(),
+    st.floats(-1.2, 1.2),
+    st.floats(-1.2, 1.2),
+    st.floats(-3, 3),
+    st.floats(-3, 3),
+    st.just(0.0) | st.floats(0.01, 2.0),
+    st.floats(0.02, 0.5),
+)
 def test_boundary_lines_are_always_feasible_and_never_lose_ground(poly, fx, fy, pe, pn, max_speed, dt):
     normals, offsets = poly
     # A position anywhere from deep inside to outside the polygon.

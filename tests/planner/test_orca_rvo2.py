@@ -71,7 +71,16 @@ def our_step(pos, vel, pref, radii, *, tau, dt, max_speed):
         # RVO2's kd-tree returns neighbours by increasing squared distance (float32).
         others.sort(key=lambda j: float(np.float32(np.sum((pos[j] - pos[i]) ** 2))))
         others = np.array(others, dtype=int).reshape(-1)
-        hp = orca_halfplanes(pos[i], vel[i], radii[i], pos[others].reshape(-1, 2), vel[others].reshape(-1, 2), radii[others], tau_s=tau, dt_s=dt)
+        hp = orca_halfplanes(
+            pos[i],
+            vel[i],
+            radii[i],
+            pos[others].reshape(-1, 2),
+            vel[others].reshape(-1, 2),
+            radii[others],
+            tau_s=tau,
+            dt_s=dt,
+        )
         out.append((hp, solve_velocity(hp, pref[i], max_speed)))
     return np.array([res.velocity_enu_m_s for _, res in out]), out
 
@@ -104,11 +113,9 @@ def compare_step(pos, vel, pref, radii, *, tau, dt, max_speed) -> dict[str, floa
             counts["fallback"] += 1
             gap = res.max_violation_m_s - rvo_violation
             counts["violation_gap"] = max(counts["violation_gap"], abs(gap))
-            assert (
-                rvo_violation - FALLBACK_GAIN_TOL
-                <= res.max_violation_m_s
-                <= rvo_violation + VIOLATION_TOL
-            ), f"agent {i}: worst violation {res.max_violation_m_s} vs RVO2 {rvo_violation}"
+            assert rvo_violation - FALLBACK_GAIN_TOL <= res.max_violation_m_s <= rvo_violation + VIOLATION_TOL, (
+                f"agent {i}: worst violation {res.max_violation_m_s} vs RVO2 {rvo_violation}"
+            )
     return counts
 
 

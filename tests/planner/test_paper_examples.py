@@ -40,9 +40,15 @@ def test_example_1_without_avoidance_the_swarms_end_on_top_of_each_other() -> No
     # The paper's law has no speed limit: a cap that never binds (the largest Lloyd speed here is
     # a few m/s) reproduces the coincidence the paper reports.
     swarms = _paper_swarms(max_speed_m_s=1000.0)
-    res = simulate([S1_START, S2_START], swarms, PENTAGON, density=DENSITY,
-                   params=AvoidanceParams(enabled=False, dt_s=DT_S, tau_s=DT_S), max_steps=3000,
-                   settle_speed_m_s=1e-5)
+    res = simulate(
+        [S1_START, S2_START],
+        swarms,
+        PENTAGON,
+        density=DENSITY,
+        params=AvoidanceParams(enabled=False, dt_s=DT_S, tau_s=DT_S),
+        max_steps=3000,
+        settle_speed_m_s=1e-5,
+    )
     assert res.converged
     assert np.linalg.norm(res.velocities_enu_m_s[1:], axis=2).max() < 1000.0  # never binds
     s1, s2 = res.swarm_positions(0), res.swarm_positions(1)
@@ -53,8 +59,14 @@ def test_example_1_without_avoidance_the_swarms_end_on_top_of_each_other() -> No
 
 def _example_2(mode: str):
     swarms = _paper_swarms()
-    return simulate([S1_START, S2_START], swarms, PENTAGON, density=DENSITY,
-                    params=AvoidanceParams(mode=mode, dt_s=DT_S, tau_s=DT_S), max_steps=3000)
+    return simulate(
+        [S1_START, S2_START],
+        swarms,
+        PENTAGON,
+        density=DENSITY,
+        params=AvoidanceParams(mode=mode, dt_s=DT_S, tau_s=DT_S),
+        max_steps=3000,
+    )
 
 
 def test_example_2_with_avoidance_no_collision_and_both_swarms_settle() -> None:
@@ -86,9 +98,14 @@ def test_example_2_paper_literal_touches_only_between_the_sampled_instants() -> 
 
 def _paper_campaign(runs: int, mode: str):
     setup = CampaignSetup(
-        swarms=_paper_swarms(), vehicle_counts=(4, 4), start_regions_enu_m=PAPER_REGIONS,
-        area=PENTAGON, density=DENSITY, params=AvoidanceParams(mode=mode, dt_s=DT_S, tau_s=DT_S),
-        max_steps=1500, baseline=False,
+        swarms=_paper_swarms(),
+        vehicle_counts=(4, 4),
+        start_regions_enu_m=PAPER_REGIONS,
+        area=PENTAGON,
+        density=DENSITY,
+        params=AvoidanceParams(mode=mode, dt_s=DT_S, tau_s=DT_S),
+        max_steps=1500,
+        baseline=False,
     )
     return run_campaign(setup, runs=runs, seed=2024)
 
@@ -110,9 +127,14 @@ def test_paper_monte_carlo_100_runs() -> None:
 @pytest.mark.slow
 def test_three_swarms_of_ten_in_the_corners_100_runs_without_collision() -> None:
     setup = CampaignSetup(
-        swarms=_paper_swarms(n=3), vehicle_counts=(10, 10, 10), start_regions_enu_m=CORNER_REGIONS,
-        area=PENTAGON, density=DENSITY, params=AvoidanceParams(dt_s=DT_S, tau_s=DT_S),
-        max_steps=1500, baseline=False,
+        swarms=_paper_swarms(n=3),
+        vehicle_counts=(10, 10, 10),
+        start_regions_enu_m=CORNER_REGIONS,
+        area=PENTAGON,
+        density=DENSITY,
+        params=AvoidanceParams(dt_s=DT_S, tau_s=DT_S),
+        max_steps=1500,
+        baseline=False,
     )
     summary = run_campaign(setup, runs=100, seed=2024).summary
     assert summary["runs_with_collision"] == 0 and summary["min_clearance_m"] >= 0.0

@@ -149,9 +149,7 @@ def test_candidate_pairs_hold_every_pair_that_can_touch(seed: int, n: int, speed
     within = np.hypot(*(pos[b] - pos[a]).T) < bound
     assert set(zip(a[within].tolist(), b[within].tolist())) <= got
     assert set(unsafe_pairs(pos, vel, radii, dt_s=DT_S)) <= got
-    _assert_same_pass(
-        safety_pass(pos, vel, radii, dt_s=DT_S), safety_pass(pos, vel, radii, dt_s=DT_S, pairs="all")
-    )
+    _assert_same_pass(safety_pass(pos, vel, radii, dt_s=DT_S), safety_pass(pos, vel, radii, dt_s=DT_S, pairs="all"))
 
 
 def test_unknown_pairs_mode_is_rejected() -> None:

@@ -17,8 +17,14 @@ SQUARE = ConvexArea.from_vertices([(0, 0), (4, 0), (4, 4), (0, 4)])
 DENSITY = UniformDensity()
 
 SUMMARY_KEYS = {
-    "min_clearance_m", "min_clearance_sampled_m", "collisions", "boundary_violations",
-    "converged", "steps", "infeasible_steps", "swarms",
+    "min_clearance_m",
+    "min_clearance_sampled_m",
+    "collisions",
+    "boundary_violations",
+    "converged",
+    "steps",
+    "infeasible_steps",
+    "swarms",
 }
 SWARM_KEYS = {"final_cost", "final_positions_enu_m", "max_centroid_distance_m"}
 
@@ -42,8 +48,16 @@ def test_trajectory_follows_x_plus_v_dt_exactly() -> None:
 def test_single_swarm_settles_on_a_centroidal_configuration_and_stops() -> None:
     swarms = [SwarmParams("A", 0.1, 1.0, 1.0)]
     starts = [np.array([[0.5, 0.5], [1.0, 0.6], [0.6, 1.2], [1.5, 1.4]])]
-    res = simulate(starts, swarms, SQUARE, density=DENSITY, params=AvoidanceParams(), max_steps=3000,
-                   settle_speed_m_s=1e-3, settle_window_steps=5)
+    res = simulate(
+        starts,
+        swarms,
+        SQUARE,
+        density=DENSITY,
+        params=AvoidanceParams(),
+        max_steps=3000,
+        settle_speed_m_s=1e-3,
+        settle_window_steps=5,
+    )
     assert res.converged and res.steps < 3000
     summary = res.summary()
     # Stopped moving where Lloyd's law stops: at the centroids, within its dead band (1.5 % of
@@ -73,15 +87,22 @@ def test_summary_has_every_key_and_is_strict_json() -> None:
 
 def test_zero_steps_is_the_start() -> None:
     swarms = [SwarmParams("A", 0.2, 1.0, 1.0)]
-    res = simulate([np.array([[1.0, 1.0], [2.0, 2.0]])], swarms, SQUARE, density=DENSITY,
-                   params=AvoidanceParams(), max_steps=0)
+    res = simulate(
+        [np.array([[1.0, 1.0], [2.0, 2.0]])], swarms, SQUARE, density=DENSITY, params=AvoidanceParams(), max_steps=0
+    )
     assert res.steps == 0 and res.summary()["min_clearance_m"] == pytest.approx(np.sqrt(2) - 0.4)
 
 
 def test_bad_starts_are_rejected() -> None:
     swarms = [SwarmParams("A", 0.2, 1.0, 1.0), SwarmParams("A", 0.2, 1.0, 1.0)]
     with pytest.raises(PlannerInputError, match="unique"):
-        simulate([np.zeros((1, 2)) + 1, np.zeros((1, 2)) + 2], swarms, SQUARE, density=DENSITY,
-                 params=AvoidanceParams(), max_steps=1)
+        simulate(
+            [np.zeros((1, 2)) + 1, np.zeros((1, 2)) + 2],
+            swarms,
+            SQUARE,
+            density=DENSITY,
+            params=AvoidanceParams(),
+            max_steps=1,
+        )
     with pytest.raises(PlannerInputError, match="starts"):
         simulate([np.zeros((1, 3))], swarms[:1], SQUARE, density=DENSITY, params=AvoidanceParams(), max_steps=1)

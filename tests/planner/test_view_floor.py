@@ -125,7 +125,7 @@ PARAMS = AvoidanceParams(tau_s=1.0, dt_s=0.1, min_clearance_m=0.05)
 def _split(flat) -> list[np.ndarray]:
     bounds = np.concatenate([[0], np.cumsum(COUNTS)])
     arr = np.asarray(flat, dtype=float)
-    return [arr[bounds[s]:bounds[s + 1]] for s in range(len(COUNTS))]
+    return [arr[bounds[s] : bounds[s + 1]] for s in range(len(COUNTS))]
 
 
 def _step_clearance(pos: np.ndarray, vel: np.ndarray, radii: np.ndarray, dt_s: float) -> np.ndarray:
@@ -152,8 +152,15 @@ def test_run98_step277_floor_holds_between_views_of_different_gains(field) -> No
     radii = np.ones(len(pos))
     floor = clearance_floor_m(SWARMS, PARAMS)
     assert floor == 0.05
-    step = plan_step(_split(pos), _split(VELOCITIES_ENU_M_S), SWARMS, area, density=UniformDensity(),
-                     params=PARAMS, free_space=free_space)
+    step = plan_step(
+        _split(pos),
+        _split(VELOCITIES_ENU_M_S),
+        SWARMS,
+        area,
+        density=UniformDensity(),
+        params=PARAMS,
+        free_space=free_space,
+    )
     flown = np.concatenate(step.velocities_enu_m_s)
     # north[2] (6) and corner[2] (9) start 0.0518 m apart; before the fix they flew to 0.0157 m.
     assert unsafe_pairs(pos, flown, radii, dt_s=PARAMS.dt_s, min_clearance_m=floor) == []
@@ -162,11 +169,27 @@ def test_run98_step277_floor_holds_between_views_of_different_gains(field) -> No
     assert gap_6_9 >= floor - TOL_M
     # Every swarm's own planner (plan_for=[s], as in flight) commands what the joint step does,
     # and the reference path agrees.
-    ref = plan_step(_split(pos), _split(VELOCITIES_ENU_M_S), SWARMS, area, density=UniformDensity(),
-                    params=PARAMS, free_space=free_space, fast=False)
+    ref = plan_step(
+        _split(pos),
+        _split(VELOCITIES_ENU_M_S),
+        SWARMS,
+        area,
+        density=UniformDensity(),
+        params=PARAMS,
+        free_space=free_space,
+        fast=False,
+    )
     for s in range(len(SWARMS)):
-        own = plan_step(_split(pos), _split(VELOCITIES_ENU_M_S), SWARMS, area,
-                        density=UniformDensity(), params=PARAMS, free_space=free_space, plan_for=[s])
+        own = plan_step(
+            _split(pos),
+            _split(VELOCITIES_ENU_M_S),
+            SWARMS,
+            area,
+            density=UniformDensity(),
+            params=PARAMS,
+            free_space=free_space,
+            plan_for=[s],
+        )
         np.testing.assert_array_equal(own.velocities_enu_m_s[s], step.velocities_enu_m_s[s])
         np.testing.assert_allclose(ref.velocities_enu_m_s[s], step.velocities_enu_m_s[s], atol=1e-9, rtol=0)
 
@@ -191,10 +214,12 @@ def _scene(seed: int, n: int, radius_m: float, floor_m: float, speed_m_s: float)
         p = rng.uniform(0.0, box, 2)
         if all(np.linalg.norm(p - q) >= 2.0 * radius_m for q in pos):  # some inside the floor
             pos.append(p)
+
     def vel() -> np.ndarray:
         angle = rng.uniform(0.0, 2.0 * np.pi, n)
         speed = speed_m_s * np.sqrt(rng.uniform(0.0, 1.0, n))
         return np.column_stack([speed * np.cos(angle), speed * np.sin(angle)])
+
     return np.array(pos), vel, rng
 
 
@@ -218,8 +243,7 @@ def test_independent_planners_keep_the_floor_whatever_they_estimate(
     for g in range(n_groups):
         estimate = draw()
         res = safety_pass(pos, estimate, radii, dt_s=0.1, min_clearance_m=floor_m, groups=groups)
-        ref = safety_pass(pos, estimate, radii, dt_s=0.1, min_clearance_m=floor_m, groups=groups,
-                          pairs="all")
+        ref = safety_pass(pos, estimate, radii, dt_s=0.1, min_clearance_m=floor_m, groups=groups, pairs="all")
         np.testing.assert_array_equal(res.velocities_enu_m_s, ref.velocities_enu_m_s)
         flown[groups == g] = res.velocities_enu_m_s[groups == g]
     _check_floor_kept(pos, flown, radii, floor_m, 0.1)

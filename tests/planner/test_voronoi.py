@@ -438,9 +438,7 @@ def scenes(draw):
     if draw(st.booleans()):
         area = PENTAGON
     else:
-        pts = draw(
-            st.lists(st.tuples(st.integers(0, 800), st.integers(0, 800)), min_size=3, max_size=8)
-        )
+        pts = draw(st.lists(st.tuples(st.integers(0, 800), st.integers(0, 800)), min_size=3, max_size=8))
         hull = shapely.MultiPoint(np.array(pts, dtype=float) / 100.0).convex_hull
         if hull.geom_type != "Polygon" or hull.area < 0.5:
             area = PENTAGON

@@ -79,8 +79,12 @@ def test_every_kernel_keeps_its_machine_code_on_disk() -> None:
     import planner.fast_orca
     import planner.neighbours
 
-    kernels = [(m.__name__, name, obj) for m in (planner.fast_orca, planner.neighbours)
-               for name, obj in vars(m).items() if isinstance(obj, CPUDispatcher)]
+    kernels = [
+        (m.__name__, name, obj)
+        for m in (planner.fast_orca, planner.neighbours)
+        for name, obj in vars(m).items()
+        if isinstance(obj, CPUDispatcher)
+    ]
     assert kernels
     # numba's on-disk cache (`cache=True`): a FunctionCache; without it, a NullCache.
     assert [f"{m}.{n}" for m, n, k in kernels if type(k._cache).__name__ == "NullCache"] == []
@@ -101,8 +105,15 @@ def test_timing_scene_has_the_mission_size_inside_the_area_and_is_repeatable() -
     again = timing_scene(PENTAGON, [4, 10, 1])
     assert all(np.array_equal(a, b) for a, b in zip(scene, again))
     swarms = tuple(SwarmParams(f"S{k}", 2.0, 3.0, 1.0) for k in range(3))
-    step = plan_step(scene, [np.zeros_like(p) for p in scene], swarms, PENTAGON, density=UniformDensity(),
-                     params=AvoidanceParams(tau_s=1.0), plan_for=[1])
+    step = plan_step(
+        scene,
+        [np.zeros_like(p) for p in scene],
+        swarms,
+        PENTAGON,
+        density=UniformDensity(),
+        params=AvoidanceParams(tau_s=1.0),
+        plan_for=[1],
+    )
     assert step.velocities_enu_m_s[1].shape == (10, 2)
     with pytest.raises(PlannerInputError):
         timing_scene(PENTAGON, [3, 0])

@@ -15,7 +15,8 @@ from pathlib import Path
 import pytest
 
 from bridge.apps.autopilot_faults import write_case_mission
-from bridge.apps.demo import Backend, read_ground_truth
+from bridge.apps.demo import Backend
+from bridge.apps.flown import read_ground_truth
 from bridge.mission import load_and_resolve
 
 mavsdk = pytest.importorskip("mavsdk")
@@ -58,10 +59,20 @@ def test_mavproxy_sees_every_px4_vehicle_on_the_watch_port(px4_pair) -> None:
     expected = [f"Detected vehicle {v.system_id}:1" for v in plan.vehicles]
     # MAVProxy unbuffered, and its pipe read raw: lines a buffered readline() leaves behind are
     # ones the selector never announces (likely how a CI run missed "Detected vehicle 2:1").
-    proc = subprocess.Popen([exe, f"--master=udpin:127.0.0.1:{WATCH_PORT}", "--non-interactive",
-                             f"--state-basedir={tmp_path}", "--default-modules="],
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                            cwd=tmp_path, env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [
+            exe,
+            f"--master=udpin:127.0.0.1:{WATCH_PORT}",
+            "--non-interactive",
+            f"--state-basedir={tmp_path}",
+            "--default-modules=",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        stdin=subprocess.DEVNULL,
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     output = b""
 
     def seen() -> list[str]:

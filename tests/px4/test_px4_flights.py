@@ -31,8 +31,13 @@ def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
     out = tmp_path / "demo"
 
     def fly() -> subprocess.CompletedProcess[str]:
-        return subprocess.run([*SWARMCOVER, "demo", "--autopilot", "px4", "--out", str(out), "--no-live",
-                               "--timeout", "420"], cwd=REPO, capture_output=True, text=True, timeout=600)
+        return subprocess.run(
+            [*SWARMCOVER, "demo", "--autopilot", "px4", "--out", str(out), "--no-live", "--timeout", "420"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
 
     proc = fly()
     if proc.returncode != 0 and PLANNER_TOO_SLOW in proc.stderr + proc.stdout:
@@ -79,7 +84,8 @@ def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path)
 
 def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path) -> None:
     from bridge.apps.autopilot_faults import write_case_mission
-    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.apps.demo import Backend
+    from bridge.apps.flown import read_ground_truth
     from bridge.mission import load_and_resolve
 
     key = tmp_path / "key.hex"
@@ -92,8 +98,13 @@ def test_signing_required_on_px4_stops_before_arming_and_says_why(tmp_path: Path
     backend = Backend(plan, "px4", tmp_path).start()
     try:
         t0 = time.monotonic()
-        proc = subprocess.run([*SWARMCOVER, "fly", str(mission), "--swarm", "S1", "--no-live"], cwd=REPO,
-                              capture_output=True, text=True, timeout=120)
+        proc = subprocess.run(
+            [*SWARMCOVER, "fly", str(mission), "--swarm", "S1", "--no-live"],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         took_s = time.monotonic() - t0
     finally:
         backend.stop()
@@ -110,8 +121,13 @@ def test_px4_instances_end_with_their_parent(tmp_path: Path, how: signal.Signals
     from bridge.apps.autopilot_faults import write_case_mission
 
     mission = write_case_mission("orphans", tmp_path)
-    proc = subprocess.Popen([*SWARMCOVER, "sitl", str(mission), "--autopilot", "px4"], cwd=REPO,
-                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    proc = subprocess.Popen(
+        [*SWARMCOVER, "sitl", str(mission), "--autopilot", "px4"],
+        cwd=REPO,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
     try:
         assert proc.stdout is not None
         deadline = time.monotonic() + 90.0
@@ -154,7 +170,8 @@ def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
     expire into holds, so PX4 brakes to a hover instead of flying on at the last velocity."""
 
     from bridge.apps.autopilot_faults import write_case_mission
-    from bridge.apps.demo import Backend, read_ground_truth
+    from bridge.apps.demo import Backend
+    from bridge.apps.flown import read_ground_truth
     from bridge.flight.controller import FlightSettings, SwarmFlight, swarm_mission_from_plan
     from bridge.mission import load_and_resolve
     from bridge.procs import popen_child
@@ -165,10 +182,16 @@ def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
     other = None
     try:
         truth_t0_s = backend.truth_t0_s
-        other = popen_child([*SWARMCOVER, "fly", str(mission), "--swarm", "S2", "--duration", "16", "--no-live"],
-                            stdout=subprocess.DEVNULL, stderr=(tmp_path / "s2.log").open("wb"))
-        flight = SwarmFlight(swarm_mission_from_plan(plan, "S1"), duration_s=12.0,
-                             settings=FlightSettings(stall_step_at_s=PX4_STALL_AT_S, stall_for_s=PX4_STALL_FOR_S))
+        other = popen_child(
+            [*SWARMCOVER, "fly", str(mission), "--swarm", "S2", "--duration", "16", "--no-live"],
+            stdout=subprocess.DEVNULL,
+            stderr=(tmp_path / "s2.log").open("wb"),
+        )
+        flight = SwarmFlight(
+            swarm_mission_from_plan(plan, "S1"),
+            duration_s=12.0,
+            settings=FlightSettings(stall_step_at_s=PX4_STALL_AT_S, stall_for_s=PX4_STALL_FOR_S),
+        )
         report = flight.run()
         other.wait(timeout=90)
     finally:
@@ -177,6 +200,14 @@ def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
         backend.stop()
     assert report.outcome == "duration reached", report.outcome
     truth = read_ground_truth(tmp_path / "truth.csv", plan)
-    check_stalled_planner_held(report, plan, truth, truth_t0_s=truth_t0_s, period_s=flight.period_s,
-                               stall_for_s=PX4_STALL_FOR_S, brake_s=PX4_BRAKE_S,
-                               hover_wander_m_s=PX4_HOVER_WANDER_M_S, resumes=True)
+    check_stalled_planner_held(
+        report,
+        plan,
+        truth,
+        truth_t0_s=truth_t0_s,
+        period_s=flight.period_s,
+        stall_for_s=PX4_STALL_FOR_S,
+        brake_s=PX4_BRAKE_S,
+        hover_wander_m_s=PX4_HOVER_WANDER_M_S,
+        resumes=True,
+    )

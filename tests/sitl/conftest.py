@@ -22,8 +22,12 @@ from sitl.simulator import SimulatorHandle
 HOME = GeodeticPoint(47.397742, 8.545594, 488.0)
 #: Quick takeoffs and landings so the flight tests stay short (PX4 parameter overrides).
 FAST_PARAMS = {
-    "MIS_TAKEOFF_ALT": 1.5, "MPC_TKO_SPEED": 3.0, "MPC_LAND_SPEED": 1.5, "MPC_Z_VEL_MAX_DN": 3.0,
-    "COM_DISARM_LAND": 0.5, "RTL_RETURN_ALT": 2.0,
+    "MIS_TAKEOFF_ALT": 1.5,
+    "MPC_TKO_SPEED": 3.0,
+    "MPC_LAND_SPEED": 1.5,
+    "MPC_Z_VEL_MAX_DN": 3.0,
+    "COM_DISARM_LAND": 0.5,
+    "RTL_RETURN_ALT": 2.0,
 }
 #: PX4 type_mask for a velocity-only setpoint (ignore position, acceleration, yaw rate).
 VELOCITY_ONLY_MASK = 0b0000_1101_1100_0111
@@ -70,25 +74,27 @@ class Client:
         self.received.extend(got)
         return got
 
-    def wait_for(self, msg_type: str, timeout_s: float = 3.0,
-                 predicate: Callable[[mavlink2.MAVLink_message], bool] | None = None):
+    def wait_for(
+        self, msg_type: str, timeout_s: float = 3.0, predicate: Callable[[mavlink2.MAVLink_message], bool] | None = None
+    ):
         """The first message of `msg_type` (matching `predicate`) within `timeout_s`, or None.
 
         Messages after the match in the same batch are kept for the next call."""
+
         def match(msg: mavlink2.MAVLink_message) -> bool:
             return msg.get_type() == msg_type and (predicate is None or predicate(msg))
 
         backlog, self._backlog = self._backlog, []
         for i, msg in enumerate(backlog):
             if match(msg):
-                self._backlog = backlog[i + 1:]
+                self._backlog = backlog[i + 1 :]
                 return msg
         end = time.monotonic() + timeout_s
         while time.monotonic() < end:
             batch = [m for _, m in self._pump(0.05)]
             for i, msg in enumerate(batch):
                 if match(msg):
-                    self._backlog = batch[i + 1:]
+                    self._backlog = batch[i + 1 :]
                     return msg
         return None
 
@@ -106,12 +112,30 @@ class Client:
 
     def velocity(self, vn: float, ve: float, vd: float, *, target: int = 1) -> None:
         self.last_setpoint_sent_s = time.monotonic()
-        self.send(mavlink2.MAVLink_set_position_target_local_ned_message(
-            0, target, 1, mavlink2.MAV_FRAME_LOCAL_NED, VELOCITY_ONLY_MASK,
-            0.0, 0.0, 0.0, vn, ve, vd, 0.0, 0.0, 0.0, 0.0, 0.0))
+        self.send(
+            mavlink2.MAVLink_set_position_target_local_ned_message(
+                0,
+                target,
+                1,
+                mavlink2.MAV_FRAME_LOCAL_NED,
+                VELOCITY_ONLY_MASK,
+                0.0,
+                0.0,
+                0.0,
+                vn,
+                ve,
+                vd,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            )
+        )
 
-    def stream_velocity(self, vn: float, ve: float, vd: float, duration_s: float,
-                        *, rate_hz: float = 20.0, target: int = 1) -> None:
+    def stream_velocity(
+        self, vn: float, ve: float, vd: float, duration_s: float, *, rate_hz: float = 20.0, target: int = 1
+    ) -> None:
         end = time.monotonic() + duration_s
         while time.monotonic() < end:
             self.velocity(vn, ve, vd, target=target)
@@ -124,8 +148,9 @@ class Client:
         return self.command(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0, target=target)
 
     def takeoff(self, target: int = 1):
-        return self.command(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan,
-                            math.nan, target=target)
+        return self.command(
+            mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan, target=target
+        )
 
 
 def wait_until(predicate: Callable[[], bool], timeout_s: float, poll_s: float = 0.02) -> bool:
@@ -142,13 +167,24 @@ def sim_factory(free_udp_base_port) -> Iterator[Callable[..., tuple[SimulatorHan
     """`sim, clients = sim_factory(n, faults=..., **manifest_fields)`: started, stopped after."""
     started: list[tuple[SimulatorHandle, list[Client]]] = []
 
-    def make(count: int = 1, *, faults: Faults | None = None, spacing_m: float = 5.0,
-             gcs: bool = False, params: dict[str, float] | None = None,
-             **fields) -> tuple[SimulatorHandle, list[Client]]:
+    def make(
+        count: int = 1,
+        *,
+        faults: Faults | None = None,
+        spacing_m: float = 5.0,
+        gcs: bool = False,
+        params: dict[str, float] | None = None,
+        **fields,
+    ) -> tuple[SimulatorHandle, list[Client]]:
         base = free_udp_base_port(count + 1)
         manifest: Manifest = manifest_for_count(
-            count, HOME, spacing_m=spacing_m, base_port=base, faults=faults,
-            params=FAST_PARAMS if params is None else params)
+            count,
+            HOME,
+            spacing_m=spacing_m,
+            base_port=base,
+            faults=faults,
+            params=FAST_PARAMS if params is None else params,
+        )
         manifest = replace(manifest, gcs_port=base + count if gcs else None, **fields)
         clients = [Client(base + i) for i in range(count)]
         handle = SimulatorHandle(manifest).start()

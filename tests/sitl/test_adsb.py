@@ -28,8 +28,12 @@ def test_each_vehicle_reports_the_others_within_range_only(sim_factory) -> None:
     assert r.altitude == round(t2.alt_amsl_m * 1000)
     assert r.altitude_type == mavlink2.ADSB_ALTITUDE_TYPE_GEOMETRIC
     assert r.callsign == "V2"
-    for flag in (mavlink2.ADSB_FLAGS_VALID_COORDS, mavlink2.ADSB_FLAGS_VALID_ALTITUDE,
-                 mavlink2.ADSB_FLAGS_VALID_VELOCITY, mavlink2.ADSB_FLAGS_SIMULATED):
+    for flag in (
+        mavlink2.ADSB_FLAGS_VALID_COORDS,
+        mavlink2.ADSB_FLAGS_VALID_ALTITUDE,
+        mavlink2.ADSB_FLAGS_VALID_VELOCITY,
+        mavlink2.ADSB_FLAGS_SIMULATED,
+    ):
         assert r.flags & flag
     # About rate_hz reports per neighbour per second.
     assert 4 <= len(reports) <= 6
@@ -39,9 +43,13 @@ def test_adsb_noise_and_loss_are_measured(sim_factory) -> None:
     from tests.sitl.conftest import HOME
 
     sigma, loss, rate = 2.0, 0.4, 25.0
-    sim, clients = sim_factory(2, spacing_m=10.0,
-                               adsb=AdsbConfig(range_m=100.0, rate_hz=rate, pos_noise_m=sigma, loss=loss),
-                               telemetry_rate_hz=25.0, physics_rate_hz=50.0)
+    sim, clients = sim_factory(
+        2,
+        spacing_m=10.0,
+        adsb=AdsbConfig(range_m=100.0, rate_hz=rate, pos_noise_m=sigma, loss=loss),
+        telemetry_rate_hz=25.0,
+        physics_rate_hz=50.0,
+    )
     seconds = 2.0
     reports = _reports(clients[0], seconds)
     expected = rate * seconds

@@ -56,7 +56,8 @@ def test_loss_in_observed_by_ping_replies_matches_the_setting(sim_factory) -> No
 def _one_way_delays_s(sim, got) -> list[float]:
     return [
         t_rx - (sim.start_monotonic_s + m.time_boot_ms / 1000.0)
-        for t_rx, m in got if m.get_type() == "LOCAL_POSITION_NED"
+        for t_rx, m in got
+        if m.get_type() == "LOCAL_POSITION_NED"
     ]
 
 
@@ -125,8 +126,7 @@ def test_silent_vehicle_sends_nothing_but_still_obeys(sim_factory) -> None:
     assert c.pump(0.7)
     assert wait_until(lambda: sim.truth(1).time_s > 0.85, 1.0)
     c.pump(0.05)
-    c.send(mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0,
-                                                 1, 0, 0, 0, 0, 0, 0))
+    c.send(mavlink2.MAVLink_command_long_message(1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0))
     assert c.pump(0.5) == []
     assert wait_until(lambda: sim.truth(1).armed, 0.5)
 

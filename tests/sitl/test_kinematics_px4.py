@@ -52,8 +52,9 @@ def test_horizontal_acceleration_never_exceeds_the_tilt_limit() -> None:
 
 def test_loop_state_is_reset_on_the_ground() -> None:
     p = KinematicParams()
-    s = VehicleState(pos_ned_m=(0.0, 0.0, -0.05), vel_ned_m_s=(0.0, 0.0, 0.5), landed=False,
-                     vel_int_ned_m_s2=(0.3, 0.0, 0.2))
+    s = VehicleState(
+        pos_ned_m=(0.0, 0.0, -0.05), vel_ned_m_s=(0.0, 0.0, 0.5), landed=False, vel_int_ned_m_s2=(0.3, 0.0, 0.2)
+    )
     s = _fly(s, Command(Behaviour.LAND, pos_ned_m=(0.0, 0.0, 0.0)), 2.0, p)[-1]
     assert s.landed and s.vel_int_ned_m_s2 == (0.0, 0.0, 0.0) and s.acc_cmd_ned_m_s2 == (0.0, 0.0, 0.0)
 
@@ -61,17 +62,28 @@ def test_loop_state_is_reset_on_the_ground() -> None:
 def test_a_manifest_with_a_lag_or_an_accel_limit_and_no_model_gets_first_order() -> None:
     home = {"lat_deg": 47.4, "lon_deg": 8.5, "alt_amsl_m": 488.0}
     base = {"system_id": 1, "port": 14540, "home": home}
-    models = [manifest_from_dict({"vehicles": [dict(base, **extra)]}).vehicles[0].velocity_model
-              for extra in ({}, {"lag_tau_s": 0.3}, {"accel_limit_m_s2": 2.0},
-                            {"lag_tau_s": 0.3, "velocity_model": "px4"})]
+    models = [
+        manifest_from_dict({"vehicles": [dict(base, **extra)]}).vehicles[0].velocity_model
+        for extra in ({}, {"lag_tau_s": 0.3}, {"accel_limit_m_s2": 2.0}, {"lag_tau_s": 0.3, "velocity_model": "px4"})
+    ]
     assert models == ["px4", "first_order", "first_order", "px4"]
 
 
-@pytest.mark.parametrize(("ob_loss", "rc_loss", "expected"), (
-    (0, 2, px4.RTL),  # PX4's defaults without RC: Return (measured on PX4 v1.17)
-    (0, 1, px4.HOLD), (1, 3, px4.LAND), (2, 0, px4.HOLD), (0, 6, None),
-    (3, 1, px4.RTL), (4, 2, px4.LAND), (5, 2, px4.HOLD), (6, 2, None), (7, 2, None),
-))
+@pytest.mark.parametrize(
+    ("ob_loss", "rc_loss", "expected"),
+    (
+        (0, 2, px4.RTL),  # PX4's defaults without RC: Return (measured on PX4 v1.17)
+        (0, 1, px4.HOLD),
+        (1, 3, px4.LAND),
+        (2, 0, px4.HOLD),
+        (0, 6, None),
+        (3, 1, px4.RTL),
+        (4, 2, px4.LAND),
+        (5, 2, px4.HOLD),
+        (6, 2, None),
+        (7, 2, None),
+    ),
+)
 def test_offboard_loss_mode_follows_com_obl_rc_act_then_nav_rcl_act(ob_loss, rc_loss, expected) -> None:
     assert offboard_loss_mode(ob_loss, rc_loss) == expected
 
@@ -79,15 +91,18 @@ def test_offboard_loss_mode_follows_com_obl_rc_act_then_nav_rcl_act(ob_loss, rc_
 PX4_RTL = {"RTL_RETURN_ALT": 10.0, "RTL_CONE_ANG": 45, "NAV_ACC_RAD": 2.0, "RTL_MIN_DIST": 10.0}
 
 
-@pytest.mark.parametrize(("dist_m", "height_m", "params", "want_m"), (
-    (1.0, 0.5, PX4_RTL, 2.0),                            # inside NAV_ACC_RAD: twice the distance
-    (3.0, 1.0, PX4_RTL, 4.0),                            # the cone's 3 m, raised to 2 NAV_ACC_RAD
-    (6.6, 3.0, PX4_RTL, 6.6),                            # on the 45-degree cone: d / tan(45)
-    (6.6, 8.0, PX4_RTL, 8.0),                            # never below the current height
-    (12.0, 3.0, PX4_RTL, 10.0),                          # beyond RTL_MIN_DIST: RTL_RETURN_ALT
-    (12.0, 15.0, PX4_RTL, 15.0),                         # above it already: kept
-    (5.0, 1.0, {**PX4_RTL, "RTL_CONE_ANG": 30}, 5.0 / math.tan(math.radians(30.0))),  # narrower: steeper
-    (5.0, 1.0, {**PX4_RTL, "RTL_CONE_ANG": 0}, 10.0),  # cone off: always RTL_RETURN_ALT
-))
+@pytest.mark.parametrize(
+    ("dist_m", "height_m", "params", "want_m"),
+    (
+        (1.0, 0.5, PX4_RTL, 2.0),  # inside NAV_ACC_RAD: twice the distance
+        (3.0, 1.0, PX4_RTL, 4.0),  # the cone's 3 m, raised to 2 NAV_ACC_RAD
+        (6.6, 3.0, PX4_RTL, 6.6),  # on the 45-degree cone: d / tan(45)
+        (6.6, 8.0, PX4_RTL, 8.0),  # never below the current height
+        (12.0, 3.0, PX4_RTL, 10.0),  # beyond RTL_MIN_DIST: RTL_RETURN_ALT
+        (12.0, 15.0, PX4_RTL, 15.0),  # above it already: kept
+        (5.0, 1.0, {**PX4_RTL, "RTL_CONE_ANG": 30}, 5.0 / math.tan(math.radians(30.0))),  # narrower: steeper
+        (5.0, 1.0, {**PX4_RTL, "RTL_CONE_ANG": 0}, 10.0),  # cone off: always RTL_RETURN_ALT
+    ),
+)
 def test_rtl_return_altitude_is_px4s(dist_m, height_m, params, want_m) -> None:
     assert rtl_return_alt_m(dist_m, height_m, params) == pytest.approx(want_m)

@@ -30,8 +30,13 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 def _vehicle(system_id: int = 1, port: int = 14540, **extra) -> dict:
-    return {"name": f"v{system_id}", "system_id": system_id, "port": port,
-            "home": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_amsl_m": 400.0}, **extra}
+    return {
+        "name": f"v{system_id}",
+        "system_id": system_id,
+        "port": port,
+        "home": {"lat_deg": 47.0, "lon_deg": 8.0, "alt_amsl_m": 400.0},
+        **extra,
+    }
 
 
 def test_manifest_round_trips_through_json(tmp_path: Path) -> None:
@@ -118,9 +123,14 @@ def test_cli_subprocess_runs_a_manifest_until_sigterm(tmp_path: Path, free_udp_b
     client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     client.bind(("127.0.0.1", base + 1))
     client.settimeout(5.0)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl", "--manifest", str(path)], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sitl", "--manifest", str(path)],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
     try:
         lines = [proc.stdout.readline() for _ in range(3)]
         assert f"system_id=1 sends_to=udp:127.0.0.1:{base} " in lines[0]
@@ -142,8 +152,21 @@ def test_cli_subprocess_runs_a_manifest_until_sigterm(tmp_path: Path, free_udp_b
     assert proc.returncode == 0, err
     assert "sitl: stopped" in out
     rows = list(csv.DictReader(truth_csv.open()))
-    assert rows and set(rows[0]) == {"time_s", "system_id", "lat_deg", "lon_deg", "alt_amsl_m", "north_m",
-                                     "east_m", "down_m", "vn_m_s", "ve_m_s", "vd_m_s", "mode", "armed"}
+    assert rows and set(rows[0]) == {
+        "time_s",
+        "system_id",
+        "lat_deg",
+        "lon_deg",
+        "alt_amsl_m",
+        "north_m",
+        "east_m",
+        "down_m",
+        "vn_m_s",
+        "ve_m_s",
+        "vd_m_s",
+        "mode",
+        "armed",
+    }
     assert {r["system_id"] for r in rows} == {"1", "2"}
     assert rows[-1]["mode"] == "AUTO.LOITER" and rows[-1]["armed"] == "0"
 

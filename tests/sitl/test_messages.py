@@ -32,8 +32,11 @@ def test_heartbeat_encodes_px4_custom_mode_and_armed_flag() -> None:
 
 def test_global_position_int_scalings() -> None:
     p = GeodeticPoint(-33.8688197, 151.2092955, 58.25)
-    g = _round_trip(messages.global_position_int(
-        1234, point=p, home_alt_amsl_m=50.0, vel_ned_m_s=(1.234, -0.5, 0.25), yaw_rad=-math.pi / 2))
+    g = _round_trip(
+        messages.global_position_int(
+            1234, point=p, home_alt_amsl_m=50.0, vel_ned_m_s=(1.234, -0.5, 0.25), yaw_rad=-math.pi / 2
+        )
+    )
     assert (g.lat, g.lon) == (-338688197, 1512092955)
     assert g.alt == 58250 and g.relative_alt == 8250
     assert (g.vx, g.vy, g.vz) == (123, -50, 25)

@@ -113,8 +113,11 @@ def test_position_setpoints_then_com_obl_rc_act_land(sim_factory) -> None:
     target = (1.5, -1.0, -2.0)
 
     def send_target() -> None:
-        c.send(mavlink2.MAVLink_set_position_target_local_ned_message(
-            0, 1, 1, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, *target, 0, 0, 0, 0, 0, 0, 0, 0))
+        c.send(
+            mavlink2.MAVLink_set_position_target_local_ned_message(
+                0, 1, 1, mavlink2.MAV_FRAME_LOCAL_NED, POSITION_ONLY_MASK, *target, 0, 0, 0, 0, 0, 0, 0, 0
+            )
+        )
 
     end = time.monotonic() + 1.1
     while time.monotonic() < end:
@@ -147,9 +150,13 @@ def test_arming_denied_by_refuse_arm_fault_and_prearm_bit_cleared(sim_factory) -
 def test_healthy_vehicle_reports_prearm_and_sensors_ok(sim_factory) -> None:
     sim, (c,) = sim_factory()
     status = c.wait_for("SYS_STATUS")
-    for bit in (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO, mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
-                mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG, mavlink2.MAV_SYS_STATUS_SENSOR_GPS,
-                mavlink2.MAV_SYS_STATUS_PREARM_CHECK):
+    for bit in (
+        mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO,
+        mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL,
+        mavlink2.MAV_SYS_STATUS_SENSOR_3D_MAG,
+        mavlink2.MAV_SYS_STATUS_SENSOR_GPS,
+        mavlink2.MAV_SYS_STATUS_PREARM_CHECK,
+    ):
         assert status.onboard_control_sensors_present & bit
         assert status.onboard_control_sensors_health & bit
 
@@ -231,9 +238,11 @@ def test_garbage_and_unknown_messages_do_not_break_the_vehicle(sim_factory) -> N
     c.send(mavlink2.MAVLink_debug_message(0, 1, 2.0))
     assert wait_until(lambda: sim.link(1).counters.bad_messages_in >= 1, 1.0)
     # A handler that raises (latitude 214 degrees fails validation) is logged; the loop goes on.
-    c.send(mavlink2.MAVLink_set_position_target_global_int_message(
-        0, 1, 1, mavlink2.MAV_FRAME_GLOBAL_INT, POSITION_ONLY_MASK, 2_140_000_000, 0, 10.0,
-        0, 0, 0, 0, 0, 0, 0, 0))
+    c.send(
+        mavlink2.MAVLink_set_position_target_global_int_message(
+            0, 1, 1, mavlink2.MAV_FRAME_GLOBAL_INT, POSITION_ONLY_MASK, 2_140_000_000, 0, 10.0, 0, 0, 0, 0, 0, 0, 0, 0
+        )
+    )
     assert wait_until(lambda: sim.vehicle(1).events.handler_errors == 1, 1.0)
     assert c.arm().result == ACCEPTED
     assert "DEBUG" in sim.vehicle(1)._warned

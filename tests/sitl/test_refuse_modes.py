@@ -47,14 +47,16 @@ def test_mode_commands_are_denied_after_the_time_and_the_mode_stays(sim_factory)
         assert sim.truth(1).mode == "OFFBOARD"
     # COMMAND_INT DO_SET_MODE: the same.
     c.velocity(0.0, 0.0, 0.0)
-    c.send(mavlink2.MAVLink_command_int_message(1, 1, 0, mavlink2.MAV_CMD_DO_SET_MODE, 0, 0,
-                                                CUSTOM, float(AUTO), float(LOITER), 0.0, 0, 0, 0.0))
+    c.send(
+        mavlink2.MAVLink_command_int_message(
+            1, 1, 0, mavlink2.MAV_CMD_DO_SET_MODE, 0, 0, CUSTOM, float(AUTO), float(LOITER), 0.0, 0, 0, 0.0
+        )
+    )
     ack = c.wait_for("COMMAND_ACK", 2.0, lambda m: m.command == mavlink2.MAV_CMD_DO_SET_MODE)
     assert ack is not None and ack.result == mavlink2.MAV_RESULT_DENIED
     # The SET_MODE message (no ACK): the mode stays, the refusal is counted.
     before = sim.vehicle(1).events.modes_refused
-    c.send(mavlink2.MAVLink_set_mode_message(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                                             _custom_mode(AUTO, LOITER)))
+    c.send(mavlink2.MAVLink_set_mode_message(1, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, _custom_mode(AUTO, LOITER)))
     c.stream_velocity(0.0, 0.0, 0.0, 0.3)
     assert sim.vehicle(1).events.modes_refused == before + 1
     assert sim.truth(1).mode == "OFFBOARD"

@@ -59,8 +59,13 @@ def test_the_truth_misses_the_setpoint_by_the_error_and_the_estimate_tracks_it()
 
 
 def test_on_the_ground_the_estimate_has_no_error() -> None:
-    config = VehicleConfig(name="v", system_id=1, port=14540, home=GeodeticPoint(52.0, 13.0, 40.0),
-                           faults=Faults(vel_estimate_error_m_s=0.5))
+    config = VehicleConfig(
+        name="v",
+        system_id=1,
+        port=14540,
+        home=GeodeticPoint(52.0, 13.0, 40.0),
+        faults=Faults(vel_estimate_error_m_s=0.5),
+    )
     v = SimVehicle(config, rng=np.random.default_rng(0), telemetry_rate_hz=10.0)
     for k in range(200):
         v.physics(k * DT_S, DT_S)

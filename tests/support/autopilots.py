@@ -36,8 +36,9 @@ def require_ardupilot() -> ArduPilotInstall:
     except ArduPilotNotFoundError as exc:
         if os.environ.get("CI", "").lower() == "true":
             pytest.fail(f"CI=true but no ArduCopter SITL: {exc}")
-        pytest.skip(f"no ArduCopter SITL found ({exc.reason.split(';')[0]}); to run these tests, "
-                    f"{HOW_TO_GET_ARDUPILOT}")
+        pytest.skip(
+            f"no ArduCopter SITL found ({exc.reason.split(';')[0]}); to run these tests, {HOW_TO_GET_ARDUPILOT}"
+        )
 
 
 def processes_of(binary: Path, *, since_s: float) -> list[psutil.Process]:

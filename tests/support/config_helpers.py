@@ -21,12 +21,18 @@ def paper_mission() -> dict[str, Any]:
             "control": {"dt_s": 0.1, "tau_s": 0.1, "avoidance": True},
             "swarms": [
                 {
-                    "name": "S1", "radius_m": 0.2, "max_speed_m_s": 1.0, "gain": 1.0,
+                    "name": "S1",
+                    "radius_m": 0.2,
+                    "max_speed_m_s": 1.0,
+                    "gain": 1.0,
                     "vehicles": [{"start_enu_m": p} for p in ([2, 1], [2, 1.5], [2.5, 1], [2.5, 1.5])],
                     "start_region_enu_m": [[1.5, 0.5], [3.5, 0.5], [3.5, 2.5], [1.5, 2.5]],
                 },
                 {
-                    "name": "S2", "radius_m": 0.2, "max_speed_m_s": 1.0, "gain": 1.0,
+                    "name": "S2",
+                    "radius_m": 0.2,
+                    "max_speed_m_s": 1.0,
+                    "gain": 1.0,
                     "vehicles": [{"start_enu_m": p} for p in ([5, 6], [5, 6.5], [5.5, 6], [5.5, 6.5])],
                     "start_region_enu_m": [[4.5, 5.5], [6.0, 5.5], [6.0, 6.5], [4.5, 6.5]],
                 },

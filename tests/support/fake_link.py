@@ -86,8 +86,13 @@ WAIT_POLL_S = 0.05
 #: Telemetry rates, Hz (each a divisor of PHYSICS_HZ): what PX4 sends once the bridge asked.
 TELEMETRY_HZ = {"heartbeat": 1, "local": 10, "global": 10, "sys_status": 2, "gps": 2, "ext_state": 2, "home": 1}
 #: Sensors a healthy vehicle reports present, enabled and healthy.
-SENSORS = int(SysStatusSensor.GYRO_3D | SysStatusSensor.ACCEL_3D | SysStatusSensor.MAG_3D
-              | SysStatusSensor.ABSOLUTE_PRESSURE | SysStatusSensor.GPS)
+SENSORS = int(
+    SysStatusSensor.GYRO_3D
+    | SysStatusSensor.ACCEL_3D
+    | SysStatusSensor.MAG_3D
+    | SysStatusSensor.ABSOLUTE_PRESSURE
+    | SysStatusSensor.GPS
+)
 #: COM_OBL_RC_ACT -> the mode the offboard-loss failsafe switches to (PX4's values).
 OFFBOARD_LOSS_MODES = {3: RTL, 4: LAND, 5: HOLD}
 #: Above home by more than this the vehicle is in the air (EXTENDED_SYS_STATE), m.
@@ -117,9 +122,11 @@ class FakeClock:
 
     def every(self, period_s: float, callback: Callable[[], None], *, start_s: float | None = None) -> None:
         """Call `callback()` every `period_s` from `start_s` (default: now) on."""
+
         def tick(t_s: float) -> None:
             callback()
             self.at(t_s + period_s, lambda: tick(t_s + period_s))
+
         first_s = self._now_s if start_s is None else start_s
         self.at(first_s, lambda: tick(first_s))
 
@@ -185,16 +192,28 @@ def command_kind(cmd: CommandLong) -> str:
     if cmd.command == MavCmd.DO_SET_MODE:
         mode = Px4Mode(int(p[1]), int(p[2]) if int(p[1]) == Px4MainMode.AUTO else 0)
         return {OFFBOARD: "offboard", HOLD: "hold", LAND: "mode land", RTL: "return"}.get(mode, f"mode {mode.name}")
-    return {MavCmd.NAV_TAKEOFF: "takeoff", MavCmd.NAV_LAND: "land", MavCmd.NAV_RETURN_TO_LAUNCH: "return",
-            MavCmd.SET_MESSAGE_INTERVAL: "set_message_interval", MavCmd.REQUEST_MESSAGE: "request_message",
-            MavCmd.RUN_PREARM_CHECKS: "run_prearm_checks"}.get(cmd.command, cmd.command.name)
+    return {
+        MavCmd.NAV_TAKEOFF: "takeoff",
+        MavCmd.NAV_LAND: "land",
+        MavCmd.NAV_RETURN_TO_LAUNCH: "return",
+        MavCmd.SET_MESSAGE_INTERVAL: "set_message_interval",
+        MavCmd.REQUEST_MESSAGE: "request_message",
+        MavCmd.RUN_PREARM_CHECKS: "run_prearm_checks",
+    }.get(cmd.command, cmd.command.name)
 
 
 class FakeVehicle:
     """A scripted PX4 multirotor on a fake clock (see the module docstring)."""
 
-    def __init__(self, system_id: int, *, home_enu_m: Iterable[float], frame: MissionFrame, clock: FakeClock,
-                 response_s: float = 0.2) -> None:
+    def __init__(
+        self,
+        system_id: int,
+        *,
+        home_enu_m: Iterable[float],
+        frame: MissionFrame,
+        clock: FakeClock,
+        response_s: float = 0.2,
+    ) -> None:
         self.system_id = system_id
         self.clock = clock
         self.mission_frame = frame
@@ -231,8 +250,9 @@ class FakeVehicle:
         if deaf:
             self.deaf.append((from_s, until_s))
 
-    def refuse(self, kind: str, result: MavResult = MavResult.DENIED, *, from_s: float = -math.inf,
-               times: int | None = None) -> None:
+    def refuse(
+        self, kind: str, result: MavResult = MavResult.DENIED, *, from_s: float = -math.inf, times: int | None = None
+    ) -> None:
         """Answer commands of `kind` (see `command_kind`) with `result` from `from_s` on."""
         self.refusals.append(Refusal(kind, result, from_s, times))
 
@@ -265,9 +285,15 @@ class FakeVehicle:
 
     def heartbeat(self) -> Heartbeat:
         base = int(MavModeFlag.CUSTOM_MODE_ENABLED) | (int(MavModeFlag.SAFETY_ARMED) if self.armed else 0)
-        return Heartbeat(system_id=self.system_id, component_id=1, autopilot=int(MavAutopilot.PX4),
-                         vehicle_type=int(MavType.QUADROTOR), base_mode=base,
-                         custom_mode=encode_custom_mode(self.mode), system_status=4 if self.armed else 3)
+        return Heartbeat(
+            system_id=self.system_id,
+            component_id=1,
+            autopilot=int(MavAutopilot.PX4),
+            vehicle_type=int(MavType.QUADROTOR),
+            base_mode=base,
+            custom_mode=encode_custom_mode(self.mode),
+            system_status=4 if self.armed else 3,
+        )
 
     def telemetry(self, key: str, t_s: float) -> Any:
         pos, vel = self.pos_ned_m, self.vel_ned_m_s
@@ -275,18 +301,26 @@ class FakeVehicle:
         if key == "heartbeat":
             return self.heartbeat()
         if key == "local":
-            return LocalPosition(time_boot_s=boot_s, pos_ned_m=tuple(float(x) for x in pos),
-                                 vel_ned_m_s=tuple(float(x) for x in vel))
+            return LocalPosition(
+                time_boot_s=boot_s, pos_ned_m=tuple(float(x) for x in pos), vel_ned_m_s=tuple(float(x) for x in vel)
+            )
         if key == "global":
             enu = self.frame.local_ned_to_mission_enu(pos)
             lat, lon, alt = (float(x) for x in self.mission_frame.enu_to_geodetic(enu))
-            return GlobalPosition(time_boot_s=boot_s, lat_deg=lat, lon_deg=lon, alt_amsl_m=alt,
-                                  relative_alt_m=self.alt_m, vel_ned_m_s=tuple(float(x) for x in vel),
-                                  heading_deg=None)
+            return GlobalPosition(
+                time_boot_s=boot_s,
+                lat_deg=lat,
+                lon_deg=lon,
+                alt_amsl_m=alt,
+                relative_alt_m=self.alt_m,
+                vel_ned_m_s=tuple(float(x) for x in vel),
+                heading_deg=None,
+            )
         if key == "sys_status":
             health = SENSORS | (int(SysStatusSensor.PREARM_CHECK) if self.prearm_ok else 0)
-            return SysStatus(sensors_present=SENSORS, sensors_enabled=SENSORS, sensors_health=health,
-                             battery_remaining_pct=90)
+            return SysStatus(
+                sensors_present=SENSORS, sensors_enabled=SENSORS, sensors_health=health, battery_remaining_pct=90
+            )
         if key == "gps":
             return GpsRaw(fix_type=GpsFixType.FIX_3D, satellites_visible=14)
         if key == "ext_state":
@@ -402,8 +436,16 @@ class StreamChange:
 class FakeLink:
     """What `SwarmFlight` calls on a `bridge.mavlink.link.VehicleLink`, backed by a `FakeVehicle`."""
 
-    def __init__(self, name: str, url: str, *, system_id: int, vehicle: FakeVehicle | None, clock: FakeClock,
-                 component_id: int = 1) -> None:
+    def __init__(
+        self,
+        name: str,
+        url: str,
+        *,
+        system_id: int,
+        vehicle: FakeVehicle | None,
+        clock: FakeClock,
+        component_id: int = 1,
+    ) -> None:
         self.name = name
         self.url = url
         self.system_id = system_id
@@ -491,6 +533,7 @@ class FakeLink:
         def there() -> bool:
             got = self.latest(key)
             return got is not None and (newer_than_s is None or got.received_s > newer_than_s)
+
         try:
             self.wait_until(there, what=key, timeout_s=timeout_s)
         except LinkTimeoutError:
@@ -521,15 +564,24 @@ class FakeLink:
             self.stats.first_setpoint_s = now_s
         self.stats.last_setpoint_s = now_s
 
-    def set_stream_setpoint(self, setpoint: PositionTargetLocalNed | None, *, expires_s: float | None = None,
-                            hold: Callable[[], PositionTargetLocalNed] | None = None,
-                            telemetry_s: float | None = None, step_s: float | None = None) -> None:
+    def set_stream_setpoint(
+        self,
+        setpoint: PositionTargetLocalNed | None,
+        *,
+        expires_s: float | None = None,
+        hold: Callable[[], PositionTargetLocalNed] | None = None,
+        telemetry_s: float | None = None,
+        step_s: float | None = None,
+    ) -> None:
         with self._lock:
             now_s = self._advance()  # the old setpoint flew until now
             self._slot.set(setpoint, expires_s=expires_s, hold=hold, telemetry_s=telemetry_s, step_s=step_s)
             entry = self._slot.entry
-            self.stream_changes.append(StreamChange(now_s, None, None) if entry is None else StreamChange(
-                now_s, (entry.setpoint.vx, entry.setpoint.vy, entry.setpoint.vz), entry.expires_s))
+            self.stream_changes.append(
+                StreamChange(now_s, None, None)
+                if entry is None
+                else StreamChange(now_s, (entry.setpoint.vx, entry.setpoint.vy, entry.setpoint.vz), entry.expires_s)
+            )
 
     @property
     def stream_setpoint(self) -> PositionTargetLocalNed | None:
@@ -563,8 +615,9 @@ class FakeLink:
                 self.vehicle.answer(cmd, now_s)
             self.sent_commands.append(SentCommand(now_s, command_kind(cmd), None, checked=False))
 
-    def command(self, cmd: CommandLong, *, timeout_s: float = 1.0, retries: int = 3,
-                what: str | None = None) -> CommandAck:
+    def command(
+        self, cmd: CommandLong, *, timeout_s: float = 1.0, retries: int = 3, what: str | None = None
+    ) -> CommandAck:
         """Send `cmd`; the ack when the vehicle's downlink carries it back, else every attempt's
         timeout passes on the fake clock and LinkTimeoutError is raised, as the real link does."""
         label = what or cmd.command.name
@@ -585,8 +638,9 @@ class FakeLink:
         record.result = "timeout"
         raise LinkTimeoutError(f"COMMAND_ACK of {label} from {self.name}", timeout_s * (retries + 1))
 
-    def command_checked(self, cmd: CommandLong, *, timeout_s: float = 1.0, retries: int = 3,
-                        what: str | None = None) -> CommandAck:
+    def command_checked(
+        self, cmd: CommandLong, *, timeout_s: float = 1.0, retries: int = 3, what: str | None = None
+    ) -> CommandAck:
         ack = self.command(cmd, timeout_s=timeout_s, retries=retries, what=what)
         for _ in range(retries):
             if ack.result != MavResult.TEMPORARILY_REJECTED:
@@ -599,8 +653,9 @@ class FakeLink:
             raise CommandRejectedError(self.name, what or cmd.command.name, ack.result_name)
         return ack
 
-    def param_set(self, name: str, value: float, *, param_type: codecs.MavParamType, timeout_s: float = 1.0,
-                  retries: int = 3) -> float:
+    def param_set(
+        self, name: str, value: float, *, param_type: codecs.MavParamType, timeout_s: float = 1.0, retries: int = 3
+    ) -> float:
         for attempt in range(retries + 1):
             if attempt:
                 self.stats.command_retries += 1
@@ -639,13 +694,19 @@ class FakeFleet:
     """Every link made, by name."""
 
     @classmethod
-    def for_mission(cls, mission: Any, clock: FakeClock, *, starts_enu_m: dict[str, Iterable[float]],
-                    response_s: float = 0.2) -> FakeFleet:
+    def for_mission(
+        cls, mission: Any, clock: FakeClock, *, starts_enu_m: dict[str, Iterable[float]], response_s: float = 0.2
+    ) -> FakeFleet:
         """A vehicle for each own vehicle of `mission` (a `SwarmMission`), parked at its start."""
         fleet = cls(clock)
         for target in mission.own_vehicles:
-            fleet.vehicles[target.system_id] = FakeVehicle(target.system_id, home_enu_m=starts_enu_m[target.name],
-                                                           frame=mission.frame, clock=clock, response_s=response_s)
+            fleet.vehicles[target.system_id] = FakeVehicle(
+                target.system_id,
+                home_enu_m=starts_enu_m[target.name],
+                frame=mission.frame,
+                clock=clock,
+                response_s=response_s,
+            )
         return fleet
 
     def __call__(self, name: str, url: str, *, system_id: int, clock: Callable[[], float], **_: Any) -> FakeLink:

@@ -9,9 +9,18 @@ from typing import Any
 import numpy as np
 
 
-def check_stalled_planner_held(report: Any, plan: Any, truth: dict[str, Any], *, truth_t0_s: float,
-                               period_s: float, stall_for_s: float, brake_s: float, hover_wander_m_s: float,
-                               resumes: bool) -> None:
+def check_stalled_planner_held(
+    report: Any,
+    plan: Any,
+    truth: dict[str, Any],
+    *,
+    truth_t0_s: float,
+    period_s: float,
+    stall_for_s: float,
+    brake_s: float,
+    hover_wander_m_s: float,
+    resumes: bool,
+) -> None:
     """S1 flew before the stall; from `brake_s` after its last setpoint expired until the stall
     ends its true horizontal speed stays under `hover_wander_m_s` (held); with `resumes`, it
     flies again after; every airborne pair keeps the clearance floor; the expiries were counted."""
@@ -30,8 +39,11 @@ def check_stalled_planner_held(report: Any, plan: Any, truth: dict[str, Any], *,
         return float(speed[window].max())
 
     life_s = report.setpoint_life_s
-    profile = " ".join(f"{tk - stall_s:+.1f}:{v:.2f}" for tk, v in zip(t, speed)
-                       if -1.0 <= tk - stall_s <= stall_for_s + 1.0 and int(round(tk * 10)) % 2 == 0)
+    profile = " ".join(
+        f"{tk - stall_s:+.1f}:{v:.2f}"
+        for tk, v in zip(t, speed)
+        if -1.0 <= tk - stall_s <= stall_for_s + 1.0 and int(round(tk * 10)) % 2 == 0
+    )
     print("S1 true speed around the stall (s from it: m/s):", profile)
     assert max_speed(stall_s - 1.0, stall_s) > 1.0, profile  # flying before the stall
     held_from_s = stall_s + life_s + period_s + brake_s

@@ -134,12 +134,27 @@ class Chromium:
         self.work_dir.mkdir(parents=True, exist_ok=True)
         log = (self.work_dir / "chromium.log").open("wb")
         self.process = subprocess.Popen(
-            [self.executable, "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-             "--no-first-run", "--no-default-browser-check", "--disable-extensions", "--mute-audio",
-             f"--remote-debugging-port={self.port}", "--remote-allow-origins=*",
-             f"--user-data-dir={self.work_dir / 'profile'}", f"--window-size={self.size[0]},{self.size[1]}",
-             "about:blank"],
-            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True)
+            [
+                self.executable,
+                "--headless=new",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-dev-shm-usage",
+                "--no-first-run",
+                "--no-default-browser-check",
+                "--disable-extensions",
+                "--mute-audio",
+                f"--remote-debugging-port={self.port}",
+                "--remote-allow-origins=*",
+                f"--user-data-dir={self.work_dir / 'profile'}",
+                f"--window-size={self.size[0]},{self.size[1]}",
+                "about:blank",
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            stdin=subprocess.DEVNULL,
+            start_new_session=True,
+        )
         log.close()
         deadline_s = time.monotonic() + 30.0
         while True:
@@ -150,8 +165,10 @@ class Chromium:
             except OSError:
                 if self.process.poll() is not None or time.monotonic() > deadline_s:
                     self.__exit__()
-                    raise AssertionError(f"chromium did not open its DevTools port: "
-                                         f"{(self.work_dir / 'chromium.log').read_text(errors='replace')[-2000:]}")
+                    raise AssertionError(
+                        f"chromium did not open its DevTools port: "
+                        f"{(self.work_dir / 'chromium.log').read_text(errors='replace')[-2000:]}"
+                    )
                 time.sleep(0.2)
 
     def page(self) -> CdpPage:

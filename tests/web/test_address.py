@@ -27,15 +27,18 @@ def _root_logger_kept() -> Iterator[None]:
     root.setLevel(level)
 
 
-@pytest.mark.parametrize(("text", "host", "port"), [
-    ("8080", "127.0.0.1", 8080),
-    (":8080", "127.0.0.1", 8080),
-    ("127.0.0.1:8081", "127.0.0.1", 8081),
-    ("0.0.0.0:80", "0.0.0.0", 80),
-    ("[::1]:8080", "::1", 8080),
-    ("localhost:9000", "localhost", 9000),
-    ("ops-laptop.local:8080", "ops-laptop.local", 8080),
-])
+@pytest.mark.parametrize(
+    ("text", "host", "port"),
+    [
+        ("8080", "127.0.0.1", 8080),
+        (":8080", "127.0.0.1", 8080),
+        ("127.0.0.1:8081", "127.0.0.1", 8081),
+        ("0.0.0.0:80", "0.0.0.0", 80),
+        ("[::1]:8080", "::1", 8080),
+        ("localhost:9000", "localhost", 9000),
+        ("ops-laptop.local:8080", "ops-laptop.local", 8080),
+    ],
+)
 def test_web_address_defaults_to_loopback_and_takes_a_named_host(text: str, host: str, port: int) -> None:
     assert parse_web_address(text) == WebAddress(host, port)
 
@@ -48,20 +51,37 @@ def test_only_loopback_addresses_count_as_private() -> None:
     assert parse_web_address("[::1]:8080").url == "http://[::1]:8080/"
 
 
-@pytest.mark.parametrize("text", ["", "http://x:80", "abc", "1:2:3", "127.0.0.1:", "127.0.0.1:70000",
-                                  ":-1", "[::1]8080", "[nothost]:80", "bad_host:80", "999.1.1.1:80"])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "",
+        "http://x:80",
+        "abc",
+        "1:2:3",
+        "127.0.0.1:",
+        "127.0.0.1:70000",
+        ":-1",
+        "[::1]8080",
+        "[nothost]:80",
+        "bad_host:80",
+        "999.1.1.1:80",
+    ],
+)
 def test_bad_web_values_raise_a_config_error_naming_the_option(text: str) -> None:
     with pytest.raises(ConfigError) as info:
         parse_web_address(text)
     assert info.value.field == "--web"
 
 
-@pytest.mark.parametrize("argv", [
-    ["demo", "--web", "nonsense"],
-    ["demo", "--web", "127.0.0.1:99999"],
-    ["fly", str(MISSION), "--web", "1:2:3"],
-    ["fly", str(MISSION), "--swarm", "S1", "--web", "8080"],
-])
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["demo", "--web", "nonsense"],
+        ["demo", "--web", "127.0.0.1:99999"],
+        ["fly", str(MISSION), "--web", "1:2:3"],
+        ["fly", str(MISSION), "--swarm", "S1", "--web", "8080"],
+    ],
+)
 def test_cli_refuses_a_bad_web_value_with_exit_2_before_starting(argv: list[str], capsys) -> None:
     assert main(argv) == 2
     err = capsys.readouterr().err

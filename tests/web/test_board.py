@@ -22,29 +22,72 @@ class FakeClock:
 
 
 def scene() -> Any:
-    return build_scene("test", SQUARE, [((40, 40), (50, 40), (50, 50))],
-                       [("S1", 1.0, ["S1-0", "S1-1"]), ("S2", 2.0, ["S2-0"])])
+    return build_scene(
+        "test", SQUARE, [((40, 40), (50, 40), (50, 50))], [("S1", 1.0, ["S1-0", "S1-1"]), ("S2", 2.0, ["S2-0"])]
+    )
 
 
-def vehicle(name: str, pos: tuple[float, float] | None, *, state: str = "active", age_s: float | None = 0.05,
-            armed: bool = True) -> dict[str, Any]:
-    return {"name": name, "state": state, "mode": "OFFBOARD", "armed": armed, "link_age_s": age_s,
-            "pos_enu_m": pos, "alt_m": 5.0, "speed_m_s": 0.5, "pos_time_s": 999.9, "pos_time_boot_s": 12.3}
+def vehicle(
+    name: str, pos: tuple[float, float] | None, *, state: str = "active", age_s: float | None = 0.05, armed: bool = True
+) -> dict[str, Any]:
+    return {
+        "name": name,
+        "state": state,
+        "mode": "OFFBOARD",
+        "armed": armed,
+        "link_age_s": age_s,
+        "pos_enu_m": pos,
+        "alt_m": 5.0,
+        "speed_m_s": 0.5,
+        "pos_time_s": 999.9,
+        "pos_time_boot_s": 12.3,
+    }
 
 
-def status(swarm: str, vehicles: list[dict[str, Any]], *, built_s: float, phase: str = "flying",
-           events: tuple[dict[str, Any], ...] = (), **extra: Any) -> dict[str, Any]:
-    return {"swarm": swarm, "phase": phase, "elapsed_s": 10.0, "steps": 42, "vehicles": vehicles, "tracks": 0,
-            "stale_tracks": 0, "min_clearance_m": 3.0, "coverage_cost": 1234.5, "monotonic_s": built_s,
-            "converged": False, "calm_s": None, "converge_hold_s": 5.0, "events": list(events), **extra}
+def status(
+    swarm: str,
+    vehicles: list[dict[str, Any]],
+    *,
+    built_s: float,
+    phase: str = "flying",
+    events: tuple[dict[str, Any], ...] = (),
+    **extra: Any,
+) -> dict[str, Any]:
+    return {
+        "swarm": swarm,
+        "phase": phase,
+        "elapsed_s": 10.0,
+        "steps": 42,
+        "vehicles": vehicles,
+        "tracks": 0,
+        "stale_tracks": 0,
+        "min_clearance_m": 3.0,
+        "coverage_cost": 1234.5,
+        "monotonic_s": built_s,
+        "converged": False,
+        "calm_s": None,
+        "converge_hold_s": 5.0,
+        "events": list(events),
+        **extra,
+    }
 
 
 def test_state_lists_every_vehicle_of_the_scene_with_the_api_fields() -> None:
     clock = FakeClock()
     board = StateBoard(scene(), clock=clock)
     cells = [[[0, 0], [50, 0], [50, 80], [0, 80]], [[50, 0], [100, 0], [100, 80], [50, 80]]]
-    board.update([status("S1", [vehicle("S1-0", (10.0, 10.0)), vehicle("S1-1", (60.0, 10.0))], built_s=clock.now_s,
-                         cells_enu_m=cells, cell_vehicles=["S1-0", "S1-1"], targets_enu_m=[[25, 40], [75, 40]])])
+    board.update(
+        [
+            status(
+                "S1",
+                [vehicle("S1-0", (10.0, 10.0)), vehicle("S1-1", (60.0, 10.0))],
+                built_s=clock.now_s,
+                cells_enu_m=cells,
+                cell_vehicles=["S1-0", "S1-1"],
+                targets_enu_m=[[25, 40], [75, 40]],
+            )
+        ]
+    )
     state = board.snapshot().state
     assert [v["name"] for v in state["vehicles"]] == ["S1-0", "S1-1", "S2-0"]
     for v in state["vehicles"]:
@@ -59,10 +102,12 @@ def test_state_lists_every_vehicle_of_the_scene_with_the_api_fields() -> None:
 
 
 def test_min_clearance_is_the_closest_pair_over_every_swarm_disc_to_disc() -> None:
-    vehicles = [{"name": "a", "pos_enu_m": [0.0, 0.0], "radius_m": 1.0},
-                {"name": "b", "pos_enu_m": [10.0, 0.0], "radius_m": 1.0},
-                {"name": "c", "pos_enu_m": [0.0, 5.0], "radius_m": 2.0},
-                {"name": "d", "pos_enu_m": None, "radius_m": 1.0}]
+    vehicles = [
+        {"name": "a", "pos_enu_m": [0.0, 0.0], "radius_m": 1.0},
+        {"name": "b", "pos_enu_m": [10.0, 0.0], "radius_m": 1.0},
+        {"name": "c", "pos_enu_m": [0.0, 5.0], "radius_m": 2.0},
+        {"name": "d", "pos_enu_m": None, "radius_m": 1.0},
+    ]
     clearance, pair = closest_pair(vehicles)
     assert clearance == pytest.approx(5.0 - 1.0 - 2.0) and pair == ["a", "c"]
     assert closest_pair(vehicles[:1]) == (None, None)
@@ -94,23 +139,49 @@ def test_a_swarm_that_stops_publishing_shows_its_vehicles_stale() -> None:
 def test_event_log_tells_phase_state_arming_silence_and_flight_events_once() -> None:
     clock = FakeClock()
     board = StateBoard(scene(), clock=clock)
-    board.update([status("S1", [vehicle("S1-0", (1, 1), state="ready", armed=False)], built_s=clock.now_s,
-                         phase="preflight")])
+    board.update(
+        [status("S1", [vehicle("S1-0", (1, 1), state="ready", armed=False)], built_s=clock.now_s, phase="preflight")]
+    )
     clock.now_s += 1.0
     refused = {"t_s": 3.0, "level": "error", "text": "S1-1 refused arm: DENIED"}
-    board.update([status("S1", [vehicle("S1-0", (1, 1), state="armed")], built_s=clock.now_s, phase="arming",
-                         events=(refused,))])
+    board.update(
+        [status("S1", [vehicle("S1-0", (1, 1), state="armed")], built_s=clock.now_s, phase="arming", events=(refused,))]
+    )
     clock.now_s += 1.0
-    board.update([status("S1", [vehicle("S1-0", (1, 1), state="armed")], built_s=clock.now_s - 0.5, phase="arming",
-                         events=(refused,))])
+    board.update(
+        [
+            status(
+                "S1",
+                [vehicle("S1-0", (1, 1), state="armed")],
+                built_s=clock.now_s - 0.5,
+                phase="arming",
+                events=(refused,),
+            )
+        ]
+    )
     clock.now_s += 1.0
-    board.update([status("S1", [vehicle("S1-0", (1, 1), state="stale", age_s=1.5)], built_s=clock.now_s,
-                         phase="flying", events=(refused,))])
+    board.update(
+        [
+            status(
+                "S1",
+                [vehicle("S1-0", (1, 1), state="stale", age_s=1.5)],
+                built_s=clock.now_s,
+                phase="flying",
+                events=(refused,),
+            )
+        ]
+    )
     texts = [e["text"] for e in board.snapshot().state["events"]]
     assert texts[:2] == ["S1: preflight", "S1-0: ready"]
     assert not any("telemetry again" in t for t in texts)  # first heard is not "again"
-    for expected in ("S1: arming", "S1-0: armed", "S1-0: armed (OFFBOARD)", "S1: flying", "S1-0: stale",
-                     "S1-0: no telemetry for 1.5 s"):
+    for expected in (
+        "S1: arming",
+        "S1-0: armed",
+        "S1-0: armed (OFFBOARD)",
+        "S1: flying",
+        "S1-0: stale",
+        "S1-0: no telemetry for 1.5 s",
+    ):
         assert expected in texts, (expected, texts)
     assert texts.count("S1-1 refused arm: DENIED") == 1
     levels = {e["text"]: e["level"] for e in board.snapshot().state["events"]}

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bridge.apps.demo import read_ground_truth
+from bridge.apps.flown import read_ground_truth
 from bridge.apps.netports import free_udp_port_block
 from bridge.mission import load_and_resolve
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count
@@ -139,8 +139,9 @@ def _watch_page(rec: Recording, stop: threading.Event, work: Path) -> None:
                     continue  # the page still loading
                 now_s = time.monotonic()
                 rec.dom.append((now_s, dom))
-                if stale_seen_s is None and any(v["name"] == "S1-0" and v["stale"] and v["drawn"]
-                                                for v in dom["vehicles"]):
+                if stale_seen_s is None and any(
+                    v["name"] == "S1-0" and v["stale"] and v["drawn"] for v in dom["vehicles"]
+                ):
                     stale_seen_s = now_s
                 if stale_seen_s is not None and rec.screenshot is None and now_s - stale_seen_s >= 1.5:
                     rec.screenshot = page.screenshot(rec.out / "web-view.png")
@@ -158,12 +159,32 @@ def recording(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Recording]:
     rec = Recording(mission=mission, out=out, url=f"http://127.0.0.1:{port}/")
     stderr = (tmp / "demo.stderr").open("w+")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "bridge.apps.cli", "demo", str(mission), "--out", str(out), "--no-live",
-         "--timeout", "200", "--duration", str(FLIGHT_S), "--web", f"127.0.0.1:{port}"],
-        stdout=subprocess.DEVNULL, stderr=stderr, stdin=subprocess.DEVNULL, start_new_session=True)
+        [
+            sys.executable,
+            "-m",
+            "bridge.apps.cli",
+            "demo",
+            str(mission),
+            "--out",
+            str(out),
+            "--no-live",
+            "--timeout",
+            "200",
+            "--duration",
+            str(FLIGHT_S),
+            "--web",
+            f"127.0.0.1:{port}",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=stderr,
+        stdin=subprocess.DEVNULL,
+        start_new_session=True,
+    )
     stop = threading.Event()
-    recorders = [threading.Thread(target=_poll_api, args=(rec, stop), daemon=True),
-                 threading.Thread(target=_read_stream, args=(rec, stop), daemon=True)]
+    recorders = [
+        threading.Thread(target=_poll_api, args=(rec, stop), daemon=True),
+        threading.Thread(target=_read_stream, args=(rec, stop), daemon=True),
+    ]
     if find_chromium() is not None:
         recorders.append(threading.Thread(target=_watch_page, args=(rec, stop, tmp), daemon=True))
     try:
@@ -190,8 +211,12 @@ def _flying(rec: Recording, samples: list[tuple[float, dict[str, Any]]]) -> list
 def _boot_to_monotonic_s(rec: Recording) -> float:
     """The monotonic time of simulator time 0: a sample's receive time minus its own time stamp
     (the median over every sample; the link's latency, milliseconds, is in it)."""
-    offsets = [v["pos_time_s"] - v["pos_time_boot_s"] for _, s in rec.api for v in s["vehicles"]
-               if v["pos_time_s"] is not None and v["pos_time_boot_s"] is not None]
+    offsets = [
+        v["pos_time_s"] - v["pos_time_boot_s"]
+        for _, s in rec.api
+        for v in s["vehicles"]
+        if v["pos_time_s"] is not None and v["pos_time_boot_s"] is not None
+    ]
     assert offsets, "no position carried its time"
     return float(np.median(offsets))
 
@@ -228,10 +253,12 @@ def test_api_state_has_every_vehicle_at_its_ground_truth_position(recording: Rec
                 now = [np.interp(received_s - offset_s, t_truth, pos_truth[:, i, k]) for k in (0, 1)]
                 errors_now.append(float(np.hypot(v["pos_enu_m"][0] - now[0], v["pos_enu_m"][1] - now[1])))
     errors_a = np.array(errors)
-    print(f"/api/state vs ground truth at the sample's instant: {errors_a.size} positions, max "
-          f"{errors_a.max():.3f} m, p95 {np.percentile(errors_a, 95):.3f} m, mean {errors_a.mean():.3f} m; "
-          f"vs truth at the moment the state was read: max {max(errors_now):.3f} m, "
-          f"p95 {np.percentile(errors_now, 95):.3f} m")
+    print(
+        f"/api/state vs ground truth at the sample's instant: {errors_a.size} positions, max "
+        f"{errors_a.max():.3f} m, p95 {np.percentile(errors_a, 95):.3f} m, mean {errors_a.mean():.3f} m; "
+        f"vs truth at the moment the state was read: max {max(errors_now):.3f} m, "
+        f"p95 {np.percentile(errors_now, 95):.3f} m"
+    )
     assert errors_a.size >= len(names) * 0.5 * len(flying)
     assert errors_a.max() < TRUTH_TOL_M
 
@@ -243,13 +270,18 @@ def test_stream_delivers_live_updates_a_few_times_a_second(recording: Recording)
     rate_hz = (len(flying) - 1) / duration_s
     seqs = [s["seq"] for _, s in flying]
     gaps = np.diff([t for t, _ in flying])
-    print(f"stream: {len(flying)} states in {duration_s:.1f} s of flight ({rate_hz:.2f} Hz), "
-          f"largest gap {gaps.max():.2f} s")
+    print(
+        f"stream: {len(flying)} states in {duration_s:.1f} s of flight ({rate_hz:.2f} Hz), "
+        f"largest gap {gaps.max():.2f} s"
+    )
     assert rate_hz > 3.0 and gaps.max() < 1.0
     assert seqs == sorted(seqs)
     first, last = flying[0][1]["vehicles"], flying[-1][1]["vehicles"]
-    moved = [np.hypot(a["pos_enu_m"][0] - b["pos_enu_m"][0], a["pos_enu_m"][1] - b["pos_enu_m"][1])
-             for a, b in zip(first, last) if a["pos_enu_m"] and b["pos_enu_m"]]
+    moved = [
+        np.hypot(a["pos_enu_m"][0] - b["pos_enu_m"][0], a["pos_enu_m"][1] - b["pos_enu_m"][1])
+        for a, b in zip(first, last)
+        if a["pos_enu_m"] and b["pos_enu_m"]
+    ]
     assert max(moved) > 1.0
 
 
@@ -281,12 +313,13 @@ def test_page_in_chromium_draws_every_vehicle_moving_and_marks_the_cut_one_stale
     assert any(d["clearance"] for _, d in drawn)
     # The cut vehicle marked stale within STALE_MARK_BOUND_S of the cut, and only it.
     cut_s = _boot_to_monotonic_s(recording) + CUT_AT_S
-    marked = [t for t, d in live if t >= cut_s - 1.0
-              and any(v["name"] == "S1-0" and v["stale"] for v in d["vehicles"])]
+    marked = [t for t, d in live if t >= cut_s - 1.0 and any(v["name"] == "S1-0" and v["stale"] for v in d["vehicles"])]
     assert marked, "S1-0 never shown stale"
     delay_s = marked[0] - cut_s
-    print(f"page: S1-0 shown stale {delay_s:.2f} s after its link was cut; {len(dom)} DOM samples; "
-          f"screenshot {recording.screenshot}")
+    print(
+        f"page: S1-0 shown stale {delay_s:.2f} s after its link was cut; {len(dom)} DOM samples; "
+        f"screenshot {recording.screenshot}"
+    )
     assert 0.0 < delay_s <= STALE_MARK_BOUND_S
     before = [d for t, d in live if cut_s - 5.0 <= t < cut_s]
     assert before and not any(v["stale"] for d in before for v in d["vehicles"])

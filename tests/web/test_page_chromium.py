@@ -31,13 +31,38 @@ SILENT = "S2-0"
 def _statuses(plan, now_s: float) -> list[dict]:
     out = []
     for s in plan.swarms:
-        vehicles = [{"name": f"{v.swarm}-{v.index}", "state": "active", "mode": "OFFBOARD", "armed": True,
-                     "link_age_s": 3.0 if f"{v.swarm}-{v.index}" == SILENT else 0.05,
-                     "pos_enu_m": [float(v.start_enu_m[0]), float(v.start_enu_m[1])], "alt_m": 5.0,
-                     "speed_m_s": 0.0, "pos_time_s": now_s, "pos_time_boot_s": 10.0} for v in s.vehicles]
-        out.append({"swarm": s.name, "phase": "flying", "elapsed_s": 10.0, "steps": 1, "vehicles": vehicles,
-                    "tracks": 0, "stale_tracks": 0, "min_clearance_m": None, "coverage_cost": 1.0e6,
-                    "monotonic_s": now_s, "converged": False, "calm_s": 1.0, "converge_hold_s": 5.0})
+        vehicles = [
+            {
+                "name": f"{v.swarm}-{v.index}",
+                "state": "active",
+                "mode": "OFFBOARD",
+                "armed": True,
+                "link_age_s": 3.0 if f"{v.swarm}-{v.index}" == SILENT else 0.05,
+                "pos_enu_m": [float(v.start_enu_m[0]), float(v.start_enu_m[1])],
+                "alt_m": 5.0,
+                "speed_m_s": 0.0,
+                "pos_time_s": now_s,
+                "pos_time_boot_s": 10.0,
+            }
+            for v in s.vehicles
+        ]
+        out.append(
+            {
+                "swarm": s.name,
+                "phase": "flying",
+                "elapsed_s": 10.0,
+                "steps": 1,
+                "vehicles": vehicles,
+                "tracks": 0,
+                "stale_tracks": 0,
+                "min_clearance_m": None,
+                "coverage_cost": 1.0e6,
+                "monotonic_s": now_s,
+                "converged": False,
+                "calm_s": 1.0,
+                "converge_hold_s": 5.0,
+            }
+        )
     return out
 
 

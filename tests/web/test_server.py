@@ -41,8 +41,16 @@ def served() -> Iterator[tuple[StateBoard, WebServer]]:
 def feed(board: StateBoard, k: int, *, cells: int = 0) -> None:
     """One status of S1 whose first vehicle moves east with `k`; `cells` extra big cells make it heavy."""
     ring = [[float(i % 100), float(i % 80)] for i in range(200)]
-    board.update([status("S1", [vehicle("S1-0", (1.0 + k, 2.0)), vehicle("S1-1", (50.0, 40.0))],
-                         built_s=time.monotonic(), cells_enu_m=[ring] * cells)])
+    board.update(
+        [
+            status(
+                "S1",
+                [vehicle("S1-0", (1.0 + k, 2.0)), vehicle("S1-1", (50.0, 40.0))],
+                built_s=time.monotonic(),
+                cells_enu_m=[ring] * cells,
+            )
+        ]
+    )
 
 
 def sse_events(url: str, count: int, *, timeout_s: float = 5.0) -> list[dict[str, Any]]:

@@ -23,8 +23,9 @@ def test_status_has_each_vehicles_cell_containing_it_its_target_and_its_sample_t
     clock = FakeClock()
     stop = FakeStopEvent(clock)
     fleet = FakeFleet.for_mission(mission, clock, starts_enu_m=THREE)
-    flight = SwarmFlight(mission, settings=FlightSettings(), duration_s=4.0, stop_event=stop, clock=clock,
-                         link_factory=fleet)
+    flight = SwarmFlight(
+        mission, settings=FlightSettings(), duration_s=4.0, stop_event=stop, clock=clock, link_factory=fleet
+    )
     samples: list[dict[str, Any]] = []
     clock.every(0.25, lambda: samples.append(status_dict(flight.status())))
     clock.at(clock.start_s + 60.0, stop.set)

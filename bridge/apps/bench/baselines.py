@@ -19,9 +19,7 @@ def shapely_centroids(points_enu_m: NDArray[np.float64], area: shapely.Polygon) 
     `ordered=True` (GEOS >= 3.12) returns the cells in the generators' order, so matching each
     cell to its generator costs nothing extra.
     """
-    cells = shapely.get_parts(
-        shapely.voronoi_polygons(shapely.multipoints(points_enu_m), extend_to=area, ordered=True)
-    )
+    cells = shapely.get_parts(shapely.voronoi_polygons(shapely.multipoints(points_enu_m), extend_to=area, ordered=True))
     centroids: NDArray[np.float64] = shapely.get_coordinates(shapely.centroid(shapely.intersection(cells, area)))
     return centroids
 
@@ -34,9 +32,7 @@ class PyrvoScene:
 
         self._pyrvo = pyrvo
         # timeStep, neighborDist, maxNeighbors, timeHorizon, timeHorizonObst, radius, maxSpeed
-        self.sim = pyrvo.RVOSimulator(
-            DT_S, REACH_M, MAX_NEIGHBORS, TAU_S, TAU_S, RADIUS_M, MAX_SPEED_M_S
-        )
+        self.sim = pyrvo.RVOSimulator(DT_S, REACH_M, MAX_NEIGHBORS, TAU_S, TAU_S, RADIUS_M, MAX_SPEED_M_S)
         self._positions = [tuple(p) for p in scene.positions_enu_m.tolist()]
         self._velocities = [tuple(v) for v in scene.velocities_enu_m_s.tolist()]
         self._prefs = scene.pref_velocities_enu_m_s

@@ -50,7 +50,10 @@ def _cpu_model() -> str | None:
 def _git_commit() -> str | None:
     try:
         out = subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, timeout=5,
+            ["git", "rev-parse", "--short", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=5,
             cwd=Path(__file__).resolve().parent,
         )
     except (OSError, subprocess.SubprocessError):
@@ -102,7 +105,10 @@ def machine_facts() -> MachineFacts:
     except ImportError:
         step_params = None
     env_keys = (
-        "OPENBLAS_CORETYPE", "OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS",
+        "OPENBLAS_CORETYPE",
+        "OPENBLAS_NUM_THREADS",
+        "OMP_NUM_THREADS",
+        "MKL_NUM_THREADS",
         "NUMBA_NUM_THREADS",
     )
     return {
@@ -122,9 +128,15 @@ def machine_facts() -> MachineFacts:
         "env": {key: os.environ.get(key) for key in env_keys},
         "git_commit": _git_commit(),
         "scene": {
-            "radius_m": RADIUS_M, "max_speed_m_s": MAX_SPEED_M_S, "tau_s": TAU_S, "dt_s": DT_S,
-            "gain": GAIN, "neighbor_dist_m": REACH_M, "max_neighbors": MAX_NEIGHBORS,
-            "dense_spacing_m": DENSE_SPACING_M, "sparse_spacing_m": SPARSE_SPACING_M,
+            "radius_m": RADIUS_M,
+            "max_speed_m_s": MAX_SPEED_M_S,
+            "tau_s": TAU_S,
+            "dt_s": DT_S,
+            "gain": GAIN,
+            "neighbor_dist_m": REACH_M,
+            "max_neighbors": MAX_NEIGHBORS,
+            "dense_spacing_m": DENSE_SPACING_M,
+            "sparse_spacing_m": SPARSE_SPACING_M,
         },
         "step_avoidance_params": step_params,
     }

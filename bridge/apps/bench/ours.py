@@ -89,9 +89,15 @@ def standard_orca_velocities_reference(
         row = neighbors[i]
         row = row[(row != i) & (row < n)][:MAX_NEIGHBORS]
         halfplanes = orca_halfplanes(
-            positions_enu_m[i], velocities_enu_m_s[i], RADIUS_M,
-            positions_enu_m[row], velocities_enu_m_s[row], RADIUS_M,
-            tau_s=TAU_S, dt_s=DT_S, responsibility=0.5,
+            positions_enu_m[i],
+            velocities_enu_m_s[i],
+            RADIUS_M,
+            positions_enu_m[row],
+            velocities_enu_m_s[row],
+            RADIUS_M,
+            tau_s=TAU_S,
+            dt_s=DT_S,
+            responsibility=0.5,
         )
         out[i] = solve_velocity(halfplanes, prefs_enu_m_s[i], MAX_SPEED_M_S).velocity_enu_m_s
     return out
@@ -137,6 +143,9 @@ def _fast_step_planner(scene: Scene) -> StepPlanner:
     from planner.fast_step import StepPlanner
 
     return StepPlanner(
-        _scene_swarms(scene), _convex_area(scene.area_vertices_enu_m), density=_uniform_density(),
-        params=step_avoidance_params(), vehicle_counts=[scene.vehicles_per_swarm] * scene.swarms,
+        _scene_swarms(scene),
+        _convex_area(scene.area_vertices_enu_m),
+        density=_uniform_density(),
+        params=step_avoidance_params(),
+        vehicle_counts=[scene.vehicles_per_swarm] * scene.swarms,
     )

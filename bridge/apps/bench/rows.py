@@ -107,8 +107,16 @@ class BenchConfig:
     @classmethod
     def quick(cls, **changes: object) -> BenchConfig:
         """Small sizes, few repeats, no Monte Carlo: the whole run in a few seconds."""
-        base = cls(sizes=QUICK_SIZES, stages=PER_SIZE_STAGES, min_repeats=2, max_repeats=5,
-                   budget_s=0.05, max_call_s=5.0, mc_runs=4, mc_baseline_runs=2)
+        base = cls(
+            sizes=QUICK_SIZES,
+            stages=PER_SIZE_STAGES,
+            min_repeats=2,
+            max_repeats=5,
+            budget_s=0.05,
+            max_call_s=5.0,
+            mc_runs=4,
+            mc_baseline_runs=2,
+        )
         return replace(base, **changes)  # type: ignore[arg-type]  # any fields; replace() checks their names
 
 
@@ -186,7 +194,9 @@ def _predicted_s(measured: Sequence[tuple[int, float]], n: int) -> tuple[float, 
 
 
 def _skip_reason(
-    history: Mapping[tuple[str, str], Sequence[tuple[int, float]]], key: tuple[str, str], n: int,
+    history: Mapping[tuple[str, str], Sequence[tuple[int, float]]],
+    key: tuple[str, str],
+    n: int,
     config: BenchConfig,
 ) -> str | None:
     """Why a size is skipped: its call, extrapolated from smaller sizes, exceeds `max_call_s`."""
@@ -219,6 +229,8 @@ class RepeatArgs(TypedDict):
 
 def _repeat_args(config: BenchConfig) -> RepeatArgs:
     return {
-        "min_repeats": config.min_repeats, "max_repeats": config.max_repeats,
-        "budget_s": config.budget_s, "long_call_s": config.max_call_s,
+        "min_repeats": config.min_repeats,
+        "max_repeats": config.max_repeats,
+        "budget_s": config.budget_s,
+        "long_call_s": config.max_call_s,
     }

@@ -42,8 +42,11 @@ def run_bench(config: BenchConfig, *, progress: Callable[[str], None] | None = N
                 row = _finish(row)
                 if row.median_ms is not None:
                     # fast_step: the three sides' sum, so the skip sees the slowest one too.
-                    call_ms = row.median_ms + (row.baseline_median_ms or 0.0) + (row.reference_median_ms or 0.0) \
-                        if stage == "fast_step" else row.median_ms
+                    call_ms = (
+                        row.median_ms + (row.baseline_median_ms or 0.0) + (row.reference_median_ms or 0.0)
+                        if stage == "fast_step"
+                        else row.median_ms
+                    )
                     history.setdefault((stage, kind), []).append((n, call_ms / 1e3))
                 rows.append(row)
                 say(_progress_line(row))
@@ -71,10 +74,7 @@ def _progress_line(row: BenchRow) -> str:
         )
     if row.stage == "fast_step":
         note = f", plan_step {row.reference_median_ms:.3f} ms" + note if row.reference_median_ms else note
-    return (
-        f"{row.stage:<12} {row.scene:<6} {row.swarms}x{row.vehicles_per_swarm}: "
-        f"{ours}{base}{ratio}{diff}{note}"
-    )
+    return f"{row.stage:<12} {row.scene:<6} {row.swarms}x{row.vehicles_per_swarm}: {ours}{base}{ratio}{diff}{note}"
 
 
 def fit_exponents(rows: Sequence[BenchRow], *, n_range: tuple[int, int] = GROWTH_RANGE) -> list[ExponentFit]:
@@ -93,7 +93,14 @@ def fit_exponents(rows: Sequence[BenchRow], *, n_range: tuple[int, int] = GROWTH
         y = np.log([r.median_ms for r in members if r.median_ms is not None])  # every member has one (grouping above)
         slope = float(np.polyfit(x, y, 1)[0])
         fits.append(
-            {"stage": stage, "scene": scene, "swarms": swarms, "n_from": ns[0], "n_to": ns[-1],
-             "exponent": slope, "points": len(members)}
+            {
+                "stage": stage,
+                "scene": scene,
+                "swarms": swarms,
+                "n_from": ns[0],
+                "n_to": ns[-1],
+                "exponent": slope,
+                "points": len(members),
+            }
         )
     return fits

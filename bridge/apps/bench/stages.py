@@ -39,9 +39,16 @@ def _bench_tessellation(scene: Scene, config: BenchConfig, n: int) -> BenchRow:
     polygon = shapely.Polygon(scene.area_vertices_enu_m)
     baseline = _timed(lambda: shapely_centroids(points, polygon))
     row = BenchRow(
-        stage="tessellation", scene=scene.kind, swarms=scene.swarms,
-        vehicles_per_swarm=scene.vehicles_per_swarm, vehicles=n, median_ms=None, repeats=0,
-        per_vehicle_us=None, baseline="shapely", mean_neighbors=scene.mean_neighbors,
+        stage="tessellation",
+        scene=scene.kind,
+        swarms=scene.swarms,
+        vehicles_per_swarm=scene.vehicles_per_swarm,
+        vehicles=n,
+        median_ms=None,
+        repeats=0,
+        per_vehicle_us=None,
+        baseline="shapely",
+        mean_neighbors=scene.mean_neighbors,
     )
     try:
         area = _convex_area(scene.area_vertices_enu_m)
@@ -55,14 +62,19 @@ def _bench_tessellation(scene: Scene, config: BenchConfig, n: int) -> BenchRow:
             [_timed(lambda: our_centroids(points, area, density)), baseline], **_repeat_args(config)
         )
     row = replace(
-        row, baseline_median_ms=base_t.median_s * 1e3, baseline_repeats=base_t.repeats,
+        row,
+        baseline_median_ms=base_t.median_s * 1e3,
+        baseline_repeats=base_t.repeats,
         baseline_per_vehicle_us=base_t.median_s * 1e6 / n,
     )
     if ours_t is None:
         return row
     return replace(
-        row, median_ms=ours_t.median_s * 1e3, repeats=ours_t.repeats,
-        per_vehicle_us=ours_t.median_s * 1e6 / n, ratio=ours_t.median_s / base_t.median_s,
+        row,
+        median_ms=ours_t.median_s * 1e3,
+        repeats=ours_t.repeats,
+        per_vehicle_us=ours_t.median_s * 1e6 / n,
+        ratio=ours_t.median_s / base_t.median_s,
         max_abs_diff=diff,
     )
 
@@ -70,9 +82,16 @@ def _bench_tessellation(scene: Scene, config: BenchConfig, n: int) -> BenchRow:
 def _bench_orca(scene: Scene, config: BenchConfig, n: int, skip: str | None) -> BenchRow:
     rvo = PyrvoScene(scene)
     row = BenchRow(
-        stage="orca", scene=scene.kind, swarms=scene.swarms,
-        vehicles_per_swarm=scene.vehicles_per_swarm, vehicles=n, median_ms=None, repeats=0,
-        per_vehicle_us=None, baseline="pyrvo", mean_neighbors=scene.mean_neighbors,
+        stage="orca",
+        scene=scene.kind,
+        swarms=scene.swarms,
+        vehicles_per_swarm=scene.vehicles_per_swarm,
+        vehicles=n,
+        median_ms=None,
+        repeats=0,
+        per_vehicle_us=None,
+        baseline="pyrvo",
+        mean_neighbors=scene.mean_neighbors,
     )
     args = (scene.positions_enu_m, scene.velocities_enu_m_s, scene.pref_velocities_enu_m_s)
     ours_t = None
@@ -87,35 +106,46 @@ def _bench_orca(scene: Scene, config: BenchConfig, n: int, skip: str | None) -> 
             diff = np.max(np.abs(ours.velocities_enu_m_s - rvo.new_velocities()), axis=1)
             feasible = np.asarray(ours.feasible)
             row = replace(
-                row, max_abs_diff=float(diff.max()),
+                row,
+                max_abs_diff=float(diff.max()),
                 max_abs_diff_feasible=float(diff[feasible].max()) if feasible.any() else None,
                 infeasible_vehicles=int((~feasible).sum()),
             )
-            ours_t, rvo_t = measure_interleaved(
-                [_timed(lambda: standard_orca(*args)), rvo.run], **_repeat_args(config)
-            )
+            ours_t, rvo_t = measure_interleaved([_timed(lambda: standard_orca(*args)), rvo.run], **_repeat_args(config))
     if ours_t is None:
         (rvo_t,) = measure_interleaved([rvo.run], **_repeat_args(config))
     set_pref_s, do_step_s = rvo_t.part_medians_s
     row = replace(
-        row, baseline_median_ms=rvo_t.median_s * 1e3, baseline_repeats=rvo_t.repeats,
-        baseline_do_step_ms=do_step_s * 1e3, baseline_set_pref_ms=set_pref_s * 1e3,
+        row,
+        baseline_median_ms=rvo_t.median_s * 1e3,
+        baseline_repeats=rvo_t.repeats,
+        baseline_do_step_ms=do_step_s * 1e3,
+        baseline_set_pref_ms=set_pref_s * 1e3,
         baseline_per_vehicle_us=rvo_t.median_s * 1e6 / n,
     )
     if ours_t is None:
         return row
     return replace(
-        row, median_ms=ours_t.median_s * 1e3, repeats=ours_t.repeats,
-        per_vehicle_us=ours_t.median_s * 1e6 / n, ratio=ours_t.median_s / rvo_t.median_s,
+        row,
+        median_ms=ours_t.median_s * 1e3,
+        repeats=ours_t.repeats,
+        per_vehicle_us=ours_t.median_s * 1e6 / n,
+        ratio=ours_t.median_s / rvo_t.median_s,
         ratio_do_step=ours_t.median_s / do_step_s,
     )
 
 
 def _bench_step(scene: Scene, config: BenchConfig, n: int, skip: str | None) -> BenchRow:
     row = BenchRow(
-        stage="step", scene=scene.kind, swarms=scene.swarms,
-        vehicles_per_swarm=scene.vehicles_per_swarm, vehicles=n, median_ms=None, repeats=0,
-        per_vehicle_us=None, mean_neighbors=scene.mean_neighbors,
+        stage="step",
+        scene=scene.kind,
+        swarms=scene.swarms,
+        vehicles_per_swarm=scene.vehicles_per_swarm,
+        vehicles=n,
+        median_ms=None,
+        repeats=0,
+        per_vehicle_us=None,
+        mean_neighbors=scene.mean_neighbors,
     )
     if skip:
         return replace(row, note=skip)
@@ -133,9 +163,16 @@ def _bench_step(scene: Scene, config: BenchConfig, n: int, skip: str | None) -> 
 
 def _bench_fast_step(scene: Scene, config: BenchConfig, n: int, skip: str | None) -> BenchRow:
     row = BenchRow(
-        stage="fast_step", scene=scene.kind, swarms=scene.swarms,
-        vehicles_per_swarm=scene.vehicles_per_swarm, vehicles=n, median_ms=None, repeats=0,
-        per_vehicle_us=None, baseline="shapely+pyrvo", reference="plan_step",
+        stage="fast_step",
+        scene=scene.kind,
+        swarms=scene.swarms,
+        vehicles_per_swarm=scene.vehicles_per_swarm,
+        vehicles=n,
+        median_ms=None,
+        repeats=0,
+        per_vehicle_us=None,
+        baseline="shapely+pyrvo",
+        reference="plan_step",
         mean_neighbors=scene.mean_neighbors,
     )
     if skip:
@@ -164,11 +201,17 @@ def _bench_fast_step(scene: Scene, config: BenchConfig, n: int, skip: str | None
     except MemoryError:
         return replace(row, note=f"failed: MemoryError at {n} vehicles")
     return replace(
-        row, median_ms=ours_t.median_s * 1e3, repeats=ours_t.repeats,
-        per_vehicle_us=ours_t.median_s * 1e6 / n, baseline_median_ms=base_t.median_s * 1e3,
-        baseline_repeats=base_t.repeats, baseline_per_vehicle_us=base_t.median_s * 1e6 / n,
-        ratio=ours_t.median_s / base_t.median_s, reference_median_ms=ref_t.median_s * 1e3,
-        ratio_reference=ours_t.median_s / ref_t.median_s, max_abs_diff=centroid_diff,
+        row,
+        median_ms=ours_t.median_s * 1e3,
+        repeats=ours_t.repeats,
+        per_vehicle_us=ours_t.median_s * 1e6 / n,
+        baseline_median_ms=base_t.median_s * 1e3,
+        baseline_repeats=base_t.repeats,
+        baseline_per_vehicle_us=base_t.median_s * 1e6 / n,
+        ratio=ours_t.median_s / base_t.median_s,
+        reference_median_ms=ref_t.median_s * 1e3,
+        ratio_reference=ours_t.median_s / ref_t.median_s,
+        max_abs_diff=centroid_diff,
         max_abs_diff_reference=ref_diff,
     )
 
@@ -188,10 +231,11 @@ def paper_campaign_setup(*, compiled: bool = True) -> CampaignSetup:
 def _runs_differing(rows_a: Sequence[CampaignRow], rows_b: Sequence[CampaignRow]) -> int:
     """How many runs differ in some column by more than 1e-9 (relative to max(1, |value|))."""
     return sum(
-        1 for a, b in zip(rows_a, rows_b)
+        1
+        for a, b in zip(rows_a, rows_b)
         if any(
-            not (isinstance(v, float) and isinstance(b.get(k), float)
-                 and abs(v - b[k]) <= 1e-9 * max(1.0, abs(v))) and v != b.get(k)
+            not (isinstance(v, float) and isinstance(b.get(k), float) and abs(v - b[k]) <= 1e-9 * max(1.0, abs(v)))
+            and v != b.get(k)
             for k, v in a.items()
         )
     )
@@ -234,19 +278,34 @@ def _bench_montecarlo(config: BenchConfig) -> list[BenchRow]:
         if serial_rows is None and workers == 1:
             serial_rows = rows
         identical = None if serial_rows is None else rows == serial_rows
-        out.append(BenchRow(
-            stage="montecarlo", scene="paper", swarms=2, vehicles_per_swarm=4, vehicles=8,
-            median_ms=wall_s * 1e3, repeats=1, per_vehicle_us=None, baseline="plan_step",
-            baseline_median_ms=base_s * 1e3, baseline_repeats=1,
-            ratio=(wall_s / runs) / (base_s / config.mc_baseline_runs),
-            max_abs_diff=_numeric_diff(rows, base_rows), workers=workers, runs=runs,
-            runs_per_minute=60.0 * runs / wall_s, baseline_runs=config.mc_baseline_runs,
-            baseline_runs_per_minute=60.0 * config.mc_baseline_runs / base_s,
-            rows_identical=identical,
-            note=(f"{runs} runs seed {seed}, {workers} worker(s); baseline: runs 0-"
-                  f"{config.mc_baseline_runs - 1} through plan_step, serial; ratio per run; "
-                  f"{_runs_differing(rows, base_rows)} of those runs differ from plan_step's "
-                  "beyond 1e-9 (each step agrees to 1e-9; LP-fallback and deadlock thresholds "
-                  "make whole runs diverge from rounding)"),
-        ))
+        out.append(
+            BenchRow(
+                stage="montecarlo",
+                scene="paper",
+                swarms=2,
+                vehicles_per_swarm=4,
+                vehicles=8,
+                median_ms=wall_s * 1e3,
+                repeats=1,
+                per_vehicle_us=None,
+                baseline="plan_step",
+                baseline_median_ms=base_s * 1e3,
+                baseline_repeats=1,
+                ratio=(wall_s / runs) / (base_s / config.mc_baseline_runs),
+                max_abs_diff=_numeric_diff(rows, base_rows),
+                workers=workers,
+                runs=runs,
+                runs_per_minute=60.0 * runs / wall_s,
+                baseline_runs=config.mc_baseline_runs,
+                baseline_runs_per_minute=60.0 * config.mc_baseline_runs / base_s,
+                rows_identical=identical,
+                note=(
+                    f"{runs} runs seed {seed}, {workers} worker(s); baseline: runs 0-"
+                    f"{config.mc_baseline_runs - 1} through plan_step, serial; ratio per run; "
+                    f"{_runs_differing(rows, base_rows)} of those runs differ from plan_step's "
+                    "beyond 1e-9 (each step agrees to 1e-9; LP-fallback and deadlock thresholds "
+                    "make whole runs diverge from rounding)"
+                ),
+            )
+        )
     return out

@@ -34,7 +34,10 @@ def measure(
 ) -> Timing:
     """`measure_interleaved` of a single series."""
     (timing,) = measure_interleaved(
-        [run], min_repeats=min_repeats, max_repeats=max_repeats, budget_s=budget_s,
+        [run],
+        min_repeats=min_repeats,
+        max_repeats=max_repeats,
+        budget_s=budget_s,
         long_call_s=long_call_s,
     )
     return timing

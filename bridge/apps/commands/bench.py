@@ -42,24 +42,47 @@ def print_table(report: BenchReport, *, file: TextIO | None = None) -> None:
     console = Console(file=file or sys.stdout, width=200)
     table = Table(title="swarmcover bench: medians (ours / baseline; ratio < 1: ours faster)")
     columns: tuple[tuple[str, JustifyMethod], ...] = (
-        ("stage", "left"), ("scene", "left"), ("size", "right"), ("n", "right"),
-        ("ours ms", "right"), ("us/veh", "right"), ("reps", "right"), ("baseline", "left"),
-        ("base ms", "right"), ("base us/veh", "right"), ("ratio", "right"),
-        ("do_step ms", "right"), ("ratio do_step", "right"), ("plan_step ms", "right"),
-        ("ratio plan_step", "right"), ("runs/min", "right"), ("max |diff|", "right"),
-        ("target", "left"), ("met", "left"),
+        ("stage", "left"),
+        ("scene", "left"),
+        ("size", "right"),
+        ("n", "right"),
+        ("ours ms", "right"),
+        ("us/veh", "right"),
+        ("reps", "right"),
+        ("baseline", "left"),
+        ("base ms", "right"),
+        ("base us/veh", "right"),
+        ("ratio", "right"),
+        ("do_step ms", "right"),
+        ("ratio do_step", "right"),
+        ("plan_step ms", "right"),
+        ("ratio plan_step", "right"),
+        ("runs/min", "right"),
+        ("max |diff|", "right"),
+        ("target", "left"),
+        ("met", "left"),
     )
     for name, justify in columns:
         table.add_column(name, justify=justify)
     for row in report.rows:
         table.add_row(
-            row.stage, row.scene, f"{row.swarms}x{row.vehicles_per_swarm}", str(row.vehicles),
-            _fmt(row.median_ms, ".3f"), _fmt(row.per_vehicle_us, ".2f"), str(row.repeats),
-            row.baseline or "-", _fmt(row.baseline_median_ms, ".3f"),
-            _fmt(row.baseline_per_vehicle_us, ".2f"), _fmt(row.ratio, ".2f"),
-            _fmt(row.baseline_do_step_ms, ".3f"), _fmt(row.ratio_do_step, ".2f"),
-            _fmt(row.reference_median_ms, ".3f"), _fmt(row.ratio_reference, ".3f"),
-            _fmt(row.runs_per_minute, ".0f"), _fmt(row.max_abs_diff, ".1e"),
+            row.stage,
+            row.scene,
+            f"{row.swarms}x{row.vehicles_per_swarm}",
+            str(row.vehicles),
+            _fmt(row.median_ms, ".3f"),
+            _fmt(row.per_vehicle_us, ".2f"),
+            str(row.repeats),
+            row.baseline or "-",
+            _fmt(row.baseline_median_ms, ".3f"),
+            _fmt(row.baseline_per_vehicle_us, ".2f"),
+            _fmt(row.ratio, ".2f"),
+            _fmt(row.baseline_do_step_ms, ".3f"),
+            _fmt(row.ratio_do_step, ".2f"),
+            _fmt(row.reference_median_ms, ".3f"),
+            _fmt(row.ratio_reference, ".3f"),
+            _fmt(row.runs_per_minute, ".0f"),
+            _fmt(row.max_abs_diff, ".1e"),
             row.target or ("skipped" if (row.note or "").startswith("skipped") else ("note" if row.note else "")),
             "-" if row.target_met is None else ("yes" if row.target_met else "NO"),
         )
@@ -103,13 +126,12 @@ def register(app: typer.Typer) -> None:
     def bench(
         quick: bool = typer.Option(False, "--quick", help="Small sizes, few repeats (seconds)."),
         json_path: Path | None = typer.Option(None, "--json", help="Write the rows to this JSON file."),
-        sizes: str | None = typer.Option(
-            None, "--sizes", help="Comma list of SWARMSxVEHICLES, e.g. 2x4,10x100."
-        ),
+        sizes: str | None = typer.Option(None, "--sizes", help="Comma list of SWARMSxVEHICLES, e.g. 2x4,10x100."),
         stages: str | None = typer.Option(
-            None, "--stages",
+            None,
+            "--stages",
             help="Stages to run (default: all; --quick: all but montecarlo): "
-                 "tessellation,orca,step,fast_step,montecarlo.",
+            "tessellation,orca,step,fast_step,montecarlo.",
         ),
         scenes: str = typer.Option("dense,sparse", "--scenes", help="Scenes to run."),
         seed: int = typer.Option(0, "--seed", help="Scene seed."),
@@ -127,6 +149,7 @@ def register(app: typer.Typer) -> None:
         from dataclasses import replace
 
         from bridge.apps import bench as harness
+
         config = harness.BenchConfig.quick() if quick else harness.BenchConfig()
         changes: dict[str, Any] = {
             "scenes": _csv(scenes, harness.SCENE_KINDS, "--scenes"),

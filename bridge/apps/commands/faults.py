@@ -27,15 +27,20 @@ def register(app: typer.Typer) -> None:
         runs: int = typer.Option(1, "--runs", min=1, help="Runs per case (seeds 0..runs-1)."),
         case: Optional[list[str]] = typer.Option(None, "--case", help="Fly only this case (repeatable)."),
         base_port: int = typer.Option(15400, "--base-port", help="First UDP port on 127.0.0.1 for the vehicles."),
-        autopilot: Annotated[str, autopilot_option(
-            f"{AUTOPILOT_KINDS_HELP}; on the real ones the cases are link_cut, planner_kill, refused_arm.")] = "builtin",
+        autopilot: Annotated[
+            str,
+            autopilot_option(
+                f"{AUTOPILOT_KINDS_HELP}; on the real ones the cases are link_cut, planner_kill, refused_arm."
+            ),
+        ] = "builtin",
         px4: Px4PathOption = None,
         ardupilot: ArduPilotPathOption = None,
     ) -> None:
         """Fly the fault campaign (built-in simulator, real PX4 or real ArduCopter) and print its summary table."""
         if autopilot != "builtin":
-            _autopilot_campaign(out, autopilot=autopilot, cases=tuple(case or ()), px4_path=px4,
-                                ardupilot_path=ardupilot)
+            _autopilot_campaign(
+                out, autopilot=autopilot, cases=tuple(case or ()), px4_path=px4, ardupilot_path=ardupilot
+            )
             return
         from bridge.apps.faults import run_campaign, summary_table
 
@@ -44,14 +49,17 @@ def register(app: typer.Typer) -> None:
         bad = [r for r in results if not r.ok]
         for r in bad:
             print(f"{r.case} (seed {r.seed}): {'; '.join(r.problems)}", file=sys.stderr)
-        print(f"faults: {len(results) - len(bad)}/{len(results)} runs within every bound; see {out}/campaign.json",
-              file=sys.stderr)
+        print(
+            f"faults: {len(results) - len(bad)}/{len(results)} runs within every bound; see {out}/campaign.json",
+            file=sys.stderr,
+        )
         if bad:
             raise typer.Exit(1)
 
 
-def _autopilot_campaign(out: Path, *, autopilot: str, cases: tuple[str, ...], px4_path: str | None,
-                        ardupilot_path: str | None) -> None:
+def _autopilot_campaign(
+    out: Path, *, autopilot: str, cases: tuple[str, ...], px4_path: str | None, ardupilot_path: str | None
+) -> None:
     from bridge.apps.autopilot_faults import AUTOPILOTS, CASES, run_campaign_on, summary_table
     from bridge.errors import ConfigError
 
@@ -75,7 +83,9 @@ def _autopilot_campaign(out: Path, *, autopilot: str, cases: tuple[str, ...], px
     print(table)
     bad = [r for r in results if not r.ok]
     label = "PX4" if autopilot == "px4" else "ArduCopter"
-    print(f"faults on {label}: {len(results) - len(bad)}/{len(results)} cases within every bound; see {out}",
-          file=sys.stderr)
+    print(
+        f"faults on {label}: {len(results) - len(bad)}/{len(results)} cases within every bound; see {out}",
+        file=sys.stderr,
+    )
     if bad:
         raise typer.Exit(1)

@@ -164,8 +164,9 @@ def fly_one_swarm(
         if live:
             view.update(status)
 
-    flight = SwarmFlight(mission, duration_s=duration_s, land_at_end=land_at_end, stop_event=stop,
-                         tlog_dir=tlog_dir, on_status=on_status)
+    flight = SwarmFlight(
+        mission, duration_s=duration_s, land_at_end=land_at_end, stop_event=stop, tlog_dir=tlog_dir, on_status=on_status
+    )
     _watch_supervisor(stop)
     error: BaseException | None = None
     try:
@@ -222,8 +223,10 @@ def _print_swarm_report(report: dict[str, Any]) -> None:
     )
 
 
-WEB_HELP = ("Serve a live, read-only web view of the flight at HOST:PORT (PORT or :PORT: 127.0.0.1 only; "
-            "another address exposes the page to whoever reaches it).")
+WEB_HELP = (
+    "Serve a live, read-only web view of the flight at HOST:PORT (PORT or :PORT: 127.0.0.1 only; "
+    "another address exposes the page to whoever reaches it)."
+)
 
 
 @contextmanager
@@ -245,15 +248,22 @@ def register(app: typer.Typer) -> None:
     def fly(
         mission: Path = typer.Argument(..., help="Mission YAML file.", show_default=False),
         swarm: Optional[str] = typer.Option(None, "--swarm", help="Fly only this swarm (in this process)."),
-        duration: Optional[float] = typer.Option(None, "--duration", help="Stop after this many seconds of "
-                                                 "flight (default: at convergence)."),
+        duration: Optional[float] = typer.Option(
+            None, "--duration", help="Stop after this many seconds of flight (default: at convergence)."
+        ),
         land_at_end: bool = typer.Option(False, "--land-at-end", help="Land after holding."),
         log_level: str = typer.Option("INFO", "--log-level", help="DEBUG, INFO, WARNING or ERROR."),
-        log_file: Optional[Path] = typer.Option(None, "--log-file", help="Also write JSON-lines logs here "
-                                                "(several swarms: fly-NAME.log in the same directory)."),
+        log_file: Optional[Path] = typer.Option(
+            None,
+            "--log-file",
+            help="Also write JSON-lines logs here (several swarms: fly-NAME.log in the same directory).",
+        ),
         tlog_dir: Optional[Path] = typer.Option(None, "--tlog-dir", help="Write a .tlog per vehicle here."),
-        report: Optional[Path] = typer.Option(None, "--report", help="Write the swarm's report (JSON) here "
-                                              "(several swarms: report-NAME.json in the same directory)."),
+        report: Optional[Path] = typer.Option(
+            None,
+            "--report",
+            help="Write the swarm's report (JSON) here (several swarms: report-NAME.json in the same directory).",
+        ),
         status_file: Optional[Path] = typer.Option(None, "--status-file", hidden=True),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
         web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
@@ -264,8 +274,16 @@ def register(app: typer.Typer) -> None:
         web_address = web_address_option(web, swarm=swarm)  # exit 2 before anything starts
         setup_logging(log_level, log_file)
         if swarm is not None:
-            fly_one_swarm(mission, swarm, duration_s=duration, land_at_end=land_at_end, tlog_dir=tlog_dir,
-                          report_path=report, status_path=status_file, live=not no_live)
+            fly_one_swarm(
+                mission,
+                swarm,
+                duration_s=duration,
+                land_at_end=land_at_end,
+                tlog_dir=tlog_dir,
+                report_path=report,
+                status_path=status_file,
+                live=not no_live,
+            )
             return
         from bridge.apps.supervise import supervise_swarms
         from bridge.mission import load_and_resolve
@@ -273,19 +291,25 @@ def register(app: typer.Typer) -> None:
         plan = load_and_resolve(mission)  # config errors stop here, before any process starts
         with _web_view(web_address, plan) as web_view:
             supervise_swarms(
-                mission, [s.name for s in plan.swarms], duration_s=duration, land_at_end=land_at_end,
-                log_level=log_level, log_dir=None if log_file is None else log_file.parent,
-                tlog_dir=tlog_dir, report_dir=None if report is None else report.parent, live=not no_live,
+                mission,
+                [s.name for s in plan.swarms],
+                duration_s=duration,
+                land_at_end=land_at_end,
+                log_level=log_level,
+                log_dir=None if log_file is None else log_file.parent,
+                tlog_dir=tlog_dir,
+                report_dir=None if report is None else report.parent,
+                live=not no_live,
                 on_statuses=None if web_view is None else web_view.update,
             )
 
     @app.command("demo")
     def demo(
-        mission: Optional[Path] = typer.Argument(None, help="Mission YAML (default: the shipped "
-                                                 "configs/paper_example2_geo.yaml).", show_default=False),
+        mission: Optional[Path] = typer.Argument(
+            None, help="Mission YAML (default: the shipped configs/paper_example2_geo.yaml).", show_default=False
+        ),
         out: Path = typer.Option(Path("out/demo"), "--out", help="Output directory."),
-        duration: Optional[float] = typer.Option(None, "--duration", help="Fly this long (default: to "
-                                                 "convergence)."),
+        duration: Optional[float] = typer.Option(None, "--duration", help="Fly this long (default: to convergence)."),
         timeout: float = typer.Option(600.0, "--timeout", help="Give up after this many seconds in all."),
         log_level: str = typer.Option("INFO", "--log-level", help="DEBUG, INFO, WARNING or ERROR."),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
@@ -300,6 +324,15 @@ def register(app: typer.Typer) -> None:
 
         web_address = web_address_option(web)  # exit 2 before anything starts
         setup_logging(log_level, None)
-        run_demo(mission or DEFAULT_DEMO_MISSION, out, duration_s=duration, timeout_s=timeout,
-                 log_level=log_level, live=not no_live, autopilot=autopilot, px4_path=px4,
-                 ardupilot_path=ardupilot, web=web_address)
+        run_demo(
+            mission or DEFAULT_DEMO_MISSION,
+            out,
+            duration_s=duration,
+            timeout_s=timeout,
+            log_level=log_level,
+            live=not no_live,
+            autopilot=autopilot,
+            px4_path=px4,
+            ardupilot_path=ardupilot,
+            web=web_address,
+        )

@@ -51,23 +51,39 @@ def mission_metadata(plan: MissionPlan, mission_path: Path) -> dict[str, Any]:
         "area_m2": plan.area.area_m2,
         "area_vertices_enu_m": plan.area.vertices_enu_m.tolist(),
         "origin": (
-            None if plan.origin is None else
-            {"lat_deg": plan.origin.lat_deg, "lon_deg": plan.origin.lon_deg,
-             "alt_amsl_m": plan.origin.alt_amsl_m, "given": plan.origin_given}
+            None
+            if plan.origin is None
+            else {
+                "lat_deg": plan.origin.lat_deg,
+                "lon_deg": plan.origin.lon_deg,
+                "alt_amsl_m": plan.origin.alt_amsl_m,
+                "given": plan.origin_given,
+            }
         ),
         "swarms": {
-            s.name: {"vehicles": len(s.vehicles), "radius_m": s.params.radius_m,
-                     "max_speed_m_s": s.params.max_speed_m_s, "gain": s.params.gain,
-                     "safety_margin_m": s.params.safety_margin_m}
+            s.name: {
+                "vehicles": len(s.vehicles),
+                "radius_m": s.params.radius_m,
+                "max_speed_m_s": s.params.max_speed_m_s,
+                "gain": s.params.gain,
+                "safety_margin_m": s.params.safety_margin_m,
+            }
             for s in plan.swarms
         },
         "swarmcover_version": _version(),
-        **({} if plan.free_space is None else {"free_space": {
-            "area_m2": plan.free_space.area_m2,
-            "outer_enu_m": plan.free_space.outer_enu_m.tolist(),
-            "zones": [{"source": z.source, "kind": z.kind, "area_m2": z.area_m2, **_zone_shape(z)}
-                      for z in plan.zones],
-        }}),
+        **(
+            {}
+            if plan.free_space is None
+            else {
+                "free_space": {
+                    "area_m2": plan.free_space.area_m2,
+                    "outer_enu_m": plan.free_space.outer_enu_m.tolist(),
+                    "zones": [
+                        {"source": z.source, "kind": z.kind, "area_m2": z.area_m2, **_zone_shape(z)} for z in plan.zones
+                    ],
+                }
+            }
+        ),
     }
 
 
@@ -92,8 +108,10 @@ def _validate_report(plan: MissionPlan, path: Path) -> str:
         origin = "none (local ENU mission)"
     else:
         o = plan.origin
-        origin = (f"{o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_amsl_m:.1f} m AMSL"
-                  f" ({'given' if plan.origin_given else 'area centroid'})")
+        origin = (
+            f"{o.lat_deg:.7f}, {o.lon_deg:.7f}, {o.alt_amsl_m:.1f} m AMSL"
+            f" ({'given' if plan.origin_given else 'area centroid'})"
+        )
     e0, n0, e1, n1 = plan.area.bounds
     lines = [
         f"OK {path}: mission {plan.name!r}",
@@ -122,8 +140,10 @@ def _zone_lines(plan: MissionPlan) -> list[str]:
     if fs is None:
         return []
     outer = "non-convex" if checks.convexity_problems(fs.outer_enu_m) else "convex"
-    lines = [f"  free space: {fs.area_m2:.2f} m^2, outer ring {outer} ({len(fs.outer_enu_m)} vertices), "
-             f"{len(plan.zones)} no-fly zone(s) respected"]
+    lines = [
+        f"  free space: {fs.area_m2:.2f} m^2, outer ring {outer} ({len(fs.outer_enu_m)} vertices), "
+        f"{len(plan.zones)} no-fly zone(s) respected"
+    ]
     starts = [(f"{v.swarm}-{v.index}", v.start_enu_m) for v in plan.vehicles]
     for z in plan.zones:
         name, dist = min(((n, z.distance_m(p)) for n, p in starts), key=lambda t: t[1])
@@ -147,8 +167,13 @@ def run_simulate(
     params = plan.avoidance if not no_avoidance else dataclasses.replace(plan.avoidance, enabled=False)
     steps = plan.max_steps if max_steps is None else max_steps
     result = simulate(
-        plan.starts_enu_m, plan.swarm_params, plan.area,
-        density=plan.density, params=params, max_steps=steps, free_space=plan.free_space,
+        plan.starts_enu_m,
+        plan.swarm_params,
+        plan.area,
+        density=plan.density,
+        params=params,
+        max_steps=steps,
+        free_space=plan.free_space,
     )
     summary = result.summary()
     if plan.free_space is not None:
@@ -163,8 +188,11 @@ def run_simulate(
             swarm_summary["final_positions_latlon_deg"] = plan.frame.enu_to_geodetic(final)[:, :2].tolist()
     summary["max_steps"] = steps
     summary["mission"] = mission_metadata(plan, mission)
-    summary["files"] = {"trajectory_csv": "trajectory.csv", "trajectories_png": "trajectories.png",
-                        "stages_png": "stages.png"}
+    summary["files"] = {
+        "trajectory_csv": "trajectory.csv",
+        "trajectories_png": "trajectories.png",
+        "stages_png": "stages.png",
+    }
     write_trajectory_csv(out / "trajectory.csv", result)
     clearance = summary.get("min_clearance_m")
     subtitle = (
@@ -174,12 +202,15 @@ def run_simulate(
         f"avoidance {'on (' + params.mode + ')' if params.enabled else 'off'}"
     )
     if plan.free_space is not None:
-        subtitle += (f"\n{len(plan.zones)} no-fly zone(s): zone violations {summary['zone_violations']}, "
-                     f"min zone clearance {_fmt_m(summary['min_zone_clearance_m'])}")
+        subtitle += (
+            f"\n{len(plan.zones)} no-fly zone(s): zone violations {summary['zone_violations']}, "
+            f"min zone clearance {_fmt_m(summary['min_zone_clearance_m'])}"
+        )
     if plan.origin is not None:
         o = plan.origin
-        subtitle += (f"\nmission ENU frame about {o.lat_deg:.6f}, {o.lon_deg:.6f}, "
-                     f"{o.alt_amsl_m:g} m AMSL ({plan.area_source})")
+        subtitle += (
+            f"\nmission ENU frame about {o.lat_deg:.6f}, {o.lon_deg:.6f}, {o.alt_amsl_m:g} m AMSL ({plan.area_source})"
+        )
     plot_trajectories(result, out / "trajectories.png", title=plan.name, subtitle=subtitle)
     plot_stages(result, out / "stages.png", density=plan.density, title=f"{plan.name}: {subtitle}")
     write_json(out / "summary.json", summary)
@@ -253,8 +284,7 @@ def run_montecarlo(
             raise ConfigError("--connect-timeout", f"must be > 0 s, got {connect_timeout_s}")
         address = parse_scheduler_address(scheduler)
     out = _out_dir(out)
-    setup = _campaign_setup(plan, max_steps=plan.max_steps if max_steps is None else max_steps,
-                            baseline=baseline)
+    setup = _campaign_setup(plan, max_steps=plan.max_steps if max_steps is None else max_steps, baseline=baseline)
     try:
         # Draw run 0's starts before anything long: a region too small fails here, fast.
         starts_for_run(0, seed, setup)
@@ -279,9 +309,12 @@ def run_montecarlo(
 
         starts = [starts_for_run(r, seed, setup) for r in range(runs)]
         plot_monte_carlo_starts(
-            plan.area, out / "starts.png",
-            regions_enu_m=setup.start_regions_enu_m, starts_per_run=starts,
-            names=[s.name for s in plan.swarms], title=f"{plan.name}: starts of {runs} runs (seed {seed})",
+            plan.area,
+            out / "starts.png",
+            regions_enu_m=setup.start_regions_enu_m,
+            starts_per_run=starts,
+            names=[s.name for s in plan.swarms],
+            title=f"{plan.name}: starts of {runs} runs (seed {seed})",
         )
         summary["files"]["starts_png"] = "starts.png"
     write_json(out / "summary.json", summary)
@@ -324,17 +357,35 @@ def register(app: typer.Typer) -> None:
         out: Path = typer.Option(..., "--out", help="Output directory (created if needed).", show_default=False),
         workers: int = typer.Option(1, "--workers", help="Local worker processes."),
         scheduler: Optional[str] = typer.Option(
-            None, "--scheduler", metavar="tcp://HOST:PORT",
-            help="Run on this Dask distributed scheduler's workers instead (same results as serial)."),
+            None,
+            "--scheduler",
+            metavar="tcp://HOST:PORT",
+            help="Run on this Dask distributed scheduler's workers instead (same results as serial).",
+        ),
         connect_timeout: float = typer.Option(
-            10.0, "--connect-timeout", help="Seconds to wait for the scheduler, then for a worker (exit 1 after)."),
-        max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Step limit per run (default: control.max_steps)."),
-        baseline: bool = typer.Option(True, "--baseline/--no-baseline",
-                                      help="Also fly each run's starts without avoidance, for the cost increase."),
+            10.0, "--connect-timeout", help="Seconds to wait for the scheduler, then for a worker (exit 1 after)."
+        ),
+        max_steps: Optional[int] = typer.Option(
+            None, "--max-steps", help="Step limit per run (default: control.max_steps)."
+        ),
+        baseline: bool = typer.Option(
+            True,
+            "--baseline/--no-baseline",
+            help="Also fly each run's starts without avoidance, for the cost increase.",
+        ),
     ) -> None:
         """Monte Carlo campaign: random starts in each swarm's start region; summary.json and runs.csv in OUT."""
-        summary = run_montecarlo(mission, out, runs=runs, seed=seed, workers=workers, scheduler=scheduler,
-                                 connect_timeout_s=connect_timeout, max_steps=max_steps, baseline=baseline)
+        summary = run_montecarlo(
+            mission,
+            out,
+            runs=runs,
+            seed=seed,
+            workers=workers,
+            scheduler=scheduler,
+            connect_timeout_s=connect_timeout,
+            max_steps=max_steps,
+            baseline=baseline,
+        )
         inc = summary.get("mean_cost_increase")
         typer.echo(
             f"{summary['mission']['name']}: {summary['runs']} runs (seed {seed}), "

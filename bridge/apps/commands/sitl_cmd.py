@@ -34,11 +34,14 @@ def register(app: typer.Typer) -> None:
     )
     def sitl(
         ctx: typer.Context,
-        mission: Optional[Path] = typer.Argument(None, help="Mission YAML (omit to pass --count/--home "
-                                                 "and the other options straight to the simulator).",
-                                                 show_default=False),
-        manifest_out: Optional[Path] = typer.Option(None, "--manifest-out", help="Where to write the "
-                                                    "manifest (default: a temporary file)."),
+        mission: Optional[Path] = typer.Argument(
+            None,
+            help="Mission YAML (omit to pass --count/--home and the other options straight to the simulator).",
+            show_default=False,
+        ),
+        manifest_out: Optional[Path] = typer.Option(
+            None, "--manifest-out", help="Where to write the manifest (default: a temporary file)."
+        ),
         ground_truth: Optional[Path] = typer.Option(None, "--ground-truth", help="Write ground truth CSV here."),
         autopilot: AutopilotMixOption = "builtin",
         px4: Px4PathOption = None,
@@ -50,8 +53,14 @@ def register(app: typer.Typer) -> None:
             extra.insert(0, str(mission))
             mission = None
         if autopilot != "builtin":
-            _run_px4(mission, autopilot=autopilot, px4_path=px4, ground_truth=ground_truth, extra=extra,
-                     ardupilot_path=ardupilot)
+            _run_px4(
+                mission,
+                autopilot=autopilot,
+                px4_path=px4,
+                ground_truth=ground_truth,
+                extra=extra,
+                ardupilot_path=ardupilot,
+            )
             return
         cmd = [sys.executable, "-m", "sitl"]
         if mission is None:
@@ -88,8 +97,15 @@ def register(app: typer.Typer) -> None:
             raise typer.Exit(code)
 
 
-def _run_px4(mission: Path | None, *, autopilot: str, px4_path: str | None, ground_truth: Path | None,
-             extra: list[str], ardupilot_path: str | None = None) -> None:
+def _run_px4(
+    mission: Path | None,
+    *,
+    autopilot: str,
+    px4_path: str | None,
+    ground_truth: Path | None,
+    extra: list[str],
+    ardupilot_path: str | None = None,
+) -> None:
     """`sitl --autopilot px4|ardupilot MISSION`: real instances for every vehicle until Ctrl-C/SIGTERM."""
     import threading
 
@@ -102,16 +118,22 @@ def _run_px4(mission: Path | None, *, autopilot: str, px4_path: str | None, grou
         raise ConfigError(extra[0], f"not an option of sitl --autopilot {autopilot}")
     plan = load_and_resolve(mission)
     out = Path(tempfile.mkdtemp(prefix=f"swarmcover-{autopilot}-"))
-    backend = Backend(plan, autopilot, out, px4_path=px4_path, gcs_port=DEFAULT_GCS_PORT, truth_csv=ground_truth,
-                      ardupilot_path=ardupilot_path)
+    backend = Backend(
+        plan,
+        autopilot,
+        out,
+        px4_path=px4_path,
+        gcs_port=DEFAULT_GCS_PORT,
+        truth_csv=ground_truth,
+        ardupilot_path=ardupilot_path,
+    )
     kind = " and ".join(sorted({"ArduCopter" if k == "ardupilot" else "PX4" for k in backend.kinds.values()}))
     stop = threading.Event()
     old = {sig: signal.signal(sig, lambda *_: stop.set()) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         typer.echo(f"sitl: starting {backend.description}", err=True)
         backend.start()
-        typer.echo(f"sitl: ready ({len(plan.vehicles)} {kind} instances; logs in {out}); Ctrl-C stops them",
-                   err=True)
+        typer.echo(f"sitl: ready ({len(plan.vehicles)} {kind} instances; logs in {out}); Ctrl-C stops them", err=True)
         while not stop.wait(0.5):
             if not backend.running():
                 typer.echo(f"sitl: a {kind} instance exited; stopping the others", err=True)
