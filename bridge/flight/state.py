@@ -258,7 +258,7 @@ class FlightReport:
     step_time_mean_ms: float | None = None
     """Mean of the whole control steps' times (telemetry read to setpoints set and sent), ms."""
     step_time_p99_ms: float | None = None
-    """99th percentile of the whole control steps' times, ms (what the overrun check judges)."""
+    """99th percentile of the whole control steps' times, ms."""
     setpoint_latency_ms: dict[str, dict[str, float]] = field(default_factory=dict)
     """The flight loop end to end, over every own vehicle's new setpoints: ``from_telemetry``, from
     the receive time of the telemetry sample it was planned from to its first send, and
