@@ -87,6 +87,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import replace
 from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
@@ -107,6 +108,7 @@ from planner.params import (
     DEFAULT_LLOYD_DEADBAND as DEFAULT_LLOYD_DEADBAND,
     OWN_SWARM_RESPONSIBILITY as OWN_SWARM_RESPONSIBILITY,
     AvoidanceParams as AvoidanceParams,
+    NonCooperative as NonCooperative,
     StepResult as StepResult,
     SwarmParams as SwarmParams,
     clearance_floor_m as clearance_floor_m,
@@ -114,7 +116,8 @@ from planner.params import (
     planner_groups as planner_groups,
 )
 from planner.params import _contact_radii, _orca_radii, _resolves_deadlocks, _runs_pass, _view_gains
-from planner.scene import _plan_indices, _scene
+from planner.errors import PlannerInputError
+from planner.scene import _plan_indices, _Scene, _scene
 from planner.step_lps import _fast_lps, _free_fast_lps, _LPResults, _reference_lps, _resolve_deadlocks
 
 if TYPE_CHECKING:
@@ -162,6 +165,7 @@ def plan_step(
     plan_for: Sequence[int | str] | None = None,
     fast: bool = True,
     free_space: FreeSpace | None = None,
+    noncooperative: NonCooperative | None = None,
 ) -> StepResult:
     """One control step of Algorithm 1 for the vehicles of the swarms in `plan_for` (all if None).
 
@@ -175,9 +179,18 @@ def plan_step(
 
     `free_space` (None: everything above, unchanged): the free space F (`planner.freespace`),
     contained in `area`; the module docstring's "With a free space" says what changes.
+
+    `noncooperative` (None: every vehicle runs Algorithm 1, everything above unchanged): the
+    vehicles taken to fly their given velocities and react to nobody
+    (`planner.params.NonCooperative` says how they are avoided); none may belong to a swarm in
+    `plan_for` (a vehicle we command is ours to command).
     """
     scene = _scene(positions_enu_m, velocities_enu_m_s, swarms)
     planners = _plan_indices(plan_for, swarms)
+    nc_all, nc_margin_all = _noncooperative_of(noncooperative, scene, planners, swarms)
+    if nc_all is not None:
+        assert noncooperative is not None
+        scene = replace(scene, noncoop=nc_all, noncoop_horizon_s=noncooperative.horizon_s)
     n_swarms = len(swarms)
 
     obstacles = None
@@ -247,6 +260,13 @@ def plan_step(
         view_of = planner_groups(swarms, params)
         groups = None if view_of is None else view_of[scene.swarm_of]
         max_speed_of = np.array([s.max_speed_m_s for s in swarms])[scene.swarm_of]
+        if nc_all is not None:
+            # Grown by their margins; as fast as they are seen to fly (the neighbour limits and
+            # the LP's speed bound take each reference velocity to lie within its max speed).
+            radius_of = radius_of + nc_margin_all
+            contact_of = contact_of + nc_margin_all
+            nc_speed = np.hypot(scene.vel_all[:, 0], scene.vel_all[:, 1])
+            max_speed_of = np.where(nc_all, np.maximum(max_speed_of, nc_speed), max_speed_of)
         if fast:
             # The neighbour table depends on positions, radii and speed bounds only, not on
             # the gains of a view: one table and one share table for the whole step.
@@ -263,7 +283,7 @@ def plan_step(
             )
             table = neighbour_table(scene.pos_all, neighbour_dist_m=limits.neighbour_dist_m, max_neighbours=None)
             share: float | NDArray[np.float64]
-            if params.foreign_responsibility == OWN_SWARM_RESPONSIBILITY:
+            if params.foreign_responsibility == OWN_SWARM_RESPONSIBILITY and nc_all is None:
                 share = OWN_SWARM_RESPONSIBILITY  # one share for every pair: no (n, k) table
             else:
                 share = pair_responsibility(
@@ -271,6 +291,7 @@ def plan_step(
                     table.indices,
                     own=OWN_SWARM_RESPONSIBILITY,
                     foreign=params.foreign_responsibility,
+                    full_toward=nc_all,
                 )
         # Group the planner swarms by the gains they assume: one computation per distinct view.
         views: dict[tuple[float, ...], list[int]] = {}
@@ -278,18 +299,24 @@ def plan_step(
             views.setdefault(_view_gains(s, swarms, params), []).append(s)
         for gains, members in views.items():
             pref_all = np.concatenate(prefs(gains))
+            if nc_all is not None:
+                # A non-cooperative vehicle's "preference" is what it is seen to fly.
+                pref_all = np.where(nc_all[:, None], scene.vel_all, pref_all)
             vel_ref_all = pref_all if params.reference == "preferred" else scene.vel_all
             # "paper": only the members' vehicles; "safe": everyone's, for the safety pass.
             if _runs_pass(params):
                 targets = np.ones(scene.pos_all.shape[0], dtype=bool)
             else:
                 targets = np.isin(scene.swarm_of, members)
+            if nc_all is not None:
+                targets = targets & ~nc_all  # nothing here decides what they fly
 
             def lps(lp_targets: NDArray[np.bool_], objective: NDArray[np.float64]) -> _LPResults:
                 # The view's LPs for `objective` (the preferred velocities, or the deadlock
                 # resolution's sidestep objectives): the same half-planes either way.
-                if obstacles is not None and fast:
-                    # RVO2's obstacle lines (the compiled path has none).
+                if obstacles is not None and fast and nc_all is None:
+                    # RVO2's obstacle lines (the compiled path has none); with non-cooperative
+                    # vehicles (their own horizon), the reference LPs below.
                     return _free_fast_lps(
                         scene=scene,
                         targets=lp_targets,
@@ -324,6 +351,7 @@ def plan_step(
                         share=share,
                         area=area,
                         params=params,
+                        swarms=swarms,
                     )
                 return _reference_lps(
                     scene=scene,
@@ -352,12 +380,19 @@ def plan_step(
                     radius_of=radius_of,
                     params=params,
                 )
+            if nc_all is not None:
+                lp_v = np.where(nc_all[:, None], scene.vel_all, lp_v)
+                infeasible = infeasible & ~nc_all
+                violation = np.where(nc_all, 0.0, violation)
             zoned = np.zeros(scene.pos_all.shape[0], dtype=bool)
             pass_v = lp_v
             if free_space is not None and params.mode == "safe":
                 # Keep every disc in F along its step, before the pairs' pass (which only slows
                 # vehicles further, so it keeps this true).
                 pass_v, zoned = zone_limit(scene.pos_all, lp_v, contact_of, free_space, dt_s=params.dt_s)
+                if nc_all is not None:
+                    pass_v = np.where(nc_all[:, None], scene.vel_all, pass_v)
+                    zoned = zoned & ~nc_all
             if _runs_pass(params):
                 safe = safety_pass(
                     scene.pos_all,
@@ -367,6 +402,7 @@ def plan_step(
                     min_clearance_m=floor_m,
                     pairs="candidates" if fast else "all",
                     groups=groups,
+                    uncontrolled=nc_all,
                 )
                 final_v, limited, stopped = safe.velocities_enu_m_s, safe.limited, safe.stopped
                 fallback = fallback or safe.fallback
@@ -401,6 +437,31 @@ def plan_step(
         **extra,
         **{key: tuple(value) for key, value in out.items()},
     )
+
+
+def _noncooperative_of(
+    noncooperative: NonCooperative | None,
+    scene: _Scene,
+    planners: Sequence[int],
+    swarms: Sequence[SwarmParams],
+) -> tuple[NDArray[np.bool_] | None, NDArray[np.float64]]:
+    """`noncooperative` flattened like the scene: `(n,)` flags (None when no vehicle is
+    non-cooperative) and `(n,)` margins (0 where cooperative)."""
+    n = scene.pos_all.shape[0]
+    if noncooperative is None or not noncooperative.any():
+        return None, np.zeros(n)
+    counts = [p.shape[0] for p in scene.positions]
+    got = [np.asarray(f).shape[0] for f in noncooperative.flags]
+    if got != counts:
+        raise PlannerInputError(f"noncooperative: flags for {got} vehicles per swarm, the step has {counts}")
+    for s in planners:
+        if np.any(noncooperative.flags[s]):
+            raise PlannerInputError(
+                f"noncooperative: swarm {swarms[s].name!r} is planned here; its vehicles cannot be non-cooperative"
+            )
+    flags = np.concatenate([np.asarray(f, dtype=bool) for f in noncooperative.flags])
+    margin = np.concatenate([np.asarray(m, dtype=float) for m in noncooperative.margin_m])
+    return flags, np.where(flags, margin, 0.0)
 
 
 # --- the free space ------------------------------------------------------------

@@ -524,9 +524,12 @@ def pair_responsibility(
     *,
     own: float = 0.5,
     foreign: float,
+    full_toward: object | None = None,
 ) -> np.ndarray:
     """(n, k) share of the avoidance vehicle i takes toward `neighbours[i, j]`: `own` inside
-    its swarm (ORCA's reciprocal 1/2), `foreign` toward another swarm; 0.0 in padded slots.
+    its swarm (ORCA's reciprocal 1/2), `foreign` toward another swarm, 1.0 toward a vehicle of
+    `full_toward` ((n,) bool: the non-cooperative ones, `planner.params.NonCooperative`); 0.0 in
+    padded slots.
 
     swarm_of: (n,) int swarm index of each vehicle. neighbours: (n, k) int, padded with -1.
     """
@@ -537,8 +540,15 @@ def pair_responsibility(
     for name, share in (("own", own), ("foreign", foreign)):
         if not (math.isfinite(share) and 0.0 <= share <= 1.0):
             raise PlannerInputError(f"{name}: must lie in [0, 1], got {share!r}")
-    same = swarms[np.where(nb >= 0, nb, 0)] == swarms[:, None]
-    return np.where(nb >= 0, np.where(same, own, foreign), 0.0)
+    slot = np.where(nb >= 0, nb, 0)
+    same = swarms[slot] == swarms[:, None]
+    share = np.where(same, own, foreign)
+    if full_toward is not None:
+        full = np.asarray(full_toward, dtype=bool)
+        if full.shape != swarms.shape:
+            raise PlannerInputError(f"full_toward must be (n,) bool, got shape {full.shape}")
+        share = np.where(full[slot], 1.0, share)
+    return np.where(nb >= 0, share, 0.0)
 
 
 def _kernel_array(array: np.ndarray) -> np.ndarray:

@@ -27,6 +27,10 @@ from planner.voronoi import Tessellation
 OWN_SWARM_RESPONSIBILITY = 0.5
 """Share of avoidance inside one swarm: ORCA's reciprocal half (van den Berg et al. 2011)."""
 
+DEFAULT_NONCOOPERATIVE_HORIZON_S = 3.0
+"""ORCA's horizon toward a non-cooperative vehicle (`NonCooperative.horizon_s`), s: a vehicle
+at 3 m/s met head-on by one as fast starts to leave its line 18 m out."""
+
 DEFAULT_CLEARANCE_FLOOR_FRACTION = 0.05
 """Default clearance floor: this fraction of the smallest vehicle radius."""
 
@@ -202,6 +206,75 @@ class StepResult:
     zone_limited: tuple[NDArray[np.bool_] | None, ...] = field(default=())
     """With a free space: `(n_s,)` per swarm, the zone limit (`planner.freepath.zone_limit`)
     slowed the vehicle so its disc stays in F; empty without one."""
+
+
+@dataclass(frozen=True)
+class NonCooperative:
+    """The vehicles of a step that are not assumed to run Algorithm 1 (`plan_step(...,
+    noncooperative=)`): a transiting aircraft, a hand-flown drone, another operator's software,
+    or a member of a known swarm whose observed motion departs from its swarm's law.
+
+    The paper's reciprocity (assumption 2: every vehicle estimates the others' preferred
+    velocities alike and takes its share of each avoidance) is a hypothesis about the other
+    vehicles, and these are the ones it failed for. Each is taken to keep flying the velocity
+    given for it in the step's `velocities_enu_m_s` (its observed one) and to react to nobody:
+
+    - its ORCA reference velocity is that velocity (not a Lloyd estimate), and every other
+      vehicle takes the whole of the avoidance toward it (responsibility 1, not 1/2);
+    - its disc is grown by `margin_m` (m, per vehicle: its closing speed times the response
+      time, its position uncertainty; the caller's measure) for the LPs and the safety pass;
+    - its "command" in the result is its given velocity, and the safety pass never scales it
+      (nothing we compute changes what it flies); toward it, a planned vehicle keeps only the
+      pass's estimate-free rule (it may close at most half the gap along the centre line in a
+      step), since slowing down, the pass's remedy between cooperating vehicles, is no remedy
+      against an aircraft that keeps coming.
+
+    A vehicle stays in its swarm for the tessellations, so its swarm's other cells, and the
+    Lloyd velocity its swarm's law would give it (`StepResult.preferred_enu_m_s`, what a
+    reciprocity test compares its motion with), are computed as before.
+    """
+
+    flags: tuple[NDArray[np.bool_], ...]
+    """One `(n_s,)` mask per swarm of the step: True for a non-cooperative vehicle."""
+    margin_m: tuple[NDArray[np.float64], ...]
+    """One `(n_s,)` array per swarm: the extra radius of each non-cooperative vehicle, m (>= 0;
+    ignored where `flags` is False)."""
+    horizon_s: float = DEFAULT_NONCOOPERATIVE_HORIZON_S
+    """ORCA's time horizon toward these vehicles, s (at least `AvoidanceParams.tau_s`). The
+    reciprocal horizon of one control period lets two vehicles that both give way wait until
+    the last step; one that does not give way, met head-on, must be left sideways early: with
+    one period the nearest permitted velocity is straight ahead of it (the velocity obstacle's
+    cap), and the vehicle is herded until an area edge pins it (`tests/planner/
+    test_noncooperative.py`)."""
+
+    @classmethod
+    def none_of(cls, counts: Sequence[int]) -> NonCooperative:
+        """Every vehicle cooperative: swarms of `counts` vehicles."""
+        return cls(
+            flags=tuple(np.zeros(int(n), dtype=bool) for n in counts),
+            margin_m=tuple(np.zeros(int(n)) for n in counts),
+        )
+
+    def __post_init__(self) -> None:
+        if len(self.flags) != len(self.margin_m):
+            raise PlannerInputError(
+                f"noncooperative: {len(self.flags)} flag arrays and {len(self.margin_m)} margin arrays"
+            )
+        for s, (flags, margin) in enumerate(zip(self.flags, self.margin_m)):
+            f = np.asarray(flags)
+            m = np.asarray(margin, dtype=float)
+            if f.ndim != 1 or f.dtype != np.bool_ or m.shape != f.shape:
+                raise PlannerInputError(
+                    f"noncooperative[{s}]: flags (n_s,) bool and margin_m (n_s,), got {f.shape} {f.dtype} and {m.shape}"
+                )
+            if not (np.all(np.isfinite(m)) and np.all(m >= 0.0)):
+                raise PlannerInputError(f"noncooperative[{s}]: margin_m must be finite and >= 0")
+        if not (np.isfinite(self.horizon_s) and self.horizon_s > 0.0):
+            raise PlannerInputError(f"noncooperative: horizon_s must be positive, got {self.horizon_s}")
+
+    def any(self) -> bool:
+        """Whether any vehicle is non-cooperative."""
+        return any(bool(np.any(f)) for f in self.flags)
 
 
 # --- quantities derived from the parameters ------------------------------------------------

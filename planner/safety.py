@@ -288,6 +288,7 @@ def safety_pass(
     max_rounds: int = DEFAULT_MAX_ROUNDS,
     pairs: Literal["candidates", "all"] = "candidates",
     groups: ArrayLike | None = None,
+    uncontrolled: ArrayLike | None = None,
 ) -> SafetyResult:
     """Scale velocities down until no pair's coming step breaks the rules of the module docstring.
 
@@ -298,6 +299,12 @@ def safety_pass(
     results are the same. `groups (n,)` (None: one planner commands every vehicle): which
     planner commands each vehicle; pairs of different groups also keep the half-gap rule of the
     module docstring, so the floor holds whatever each planner's estimate of the others' velocities.
+    `uncontrolled (n,)` bool (None: none): vehicles nobody here commands and that react to
+    nobody (`planner.params.NonCooperative`): their velocities are never scaled, their pairs
+    take no part in the rounds (scaling the other vehicle down does not make a pair safe when
+    one side keeps coming, and stopping in front of it is worse), and toward each of them every
+    other vehicle keeps the half-gap rule (each is a group of its own), so no vehicle we command
+    closes on one faster than half their gap a step. None leaves every result bit for bit.
     Returns the safe velocities and what was changed.
     """
     pos, vel, radii = _validated(positions_enu_m, velocities_enu_m_s, radii_m, dt_s)
@@ -305,17 +312,32 @@ def safety_pass(
     n = pos.shape[0]
     if pairs not in ("candidates", "all"):
         raise PlannerInputError(f"pairs must be 'candidates' or 'all', got {pairs!r}")
-    if groups is None:
+    free: NDArray[np.bool_] | None = None
+    if uncontrolled is not None:
+        free = np.asarray(uncontrolled).reshape(-1)
+        if free.shape != (n,) or free.dtype != np.bool_:
+            raise PlannerInputError(f"uncontrolled must be one bool per vehicle ({n}), got {free.shape} {free.dtype}")
+        if not free.any():
+            free = None
+    if groups is None and free is None:
         scale = np.ones(n)
     else:
-        group_of = np.asarray(groups).reshape(-1)
+        group_of = np.zeros(n, dtype=np.int64) if groups is None else np.asarray(groups).reshape(-1)
         if group_of.shape != (n,):
             raise PlannerInputError(f"groups must have one label per vehicle ({n}), got {group_of.shape}")
+        if free is not None:
+            group_of = group_of.astype(np.int64)  # a copy: each uncontrolled vehicle its own group
+            group_of[free] = int(group_of.max()) + 1 + np.arange(int(free.sum()))
         scale = _group_caps(pos, vel, radii, dt_s, floor_m, group_of, pairs == "all")
+        if free is not None:
+            scale[free] = 1.0
     if pairs == "candidates":
         i, j = _candidates(pos, vel, radii, dt_s, floor_m)
     else:
         i, j = np.triu_indices(n, k=1)
+    if free is not None:
+        keep = ~(free[i] | free[j])
+        i, j = i[keep], j[keep]
     rel_pos = pos[j] - pos[i]
     contact = radii[i] + radii[j] + floor_m
     rounds = 0

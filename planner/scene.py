@@ -57,6 +57,11 @@ class _Scene:
     vel_all: NDArray[np.float64]
     swarm_of: NDArray[np.intp]
     offsets: NDArray[np.intp]
+    noncoop: NDArray[np.bool_] | None = None
+    """`(n,)`: the non-cooperative vehicles (`planner.params.NonCooperative`), toward which
+    every vehicle takes the whole avoidance; None: every vehicle cooperates."""
+    noncoop_horizon_s: float = 0.0
+    """ORCA's horizon toward the non-cooperative vehicles, s (`NonCooperative.horizon_s`)."""
 
 
 def _scene(

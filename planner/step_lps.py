@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 
 from planner.deadlock import blocked_vehicles, holding_vehicles, sidestep_objectives
 from planner.fast_orca import orca_velocities_fast
+from planner.neighbours import neighbour_limits
 from planner.obstacles import Obstacles, obstacle_halfplanes
 from planner.orca import (
     HalfPlanes,
@@ -111,19 +112,37 @@ def _vehicle_lp(
     others = others[_by_distance(scene.pos_all[k], scene.pos_all[others])]
     if others.size:
         share = np.where(scene.swarm_of[others] == s, OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility)
-        parts.append(
-            orca_halfplanes(
+        lines = orca_halfplanes(
+            scene.pos_all[k],
+            vel_ref_all[k],
+            radius_of[k],
+            scene.pos_all[others],
+            vel_ref_all[others],
+            radius_of[others],
+            tau_s=params.tau_s,
+            dt_s=params.dt_s,
+            responsibility=share,
+        )
+        if scene.noncoop is not None and np.any(scene.noncoop[others]):
+            # Toward a non-cooperative vehicle: the whole avoidance, over its own horizon; the
+            # rows keep the distance order.
+            nc = scene.noncoop[others]
+            far = orca_halfplanes(
                 scene.pos_all[k],
                 vel_ref_all[k],
                 radius_of[k],
                 scene.pos_all[others],
                 vel_ref_all[others],
                 radius_of[others],
-                tau_s=params.tau_s,
+                tau_s=max(params.tau_s, scene.noncoop_horizon_s),
                 dt_s=params.dt_s,
-                responsibility=share,
+                responsibility=1.0,
             )
-        )
+            lines = HalfPlanes._trusted(
+                np.where(nc[:, None], far.points, lines.points),
+                np.where(nc[:, None], far.directions, lines.directions),
+            )
+        parts.append(lines)
     return solve_velocity(HalfPlanes.concatenate(*parts), pref_k, swarm.max_speed_m_s, n_hard=n_hard)
 
 
@@ -185,9 +204,15 @@ def _fast_lps(
     share: float | NDArray[np.float64],
     area: ConvexArea,
     params: AvoidanceParams,
+    swarms: Sequence[SwarmParams],
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
     """Every target vehicle's LP in one compiled call: (velocities (n, 2), infeasible (n,),
-    violation (n,)); rows of non-targets get no neighbour lines (cheap, and never used)."""
+    violation (n,)); rows of non-targets get no neighbour lines (cheap, and never used).
+
+    With non-cooperative vehicles (`scene.noncoop`), the targets within their longer horizon's
+    reach (`neighbour_limits` at that horizon and full responsibility: beyond it their lines
+    cannot cut the speed disc) take the reference LP (`_vehicle_lp`) instead: a few vehicles
+    near an intruder, the compiled kernel keeping one horizon for everyone else."""
     if not targets.all():
         neighbours = np.where(targets[:, None], neighbours, -1)
     res = orca_velocities_fast(
@@ -205,7 +230,36 @@ def _fast_lps(
         margin_m=0.0,
         edge_horizon_s=params.edge_horizon_s,
     )
-    return res.velocities_enu_m_s, ~res.feasible, res.max_violation_m_s
+    lp_v, infeasible, violation = res.velocities_enu_m_s, ~res.feasible, res.max_violation_m_s
+    if scene.noncoop is not None:
+        ref_speed = np.hypot(vel_ref_all[:, 0], vel_ref_all[:, 1])
+        reach_m = neighbour_limits(
+            radius_of,
+            max_speed_of,
+            tau_s=max(params.tau_s, scene.noncoop_horizon_s),
+            min_responsibility=1.0,
+            ref_speed_m_s=np.maximum(ref_speed, max_speed_of),
+        ).neighbour_dist_m
+        nc_pos = scene.pos_all[scene.noncoop]
+        d = scene.pos_all[:, None, :] - nc_pos[None, :, :]
+        near = np.any(d[..., 0] ** 2 + d[..., 1] ** 2 < reach_m**2, axis=1) & targets
+        if near.any():
+            lp_v, infeasible, violation = lp_v.copy(), infeasible.copy(), violation.copy()
+            for k in np.flatnonzero(near).tolist():
+                one = _vehicle_lp(
+                    k,
+                    scene=scene,
+                    vel_ref_all=vel_ref_all,
+                    pref_k=pref_all[k],
+                    radius_of=radius_of,
+                    swarms=swarms,
+                    area=area,
+                    params=params,
+                )
+                lp_v[k] = one.velocity_enu_m_s
+                infeasible[k] = not one.feasible
+                violation[k] = one.max_violation_m_s
+    return lp_v, infeasible, violation
 
 
 def _reference_lps(
@@ -268,6 +322,8 @@ def _free_fast_lps(
         OWN_SWARM_RESPONSIBILITY,
         params.foreign_responsibility,
     )
+    if scene.noncoop is not None:
+        share = np.where(scene.noncoop[neighbours], 1.0, share)
     batch = orca_halfplanes_batch(
         pos,
         vel_ref_all,
