@@ -542,7 +542,7 @@ def pair_responsibility(
             raise PlannerInputError(f"{name}: must lie in [0, 1], got {share!r}")
     slot = np.where(nb >= 0, nb, 0)
     same = swarms[slot] == swarms[:, None]
-    share = np.where(same, own, foreign)
+    share: np.ndarray = np.where(same, own, foreign)
     if full_toward is not None:
         full = np.asarray(full_toward, dtype=bool)
         if full.shape != swarms.shape:
