@@ -542,13 +542,13 @@ def pair_responsibility(
             raise PlannerInputError(f"{name}: must lie in [0, 1], got {share!r}")
     slot = np.where(nb >= 0, nb, 0)
     same = swarms[slot] == swarms[:, None]
-    share: np.ndarray = np.where(same, own, foreign)
+    shares: np.ndarray = np.where(same, own, foreign)
     if full_toward is not None:
         full = np.asarray(full_toward, dtype=bool)
         if full.shape != swarms.shape:
             raise PlannerInputError(f"full_toward must be (n,) bool, got shape {full.shape}")
-        share = np.where(full[slot], 1.0, share)
-    return np.where(nb >= 0, share, 0.0)
+        shares = np.where(full[slot], 1.0, shares)
+    return np.where(nb >= 0, shares, 0.0)
 
 
 def _kernel_array(array: np.ndarray) -> np.ndarray:
