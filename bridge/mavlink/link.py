@@ -4,7 +4,8 @@
 message, keeps only those from the vehicle's own system id (others are counted per system id
 and ignored) and, on `udpin:`, from the one address the vehicle speaks from, writes it to the optional `.tlog`, and dispatches it through a table from message
 type to handler; an unknown type is noted once, a handler that raises is logged and the loop
-goes on. The latest typed telemetry (see `bridge.mavlink.codecs`) is kept with its receive time.
+goes on (rate-limited: the first failure of each kind at once, then one line per
+`FAILURE_LOG_INTERVAL_S` with the count, so malformed frames cannot flood the log). The latest typed telemetry (see `bridge.mavlink.codecs`) is kept with its receive time.
 
 On a `udpin:` link the reader takes one datagram at a time (pymavlink alone reads UDP as a
 byte stream, so a datagram with a damaged length field would swallow the start of the next
@@ -14,7 +15,9 @@ message": a spoofer or a garbage sender does not become a destination of our set
 
 With a `LinkSigning` (`bridge.mavlink.signing`) every message we send is MAVLink 2 signed and, when
 signing is required, unsigned or wrongly signed inbound messages are rejected and counted
-(`LinkStats.signing_rejected`).
+(`LinkStats.signing_rejected`, and by reason: `signing_unsigned_rejected`, `signing_forged`,
+`signing_replayed`, ...). Inbound signatures are judged by `signing.SignatureVerifier`, which
+checks the signature before it touches any timestamp state, so a forged frame cannot jam the link.
 
 `VehicleLink.command` sends a COMMAND_LONG and waits for its COMMAND_ACK with a timeout and
 a bounded number of retries (the `confirmation` field counts them, as the protocol asks).
@@ -44,6 +47,7 @@ from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.mavlink.stats import LinkStats as LinkStats
 from bridge.mavlink.stats import Stamped as Stamped
+from bridge.mavlink.stats import WarningBudget
 from bridge.mavlink.streamer import SetpointLatency, StreamSlot
 from bridge.mavlink.timesync import LATENCY_WINDOW_S, RoundTrips
 from bridge.mavlink.udp import check_udp_port_free
@@ -69,6 +73,18 @@ UDP_MAX_DATAGRAM_BYTES = 65535
 _SIGNATURE_REJECT_REASON = "Invalid signature"
 #: MAVLink 2 incompat_flags bit of a signed frame.
 MAVLINK2_SIGNED_FLAG = 0x01
+#: A repeated handler or parser failure is logged at most once per this long, with its count.
+FAILURE_LOG_INTERVAL_S = 10.0
+#: How much of an exception's text a log line quotes (it may echo what a frame carried).
+FAILURE_TEXT_CHARS = 200
+#: Which `LinkStats` counter each refusing signature verdict adds to.
+_VERDICT_COUNTERS = {
+    mav_signing.SignatureVerdict.FORGED: "signing_forged",
+    mav_signing.SignatureVerdict.REPLAYED: "signing_replayed",
+    mav_signing.SignatureVerdict.STALE: "signing_stale",
+    mav_signing.SignatureVerdict.FUTURE: "signing_future",
+    mav_signing.SignatureVerdict.STREAMS_FULL: "signing_streams_full",
+}
 #: Received but not needed by the controller: handled by doing nothing, off the "unknown" note.
 IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "AUTOPILOT_VERSION", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
 
@@ -121,6 +137,8 @@ class VehicleLink:
         self._params: dict[str, Stamped[codecs.ParamValue]] = {}
         self._statustexts: deque[Stamped[str]] = deque(maxlen=STATUSTEXT_KEPT)
         self._round_trips = RoundTrips()
+        self._verifier: mav_signing.SignatureVerifier | None = None
+        self._failure_budget = WarningBudget(FAILURE_LOG_INTERVAL_S)
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "GLOBAL_POSITION_INT": self._store("global", codecs.decode_global_position),
@@ -156,7 +174,14 @@ class VehicleLink:
         self._conn.auto_mavlink_version(b"\xfd")
         self._conn.mav.WIRE_PROTOCOL_VERSION = "2.0"
         if self.signing is not None:
-            mav_signing.configure_connection(self._conn, self.signing)
+            self._verifier = mav_signing.configure_connection(
+                self._conn,
+                self.signing,
+                max_streams=mav_signing.MAX_SIGNING_STREAMS_OBSERVE
+                if self.accept_any_system
+                else mav_signing.MAX_SIGNING_STREAMS,
+                on_verdict=self._count_verdict,
+            )
             # The fingerprint, never the key: it says which key is in use and nothing more.
             self.log.info(
                 "MAVLink 2 signing on (key %s, %s)",
@@ -185,6 +210,8 @@ class VehicleLink:
             if self._tlog is not None:
                 self._tlog.close()
                 self._tlog = None
+        for kind, quiet in self._failure_budget.drain().items():
+            self.log.warning("%s failed %d more times since its last log line (not logged one by one)", kind, quiet)
 
     def __enter__(self) -> VehicleLink:
         return self.open()
@@ -210,9 +237,10 @@ class VehicleLink:
                 self.log.warning("receive failed: %s", exc)
                 time.sleep(READ_POLL_S)
                 continue
-            except Exception:  # a corrupt frame must never kill the reader
+            except Exception as exc:  # a corrupt frame must never kill the reader
                 self.stats.bad_data += 1
-                self.log.exception("pymavlink failed to parse a frame")
+                self.stats.parse_errors += 1
+                self._log_failure("pymavlink parsing a frame", exc)
                 continue
             if msg is not None:
                 self._handle(msg)
@@ -245,8 +273,10 @@ class VehicleLink:
         mav = self._conn.mav
         try:
             msgs = mav.parse_buffer(datagram) or []
-        except Exception:  # pymavlink raises on some input even when robust
+        except Exception as exc:  # pymavlink raises on some input even when robust
             self.stats.bad_data += 1
+            self.stats.parse_errors += 1
+            self._log_failure("pymavlink parsing a datagram", exc)
             _reset_parser(mav)
             return []
         if mav.buf_len():
@@ -286,6 +316,8 @@ class VehicleLink:
         msg_type = msg.get_type()
         if msg_type == "BAD_DATA" and _SIGNATURE_REJECT_REASON in str(getattr(msg, "reason", "")):
             self.stats.signing_rejected += 1
+            if not _is_signed_frame(bytes(getattr(msg, "data", b""))):
+                self.stats.signing_unsigned_rejected += 1
             return False
         if msg_type in ("BAD_DATA", "UNKNOWN"):
             self.stats.bad_data += 1
@@ -315,10 +347,39 @@ class VehicleLink:
             return True
         try:
             handler(msg, now_s)
-        except Exception:  # a failing handler is logged and the loop goes on
+        except Exception as exc:  # a failing handler is logged (rate-limited) and the loop goes on
             self.stats.handler_errors += 1
-            self.log.exception("handler for %s failed", msg_type)
+            self._log_failure(f"handler for {msg_type}", exc)
         return True
+
+    def _log_failure(self, kind: str, exc: BaseException) -> None:
+        """A warning for the first failure of `kind`, then one line per FAILURE_LOG_INTERVAL_S
+        carrying how many were kept quiet; the traceback only at debug level."""
+        quiet = self._failure_budget.note(kind, self.clock())
+        if quiet is None:
+            self.stats.warnings_suppressed += 1
+            return
+        self.log.warning(
+            "%s failed: %s: %s (%d more since the last such line; at most one per %.0f s)",
+            kind,
+            type(exc).__name__,
+            str(exc)[:FAILURE_TEXT_CHARS],
+            quiet,
+            FAILURE_LOG_INTERVAL_S,
+        )
+        self.log.debug("%s failed", kind, exc_info=exc)
+
+    def _count_verdict(self, verdict: mav_signing.SignatureVerdict) -> None:
+        """`SignatureVerifier`'s verdict on one signed frame (reader thread), into LinkStats."""
+        counter = _VERDICT_COUNTERS.get(verdict)
+        if counter is not None:
+            setattr(self.stats, counter, getattr(self.stats, counter) + 1)
+        if self._verifier is not None:
+            self.stats.signing_streams_evicted = self._verifier.evicted
+
+    def signing_streams(self) -> int:
+        """How many signed (link id, system, component) streams the link remembers (0 unsigned)."""
+        return 0 if self._verifier is None else self._verifier.stream_count
 
     def _count_sequence(self, msg: Any) -> None:
         # One 8-bit sequence per sending component; a gap of k means k messages lost
@@ -500,9 +561,13 @@ class VehicleLink:
             msg = build(self._conn.mav)
             if self.signing is not None:
                 # pymavlink adds one tick (10 us) per message; pinned to the wall clock here, so a
-                # planner restarted after a long flight is never behind its predecessor's stamps.
+                # planner restarted after a long flight is never behind its predecessor's stamps,
+                # and past the newest stamp we accepted (pymavlink's own check did that; ours
+                # bounds it to a minute ahead), as the signing spec asks. Here, under the send
+                # lock, rather than in the reader thread, so no increment is lost to a race.
                 signing = self._conn.mav.signing
-                signing.timestamp = max(signing.timestamp, mav_signing.signing_timestamp())
+                newest = 0 if self._verifier is None else self._verifier.newest_accepted_ticks
+                signing.timestamp = max(signing.timestamp, mav_signing.signing_timestamp(), newest)
             self._conn.mav.send(msg)
             self.stats.sent += 1
             self._write_tlog(msg)
@@ -649,6 +714,11 @@ def _is_udp_server(conn: Any) -> bool:
     from pymavlink import mavutil
 
     return isinstance(conn, mavutil.mavudp) and bool(conn.udp_server)
+
+
+def _is_signed_frame(frame: bytes) -> bool:
+    """True for a MAVLink 2 frame whose header says it carries a signature."""
+    return len(frame) > 2 and frame[0] == 0xFD and bool(frame[2] & MAVLINK2_SIGNED_FLAG)
 
 
 def _reset_parser(mav: Any) -> None:

@@ -1,10 +1,11 @@
 """What a `bridge.mavlink.link.VehicleLink` keeps besides its connection: each received value
-with its receive time (`Stamped`) and the link's counters (`LinkStats`). Pure data."""
+with its receive time (`Stamped`), the link's counters (`LinkStats`) and when a repeated
+failure deserves another log line (`WarningBudget`). Pure data: no clock, no logging."""
 
 from __future__ import annotations
 
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 T = TypeVar("T")
@@ -32,10 +33,30 @@ class LinkStats:
     foreign_address: int = 0
     """Messages with the vehicle's system id from a second UDP address while it was live."""
     signing_rejected: int = 0
-    """Inbound messages rejected by MAVLink 2 signing (unsigned, wrong key, or replayed)."""
+    """Inbound messages rejected by MAVLink 2 signing (all of the reasons below)."""
+    signing_unsigned_rejected: int = 0
+    """... of them unsigned (refused because signing is required)."""
+    signing_forged: int = 0
+    """Signed frames whose signature does not verify with our key (counted whether or not
+    signing is required; they never change the link's signing state)."""
+    signing_replayed: int = 0
+    """Correctly signed frames not newer than their stream's last: replays."""
+    signing_stale: int = 0
+    """Correctly signed frames opening a stream more than a minute behind our clock."""
+    signing_future: int = 0
+    """Correctly signed frames stamped more than a minute ahead of our clock."""
+    signing_streams_full: int = 0
+    """Correctly signed frames of a new stream refused because the stream table was full."""
+    signing_streams_evicted: int = 0
+    """Streams dropped from the full table after a minute of silence (see `SignatureVerifier`)."""
     unsigned_in: int = 0
     """Datagrams whose first frame is MAVLink 2 without a signature (from anyone)."""
     handler_errors: int = 0
+    """Messages whose handler (or a traffic listener) raised; the loop went on."""
+    parse_errors: int = 0
+    """Times pymavlink raised while reading (also counted in `bad_data`)."""
+    warnings_suppressed: int = 0
+    """Handler and parse failures not logged one by one (a summary line says how many)."""
     sent: int = 0
     setpoints_sent: int = 0
     setpoints_expired: int = 0
@@ -55,3 +76,35 @@ class LinkStats:
             self.received_by_type = Counter()
         if self.foreign_by_system is None:
             self.foreign_by_system = Counter()
+
+
+@dataclass
+class WarningBudget:
+    """When a repeated failure earns another log line: the first of each kind at once, then at
+    most one per `interval_s`, which says how many were not logged since the previous one.
+
+    Why: whoever can send us frames controls how often a malformed one makes a handler or the
+    parser fail, and a traceback per frame is a log flood they steer. Kinds are our own names
+    (a handler's message type, "parse"), never text from a frame, so the table stays small.
+    The caller passes the time and does the logging.
+    """
+
+    interval_s: float = 10.0
+    _next_s: dict[str, float] = field(default_factory=dict)
+    _quiet: Counter[str] = field(default_factory=Counter)
+
+    def note(self, kind: str, now_s: float) -> int | None:
+        """One more failure of `kind` at `now_s` (monotonic): None to stay quiet (it is counted),
+        else log one line now, reporting the returned number of failures kept quiet before it."""
+        due_s = self._next_s.get(kind)
+        if due_s is not None and now_s < due_s:
+            self._quiet[kind] += 1
+            return None
+        self._next_s[kind] = now_s + self.interval_s
+        return self._quiet.pop(kind, 0)
+
+    def drain(self) -> dict[str, int]:
+        """The failures kept quiet and not yet reported, per kind, now forgotten (for a last line)."""
+        quiet = {kind: n for kind, n in self._quiet.items() if n}
+        self._quiet.clear()
+        return quiet
