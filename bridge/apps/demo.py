@@ -601,6 +601,15 @@ def _print_report(summary: dict[str, Any], out: Path) -> None:
                 f"{(rep.get('link_latency_s') or 0) * 1000:.0f} ms; samples gated: "
                 f"{rep.get('telemetry_gated', 0)} telemetry, {rep.get('traffic_gated', 0)} traffic"
             )
+        rejected = rep.get("traffic_rejected") or {}
+        noncoop = rep.get("noncooperative_tracks") or {}
+        if rejected or noncoop:
+            lines.append(
+                "  traffic not trusted: "
+                + (", ".join(f"{n} {why}" for why, n in rejected.items()) or "no report refused")
+                + "; non-cooperative: "
+                + (", ".join(sorted(noncoop)) or "none")
+            )
     links = summary.get("links", {})
     if links:
         lost = sum(v.get("sequence_lost", 0) for v in links.values())

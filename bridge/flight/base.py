@@ -27,6 +27,7 @@ if TYPE_CHECKING:
     from bridge.flight.response import LagEstimate, RecentMax
     from bridge.flight.state import FlightReport, FlightStatus, OwnVehicle
     from bridge.flight.tracking import TrackTable
+    from bridge.flight.trust import ReciprocityTest, TrafficGate
     from bridge.mavlink import codecs
     from bridge.mavlink.link import Stamped, VehicleLink
     from bridge.mavlink.streamer import SetpointStreamer
@@ -75,9 +76,11 @@ class FlightParts:
 
     # --- traffic (traffic) -----------------------------------------------------------------
     tracks: TrackTable
-    _own_tracks: TrackTable
     _tracks_lock: threading.Lock
     _track_swarm: dict[int, str | None]
+    _traffic_gate: TrafficGate
+    _reciprocity: ReciprocityTest
+    _spoof_warned: set[str]
     _enu_memo: OrderedDict[tuple[float, float, float], tuple[float, float, float]]
     _enu_memo_lock: threading.Lock
 
@@ -122,6 +125,7 @@ class FlightParts:
         def _on_traffic(self, link: VehicleLink, stamped: Stamped[codecs.TrafficReport]) -> None: ...
 
         # Margins
+        def _latency_s(self) -> float: ...
         def _margin_m(
             self, swarm: str, now_s: float, age_s: float, *, speed_m_s: float = 0.0, sigma_m: float = 0.0
         ) -> float: ...

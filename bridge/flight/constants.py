@@ -16,6 +16,9 @@ VEL_BIAS_TAU_S = 3.0
 OBSTACLE_SPEED_M_S = 1e-4
 #: The speed margin follows the largest observed speed over this window, s.
 SPEED_MARGIN_WINDOW_S = 1.0
+#: ORCA's horizon toward a non-cooperative vehicle in response times of the own vehicles'
+#: velocity loop (at least `planner.params.DEFAULT_NONCOOPERATIVE_HORIZON_S`).
+NONCOOPERATIVE_HORIZON_RESPONSES = 4.0
 #: A foreign track reported below this altitude above the origin is on the ground, m.
 LANDED_TRACK_ALT_M = 1.0
 #: Traffic reports' filter: a transponder's GNSS position, noise measured over the same window.

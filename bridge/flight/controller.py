@@ -67,6 +67,7 @@ from bridge.flight.constants import (
     AUTOPILOT_MODE_GRACE_S,
     INCONSISTENCY_MARGIN_WINDOW_S,
     MIN_SETPOINT_LIFE_PERIODS,
+    NONCOOPERATIVE_HORIZON_RESPONSES,
     TIMESYNC_PERIOD_S,
     TRACK_FILTER,
 )
@@ -98,8 +99,10 @@ from bridge.flight.state import (  # noqa: F401 - the flight's types stay import
 )
 from bridge.flight.tracking import TrackingParams, TrackTable
 from bridge.flight.traffic import TrafficIntake
+from bridge.flight.trust import ReciprocityTest, TrafficGate
 from bridge.mavlink.link import Stamped, VehicleLink
-from planner.algorithm import SwarmParams, plan_step
+from planner.algorithm import NonCooperative, SwarmParams, plan_step
+from planner.params import DEFAULT_NONCOOPERATIVE_HORIZON_S
 
 LOG = logging.getLogger(__name__)
 
@@ -161,8 +164,16 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self._tracks_lock = threading.Lock()
         self._enu_memo = OrderedDict()
         self._enu_memo_lock = threading.Lock()
-        self._own_tracks = TrackTable(self.tracks.params, filter_params=TRACK_FILTER)
         self._track_swarm = {}
+        vertices = np.asarray(mission.area.vertices_enu_m, dtype=float)
+        centre = vertices.mean(axis=0)
+        self._traffic_gate = TrafficGate(
+            centre_enu_m=(float(centre[0]), float(centre[1])),
+            radius_m=float(np.max(np.hypot(*(vertices - centre).T))),
+            flight_alt_m=float(mission.target_alt_amsl_m - mission.frame.origin.alt_amsl_m),
+        )
+        self._reciprocity = ReciprocityTest()
+        self._spoof_warned = set()
         self._own = []
         self._observers = []
         self._streamer = None
@@ -528,6 +539,16 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             swarms.append(params)
             positions.append(pos)
             velocities.append(vel)
+        noncooperative = None
+        if any(bool(f.any()) for f in obstacles.noncooperative):
+            # Avoided in full over a horizon of several response times (`planner.params.
+            # NonCooperative`): we must be out of its way before our velocity loop has turned.
+            response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
+            noncooperative = NonCooperative(
+                flags=(np.zeros(len(active), dtype=bool), *obstacles.noncooperative),
+                margin_m=(np.zeros(len(active)), *obstacles.margin_m),
+                horizon_s=max(DEFAULT_NONCOOPERATIVE_HORIZON_S, NONCOOPERATIVE_HORIZON_RESPONSES * response_s),
+            )
         t0 = time.perf_counter()
         stall_at_s = self.settings.stall_step_at_s
         if (
@@ -553,8 +574,10 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             params=self._step_params(),
             plan_for=[0],
             free_space=self.mission.free_space,
+            noncooperative=noncooperative,
         )
         self._plan_times_s.append(time.perf_counter() - t0)
+        self._test_reciprocity(now_s, obstacles, step)
         self.report.steps += 1
         vel_cmd = np.asarray(step.velocities_enu_m_s[0], dtype=float)
         if step.infeasible[0] is not None:

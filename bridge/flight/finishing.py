@@ -151,7 +151,8 @@ class Finishing(FlightParts):
             if own.last_pos_enu_m is not None:
                 self.report.final_positions_enu_m[own.target.name] = [float(x) for x in own.last_pos_enu_m]
         with self._tracks_lock:
-            self.report.traffic_gated = self.tracks.reports_gated + self._own_tracks.reports_gated
+            self.report.traffic_gated = self.tracks.reports_gated
+            self.report.traffic_rejected = dict(sorted(self._traffic_gate.rejected.items()))
         self._status_stop.set()
         self._publish()
 

@@ -149,7 +149,7 @@ class FlightSettings:
     hold (hysteresis against position noise)."""
     land_timeout_s: float = 60.0
     track_stale_after_s: float = 1.5
-    track_drop_after_s: float = 60.0
+    track_drop_after_s: float = 15.0
     own_report_match_m: float | None = None
     """Unidentified traffic this close to an own vehicle is taken as that vehicle (default: its radius)."""
     max_planner_failures: int = 10

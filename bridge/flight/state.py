@@ -309,6 +309,15 @@ class FlightReport:
     """Own filters restarted after a jump their noise could not explain (an EKF reset)."""
     traffic_gated: int = 0
     """Traffic reports refused by their track's innovation gate."""
+    traffic_rejected: dict[str, int] = field(default_factory=dict)
+    """Traffic reports refused before any track saw them, by reason (`bridge.flight.trust`):
+    malformed, speed, range, altitude, no_position, own_address_spoofed (a claim to be an own vehicle where its telemetry says it is not),
+    table_full, evicted."""
+    traffic_not_planned: int = 0
+    """Step-tracks left out of a step beyond the most urgent `trust.MAX_TRACKS_PLANNED`."""
+    noncooperative_tracks: dict[str, int] = field(default_factory=dict)
+    """Foreign vehicles classified non-cooperative (by name, or address when unidentified), and
+    how often; unidentified addresses are non-cooperative from the start and not listed."""
     observers: dict[str, dict[str, int]] = field(default_factory=dict)
     """Per read-only `observe:` feed: messages received and sent (always 0: it never sends)."""
 

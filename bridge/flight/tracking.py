@@ -26,12 +26,18 @@ class TrackingParams:
 
     stale_after_s: float = 1.5
     """A track older than this is stale (velocity unknown, radius inflated)."""
-    drop_after_s: float = 60.0
-    """A track older than this is forgotten."""
+    drop_after_s: float = 15.0
+    """A track older than this is forgotten: by then it could be `max_speed_m_s * drop_after_s`
+    away (45 m at 3 m/s), and a radius grown past that claims a good part of a field for an
+    aircraft nobody hears any more (a one-off report's radius grew to 178 m over 59 s)."""
     max_speed_m_s: float = 5.0
     """The fastest a foreign vehicle is assumed to fly, for the stale inflation."""
     max_inflation_m: float = 200.0
     """Cap on the stale inflation, so one lost track cannot claim the whole area."""
+    confirm_reports: int = 2
+    """A track is confirmed by this many accepted reports; an unconfirmed one (a single report:
+    a real ADS-B transmitter repeats itself at 2 Hz, a one-off forgery does not) is forgotten as
+    soon as it is stale instead of coasting with a growing radius."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.stale_after_s < self.drop_after_s):
@@ -83,6 +89,7 @@ class TrackTable:
     filter_params: FilterParams = field(default_factory=FilterParams)
     _latest: dict[int, TrackReport] = field(default_factory=dict)
     _filters: dict[int, CvFilter] = field(default_factory=dict)
+    _accepted: dict[int, int] = field(default_factory=dict)
     _reports: int = 0
     _dropped: int = 0
     _gated: int = 0
@@ -99,6 +106,7 @@ class TrackTable:
             self._gated += 1
             return
         self._latest[report.key] = report
+        self._accepted[report.key] = self._accepted.get(report.key, 0) + 1
 
     def views(self, now_s: float) -> list[TrackView]:
         """Every live track as seen at `now_s`, sorted by key; drops tracks past `drop_after_s`."""
@@ -106,10 +114,9 @@ class TrackTable:
         for key in sorted(self._latest):
             report = self._latest[key]
             age_s = max(0.0, now_s - report.t_s)
-            if age_s > self.params.drop_after_s:
-                del self._latest[key]
-                self._filters.pop(key, None)
-                self._dropped += 1
+            unconfirmed = self._accepted.get(key, 0) < self.params.confirm_reports
+            if age_s > self.params.drop_after_s or (unconfirmed and age_s > self.params.stale_after_s):
+                self.forget(key)
                 continue
             out.append(self._view(report, age_s, now_s))
         return out
@@ -139,6 +146,17 @@ class TrackTable:
             alt_m=report.alt_m,
             pos_sigma_m=self._filters[report.key].estimate(report.t_s).pos_sigma_m,
         )
+
+    def latest(self, key: int) -> TrackReport | None:
+        """The newest report taken for `key`, if it is held."""
+        return self._latest.get(key)
+
+    def forget(self, key: int) -> None:
+        """Drop track `key` now (the caller's bound on the table: `bridge.flight.trust.MAX_TRACKS`)."""
+        if self._latest.pop(key, None) is not None:
+            self._dropped += 1
+        self._filters.pop(key, None)
+        self._accepted.pop(key, None)
 
     @property
     def keys(self) -> list[int]:

@@ -5,7 +5,8 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import replace
+from collections.abc import Iterator
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -20,11 +21,55 @@ from bridge.flight.state import (
     VehicleState,
 )
 from bridge.flight.tracking import TrackReport, TrackView
+from bridge.flight.trust import MAX_TRACKS, MAX_TRACKS_PLANNED, own_claim_conflicts, urgency_s
 from bridge.mavlink import codecs
 from bridge.mavlink.link import Stamped, VehicleLink
-from planner.algorithm import SwarmParams
+from planner.algorithm import StepResult, SwarmParams
 
 LOG = logging.getLogger(__name__)
+
+#: New tracks logged one by one up to this many (then every thousandth).
+NEW_TRACK_LOGS = 50
+
+
+@dataclass(frozen=True)
+class PlannerOthers:
+    """Everything a step plans around besides the own swarm, in the planner's terms: one
+    entry per stand-in swarm (`params`, `(n, 2)` positions and velocities), with each
+    vehicle's track address (None for an own vehicle we no longer control), and who among
+    them is non-cooperative (`planner.params.NonCooperative`) with its extra radius."""
+
+    params: list[SwarmParams] = field(default_factory=list)
+    positions: list[np.ndarray] = field(default_factory=list)
+    velocities: list[np.ndarray] = field(default_factory=list)
+    keys: list[list[int | None]] = field(default_factory=list)
+    noncooperative: list[np.ndarray] = field(default_factory=list)
+    margin_m: list[np.ndarray] = field(default_factory=list)
+
+    def add(
+        self,
+        params: SwarmParams,
+        views: list[TrackView] | None,
+        pos: np.ndarray,
+        vel: np.ndarray,
+        *,
+        keys: list[int | None],
+        flags: np.ndarray | None = None,
+        margin_m: np.ndarray | None = None,
+    ) -> None:
+        n = pos.shape[0]
+        self.params.append(params)
+        self.positions.append(pos)
+        self.velocities.append(vel)
+        self.keys.append(keys)
+        self.noncooperative.append(np.zeros(n, dtype=bool) if flags is None else flags)
+        self.margin_m.append(np.zeros(n) if margin_m is None else margin_m)
+
+    def __iter__(self) -> Iterator[tuple[SwarmParams, np.ndarray, np.ndarray]]:
+        return iter(zip(self.params, self.positions, self.velocities))
+
+    def __len__(self) -> int:
+        return len(self.params)
 
 
 class TrafficIntake(FlightParts):
@@ -32,10 +77,19 @@ class TrafficIntake(FlightParts):
 
     # --- traffic -------------------------------------------------------------------------
     def _on_traffic(self, link: VehicleLink, stamped: Stamped[codecs.TrafficReport]) -> None:
-        """Called on a reader thread for every ADSB_VEHICLE: update the track table."""
+        """Called on a reader thread for every ADSB_VEHICLE: judge it (`bridge.flight.trust`),
+        then update the track table."""
         report = stamped.value
-        if not report.has_position:
-            return
+        gate = self._traffic_gate
+        with self._tracks_lock:
+            self.report.traffic_reports[link.name] = self.report.traffic_reports.get(link.name, 0) + 1
+            if not report.has_position:
+                gate.count("no_position")
+                return
+            if gate.check_claim(
+                lat_deg=report.lat_deg, lon_deg=report.lon_deg, alt_m=report.alt_m, speed_m_s=report.hor_speed_m_s
+            ):
+                return
         # Identity by ICAO address only: callsigns are free text and may collide.
         target = self._names_by_icao.get(report.icao_address)
         swarm = target.swarm if target is not None else None
@@ -51,18 +105,72 @@ class TrafficIntake(FlightParts):
             source=link.name,
         )
         with self._tracks_lock:
-            self.report.traffic_reports[link.name] = self.report.traffic_reports.get(link.name, 0) + 1
-            if own_vehicle:
-                # Our own vehicle heard by a sibling's receiver: not planned from (its own
-                # telemetry is fresher), but where it is if its link goes quiet.
-                self._own_tracks.update(track)
+            if gate.check_position(pos):
                 return
-            if report.icao_address not in self._track_swarm:
+            if own_vehicle:
+                # Our own address: our own telemetry is authoritative, so traffic never moves an
+                # own vehicle (a stale one is avoided where its telemetry last put it, grown by
+                # how far it could have flown). A claim that conflicts with the telemetry is a
+                # spoof, counted and reported.
+                assert target is not None
+                self._own_claim(target.name, track, stamped.received_s)
+                return
+            held = self.tracks.latest(report.icao_address) is not None
+            if not held and not self._room_for(track):
+                gate.count("table_full")
+                return
+            if not held:
                 self.report.tracks_seen += 1
-                who = f"{target.name} of swarm {swarm}" if target else "unidentified"
-                self._log("new track %06X (%s) via %s", report.icao_address, who, link.name)
+                if self.report.tracks_seen <= NEW_TRACK_LOGS or self.report.tracks_seen % 1000 == 0:
+                    # Bounded: a flood of addresses must not flood the log.
+                    who = f"{target.name} of swarm {swarm}" if target else "unidentified: non-cooperative"
+                    self._log(
+                        "new track %06X (%s) via %s (%d tracks seen)",
+                        report.icao_address,
+                        who,
+                        link.name,
+                        self.report.tracks_seen,
+                    )
             self._track_swarm[report.icao_address] = swarm
             self.tracks.update(track)
+
+    def _own_claim(self, name: str, track: TrackReport, received_s: float) -> None:
+        """A report with an own vehicle's address (the tracks lock held): ignored; counted as
+        spoofing when it puts the vehicle where its telemetry says it is not."""
+        own = next((o for o in self._own if o.target.name == name), None)
+        if own is None or own.last_pos_enu_m is None:
+            return
+        age_s = received_s - (own.last_fresh_s if own.last_fresh_s is not None else received_s)
+        if own_claim_conflicts(
+            track.pos_enu_m, own.last_pos_enu_m, age_s=age_s, max_speed_m_s=self.mission.own_params.max_speed_m_s
+        ):
+            self._traffic_gate.count("own_address_spoofed")
+            if name not in self._spoof_warned:
+                self._spoof_warned.add(name)
+                self._event(
+                    "warning",
+                    f"traffic report with {name}'s own address {track.key:06X} puts it "
+                    f"{float(np.hypot(track.pos_enu_m[0] - own.last_pos_enu_m[0], track.pos_enu_m[1] - own.last_pos_enu_m[1])):.0f} m "
+                    f"from its telemetry: spoofed, ignored (counted in traffic_rejected)",
+                )
+
+    def _room_for(self, track: TrackReport) -> bool:
+        """A new address while the table is full (the tracks lock held): it replaces the track
+        farthest from the area if it is nearer (a flood of far addresses cannot keep a near
+        aircraft out), else it is refused."""
+        keys = self.tracks.keys
+        if len(keys) < MAX_TRACKS:
+            return True
+        centre = self._traffic_gate.centre_enu_m
+        off = {k: _off_m(r.pos_enu_m, centre) for k in keys if (r := self.tracks.latest(k)) is not None}
+        far_key = max(off, key=lambda k: (off[k], k))
+        if off[far_key] <= _off_m(track.pos_enu_m, centre):
+            return False
+        self.tracks.forget(far_key)
+        self._track_swarm.pop(far_key, None)
+        self._reciprocity.forget(far_key)
+        self._traffic_gate.count("evicted")
+        return True
 
     def _traffic_enu_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
         """A traffic report's position in mission ENU, memoised: every own receiver relays the
@@ -80,14 +188,22 @@ class TrafficIntake(FlightParts):
                     self._enu_memo.popitem(last=False)
         return pos
 
-    def _obstacles(self, now_s: float, active: list[OwnVehicle]) -> list[tuple[SwarmParams, np.ndarray, np.ndarray]]:
-        """Foreign swarms (grouped by mission swarm) and stand-alone obstacles for the planner."""
+    def _obstacles(self, now_s: float, active: list[OwnVehicle]) -> PlannerOthers:
+        """Foreign swarms (grouped by mission swarm, their non-cooperative members flagged),
+        the unidentified aircraft (non-cooperative, the most urgent MAX_TRACKS_PLANNED) and the
+        stand-alone static obstacles, for the planner."""
         with self._tracks_lock:
             views = self.tracks.views(now_s)
+            live = {v.key for v in views}
+            for key in [k for k in self._track_swarm if k not in live and self.tracks.latest(k) is None]:
+                del self._track_swarm[key]  # dropped by the table
+                self._reciprocity.forget(key)
             swarm_of = dict(self._track_swarm)
         own_positions = np.array([o.last_pos_enu_m for o in active])
         match_m = self.settings.own_report_match_m or self.mission.own_params.radius_m
+        params_by_name = {s.name: s for s in self.mission.swarms}
         by_swarm: dict[str, list[TrackView]] = {}
+        intruders: list[TrackView] = []
         loners: list[TrackView] = []
         for view in views:
             swarm = swarm_of.get(view.key)
@@ -98,74 +214,158 @@ class TrafficIntake(FlightParts):
                 d = np.linalg.norm(own_positions - np.array(view.pos_enu_m), axis=1)
                 if d.size and float(d.min()) < match_m:
                     continue
-                loners.append(view)
+                (loners if view.stale else intruders).append(view)
             elif view.stale or (view.alt_m is not None and view.alt_m < LANDED_TRACK_ALT_M):
                 # Stale, or on the ground (landed, perhaps disarmed): it will not do its share of
                 # the avoidance its swarm's planner would, so it is a static obstacle avoided in full.
                 loners.append(view)
             else:
                 by_swarm.setdefault(swarm, []).append(view)
-        out: list[tuple[SwarmParams, np.ndarray, np.ndarray]] = []
-        params_by_name = {s.name: s for s in self.mission.swarms}
+        out = PlannerOthers()
+        response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
+        latency_s = self._latency_s()
+        own_model = self.mission.margin_model(self.mission.own)
+
+        def nc_margin(view: TrackView) -> float:
+            # Where it will be is a prediction from its last report: its uncertainty, and how
+            # far it flies while the report travels and while we respond.
+            speed = math.hypot(*view.vel_enu_m_s)
+            return own_model.noise_m(view.pos_sigma_m) + speed * (latency_s + response_s)
+
         for name in [s.name for s in self.mission.swarms if s.name in by_swarm]:
             group = by_swarm[name]
-            # Their margin from the oldest report of the group (positions are dead-reckoned).
+            declared = params_by_name[name]
+            flags = np.array([self._reciprocity.is_noncooperative(v.key) for v in group], dtype=bool)
+            # Their margin from the oldest report of the group (positions are dead-reckoned);
+            # the speed margin from the cooperative members only, bounded by the swarm's own max
+            # speed: no single report sets it (a faster member is non-cooperative, margined alone).
+            speeds = [min(math.hypot(*v.vel_enu_m_s), declared.max_speed_m_s) for v, f in zip(group, flags) if not f]
             margin = self._margin_m(
                 name,
                 now_s,
                 max(v.age_s for v in group),
-                speed_m_s=max(math.hypot(*v.vel_enu_m_s) for v in group),
+                speed_m_s=max(speeds, default=0.0),
                 sigma_m=max(v.pos_sigma_m for v in group),
             )
-            out.append(
-                (
-                    replace(params_by_name[name], safety_margin_m=margin),
-                    np.array([v.pos_enu_m for v in group]),
-                    np.array([v.vel_enu_m_s for v in group]),
-                )
+            out.add(
+                replace(declared, safety_margin_m=margin),
+                group,
+                np.array([v.pos_enu_m for v in group]),
+                np.array([v.vel_enu_m_s for v in group]),
+                keys=[v.key for v in group],
+                flags=flags,
+                margin_m=np.array([nc_margin(v) if f else 0.0 for v, f in zip(group, flags)]),
             )
         foreign_radius = max(
             (s.radius_m for s in self.mission.swarms if s.name != self.mission.own),
             default=self.mission.own_params.radius_m,
         )
+        if intruders:
+            own_speed = self.mission.own_params.max_speed_m_s
+            reach = foreign_radius + self.mission.own_params.radius_m
+            urgent = sorted(
+                intruders,
+                key=lambda v: (
+                    urgency_s(
+                        np.array(v.pos_enu_m),
+                        np.array(v.vel_enu_m_s),
+                        own_positions,
+                        reach_m=reach,
+                        own_speed_m_s=own_speed,
+                    ),
+                    v.key,
+                ),
+            )
+            kept, skipped = urgent[:MAX_TRACKS_PLANNED], len(urgent) - MAX_TRACKS_PLANNED
+            if skipped > 0:
+                self.report.traffic_not_planned += skipped
+            fastest = max(math.hypot(*v.vel_enu_m_s) for v in kept)
+            out.add(
+                SwarmParams(
+                    name="traffic",
+                    radius_m=foreign_radius,
+                    max_speed_m_s=max(OBSTACLE_SPEED_M_S, fastest),
+                    gain=1.0,
+                ),
+                kept,
+                np.array([v.pos_enu_m for v in kept]),
+                np.array([v.vel_enu_m_s for v in kept]),
+                keys=[v.key for v in kept],
+                flags=np.ones(len(kept), dtype=bool),
+                margin_m=np.array([nc_margin(v) for v in kept]),
+            )
         for view in loners:
             known = swarm_of.get(view.key)
             radius = params_by_name[known].radius_m if known else foreign_radius
             # Stale: the inflation (max speed x age) covers the age; noise and fixed margin on top.
             noise = self.mission.margin_model(known).noise_m(view.pos_sigma_m) if known else 0.0
-            out.append(
-                (
-                    _obstacle_params(f"track-{view.key:06X}", radius, view.inflation_m + noise),
-                    np.array([view.pos_enu_m]),
-                    np.zeros((1, 2)),
-                )
+            out.add(
+                _obstacle_params(f"track-{view.key:06X}", radius, view.inflation_m + noise),
+                [view],
+                np.array([view.pos_enu_m]),
+                np.zeros((1, 2)),
+                keys=[view.key],
             )
-        with self._tracks_lock:
-            own_views = {v.key: v for v in self._own_tracks.views(now_s)}
         for own in self._own:
             if (
                 own.state in (VehicleState.STALE, VehicleState.REJOINING, VehicleState.WARMING, VehicleState.FAILED)
                 and own.last_pos_enu_m is not None
             ):
-                # An own vehicle we no longer control: where its siblings' receivers last heard
-                # it if that is fresher than its own telemetry, inflated by how far it could
-                # have flown since (it should be holding, but nobody has confirmed that).
+                # An own vehicle we no longer control: where its own telemetry last put it,
+                # inflated by how far it could have flown since (it should be holding, but nobody
+                # has confirmed that). Traffic reports never place it (they may be spoofed).
                 age_s = now_s - (own.last_fresh_s or now_s)
-                pos = own.last_pos_enu_m
-                heard = own_views.get(own.target.icao_address) if own.target.icao_address is not None else None
-                if heard is not None and heard.age_s < age_s:
-                    age_s, pos = heard.age_s, np.array(heard.pos_enu_m)
                 inflation = min(self.mission.own_params.max_speed_m_s * age_s, self.tracks.params.max_inflation_m)
                 sigma = own.kf.position_sigma_m(own.kf.t_s) if own.kf.t_s is not None else 0.0  # = kf.started
                 inflation += self.mission.margin_model(self.mission.own).noise_m(sigma)
-                out.append(
-                    (
-                        _obstacle_params(f"own-{own.target.name}", self.mission.own_params.radius_m, inflation),
-                        np.array([pos]),
-                        np.zeros((1, 2)),
-                    )
+                out.add(
+                    _obstacle_params(f"own-{own.target.name}", self.mission.own_params.radius_m, inflation),
+                    None,
+                    np.array([own.last_pos_enu_m]),
+                    np.zeros((1, 2)),
+                    keys=[None],
                 )
         return out
+
+    def _test_reciprocity(self, now_s: float, others: PlannerOthers, step: StepResult) -> None:
+        """After a step: each foreign vehicle of a known swarm against its swarm's law (the
+        step's estimate of its command; for one already flagged, its Lloyd velocity, since the
+        step flies it at its observed velocity). Index 0 of the step is the own swarm."""
+        response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
+        known = {s.name for s in self.mission.swarms}
+        for g, params in enumerate(others.params):
+            if params.name not in known:
+                continue
+            estimate = step.velocities_enu_m_s[g + 1]
+            preferred = step.preferred_enu_m_s[g + 1]
+            for k, key in enumerate(others.keys[g]):
+                if key is None:
+                    continue
+                flagged = bool(others.noncooperative[g][k])
+                law = preferred[k] if flagged or estimate is None else estimate[k]
+                changed = self._reciprocity.observe(
+                    key,
+                    now_s,
+                    observed_m_s=others.velocities[g][k],
+                    law_m_s=np.asarray(law),
+                    max_speed_m_s=params.max_speed_m_s,
+                    response_s=response_s,
+                )
+                if changed is not None:
+                    target = self._names_by_icao.get(key)
+                    who = target.name if target is not None else f"{key:06X}"
+                    if changed:
+                        self.report.noncooperative_tracks[who] = self.report.noncooperative_tracks.get(who, 0) + 1
+                        self._event(
+                            "warning",
+                            f"{who} does not follow swarm {params.name}'s law: non-cooperative, avoided in full",
+                        )
+                    else:
+                        self._event("info", f"{who} follows swarm {params.name}'s law again: cooperative")
+
+
+def _off_m(pos_enu_m: tuple[float, float], centre_enu_m: tuple[float, float]) -> float:
+    return math.hypot(pos_enu_m[0] - centre_enu_m[0], pos_enu_m[1] - centre_enu_m[1])
 
 
 def _obstacle_params(name: str, radius_m: float, inflation_m: float) -> SwarmParams:
