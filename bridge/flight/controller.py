@@ -171,6 +171,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             centre_enu_m=(float(centre[0]), float(centre[1])),
             radius_m=float(np.max(np.hypot(*(vertices - centre).T))),
             flight_alt_m=float(mission.target_alt_amsl_m - mission.frame.origin.alt_amsl_m),
+            origin_lat_lon_deg=(mission.frame.origin.lat_deg, mission.frame.origin.lon_deg),
         )
         self._reciprocity = ReciprocityTest()
         self._spoof_warned = set()

@@ -90,6 +90,13 @@ class TrafficIntake(FlightParts):
                 lat_deg=report.lat_deg, lon_deg=report.lon_deg, alt_m=report.alt_m, speed_m_s=report.hor_speed_m_s
             ):
                 return
+            held = self.tracks.latest(report.icao_address) is not None
+            if (
+                not held
+                and report.icao_address not in self._names_by_icao
+                and not gate.admit_new_track(stamped.received_s)
+            ):
+                return  # before the transform: a flood of new addresses is cheap to refuse
         # Identity by ICAO address only: callsigns are free text and may collide.
         target = self._names_by_icao.get(report.icao_address)
         swarm = target.swarm if target is not None else None

@@ -53,9 +53,17 @@ MAX_TRACKS = 64
 #: Non-cooperative tracks given to the planner per step, the most urgent first (time to
 #: possible contact): a flood costs a bounded step.
 MAX_TRACKS_PLANNED = 12
+#: New addresses admitted per second (a token bucket of NEW_TRACK_BURST): more aircraft than
+#: this do not appear over one field in a second; a flood of fresh addresses beyond it is
+#: refused ("new_track_rate") before it costs a transform, a filter and a table slot each.
+NEW_TRACKS_PER_S = 20.0
+NEW_TRACK_BURST = 64
 #: A claim to be one of our own vehicles farther than this from where its own telemetry puts
 #: it (plus its max speed times the telemetry's age) is counted as spoofing, m.
 OWN_CLAIM_TOLERANCE_M = 10.0
+
+
+_EARTH_RADIUS_M = 6_371_000.0
 
 
 @dataclass
@@ -68,17 +76,44 @@ class TrafficGate:
     """The area's bounding-circle radius about `centre_enu_m`, m."""
     flight_alt_m: float
     """The mission's flight altitude above the origin, m."""
+    origin_lat_lon_deg: tuple[float, float]
+    """The mission frame's origin, for the cheap range check before any transform."""
     rejected: Counter[str] = field(default_factory=Counter)
     """Reports refused, by reason."""
+    _tokens: float = NEW_TRACK_BURST
+    _tokens_s: float | None = None
 
     def check_claim(self, *, lat_deg: float, lon_deg: float, alt_m: float, speed_m_s: float) -> str | None:
-        """The reason to refuse a report from its raw fields (None: go on)."""
+        """The reason to refuse a report from its raw fields (None: go on). Cheap (no
+        transform): a flood is refused at a few microseconds a report."""
         values = (lat_deg, lon_deg, alt_m, speed_m_s)
         if not all(math.isfinite(v) for v in values) or abs(lat_deg) > 90.0 or abs(lon_deg) > 180.0:
             return self._refuse("malformed")
         if speed_m_s > TRAFFIC_MAX_SPEED_M_S:
             return self._refuse("speed")
+        # A flat-earth offset from the origin: within a percent over the few kilometres that
+        # matter, and a report it puts well beyond range is beyond range (the exact check follows).
+        lat0, lon0 = self.origin_lat_lon_deg
+        dlon = (lon_deg - lon0 + 180.0) % 360.0 - 180.0
+        east = math.radians(dlon) * _EARTH_RADIUS_M * math.cos(math.radians(lat0))
+        north = math.radians(lat_deg - lat0) * _EARTH_RADIUS_M
+        off = math.hypot(east - self.centre_enu_m[0], north - self.centre_enu_m[1])
+        if off > 1.1 * (self.radius_m + TRAFFIC_RANGE_M) + 1000.0:
+            return self._refuse("range")
         return None
+
+    def admit_new_track(self, now_s: float) -> bool:
+        """Whether a new address may take a track now (the NEW_TRACKS_PER_S bucket)."""
+        if self._tokens_s is not None:
+            self._tokens = min(
+                float(NEW_TRACK_BURST), self._tokens + NEW_TRACKS_PER_S * max(0.0, now_s - self._tokens_s)
+            )
+        self._tokens_s = now_s
+        if self._tokens < 1.0:
+            self._refuse("new_track_rate")
+            return False
+        self._tokens -= 1.0
+        return True
 
     def check_position(self, pos_enu_m: tuple[float, float, float]) -> str | None:
         """The reason to ignore a report at `pos_enu_m` (None: go on)."""

@@ -231,7 +231,8 @@ def test_a_flood_of_addresses_is_bounded(tmp_path: Path) -> None:
     assert report.outcome == "duration reached", report.outcome
     assert len(flown.flight.tracks.keys) <= MAX_TRACKS
     rejected = report.traffic_rejected
-    assert rejected.get("table_full", 0) + rejected.get("evicted", 0) >= 10_000 - MAX_TRACKS, rejected
+    refused = sum(rejected.get(why, 0) for why in ("new_track_rate", "table_full", "evicted"))
+    assert refused >= 10_000 - MAX_TRACKS, rejected
     assert report.traffic_not_planned > 0
     assert report.tracks_seen <= MAX_TRACKS + report.traffic_rejected.get("evicted", 0) + 2
     assert MAX_TRACKS_PLANNED < MAX_TRACKS
@@ -269,3 +270,26 @@ def test_an_aircraft_flying_straight_through_is_avoided(tmp_path: Path, identity
     if identity == "S2-0":
         assert flown.flight.report.noncooperative_tracks.get("S2-0", 0) >= 1
         assert any("S2-0 does not follow" in e["text"] for e in flown.flight.report.events)
+
+
+def test_a_herding_track_cannot_push_a_vehicle_out_of_the_area_or_into_another(tmp_path: Path) -> None:
+    """A fake aircraft shadowing S1-0 2.2 m to its east (0.2 m from contact) and pressing west
+    for 60 s. It cannot be told from a real one, so it is avoided and S1-0 gives way; the area
+    edge and S1-1 stay hard limits. (Before: the same track pushed S1-0 23.5 m, to the edge.)"""
+
+    def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
+        out = hovering_s2(mission, t_s)
+        if t_s > 3.0 and round(t_s * 10) % 5 == 0:
+            pos = flown.fleet.links["S1-0"].vehicle.pos_enu_m  # type: ignore[union-attr]
+            out.append(traffic_report(mission, 0xBAD001, (float(pos[0]) + 2.2, float(pos[1])), (-1.0, 0.0)))
+        return out
+
+    flown = fly(tmp_path, duration_s=63.0, traffic=traffic)
+    assert flown.error is None, flown.error
+    s10 = np.array([p for _, p in flown.own_track_m["S1-0"]])
+    s11 = np.array([p for _, p in flown.own_track_m["S1-1"]])
+    n = min(len(s10), len(s11))
+    assert s10[:, 0].min() >= -flown.flight.settings.area_tol_m, s10[:, 0].min()
+    assert np.all(s10[:, 1] >= -flown.flight.settings.area_tol_m) and np.all(s10[:, 1] <= 100.5)
+    gap = np.hypot(*(s10[:n] - s11[:n]).T) - 2 * RADIUS_M
+    assert gap.min() >= 0.0, gap.min()
