@@ -8,5 +8,6 @@ or vanished browser cannot slow them.
 - `address`: the `--web` value, validated (`WebAddress`);
 - `scene`: what does not change during a flight (area, no-fly zones, swarms, radii, colours);
 - `board`: the latest statuses turned into the page's state, the cost history and the event log;
-- `server`: the aiohttp server in its own thread (`WebServer`), the page in `static/`.
+- `server`: the aiohttp server in its own thread (`WebServer`), the page in `static/`;
+- `hosts`: the ``Host`` names the server answers (`HostCheck`), so a DNS-rebinding page cannot read it.
 """
