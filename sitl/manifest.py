@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import tempfile
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -378,8 +380,37 @@ def manifest_to_dict(manifest: Manifest) -> dict[str, Any]:
 
 
 def write_manifest(manifest: Manifest, path: str | Path) -> None:
-    """Write `manifest` as JSON."""
-    Path(path).write_text(json.dumps(manifest_to_dict(manifest), indent=2) + "\n", encoding="utf-8")
+    """Write `manifest` as JSON, owner-only (`write_manifest_json`)."""
+    write_manifest_json(manifest_to_dict(manifest), path)
+
+
+def write_manifest_json(data: dict[str, Any], path: str | Path) -> Path:
+    """Write a manifest's JSON form to `path`, mode 0600 whatever the umask; returns the path.
+
+    A manifest may carry a vehicle's ``signing_key_hex``: a key anyone on the machine can read
+    signs nothing worth trusting. So the file is born private: a new file in the same folder
+    (`tempfile.mkstemp`: O_CREAT | O_EXCL, mode 0600, no symlink followed), filled, flushed to
+    disk, then renamed over `path`. Neither an old file's wider mode nor a reader that opened it
+    before ever sees the key, and a simulator starting meanwhile reads the old manifest or the
+    whole new one, never half of one. (The bridge's `write_manifest` does the same: sitl imports
+    nothing from it.)
+    """
+    target = Path(path)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(json.dumps(data, indent=2) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
+    return target
 
 
 def manifest_for_count(

@@ -179,6 +179,17 @@ def _schedule_fault(sim: SimulatorHandle, system_id: int, knobs: tuple[tuple[str
     vehicle.config = dataclasses.replace(vehicle.config, faults=faults)
 
 
+def case_manifest(plan: MissionPlan, out: Path, *, seed: int) -> dict[str, Any]:
+    """The case's simulator manifest, also written to ``out/sitl_manifest.json`` (the record of
+    what was flown) through `write_manifest`: owner-only from its first byte, as it carries the
+    signing key when the mission signs."""
+    from bridge.backends.builtin import build_manifest, write_manifest
+
+    manifest = build_manifest(plan, ground_truth_csv=out / "truth.csv", seed=seed)
+    write_manifest(manifest, out / "sitl_manifest.json")
+    return manifest
+
+
 def run_case(
     case: FaultCase,
     out: Path,
@@ -189,7 +200,7 @@ def run_case(
     say: Callable[[str], None] | None = None,
 ) -> CaseResult:
     """Fly `case` once (see the module docstring); writes its files under `out`."""
-    from bridge.backends.builtin import build_manifest, in_process_simulator
+    from bridge.backends.builtin import in_process_simulator
     from bridge.mission import load_and_resolve
 
     say = say or (lambda text: None)
@@ -197,8 +208,7 @@ def run_case(
     mission = mission_for_case(case, out, base_port)
     plan = load_and_resolve(mission)
     plan.refuse_zones_in_flight("the fault campaign")
-    manifest = build_manifest(plan, ground_truth_csv=out / "truth.csv", seed=seed)
-    (out / "sitl_manifest.json").write_text(json.dumps(manifest, indent=2) + "\n", encoding="utf-8")
+    manifest = case_manifest(plan, out, seed=seed)
     system_ids = [int(v.system_id) for v in plan.vehicles]
     names = {int(v.system_id): f"{v.swarm}-{v.index}" for v in plan.vehicles}
     radii = np.array([s.params.radius_m for s in plan.swarms for _ in s.vehicles])

@@ -7,7 +7,7 @@ conventions. It is the one module of `bridge/` that may import `sitl/`, and does
 home is its start (`start_enu_m` converted to geodetic at the origin's altitude), its system id
 the mission's, and the port it sends to the one its `udpin:` URL listens on. With `signing:` in the mission every
 vehicle gets the mission's key (`signing_key_hex`), so the simulator and the bridge share it.
-The manifest then holds the key: `write_manifest` makes the file readable by its owner only.
+The manifest then holds the key: `write_manifest` creates the file readable by its owner only.
 
 `SimulatorProcess` runs ``python -m sitl --manifest FILE`` as a subprocess and stops it with
 SIGINT (then SIGTERM, then SIGKILL, each after a bounded wait).
@@ -21,6 +21,7 @@ import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from dataclasses import dataclass
@@ -111,13 +112,31 @@ def build_manifest(
 
 
 def write_manifest(manifest: dict[str, Any], path: Path) -> Path:
-    """Write the manifest as JSON; returns the path."""
+    """Write the manifest as JSON, mode 0600 from its first byte and atomically; returns the path.
+
+    Every manifest the bridge writes goes through here (`demo`, `sitl`, `faults`), because it may
+    carry the signing key: a key anyone on the machine can read signs nothing worth trusting. So
+    the file is born private: a new file in the same folder (`tempfile.mkstemp`: O_CREAT |
+    O_EXCL, mode 0600 whatever the umask, no symlink followed), filled, flushed, then renamed
+    over `path`. Neither an old file's wider mode nor a reader that opened it before ever sees
+    the key, and a simulator starting meanwhile reads the old manifest or the whole new one.
+    (`sitl.manifest.write_manifest_json` does the same on the simulator's side: the bridge writes
+    the simulator's format as plain JSON without its code, see the module docstring.)
+    """
     path.parent.mkdir(parents=True, exist_ok=True)
-    # Created owner-only (it may carry the signing key), before anything is written into it.
-    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
-    os.fchmod(fd, 0o600)
-    with os.fdopen(fd, "w", encoding="utf-8") as f:
-        f.write(json.dumps(manifest, indent=2) + "\n")
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as handle:
+            handle.write(json.dumps(manifest, indent=2) + "\n")
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except FileNotFoundError:
+            pass
+        raise
     return path
 
 
