@@ -7,6 +7,13 @@ to a datagram (as PX4 does) and sent to every peer: the offboard client's port, 
 and whoever has sent the vehicle something. Inbound datagrams are dropped with probability
 `loss_in` and parsed per sender. `latency_s` delays both directions through time-ordered queues.
 Garbage bytes are counted, never raised.
+
+With a signing key, every parser of the link judges signed frames by one
+`sitl.signing.FirmwareSignatureCheck` (the MAVLink C library's order, table and rules, as the
+firmware has them) in place of pymavlink's `MAVLink.check_signature`, whose order lets one forged
+frame jam a stream; the link's timestamp that check reads and raises is the encoder's, as the C
+library shares `signing->timestamp` between what a channel sends and what it takes. Refusals are
+counted by reason (`LinkCounters.signing_*_in`) and in total (`unsigned_rejected_in`).
 """
 
 from __future__ import annotations
@@ -15,11 +22,13 @@ import heapq
 import logging
 import socket
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
+
+from sitl.signing import FirmwareSignatureCheck, SigningStatus
 
 LOG = logging.getLogger(__name__)
 
@@ -49,7 +58,12 @@ class LinkCounters:
     msgs_in: int = 0  #: messages parsed and handed to the vehicle
     bad_messages_in: int = 0  #: garbage or damaged messages (bad CRC, bad magic)
     bad_bytes_in: int = 0  #: bytes of those
-    unsigned_rejected_in: int = 0  #: messages rejected by MAVLink 2 signing
+    unsigned_rejected_in: int = 0  #: messages rejected by MAVLink 2 signing (every reason below)
+    signing_unsigned_in: int = 0  #: of those: not signed at all
+    signing_forged_in: int = 0  #: signed, but the signature does not verify with the key
+    signing_replayed_in: int = 0  #: verified, a known stream's timestamp not newer than its last
+    signing_too_many_streams_in: int = 0  #: verified, a new stream while the table is full (16)
+    signing_old_timestamp_in: int = 0  #: verified, a new stream over a minute behind the link's clock
     send_errors: int = 0  #: sendto failures (peer gone, buffer full)
 
 
@@ -63,13 +77,37 @@ def signing_timestamp_now() -> int:
     return int((time.time() - SIGNING_EPOCH_UNIX_S) * SIGNING_TICKS_PER_S)
 
 
-def _new_parser(signing_key: bytes | None) -> mavlink2.MAVLink:
+def _new_parser(
+    signing_key: bytes | None, check_signature: Callable[[bytearray, int, int], bool] | None
+) -> mavlink2.MAVLink:
+    """A robust MAVLink 2 parser; with a key, refusing unsigned frames and judging signed ones
+    by `check_signature` (pymavlink's `decode` calls `self.check_signature(msgbuf, system,
+    component)` for every signed frame whose CRC checks out: an attribute on the instance takes
+    the place of the class's method)."""
     parser = mavlink2.MAVLink(None, 0, 0)
     parser.robust_parsing = True
     if signing_key is not None:
+        if check_signature is None or not callable(getattr(type(parser), "check_signature", None)):
+            # Refused loudly rather than leaving pymavlink's jammable check silently in place.
+            raise TypeError("pymavlink's MAVLink has no check_signature to replace (pymavlink changed?)")
         parser.signing.secret_key = signing_key
         parser.signing.allow_unsigned_callback = lambda _mav, _msgid: False
+        parser.check_signature = check_signature
     return parser
+
+
+#: Which counter each refusal of the firmware's check goes to.
+_REFUSAL_COUNTERS = {
+    SigningStatus.BAD_SIGNATURE: "signing_forged_in",
+    SigningStatus.REPLAY: "signing_replayed_in",
+    SigningStatus.TOO_MANY_STREAMS: "signing_too_many_streams_in",
+    SigningStatus.OLD_TIMESTAMP: "signing_old_timestamp_in",
+}
+
+
+def _is_signed(frame: bytes | bytearray) -> bool:
+    """Whether a MAVLink 2 frame carries a signature block (incompat flag MAVLINK_IFLAG_SIGNED)."""
+    return len(frame) > 2 and frame[0] == mavlink2.PROTOCOL_MARKER_V2 and bool(frame[2] & mavlink2.MAVLINK_IFLAG_SIGNED)
 
 
 def _reset_parser(parser: mavlink2.MAVLink) -> None:
@@ -120,6 +158,9 @@ class UdpLink:
             self.encoder.signing.sign_outgoing = True
             self.encoder.signing.link_id = 0
             self.encoder.signing.timestamp = signing_timestamp_now()
+        self.signature_check = (
+            FirmwareSignatureCheck(signing_key, link=self.encoder.signing) if signing_key is not None else None
+        )
         self.peers: list[Address] = [(LOCALHOST, client_port)]
         if gcs_port is not None and gcs_port != client_port:
             self.peers.append((LOCALHOST, gcs_port))
@@ -221,14 +262,14 @@ class UdpLink:
         if parser is None:
             if len(self._parsers) >= _MAX_PARSERS:
                 self._parsers.pop(next(iter(self._parsers)))
-            parser = self._parsers[addr] = _new_parser(self._signing_key)
+            parser = self._parsers[addr] = self._new_parser()
         try:
             msgs = parser.parse_buffer(datagram) or []
         except Exception as exc:  # pymavlink raises on some malformed input despite robust mode
             self.counters.bad_messages_in += 1
             self.counters.bad_bytes_in += len(datagram)
             LOG.debug("vehicle %d: unparseable datagram from %s: %s", self.system_id, addr, exc)
-            self._parsers[addr] = _new_parser(self._signing_key)
+            self._parsers[addr] = self._new_parser()
             return []
         leftover = parser.buf_len()
         if leftover:
@@ -243,6 +284,9 @@ class UdpLink:
                 reason = getattr(msg, "reason", "")
                 if "ignature" in reason or "nsigned" in reason:
                     self.counters.unsigned_rejected_in += 1
+                    if not _is_signed(msg.get_msgbuf()):
+                        # A signed frame was counted by its reason in _check_signature.
+                        self.counters.signing_unsigned_in += 1
                 else:
                     self.counters.bad_messages_in += 1
                     self.counters.bad_bytes_in += len(msg.get_msgbuf())
@@ -256,6 +300,18 @@ class UdpLink:
                 del self.peers[self._n_fixed_peers]
             self.peers.append(addr)
         return good
+
+    def _new_parser(self) -> mavlink2.MAVLink:
+        check = self._check_signature if self.signature_check is not None else None
+        return _new_parser(self._signing_key, check)
+
+    def _check_signature(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
+        assert self.signature_check is not None
+        status = self.signature_check.check(msgbuf, src_system, src_component)
+        counter = _REFUSAL_COUNTERS.get(status)
+        if counter is not None:
+            setattr(self.counters, counter, getattr(self.counters, counter) + 1)
+        return status is SigningStatus.OK
 
     # --- time ----------------------------------------------------------------------------
 
