@@ -41,6 +41,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bridge.errors import ConfigError
+from bridge.mission.safe_io import MAX_KEY_FILE_BYTES, read_bounded
 
 if TYPE_CHECKING:
     from bridge.mission import MissionPlan
@@ -136,17 +137,16 @@ def check_key_file_mode(path: Path) -> None:
 def read_key_file(path: Path) -> SigningKey:
     """Read and check a mission's key file; raises ConfigError naming `signing.key_file`.
 
-    The content is checked before the permissions so that a malformed file says so first; in
-    neither case is any of it echoed.
+    The file goes through `safe_io.read_bounded`: a regular file (no device or FIFO, also
+    behind a symlink) of at most `MAX_KEY_FILE_BYTES`. The content is checked before the
+    permissions so that a malformed file says so first; in neither case is any of it echoed.
     """
+    data = read_bounded(path, field=KEY_FILE_FIELD, max_bytes=MAX_KEY_FILE_BYTES)
     try:
-        text = path.read_text(encoding="ascii")
-    except FileNotFoundError:
-        raise ConfigError(KEY_FILE_FIELD, f"key file not found: {path}") from None
-    except (OSError, UnicodeDecodeError) as exc:
+        text = data.decode("ascii")
+    except UnicodeDecodeError:
         # The decode error's message quotes a byte of the file: say only what kind it is.
-        reason = exc.strerror if isinstance(exc, OSError) else "not ASCII text"
-        raise ConfigError(KEY_FILE_FIELD, f"cannot read {path}: {reason}") from None
+        raise ConfigError(KEY_FILE_FIELD, f"cannot read {path}: not ASCII text") from None
     try:
         key = parse_key_text(text)
     except ValueError as exc:

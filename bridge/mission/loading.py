@@ -13,17 +13,17 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
 
-import yaml
 from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
 from bridge.errors import ConfigError
+from bridge.mission.safe_io import MAX_MISSION_BYTES, decode_text, load_yaml_bounded, read_bounded, short_repr
 from bridge.mission.schema import UNION_TAGS, Mission
 
 __all__ = ["MissionErrors", "load_mission", "parse_mission", "format_loc"]
 
 #: Largest mission file read, bytes; a mission is a few kB, anything huge is a mistake.
-MAX_FILE_BYTES = 5_000_000
+MAX_FILE_BYTES = MAX_MISSION_BYTES
 #: Problems listed in an error message; the rest are counted (all are in `MissionErrors.errors`).
 MAX_LISTED = 30
 
@@ -66,9 +66,9 @@ def format_loc(loc: Iterable[str | int]) -> str:
     return out or "(top level)"
 
 
-def _short(value: Any, limit: int = 40) -> str:
-    text = repr(value)
-    return text if len(text) <= limit else text[: limit - 3] + "..."
+def _short(value: Any) -> str:
+    """A hostile value in an error message: bounded work, whatever its size (`short_repr`)."""
+    return short_repr(value, limit=40)
 
 
 def _known_keys(model: type[BaseModel], loc: Sequence[str | int]) -> list[str]:
@@ -152,10 +152,16 @@ def _reason(err: ErrorDetails) -> str:
     if kind == "string_too_short":
         return "must not be empty"
     if kind == "value_error":
-        return str(ctx.get("error", err["msg"]))
+        return _cut(str(ctx.get("error", err["msg"])))
     if kind == "union_tag_invalid":
         return f"unexpected value {_short(value)}"
-    return str(err["msg"]).rstrip(".")[:1].lower() + str(err["msg"]).rstrip(".")[1:]
+    msg = _cut(str(err["msg"])).rstrip(".")
+    return msg[:1].lower() + msg[1:]
+
+
+def _cut(text: str, limit: int = 300) -> str:
+    """A message cut to `limit` characters (a validator's text is ours, but never unbounded)."""
+    return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
 def errors_from_validation(exc: ValidationError) -> list[ConfigError]:
@@ -198,29 +204,16 @@ def parse_mission(data: Any, *, source: str = "mission") -> Mission:
 def load_mission(path: str | Path) -> Mission:
     """Read and validate a mission YAML file (schema only; see `resolve_mission` for the rest).
 
+    The file goes through `safe_io`'s bounds: a regular file (no device or FIFO, also behind a
+    symlink) of at most `MAX_MISSION_BYTES`, UTF-8, YAML with unique keys, at most
+    `MAX_YAML_NODES` nodes with aliases expanded and nesting at most 64 deep.
     Raises ConfigError (or MissionErrors) for every problem, never a bare OSError or YAMLError.
     """
     path = Path(path)
-    if not path.exists():
-        raise ConfigError(str(path), "mission file not found")
-    if path.is_dir():
-        raise ConfigError(str(path), "is a directory, not a mission file")
-    try:
-        size = path.stat().st_size
-        if size > MAX_FILE_BYTES:
-            raise ConfigError(str(path), f"file is too large for a mission ({size} bytes)")
-        text = path.read_text(encoding="utf-8")
-    except UnicodeDecodeError:
-        raise ConfigError(str(path), "not a text file (UTF-8 expected)") from None
-    except OSError as exc:
-        raise ConfigError(str(path), f"cannot read: {exc.strerror or exc}") from None
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        mark = getattr(exc, "problem_mark", None)
-        where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
-        raise ConfigError(str(path), f"YAML syntax error{where}: {problem}") from None
+    field = str(path)
+    data = load_yaml_bounded(
+        decode_text(read_bounded(path, field=field, max_bytes=MAX_MISSION_BYTES), field=field), field=field
+    )
     if data is None:
-        raise ConfigError(str(path), "mission file is empty")
-    return parse_mission(data, source=str(path))
+        raise ConfigError(field, "mission file is empty")
+    return parse_mission(data, source=field)
