@@ -140,6 +140,9 @@ class AreaSpec(_Spec):
     """Which inclusion geofence region (polygons, then circles) / survey item of a ``.plan``
     file (needed when it has several), or which Polygon feature of a GeoJSON FeatureCollection
     (counting Polygon features only; default the first), from 0."""
+    part: Annotated[int, Strict(), Field(ge=0)] | None = None
+    """Which part of a GeoJSON MultiPolygon or of a KML MultiGeometry holding several polygons
+    (needed when there are several), from 0."""
     exclusions: tuple[ExclusionSpec, ...] = ()
     """No-fly zones inside the area, beside any of the file's own."""
 
@@ -152,6 +155,8 @@ class AreaSpec(_Spec):
             )
         if self.polygon is not None and self.file is None:
             raise ValueError("polygon selects a polygon of a .plan file; it needs file")
+        if self.part is not None and self.file is None:
+            raise ValueError("part selects a part of a file's MultiPolygon; it needs file")
         return self
 
 
