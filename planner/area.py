@@ -12,6 +12,11 @@
    joining its neighbours is taken as collinear and dropped (so slightly reflex input within the
    tolerance is accepted); one further inside makes the polygon non-convex.
 
+Every check is O(n log n) (a convex hull and rotating calipers for the farthest pair, an
+STRtree for crossing edges, heaps for the collinear vertices), and at most `MAX_AREA_VERTICES`
+vertices of at most `MAX_COORDINATE_M` are accepted, so no input can ask for a quadratic
+amount of memory or time (issue 24).
+
 Clockwise input is reversed to counter-clockwise. The result stores the vertices and, per edge k
 (vertex k to vertex k+1), the outward unit normal and offset: a point p is inside iff
 `edge_normals @ p <= edge_offsets`.
@@ -22,13 +27,23 @@ from __future__ import annotations
 from dataclasses import dataclass
 from functools import cached_property
 
+import heapq
+
 import numpy as np
 import shapely
 from numpy.typing import ArrayLike, NDArray
 
 from planner.errors import AreaError
 
-__all__ = ["ConvexArea", "polygon_area_centroid"]
+__all__ = ["ConvexArea", "MAX_AREA_VERTICES", "MAX_COORDINATE_M", "farthest_pair", "polygon_area_centroid"]
+
+#: Most vertices of an area (or of any ring the planner validates): far above any real field
+#: boundary, small enough that every check stays well under a second.
+MAX_AREA_VERTICES = 20_000
+#: Largest coordinate of a vertex, metres: squares of coordinates stay finite and exact enough.
+MAX_COORDINATE_M = 1e9
+#: Edges whose bounding-box neighbours are examined at once when looking for a crossing.
+_CROSSING_CHUNK = 256
 
 
 def polygon_area_centroid(vertices_enu_m: ArrayLike) -> tuple[float, np.ndarray]:
@@ -75,6 +90,44 @@ def _segments_intersect(
     return proper & (~collinear | boxes)
 
 
+def farthest_pair(points: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
+    """The two points of `points` `(k, 2)` farthest apart and their squared distance, O(k log k).
+
+    The pair lies on the convex hull (GEOS), found by rotating calipers over it (Shamos 1978).
+    """
+    hull = shapely.MultiPoint(points).convex_hull
+    if isinstance(hull, shapely.Polygon):
+        h = np.asarray(hull.exterior.coords)[:-1]
+    else:  # all points on one line (a LineString) or one point
+        h = np.asarray(hull.coords)
+    m = len(h)
+    if m < 3:
+        a, b = h[0], h[-1]
+        d = b - a
+        return a, b, float(d @ d)
+    if not shapely.LinearRing(h).is_ccw:
+        h = h[::-1]
+    xs, ys = h[:, 0].tolist(), h[:, 1].tolist()
+    best, best_a, best_b = -1.0, 0, 0
+    j = 1
+    for i in range(m):
+        i1 = (i + 1) % m
+        ex, ey = xs[i1] - xs[i], ys[i1] - ys[i]
+        # Advance j while the next hull vertex lies farther from edge i (a larger triangle).
+        for _ in range(m):
+            j1 = (j + 1) % m
+            if ex * (ys[j1] - ys[j]) - ey * (xs[j1] - xs[j]) > 0.0:
+                j = j1
+            else:
+                break
+        for a in (i, i1):
+            dx, dy = xs[j] - xs[a], ys[j] - ys[a]
+            d_sq = dx * dx + dy * dy
+            if d_sq > best:
+                best, best_a, best_b = d_sq, a, j
+    return h[best_a], h[best_b], best
+
+
 @dataclass(frozen=True, eq=False)
 class ConvexArea:
     """A convex coverage area in local ENU metres. Build it with `ConvexArea.from_vertices`.
@@ -102,9 +155,16 @@ class ConvexArea:
             raise AreaError(f"area vertices must be an (n, 2) array of numbers: {exc}") from None
         if v.ndim != 2 or v.shape[1] != 2:
             raise AreaError(f"area vertices must have shape (n, 2), got {v.shape}")
+        if len(v) > MAX_AREA_VERTICES:
+            raise AreaError(f"the area has {len(v)} vertices (at most {MAX_AREA_VERTICES})")
         bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
         if bad.size:
             raise AreaError(f"area vertex {bad[0]} {tuple(v[bad[0]].tolist())} is not finite (NaN or infinite)")
+        far = np.flatnonzero((np.abs(v) > MAX_COORDINATE_M).any(axis=1))
+        if far.size:
+            raise AreaError(
+                f"area vertex {far[0]} {_fmt(v[far[0]])} lies beyond {MAX_COORDINATE_M:.0e} m from the origin"
+            )
         index = np.arange(len(v))  # input index of each kept vertex, for messages
 
         # Drop consecutive duplicates, including a repeated closing vertex.
@@ -118,12 +178,10 @@ class ConvexArea:
             raise AreaError(f"the area needs at least 3 distinct vertices, got {distinct}")
 
         # Zero area: every vertex within the tolerance of the line through the two farthest apart.
-        diff = v[:, None, :] - v[None, :, :]
-        dist_sq = np.einsum("ijk,ijk->ij", diff, diff)
-        a, b = np.unravel_index(np.argmax(dist_sq), dist_sq.shape)
-        axis = (v[b] - v[a]) / np.sqrt(dist_sq[a, b])
-        offsets = np.abs(_cross(axis, v - v[a]))
-        if offsets.max() <= max(tol, 1e-12 * np.sqrt(dist_sq[a, b])):
+        far_a, far_b, far_sq = farthest_pair(v)
+        axis = (far_b - far_a) / np.sqrt(far_sq)
+        offsets = np.abs(_cross(axis, v - far_a))
+        if offsets.max() <= max(tol, 1e-12 * np.sqrt(far_sq)):
             raise AreaError(
                 f"the area has zero area: all {len(v)} vertices lie on one line (farthest off it {offsets.max():.3g} m)"
             )
@@ -160,13 +218,11 @@ class ConvexArea:
             )
         if n < 4:
             return
-        i, j = np.triu_indices(n, k=2)
-        nonadjacent = ~((i == 0) & (j == n - 1))
-        i, j = i[nonadjacent], j[nonadjacent]
-        hit = _segments_intersect(start[i], end[i], start[j], end[j])
-        if hit.any():
-            k = int(np.flatnonzero(hit)[0])
-            a, b = int(i[k]), int(j[k])
+        if shapely.is_simple(shapely.LinearRing(v)):
+            return
+        hit_pair = _first_crossing(start, end)
+        if hit_pair is not None:
+            a, b = hit_pair
             ia, ib = index[a], index[(a + 1) % n]
             ja, jb = index[b], index[(b + 1) % n]
             raise AreaError(
@@ -176,27 +232,64 @@ class ConvexArea:
 
     @staticmethod
     def _drop_collinear_check_convex(v: np.ndarray, index: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-        """On CCW vertices: drop vertices within `tol` of their neighbours' chord, reject reflex ones."""
-        while True:
-            prev, nxt = np.roll(v, 1, axis=0), np.roll(v, -1, axis=0)
+        """On CCW vertices: drop vertices within `tol` of their neighbours' chord, reject reflex ones.
+
+        One vertex at a time, the flattest first, each drop changing its two neighbours' turns
+        (a doubly linked ring and two heaps, stale entries skipped: O(n log n)); the order and
+        the messages are those of recomputing every turn after each drop.
+        """
+        n = len(v)
+        prev_of = np.roll(np.arange(n), 1)
+        next_of = np.roll(np.arange(n), -1)
+        alive = np.ones(n, dtype=bool)
+        version = np.zeros(n, dtype=np.int64)
+
+        def turns(k: np.ndarray) -> np.ndarray:
+            # Distance of vertex k from the chord prev->next, positive for a left (convex) turn.
+            prev, cur, nxt = v[prev_of[k]], v[k], v[next_of[k]]
             chord = nxt - prev
             chord_len = np.hypot(chord[:, 0], chord[:, 1])
-            # Distance of vertex k from the chord prev->next, positive for a left (convex) turn.
-            turn = _cross(v - prev, nxt - v) / np.where(chord_len > 0, chord_len, 1.0)
-            worst = int(np.argmin(turn))
-            if turn[worst] < -tol:
+            return np.asarray(_cross(cur - prev, nxt - cur) / np.where(chord_len > 0, chord_len, 1.0))
+
+        turn = turns(np.arange(n))
+        by_turn = [(float(t), k, 0) for k, t in enumerate(turn)]
+        by_flatness = [(abs(float(t)), k, 0) for k, t in enumerate(turn)]
+        heapq.heapify(by_turn)
+        heapq.heapify(by_flatness)
+        remaining = n
+
+        def top(heap: list[tuple[float, int, int]]) -> tuple[float, int]:
+            while not (alive[heap[0][1]] and version[heap[0][1]] == heap[0][2]):
+                heapq.heappop(heap)
+            return heap[0][0], heap[0][1]
+
+        while True:
+            worst_turn, worst = top(by_turn)
+            if worst_turn < -tol:
+                prev, nxt = v[prev_of[worst]], v[next_of[worst]]
                 raise AreaError(
                     f"vertex {index[worst]} {_fmt(v[worst])} makes the polygon non-convex: it lies "
-                    f"{-turn[worst]:.6g} m inside the chord joining its neighbours "
-                    f"{_fmt(prev[worst])} and {_fmt(nxt[worst])} (convexity tolerance {tol:g} m)"
+                    f"{-worst_turn:.6g} m inside the chord joining its neighbours "
+                    f"{_fmt(prev)} and {_fmt(nxt)} (convexity tolerance {tol:g} m)"
                 )
-            flat = np.flatnonzero(np.abs(turn) <= tol)
-            if flat.size == 0:
-                return v, index
-            drop = flat[np.argmin(np.abs(turn[flat]))]
-            v, index = np.delete(v, drop, axis=0), np.delete(index, drop)
-            if len(v) < 3:  # pragma: no cover - excluded by the zero-area test above
+            flatness, drop = top(by_flatness)
+            if flatness > tol:
+                order = [int(np.argmax(alive))]
+                for _ in range(remaining - 1):
+                    order.append(int(next_of[order[-1]]))
+                keep = np.array(order)
+                return v[keep], index[keep]
+            alive[drop] = False
+            remaining -= 1
+            before, after = prev_of[drop], next_of[drop]
+            next_of[before], prev_of[after] = after, before
+            if remaining < 3:  # pragma: no cover - excluded by the zero-area test above
                 raise AreaError("the area has zero area once collinear vertices are removed")
+            changed = np.array([before, after])
+            for k, t in zip(changed.tolist(), turns(changed).tolist()):
+                version[k] += 1
+                heapq.heappush(by_turn, (t, k, int(version[k])))
+                heapq.heappush(by_flatness, (abs(t), k, int(version[k])))
 
     # ------------------------------------------------------------------ properties
     @property
@@ -225,8 +318,7 @@ class ConvexArea:
     @property
     def diameter_m(self) -> float:
         """Largest distance between two vertices, metres."""
-        d = self.vertices_enu_m[:, None, :] - self.vertices_enu_m[None, :, :]
-        return float(np.sqrt(np.einsum("ijk,ijk->ij", d, d).max()))
+        return float(np.sqrt(farthest_pair(self.vertices_enu_m)[2]))
 
     # ------------------------------------------------------------------ queries
     @staticmethod
@@ -265,6 +357,31 @@ class ConvexArea:
     def __repr__(self) -> str:
         pts = ", ".join(_fmt(p) for p in self.vertices_enu_m)
         return f"ConvexArea([{pts}])"
+
+
+def _first_crossing(start: NDArray[np.float64], end: NDArray[np.float64]) -> tuple[int, int] | None:
+    """The first pair (i, j), i < j - 1, of a ring's edges `start[k] -> end[k]` that meet
+    (closed segments, exact orientation signs), not counting the first and last edge's shared
+    vertex; None if none do.
+
+    Candidates are the pairs whose bounding boxes overlap (an STRtree), examined a chunk of
+    edges at a time so that memory stays bounded even when many boxes overlap.
+    """
+    n = len(start)
+    segments = shapely.linestrings(np.stack([start, end], axis=1))
+    tree = shapely.STRtree(segments)
+    for lo in range(0, n, _CROSSING_CHUNK):
+        mine = np.arange(lo, min(n, lo + _CROSSING_CHUNK))
+        q, j = tree.query(segments[mine])
+        i = mine[q]
+        keep = (j >= i + 2) & ~((i == 0) & (j == n - 1))
+        i, j = i[keep], j[keep]
+        hit = _segments_intersect(start[i], end[i], start[j], end[j])
+        if hit.any():
+            i, j = i[hit], j[hit]
+            first = np.lexsort((j, i))[0]
+            return int(i[first]), int(j[first])
+    return None
 
 
 def csr_next_index(indptr: np.ndarray) -> np.ndarray:

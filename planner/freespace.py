@@ -12,6 +12,11 @@ the reason:
    zero width between them);
 4. F is one piece of non-zero area.
 
+Bounds, checked before any geometry (issue 24): at most `MAX_AREA_HOLES` zones (holes and
+circles together), at most `MAX_AREA_VERTICES` vertices per ring and in all rings together,
+coordinates within `MAX_COORDINATE_M`, a circle's radius within the outer ring's extent; the
+pairwise overlap test goes through an STRtree (O(h log h) for h zones).
+
 Circles `(centre_enu_m, radius_m)` become polygons that **contain** the circle: a regular
 polygon circumscribed about it, with as many sides as keep its vertices within `chord_error_m`
 of the circle (`circle_polygon`). A disc outside the polygon is never inside the circle, so the
@@ -41,10 +46,13 @@ import numpy as np
 import shapely
 from numpy.typing import ArrayLike
 
-from planner.area import ConvexArea
+from planner.area import MAX_AREA_VERTICES, MAX_COORDINATE_M, ConvexArea
 from planner.errors import FreeSpaceError, PlannerInputError
 
-__all__ = ["FreeSpace", "circle_polygon", "QUAD_SEGS", "DEFAULT_CHORD_ERROR_M"]
+__all__ = ["FreeSpace", "circle_polygon", "QUAD_SEGS", "DEFAULT_CHORD_ERROR_M", "MAX_AREA_HOLES"]
+
+#: Most no-fly zones (holes and circles) in one free space.
+MAX_AREA_HOLES = 500
 
 QUAD_SEGS = 16
 """Segments per quarter circle of shapely's round buffers (chord sag below 0.05 % of the radius)."""
@@ -61,7 +69,8 @@ def circle_polygon(
     """`(k, 2)` CCW regular polygon circumscribed about the circle: it contains the disc, and its
     vertices lie at most `chord_error_m` outside the circle (at `radius / cos(pi / k)`).
 
-    k is the smallest number of sides (at least 8) with `radius (1 / cos(pi / k) - 1) <= chord_error_m`.
+    k is the smallest number of sides (at least 8) with `radius (1 / cos(pi / k) - 1) <= chord_error_m`,
+    at most `MAX_AREA_VERTICES` (then the vertices may lie farther out than `chord_error_m`).
     """
     c = np.asarray(centre_enu_m, dtype=float)
     if c.shape != (2,) or not np.isfinite(c).all():
@@ -72,7 +81,14 @@ def circle_polygon(
     err = float(chord_error_m)
     if not (math.isfinite(err) and err > 0.0):
         raise FreeSpaceError(f"chord_error_m must be finite and > 0, got {chord_error_m!r}")
-    k = max(8, math.ceil(math.pi / math.acos(r / (r + err))))
+    # acos(r / (r + err)) in a form that stays exact for r >> err (where r / (r + err) rounds
+    # to 1 and acos gives 0, the ZeroDivisionError of issue 24): acos(1 - x) = 2 asin(sqrt(x / 2)).
+    half_angle = 2.0 * math.asin(math.sqrt(err / (2.0 * (r + err))))
+    sides = math.pi / half_angle if half_angle > 0.0 else math.inf
+    # A circle so large that it needs more sides than any ring may have (a radius far beyond
+    # any area) keeps MAX_AREA_VERTICES of them: still circumscribed, so still containing the
+    # disc, only with vertices farther than chord_error_m outside it.
+    k = max(8, math.ceil(sides)) if sides <= MAX_AREA_VERTICES else MAX_AREA_VERTICES
     rv = r / math.cos(math.pi / k)
     angle = 2.0 * math.pi * np.arange(k) / k
     polygon: np.ndarray = c + rv * np.column_stack([np.cos(angle), np.sin(angle)])
@@ -87,8 +103,12 @@ def _ring(vertices: ArrayLike, part: str) -> np.ndarray:
         raise FreeSpaceError(f"{part}: vertices must be an (n, 2) array of numbers: {exc}") from None
     if v.ndim != 2 or v.shape[1] != 2:
         raise FreeSpaceError(f"{part}: vertices must have shape (n, 2), got {v.shape}")
+    if len(v) > MAX_AREA_VERTICES:
+        raise FreeSpaceError(f"{part}: {len(v)} vertices (at most {MAX_AREA_VERTICES})")
     if not np.isfinite(v).all():
         raise FreeSpaceError(f"{part}: a vertex is not finite (NaN or infinite)")
+    if (np.abs(v) > MAX_COORDINATE_M).any():
+        raise FreeSpaceError(f"{part}: a vertex lies beyond {MAX_COORDINATE_M:.0e} m from the origin")
     if len(v) > 1:
         keep = np.any(v != np.roll(v, -1, axis=0), axis=1)
         v = v[keep] if keep.any() else v[:1]
@@ -102,6 +122,21 @@ def _ring(vertices: ArrayLike, part: str) -> np.ndarray:
     if poly.area <= 0.0 or not math.isfinite(poly.area):
         raise FreeSpaceError(f"{part}: zero area (all vertices on one line)")
     return v
+
+
+def _first_overlap(polys: Sequence[shapely.Polygon]) -> tuple[int, int] | None:
+    """The first pair (a, b), a < b, of polygons that intersect (touching counts), in the order
+    of a pairwise loop, or None: an STRtree gives the candidate pairs, O(h log h + pairs)."""
+    if len(polys) < 2:
+        return None
+    tree = shapely.STRtree(polys)
+    a, b = tree.query(np.asarray(polys, dtype=object), predicate="intersects")
+    keep = a < b
+    if not keep.any():
+        return None
+    a, b = a[keep], b[keep]
+    first = np.lexsort((b, a))[0]
+    return int(a[first]), int(b[first])
 
 
 def _collinear(v: np.ndarray) -> bool:
@@ -161,17 +196,40 @@ class FreeSpace:
     ) -> FreeSpace:
         """Validate and build F. `holes`: polygons `(k, 2)`; `circles`: `(centre (2,), radius_m)`
         pairs, each turned into a containing polygon (`circle_polygon`). Raises `FreeSpaceError`."""
+        n_zones = len(holes) + len(circles)
+        if n_zones > MAX_AREA_HOLES:
+            raise FreeSpaceError(
+                f"free space: {n_zones} zones ({len(holes)} holes, {len(circles)} circles; at most {MAX_AREA_HOLES})"
+            )
         outer = _oriented(_ring(outer_enu_m, "outer ring"), ccw=True)
+        extent_m = float(np.hypot(*np.ptp(outer, axis=0)))
         rings: list[np.ndarray] = []
         names: list[str] = []
+        total = len(outer)
         for k, hole in enumerate(holes):
             rings.append(_ring(hole, f"hole {k}"))
             names.append(f"hole {k}")
+            total += len(rings[-1])
+            if total > MAX_AREA_VERTICES:
+                raise FreeSpaceError(
+                    f"free space: more than {MAX_AREA_VERTICES} vertices in the outer ring and holes 0-{k}"
+                )
         for k, circle in enumerate(circles):
             try:
                 centre, radius = circle
             except (TypeError, ValueError):
-                raise FreeSpaceError(f"circle {k}: expected (centre_enu_m, radius_m), got {circle!r}") from None
+                raise FreeSpaceError(
+                    f"circle {k}: expected (centre_enu_m, radius_m), got a {type(circle).__name__}"
+                ) from None
+            try:
+                radius_m = float(radius)
+            except (TypeError, ValueError):
+                radius_m = math.nan  # circle_polygon says why
+            if math.isfinite(radius_m) and radius_m > extent_m:
+                raise FreeSpaceError(
+                    f"circle {k}: radius_m {radius_m:.6g} m is beyond the area's extent "
+                    f"(the outer ring is {extent_m:.6g} m across)"
+                )
             try:
                 rings.append(circle_polygon(centre, radius, chord_error_m=chord_error_m))
             except FreeSpaceError as exc:
@@ -187,13 +245,13 @@ class FreeSpace:
                     f"{name}: hole outside the outer ring in part: it crosses the outer ring "
                     f"({poly.difference(outer_poly).area:.6g} m^2 outside)"
                 )
-        for a in range(len(polys)):
-            for b in range(a + 1, len(polys)):
-                if polys[a].intersects(polys[b]):
-                    raise FreeSpaceError(
-                        f"{names[a]} and {names[b]}: holes overlapping "
-                        f"({polys[a].intersection(polys[b]).area:.6g} m^2 in common)"
-                    )
+        overlap = _first_overlap(polys)
+        if overlap is not None:
+            a, b = overlap
+            raise FreeSpaceError(
+                f"{names[a]} and {names[b]}: holes overlapping "
+                f"({polys[a].intersection(polys[b]).area:.6g} m^2 in common)"
+            )
         free = outer_poly.difference(shapely.union_all(polys)) if polys else outer_poly
         if free.is_empty or free.area <= 0.0:
             raise FreeSpaceError("free space: zero area (the zones cover the outer ring)")
