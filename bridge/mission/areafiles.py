@@ -1,32 +1,57 @@
-"""Read a coverage area polygon from a GeoJSON file or a QGroundControl `.plan` file.
+"""Read a coverage area polygon from a GeoJSON, KML/KMZ or QGroundControl `.plan` file.
 
-GeoJSON (RFC 7946): a Polygon geometry, a Feature holding one, or a FeatureCollection (the
-`index`-th Polygon feature not marked no-fly). Positions are ``[lon, lat(, alt)]``; the exterior
-ring is the area, each hole a no-fly zone; a MultiPolygon of several parts is refused. In a
-FeatureCollection, every Polygon feature whose properties mark it no-fly (`NO_FLY_PROPERTIES`:
-``"zone": "no-fly"`` or ``"no_fly": true``) is a no-fly zone; a marker with any other value is an
-error, never a guess.
+Every reader returns an `AreaPolygon`: the area's vertices, its no-fly zones (`FileZone`) and
+a grouped account of what in the file was used and what was left out (`AreaPolygon.used`,
+`AreaPolygon.unused`, `AreaPolygon.notes`), which `validate`, `simulate`, `fly` and `demo`
+show alike and the run's report records. Nothing in a file is dropped without saying so, and
+the account is grouped ("137 features (121 LineString, 16 Point)"), never one line per item.
 
-QGroundControl plan (JSON, ``"fileType": "Plan"``): the geofence's inclusion regions
-(``geoFence.polygons[i].polygon`` and inclusion ``geoFence.circles[i]``, geofence version 2;
-``geoFence.polygon`` in version 1) or a survey complex item's ``polygon`` in ``mission.items``;
-points are ``[lat, lon]``. A plan with several inclusion regions needs `index`. An inclusion
-circle becomes its inscribed polygon (`INCLUSION_CIRCLE_SIDES` vertices on the circle: the area
-only shrinks). Exclusion polygons and circles are no-fly zones (`AreaPolygon.zones`), whichever
-polygon is the area.
+GeoJSON (RFC 7946; a UTF-8 byte-order mark is accepted): a Polygon or MultiPolygon geometry,
+a Feature holding one, or a FeatureCollection (the `index`-th Polygon/MultiPolygon feature not
+marked no-fly). Positions are ``[lon, lat(, alt)]``; the exterior ring is the area, each hole a
+no-fly zone; a MultiPolygon of several parts needs `part`. A legacy (GeoJSON 2008) ``crs``
+member naming a CRS (``EPSG:3857``, ``urn:ogc:def:crs:EPSG::3857``, ``...:OGC:1.3:CRS84``) is
+honoured: positions are transformed to WGS84 with pyproj; a CRS pyproj does not know, or a
+``link`` CRS, is refused naming it. A Polygon feature is a no-fly zone when its properties
+say so (`NO_FLY_VALUES`: ``"zone": "no-fly"`` (or ``nofly``, ``no_fly``, ``no fly``,
+``no-fly zone``), or ``"no_fly": true``); a ``zone`` property with another value (a land-use
+code such as ``"AG-1"``) is not a marker: the feature stays an ordinary feature and a note
+says its ``zone`` was not read as no-fly. ``"no_fly"`` with a value other than true/false is
+refused (that property is nothing but a marker).
 
-KML (what Google Earth, Mission Planner and QGroundControl exchange): the `index`-th Placemark
-holding a Polygon, in document order; its outer boundary is the area, each inner boundary a
-no-fly zone; other Placemarks are named as unused. Read with fastkml, after defusedxml has
-refused any DTD or entity declaration (a billion-laughs file never reaches the parser).
+QGroundControl plan (JSON, ``"fileType": "Plan"``, ``"version": 1``; geoFence version 1 or 2,
+rallyPoints version 1 or 2, what QGroundControl writes today; any other version is refused
+naming it): the geofence's inclusion regions (``geoFence.polygons[i].polygon`` and inclusion
+``geoFence.circles[i]``; ``geoFence.polygon`` in version 1) or a survey complex item's
+``polygon`` in ``mission.items``; points are ``[lat, lon]``. A plan with several inclusion
+regions needs `index`. An inclusion circle becomes its inscribed polygon
+(`INCLUSION_CIRCLE_SIDES` vertices on the circle: the area only shrinks). Exclusion polygons
+and circles are no-fly zones, whichever polygon is the area; one that reaches across the
+area's edge is clipped to it by the resolver (`bridge.mission.zones.clip_file_zones`), as PX4
+and ArduPilot fly such a fence. Mission items (with their altitudes), rally points,
+``breachReturn`` and ``plannedHomePosition`` are reported, not used (`AreaPolygon.home`
+carries the home position, which `validate` offers as the origin).
+
+KML (Google Earth, QGIS, ogr2ogr, ArcGIS, Mission Planner) and KMZ (a zip holding ``doc.kml``
+or else its first ``.kml``; members read with a bounded decompression that never trusts the
+zip's declared sizes): the `index`-th Placemark holding a Polygon (directly or inside a
+``<MultiGeometry>``, at any depth of Document/Folder nesting), in document order; a
+MultiGeometry of several polygons needs `part`. Its outer boundary is the area, each inner
+boundary a no-fly zone. The namespaces ``http://www.opengis.net/kml/2.2`` and Google Earth's
+``http://earth.google.com/kml/2.0|2.1|2.2`` are read (and a document without one). A vertex
+that is not two finite numbers (``nan,nan,0``, ``abc,5``) is refused naming it, never
+dropped. Read with fastkml, after defusedxml has refused any DTD or entity declaration.
 
 Every problem is a `ConfigError` naming the area key and the place in the file.
 """
 
 from __future__ import annotations
 
-import json
+import io
 import math
+import re
+import zipfile
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal, TypeGuard
@@ -35,19 +60,54 @@ import numpy as np
 from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
+from bridge.mission.safe_io import (
+    MAX_AREA_FILE_BYTES,
+    MAX_KMZ_UNCOMPRESSED_BYTES,
+    decode_text,
+    load_json_bounded,
+    read_bounded,
+    short_repr,
+)
 
-__all__ = ["AreaPolygon", "FileZone", "read_area_file", "read_geojson_area", "read_kml_area", "read_plan_area"]
+__all__ = [
+    "AreaPolygon",
+    "FileZone",
+    "read_area_file",
+    "read_geojson_area",
+    "read_kml_area",
+    "read_plan_area",
+]
 
 #: Vertices of the polygon inscribed in a geofence inclusion circle (chord sag r (1 - cos(pi/k)):
 #: 0.12 % of the radius).
 INCLUSION_CIRCLE_SIDES = 64
 
-#: Feature properties that mark a GeoJSON feature as a no-fly zone: the property and the values
-#: that mean yes (anything else under that property is refused, naming it).
-NO_FLY_PROPERTIES = {"zone": ("no-fly", "nofly", "no_fly"), "no_fly": (True,)}
+#: The values of a GeoJSON feature's ``zone`` property that mark it a no-fly zone (compared
+#: case-insensitively, spaces trimmed); ``no_fly: true`` marks one too.
+NO_FLY_VALUES = ("no-fly", "nofly", "no_fly", "no fly", "no-fly zone", "no fly zone")
 
-#: Largest area file read, bytes (a plan with a long mission is still well below this).
-MAX_FILE_BYTES = 20_000_000
+#: The QGroundControl plan versions this reader knows: the file, its geofence, its rally points
+#: (QGroundControl writes 1, 2 and 2 today; geofence 1 is the single-polygon form).
+PLAN_VERSIONS = {"version": (1,), "geoFence.version": (1, 2), "rallyPoints.version": (1, 2)}
+
+#: KML namespaces read: OGC KML 2.2 and Google Earth's own (2.0 to 2.2); "" for none.
+KML_NAMESPACES = (
+    "http://www.opengis.net/kml/2.2",
+    "http://earth.google.com/kml/2.2",
+    "http://earth.google.com/kml/2.1",
+    "http://earth.google.com/kml/2.0",
+    "",
+)
+
+# A GeoJSON 2008 named CRS this reader hands to pyproj: an authority code or an OGC URN (never a
+# PROJ string, WKT or path: a file's member is data, not an instruction to the projection library).
+_CRS_NAME = re.compile(r"^(?:[A-Za-z]+:\d+|urn:ogc:def:crs:[A-Za-z]+:[0-9.]*:[A-Za-z0-9]+)$")
+_WGS84_NAMES = (
+    "urn:ogc:def:crs:OGC:1.3:CRS84",
+    "urn:ogc:def:crs:OGC::CRS84",
+    "EPSG:4326",
+    "urn:ogc:def:crs:EPSG::4326",
+)
 
 
 @dataclass(frozen=True)
@@ -65,43 +125,38 @@ class FileZone:
 
 @dataclass(frozen=True)
 class AreaPolygon:
-    """A polygon read from a file: its vertices and where in the file they came from."""
+    """A polygon read from a file: its vertices, its zones, and what of the file was used."""
 
     latlon_deg: NDArray[np.float64]
     """Vertices ``(n, 2)`` as (lat, lon) degrees, the closing repeat of the first removed."""
     source: str
     """Where the polygon came from, e.g. ``site.plan: geoFence.polygons[0]``."""
     unused: tuple[str, ...] = ()
-    """The file's other parts this reader does not use (other polygons, rally points, mission
-    items), each named, so that they can be reported rather than dropped silently."""
+    """What the file holds that is not used, grouped by kind (``ignored: 137 features (121
+    LineString, 16 Point)``), each line naming the file."""
     zones: tuple[FileZone, ...] = ()
-    """The file's no-fly zones (geofence exclusions, GeoJSON holes), all of them."""
+    """The file's no-fly zones (geofence exclusions, GeoJSON holes and no-fly features, KML
+    inner boundaries), all of them."""
+    used: tuple[str, ...] = ()
+    """What was taken from the file: the area's part and vertex count, the zones by kind."""
+    notes: tuple[str, ...] = ()
+    """What was read but changed or not taken as it stands (a CRS transformed, a ``zone``
+    property that is not a no-fly marker, a plan's breachReturn), each naming its place."""
+    home: tuple[float, float, float] | None = None
+    """A plan's ``plannedHomePosition`` (lat deg, lon deg, alt m AMSL), or None."""
 
 
 def _read_bytes(path: Path, field: str) -> bytes:
-    """An area file's bytes; ConfigError (on `field`) when missing, a folder, too large or unreadable."""
-    if not path.exists():
-        raise ConfigError(field, f"area file not found: {path}")
-    if path.is_dir():
-        raise ConfigError(field, f"is a directory, not an area file: {path}")
-    if path.stat().st_size > MAX_FILE_BYTES:
-        raise ConfigError(field, f"area file is too large: {path}")
-    try:
-        return path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(field, f"cannot read {path}: {exc.strerror or exc}") from None
+    """An area file's bytes (regular files only, a bounded read): `safe_io.read_bounded`."""
+    return read_bounded(path, field=field, max_bytes=MAX_AREA_FILE_BYTES)
 
 
 def _read_json(path: Path, field: str) -> Any:
-    data = _read_bytes(path, field)
+    text = decode_text(_read_bytes(path, field), field=field)  # a byte-order mark is dropped
     try:
-        return json.loads(data.decode("utf-8"))
-    except UnicodeDecodeError:
-        raise ConfigError(field, f"not a text file (UTF-8 JSON expected): {path}") from None
-    except json.JSONDecodeError as exc:
-        raise ConfigError(
-            field, f"{path.name} is not valid JSON (line {exc.lineno}, column {exc.colno}: {exc.msg})"
-        ) from None
+        return load_json_bounded(text, field=field)
+    except ConfigError as exc:
+        raise ConfigError(field, f"{path.name}: {exc.reason}") from None
 
 
 def _number(value: object) -> TypeGuard[int | float]:
@@ -114,8 +169,10 @@ def _ring(points: Any, *, order: Literal["lonlat", "latlon"], where: str, field:
         raise ConfigError(field, f"{where}: expected a non-empty list of positions")
     out = []
     for k, p in enumerate(points):
-        if not (isinstance(p, list) and len(p) >= 2 and all(_number(c) for c in p[:2])):
-            raise ConfigError(field, f"{where}[{k}]: expected a position of two finite numbers, got {p!r:.60}")
+        if not (isinstance(p, (list, tuple)) and len(p) >= 2 and all(_number(c) for c in p[:2])):
+            raise ConfigError(
+                field, f"{where}: vertex {k} is not a position of two finite numbers: {short_repr(p, limit=60)}"
+            )
         a, b = float(p[0]), float(p[1])
         out.append((b, a) if order == "lonlat" else (a, b))
     arr = np.array(out, dtype=float)
@@ -124,113 +181,268 @@ def _ring(points: Any, *, order: Literal["lonlat", "latlon"], where: str, field:
     return arr
 
 
-def _geojson_polygon(geometry: Any, *, where: str, field: str) -> tuple[NDArray[np.float64], tuple[FileZone, ...]]:
+class _Tally:
+    """What a reader leaves out, counted by group and kind, for the grouped summary."""
+
+    def __init__(self, name: str) -> None:
+        self.name = name
+        self.groups: dict[str, Counter[str]] = {}
+        self.reasons: dict[str, str] = {}
+
+    def add(self, group: str, kind: str, *, reason: str = "") -> None:
+        self.groups.setdefault(group, Counter())[kind] += 1
+        if reason:
+            self.reasons[group] = reason
+
+    def lines(self) -> tuple[str, ...]:
+        out = []
+        for group, kinds in self.groups.items():
+            total = sum(kinds.values())
+            detail = ", ".join(f"{n} {k}" for k, n in sorted(kinds.items(), key=lambda kv: (-kv[1], kv[0])))
+            reason = f"; {self.reasons[group]}" if group in self.reasons else ""
+            out.append(f"{self.name}: ignored: {total} {group} ({detail}){reason}")
+        return tuple(out)
+
+
+def _vertices(n: int) -> str:
+    return f"{n} vertices"
+
+
+def _zone_counts(zones: tuple[FileZone, ...] | list[FileZone]) -> str:
+    kinds = Counter(z.kind for z in zones)
+    return ", ".join(f"{n} {k}{'s' if n > 1 else ''}" for k, n in sorted(kinds.items()))
+
+
+# --- GeoJSON ------------------------------------------------------------------------------------
+def _geojson_crs(doc: dict[str, Any], *, path: Path, field: str) -> Any:
+    """The pyproj Transformer to WGS84 of a legacy ``crs`` member, or None for WGS84 / none."""
+    crs = doc.get("crs")
+    if crs is None:
+        return None
+    if not isinstance(crs, dict) or crs.get("type") != "name":
+        kind = crs.get("type") if isinstance(crs, dict) else None
+        raise ConfigError(
+            field,
+            f"{path.name}: crs of type {short_repr(kind)} is not read; give the file in WGS84 "
+            "(RFC 7946) or name its CRS ({'type': 'name', 'properties': {'name': 'EPSG:3857'}})",
+        )
+    props = crs.get("properties")
+    name = props.get("name") if isinstance(props, dict) else None
+    if not isinstance(name, str) or not _CRS_NAME.match(name.strip()):
+        raise ConfigError(field, f"{path.name}: crs name {short_repr(name)} is not an EPSG code or an OGC URN")
+    name = name.strip()
+    if name in _WGS84_NAMES:
+        return None
+    from pyproj import CRS, Transformer
+    from pyproj.exceptions import CRSError
+
+    try:
+        source = CRS.from_user_input(name)
+    except CRSError:
+        raise ConfigError(field, f"{path.name}: crs {name!r} is not a CRS pyproj knows") from None
+    if source.to_epsg() == 4326 or source.equals(CRS.from_user_input("OGC:CRS84")):
+        return None
+    return name, Transformer.from_crs(source, "EPSG:4326", always_xy=True)
+
+
+def _transform_ring(ring_latlon: NDArray[np.float64], crs: Any, *, where: str, field: str) -> NDArray[np.float64]:
+    """A ring read as (y, x) of the file's CRS -> (lat, lon) WGS84; ConfigError for a vertex
+    outside the CRS's domain."""
+    if crs is None:
+        return ring_latlon
+    name, transformer = crs
+    lon, lat = transformer.transform(ring_latlon[:, 1], ring_latlon[:, 0])
+    out = np.column_stack([np.asarray(lat, dtype=float), np.asarray(lon, dtype=float)])
+    bad = np.flatnonzero(~np.isfinite(out).all(axis=1))
+    if bad.size:
+        raise ConfigError(field, f"{where}: vertex {int(bad[0])} has no WGS84 position in {name}")
+    return out
+
+
+def _geojson_polygon(
+    geometry: Any, *, where: str, part: int | None, field: str, crs: Any
+) -> tuple[NDArray[np.float64], tuple[FileZone, ...], str]:
+    """(outer ring, holes as zones, where the ring is) of a Polygon or one part of a MultiPolygon."""
     if not isinstance(geometry, dict):
         raise ConfigError(field, f"{where}: expected a GeoJSON geometry object")
     kind = geometry.get("type")
-    if kind == "MultiPolygon":
-        coords = geometry.get("coordinates")
-        if isinstance(coords, list) and len(coords) == 1:
-            geometry = {"type": "Polygon", "coordinates": coords[0]}
-        else:
-            raise ConfigError(
-                field,
-                f"{where}: a MultiPolygon of {len(coords) if isinstance(coords, list) else '?'} "
-                "parts; the area must be a single polygon",
-            )
-        kind = "Polygon"
-    if kind != "Polygon":
-        raise ConfigError(field, f"{where}: geometry type {kind!r}; the area must be a Polygon")
     rings = geometry.get("coordinates")
+    if kind == "MultiPolygon":
+        if not isinstance(rings, list) or not rings:
+            raise ConfigError(field, f"{where}: MultiPolygon without coordinates")
+        if part is None and len(rings) > 1:
+            raise ConfigError(
+                "area.part",
+                f"{where}: a MultiPolygon of {len(rings)} parts; give area.part (0 to {len(rings) - 1}) to pick one",
+            )
+        part = 0 if part is None else part
+        if part >= len(rings):
+            raise ConfigError(
+                "area.part", f"{where}: a MultiPolygon of {len(rings)} part(s), part {part} is out of range"
+            )
+        where, rings = f"{where}.coordinates[{part}]", rings[part]
+    elif kind == "Polygon":
+        if part not in (None, 0):
+            raise ConfigError("area.part", f"{where}: a Polygon has one part, part {part} is out of range")
+        where = f"{where}.coordinates"
+    else:
+        raise ConfigError(field, f"{where}: geometry type {short_repr(kind)}; the area must be a Polygon")
     if not isinstance(rings, list) or not rings:
         raise ConfigError(field, f"{where}: Polygon without coordinates")
+
+    def ring(k: int) -> NDArray[np.float64]:
+        at = f"{where}[{k}]"
+        return _transform_ring(_ring(rings[k], order="lonlat", where=at, field=field), crs, where=at, field=field)
+
     holes = tuple(
-        FileZone(
-            where=f"{where}.coordinates[{k}]",
-            kind="polygon",
-            latlon_deg=_ring(ring, order="lonlat", where=f"{where}.coordinates[{k}]", field=field),
-        )
-        for k, ring in enumerate(rings[1:], start=1)
+        FileZone(where=f"{where}[{k}]", kind="polygon", latlon_deg=ring(k)) for k in range(1, len(rings))
     )  # each hole a no-fly zone
-    return _ring(rings[0], order="lonlat", where=f"{where}.coordinates[0]", field=field), holes
+    return ring(0), holes, f"{where}[0]"
 
 
-def read_geojson_area(path: str | Path, *, index: int | None = 0, field: str = "area.file") -> AreaPolygon:
-    """The area polygon of a GeoJSON file (Polygon, Feature or FeatureCollection)."""
+def _geometry_kind(feature: Any) -> str:
+    geometry = feature.get("geometry") if isinstance(feature, dict) else None
+    if geometry is None:
+        return "without geometry"
+    kind = geometry.get("type") if isinstance(geometry, dict) else None
+    return str(kind)[:40] if isinstance(kind, str) else "unreadable"
+
+
+def read_geojson_area(
+    path: str | Path, *, index: int | None = 0, part: int | None = None, field: str = "area.file"
+) -> AreaPolygon:
+    """The area polygon of a GeoJSON file (Polygon, MultiPolygon, Feature or FeatureCollection)."""
     path = Path(path)
     doc = _read_json(path, field)
     if not isinstance(doc, dict) or "type" not in doc:
         raise ConfigError(field, f"{path.name} is not a GeoJSON object (no 'type')")
+    crs = _geojson_crs(doc, path=path, field=field)
     kind = doc["type"]
     index = 0 if index is None else index
+    tally = _Tally(path.name)
+    notes: list[str] = []
+    if crs is not None:
+        notes.append(f"{path.name}: positions transformed from its crs {crs[0]} to WGS84 (pyproj)")
     if kind == "FeatureCollection":
         features = doc.get("features")
         if not isinstance(features, list):
             raise ConfigError(field, f"{path.name}: FeatureCollection without a features list")
-        no_fly = [
-            (k, f) for k, f in enumerate(features) if _marked_no_fly(f, where=f"features[{k}]", path=path, field=field)
-        ]
-        marked = {k for k, _ in no_fly}
+        no_fly = []
+        for k, f in enumerate(features):
+            marked, note = _marked_no_fly(f, where=f"features[{k}]", path=path, field=field)
+            if note:
+                notes.append(note)
+            if marked:
+                no_fly.append((k, f))
+        marked_ids = {k for k, _ in no_fly}
         polygons = [
             (k, f)
             for k, f in enumerate(features)
-            if k not in marked
-            and isinstance(f, dict)
-            and isinstance(f.get("geometry"), dict)
-            and f["geometry"].get("type") in ("Polygon", "MultiPolygon")
+            if k not in marked_ids and _geometry_kind(f) in ("Polygon", "MultiPolygon")
         ]
         if not polygons:
+            found = Counter(_geometry_kind(f) for f in features)
             raise ConfigError(
                 field,
                 f"{path.name}: no Polygon feature in the FeatureCollection"
-                + (" other than its no-fly zones" if no_fly else ""),
+                + (" other than its no-fly zones" if no_fly else "")
+                + (f" ({', '.join(f'{n} {k}' for k, n in found.most_common())})" if found else " (no features)"),
             )
         if index >= len(polygons):
             raise ConfigError(
                 "area.index", f"{path.name} has {len(polygons)} polygon feature(s), index {index} is out of range"
             )
         k, feature = polygons[index]
-        where = f"features[{k}].geometry"
-        ring, holes = _geojson_polygon(feature["geometry"], where=where, field=field)
-        holes = holes + tuple(_no_fly_feature(f, where=f"features[{j}].geometry", field=field) for j, f in no_fly)
-        unused = tuple(
-            f"{path.name}: features[{j}] ({f['geometry'].get('type')}"
-            f"{_feature_name(f)}) is not used (area.index picks features[{k}])"
-            for j, f in polygons
-            if j != k
+        ring, holes, where = _geojson_polygon(
+            feature["geometry"], where=f"features[{k}].geometry", part=part, field=field, crs=crs
         )
-    elif kind == "Feature":
-        where, unused = "geometry", ()
-        ring, holes = _geojson_polygon(doc.get("geometry"), where=where, field=field)
+        holes = holes + tuple(
+            _no_fly_feature(f, where=f"features[{j}].geometry", field=field, crs=crs) for j, f in no_fly
+        )
+        for j, f in enumerate(features):
+            if j == k or j in marked_ids:
+                continue
+            if _geometry_kind(f) in ("Polygon", "MultiPolygon"):
+                tally.add("other polygon features", _geometry_kind(f), reason=f"area.index picks features[{k}]")
+            else:
+                tally.add("features", _geometry_kind(f), reason="only polygons are areas or zones")
+        source = f"{path.name}: features[{k}]{_feature_name(feature)}"
+        n_zone_features = len(no_fly)
     else:
-        where, unused = "(geometry)", ()
-        ring, holes = _geojson_polygon(doc, where=where, field=field)
-    return AreaPolygon(latlon_deg=ring, source=f"{path.name}: {where}", unused=unused, zones=holes)
+        geometry = doc.get("geometry") if kind == "Feature" else doc
+        base = "geometry" if kind == "Feature" else "(geometry)"
+        ring, holes, where = _geojson_polygon(geometry, where=base, part=part, field=field, crs=crs)
+        source = f"{path.name}: {where.removesuffix('.coordinates[0]').removesuffix('[0]')}"
+        n_zone_features = 0
+    used = [f"{path.name}: used: area {where} ({_vertices(len(ring))})"]
+    if holes:
+        n_holes = len(holes) - n_zone_features
+        used.append(
+            f"{path.name}: used: zones {len(holes)} ("
+            + ", ".join(
+                p
+                for p in (
+                    f"{n_holes} hole(s)" if n_holes else "",
+                    f"{n_zone_features} no-fly feature(s)" if n_zone_features else "",
+                )
+                if p
+            )
+            + ")"
+        )
+    return AreaPolygon(
+        latlon_deg=ring,
+        source=source,
+        unused=tally.lines(),
+        zones=holes,
+        used=tuple(used),
+        notes=_grouped_notes(notes),
+    )
 
 
-def _marked_no_fly(feature: Any, *, where: str, path: Path, field: str) -> bool:
-    """True when a feature's properties mark it no-fly (NO_FLY_PROPERTIES); ConfigError for a
-    marker property with a value that is neither yes nor absent."""
+def _grouped_notes(notes: list[str], *, keep: int = 3) -> tuple[str, ...]:
+    """The notes, at most `keep` of one kind (the same text up to its place) and a count of the rest."""
+    out: list[str] = []
+    seen: Counter[str] = Counter()
+    for note in notes:
+        key = re.sub(r"\[\d+\]", "[]", note)
+        seen[key] += 1
+        if seen[key] <= keep:
+            out.append(note)
+    for key, n in seen.items():
+        if n > keep:
+            out.append(f"... and {n - keep} more like: {key}")
+    return tuple(out)
+
+
+def _marked_no_fly(feature: Any, *, where: str, path: Path, field: str) -> tuple[bool, str]:
+    """(marked no-fly, note): a feature whose ``zone`` is one of `NO_FLY_VALUES`, or whose
+    ``no_fly`` is true; a ``zone`` with another value is noted, not guessed at; ``no_fly`` with a
+    value that is not a boolean is refused."""
     props = feature.get("properties") if isinstance(feature, dict) else None
     if not isinstance(props, dict):
-        return False
-    for key, yes in NO_FLY_PROPERTIES.items():
-        if key not in props:
-            continue
-        value = props[key]
-        if isinstance(value, str) and value.strip().lower() in yes or value is True and True in yes:
-            return True
-        if key == "no_fly" and value is False:
-            continue
-        raise ConfigError(
-            field,
-            f"{path.name}: {where}.properties.{key} is {value!r:.40}; a no-fly zone is "
-            f"marked with {key}: {yes[0]!r}, and no other value is guessed at",
+        return False, ""
+    if "no_fly" in props:
+        value = props["no_fly"]
+        if value is True:
+            return True, ""
+        if value is not False:
+            raise ConfigError(
+                field,
+                f"{path.name}: {where}.properties.no_fly is {short_repr(value, limit=40)}; a no-fly zone is "
+                "marked with no_fly: true (or false), and no other value is guessed at",
+            )
+    if "zone" in props:
+        value = props["zone"]
+        if isinstance(value, str) and value.strip().lower() in NO_FLY_VALUES:
+            return True, ""
+        return False, (
+            f"{path.name}: {where}.properties.zone is {short_repr(value, limit=40)}, not a no-fly marker "
+            f"(zone: {NO_FLY_VALUES[0]!r} marks one); the feature is read as an ordinary feature"
         )
-    return False
+    return False, ""
 
 
-def _no_fly_feature(feature: dict[str, Any], *, where: str, field: str) -> FileZone:
+def _no_fly_feature(feature: dict[str, Any], *, where: str, field: str, crs: Any) -> FileZone:
     """A no-fly feature's polygon as a zone (a Polygon without holes: an island of free space
     inside a no-fly zone is not a shape the planner takes)."""
     geometry = feature.get("geometry")
@@ -238,7 +450,7 @@ def _no_fly_feature(feature: dict[str, Any], *, where: str, field: str) -> FileZ
         kind = geometry.get("type") if isinstance(geometry, dict) else None
         raise ConfigError(
             field,
-            f"{where}: a no-fly feature must be a Polygon, got {kind!r} "
+            f"{where}: a no-fly feature must be a Polygon, got {short_repr(kind)} "
             "(split a MultiPolygon into one feature per part)",
         )
     rings = geometry.get("coordinates")
@@ -248,17 +460,32 @@ def _no_fly_feature(feature: dict[str, Any], *, where: str, field: str) -> FileZ
         raise ConfigError(
             field, f"{where}: a no-fly zone with holes (free space inside a no-fly zone) is not supported"
         )
-    return FileZone(
-        where=f"{where}.coordinates[0]",
-        kind="polygon",
-        latlon_deg=_ring(rings[0], order="lonlat", where=f"{where}.coordinates[0]", field=field),
-    )
+    at = f"{where}.coordinates[0]"
+    ring = _transform_ring(_ring(rings[0], order="lonlat", where=at, field=field), crs, where=at, field=field)
+    return FileZone(where=at, kind="polygon", latlon_deg=ring)
 
 
 def _feature_name(feature: dict[str, Any]) -> str:
     props = feature.get("properties")
     name = props.get("name") if isinstance(props, dict) else None
     return f" {str(name)[:40]!r}" if name else ""
+
+
+# --- QGroundControl plan ------------------------------------------------------------------------
+def _check_plan_versions(doc: dict[str, Any], *, path: Path, field: str) -> None:
+    """The plan's, its geofence's and its rally points' versions are ones QGroundControl writes."""
+    parts = {"version": doc, "geoFence.version": doc.get("geoFence"), "rallyPoints.version": doc.get("rallyPoints")}
+    for key, holder in parts.items():
+        if not isinstance(holder, dict) or (key != "version" and "version" not in holder):
+            continue
+        value = holder.get("version")
+        if not (_number(value) and value in PLAN_VERSIONS[key]):
+            known = " or ".join(str(v) for v in PLAN_VERSIONS[key])
+            raise ConfigError(
+                field,
+                f"{path.name}: {key} is {short_repr(value, limit=30)}; this reader knows QGroundControl "
+                f"plan {key} {known} (what QGroundControl writes), not this one",
+            )
 
 
 def read_plan_area(
@@ -278,13 +505,14 @@ def read_plan_area(
     doc = _read_json(path, field)
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise ConfigError(field, f"{path.name} is not a QGroundControl plan (fileType must be 'Plan')")
+    _check_plan_versions(doc, path=path, field=field)
     fences = _plan_fences(doc, path=path, field=field)
     surveys = _plan_surveys(doc, path=path, field=field)
     choice = polygon or ("geofence" if fences else "survey")
     found = fences if choice == "geofence" else surveys
     if not found:
-        what = "inclusion geofence polygon" if choice == "geofence" else "survey item with a polygon"
-        raise ConfigError(field, f"{path.name} has no {what}")
+        what = "inclusion geofence polygon or circle" if choice == "geofence" else "survey item with a polygon"
+        raise ConfigError(field, f"{path.name} has no {what}" + _plan_contents(doc))
     if index is None:
         if len(found) > 1:
             raise ConfigError(
@@ -302,33 +530,80 @@ def read_plan_area(
     ring = _ring(points, order="latlon", where=where, field=field)
     if choice == "survey" and fences:
         _survey_inside_fence(ring, fences, where=where, path=path, field=field)
+    used = [f"{path.name}: used: area {where} ({_vertices(len(ring))})"]
+    if zones:
+        used.append(f"{path.name}: used: zones {len(zones)} geofence exclusion(s) ({_zone_counts(zones)})")
+    unused, notes, home = _plan_unused(doc, path=path, used=where, fences=fences, surveys=surveys)
     return AreaPolygon(
         latlon_deg=ring,
         source=f"{path.name}: {where}",
-        unused=_plan_unused(doc, path=path, used=where, fences=fences, surveys=surveys),
+        unused=unused,
         zones=zones,
+        used=tuple(used),
+        notes=notes,
+        home=home,
     )
+
+
+def _plan_contents(doc: dict[str, Any]) -> str:
+    """What a plan without an area holds, for the error: its mission items, fence and rally points."""
+    mission = doc.get("mission")
+    items = mission.get("items") if isinstance(mission, dict) else None
+    n_items = len(items) if isinstance(items, list) else 0
+    fence = doc.get("geoFence")
+    n_fence = sum(
+        len(fence.get(k) or []) if isinstance(fence, dict) and isinstance(fence.get(k), list) else 0
+        for k in ("polygons", "circles")
+    )
+    return f" (it holds {n_items} mission item(s) and {n_fence} geofence exclusion(s))"
 
 
 def _plan_unused(
     doc: dict[str, Any], *, path: Path, used: str, fences: list[tuple[str, Any]], surveys: list[tuple[str, Any]]
-) -> tuple[str, ...]:
-    """What a plan holds beside the polygon used: other polygons, rally points, mission items."""
-    notes = [f"{path.name}: {w} is not used (the area is {used})" for w, _ in (*fences, *surveys) if w != used]
+) -> tuple[tuple[str, ...], tuple[str, ...], tuple[float, float, float] | None]:
+    """(ignored lines, notes, home): what a plan holds beside the polygon used, grouped."""
+    tally = _Tally(path.name)
+    notes: list[str] = []
+    for w, _ in (*fences, *surveys):
+        if w != used:
+            tally.add("other candidate areas", w.split("[")[0], reason=f"the area is {used}")
     rally = doc.get("rallyPoints")
     points = rally.get("points") if isinstance(rally, dict) else None
-    if isinstance(points, list) and points:
-        notes.append(f"{path.name}: rallyPoints ({len(points)} point(s)) are not used")
+    for _ in points if isinstance(points, list) else []:
+        tally.add("rally points", "rallyPoints.points", reason="a swarm holds or lands where it is")
     mission = doc.get("mission")
     items = mission.get("items") if isinstance(mission, dict) else None
-    if isinstance(items, list):
-        others = [k for k, item in enumerate(items) if not (isinstance(item, dict) and f"mission.items[{k}]" in used)]
-        if others:
-            notes.append(
-                f"{path.name}: mission.items {others[:8]}{' ...' if len(others) > 8 else ''} "
-                f"({len(others)} item(s)) are not flown; swarmcover flies its own plan over the area"
-            )
-    return tuple(notes)
+    altitudes: list[float] = []
+    for k, item in enumerate(items if isinstance(items, list) else []):
+        if f"mission.items[{k}]" in used:
+            continue
+        kind = item.get("type") if isinstance(item, dict) else None
+        if kind == "ComplexItem":
+            kind = f"ComplexItem {str(item.get('complexItemType', '?'))[:20]}"
+        tally.add("mission items", str(kind)[:40], reason="swarmcover flies its own plan over the area")
+        alt = item.get("Altitude") if isinstance(item, dict) else None
+        if _number(alt):
+            altitudes.append(float(alt))
+    if altitudes:
+        notes.append(
+            f"{path.name}: mission item altitudes ({min(altitudes):g} to {max(altitudes):g} m) are not used: "
+            "each swarm flies at its altitude_m above the origin"
+        )
+    fence = doc.get("geoFence")
+    breach = fence.get("breachReturn") if isinstance(fence, dict) else None
+    if isinstance(breach, list) and breach and any(_number(c) and c != 0 for c in breach):
+        notes.append(
+            f"{path.name}: geoFence.breachReturn {short_repr(breach, limit=60)} is not used: a vehicle "
+            "that leaves the area is flown back in by the planner, and on a lost link it does what "
+            "failsafe.offboard_loss_action says"
+        )
+    home = mission.get("plannedHomePosition") if isinstance(mission, dict) else None
+    home_point: tuple[float, float, float] | None = None
+    if isinstance(home, list) and len(home) >= 2 and all(_number(c) for c in home[:2]):
+        alt = float(home[2]) if len(home) >= 3 and _number(home[2]) else 0.0
+        if not (home[0] == 0 and home[1] == 0):  # QGroundControl writes 0, 0 when it has no home
+            home_point = (float(home[0]), float(home[1]), alt)
+    return tally.lines(), tuple(notes), home_point
 
 
 def _plan_circle(item: Any, *, where: str, path: Path, field: str) -> tuple[NDArray[np.float64], float]:
@@ -337,10 +612,13 @@ def _plan_circle(item: Any, *, where: str, path: Path, field: str) -> tuple[NDAr
     center = circle.get("center") if isinstance(circle, dict) else None
     radius = circle.get("radius") if isinstance(circle, dict) else None
     if not (isinstance(center, list) and len(center) >= 2 and all(_number(c) for c in center[:2])):
-        raise ConfigError(field, f"{path.name}: {where}.circle.center: expected [lat, lon], got {center!r:.60}")
+        raise ConfigError(
+            field, f"{path.name}: {where}.circle.center: expected [lat, lon], got {short_repr(center, limit=60)}"
+        )
     if not (_number(radius) and radius > 0.0):
         raise ConfigError(
-            field, f"{path.name}: {where}.circle.radius: expected a positive number of metres, got {radius!r:.40}"
+            field,
+            f"{path.name}: {where}.circle.radius: expected a positive number of metres, got {short_repr(radius)}",
         )
     return np.array([[float(center[0]), float(center[1])]]), float(radius)
 
@@ -380,7 +658,8 @@ def _plan_zones(doc: dict[str, Any], *, path: Path, field: str) -> tuple[FileZon
 def _survey_inside_fence(
     ring: NDArray[np.float64], fences: list[tuple[str, Any]], *, where: str, path: Path, field: str
 ) -> None:
-    """A survey polygon flown inside a plan whose inclusion fence it leaves would cross the fence."""
+    """A survey polygon flown inside a plan whose inclusion fence it leaves would cross the fence
+    (the fence's exclusions are another matter: they are clipped to the survey, or ignored)."""
     from shapely.geometry import Polygon  # imported here: only plans with a fence and a survey need it
 
     survey = Polygon(ring)
@@ -440,89 +719,212 @@ def _plan_surveys(doc: dict[str, Any], *, path: Path, field: str) -> list[tuple[
     return found
 
 
+# --- dispatch -----------------------------------------------------------------------------------
 def read_area_file(
     path: str | Path,
     *,
     polygon: Literal["geofence", "survey"] | None = None,
     index: int | None = None,
+    part: int | None = None,
     field: str = "area.file",
 ) -> AreaPolygon:
-    """Read an area file, choosing the reader by extension (.plan, or .geojson / .json)."""
+    """Read an area file, choosing the reader by extension (.plan, .geojson / .json, .kml, .kmz)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix == ".plan":
+        if part is not None:
+            raise ConfigError("area.part", "applies to GeoJSON MultiPolygons and KML MultiGeometries, not .plan files")
         return read_plan_area(path, polygon=polygon, index=index, field=field)
-    if suffix in (".geojson", ".json", ".kml"):
+    if suffix in (".geojson", ".json", ".kml", ".kmz"):
         if polygon is not None:
             raise ConfigError("area.polygon", "applies to .plan files only")
-        if suffix == ".kml":
-            return read_kml_area(path, index=index, field=field)
-        return read_geojson_area(path, index=index, field=field)
-    raise ConfigError(field, f"unknown area file type {suffix or '(none)'!r}; use .geojson, .json, .kml or .plan")
+        if suffix in (".kml", ".kmz"):
+            return read_kml_area(path, index=index, part=part, field=field)
+        return read_geojson_area(path, index=index, part=part, field=field)
+    raise ConfigError(field, f"unknown area file type {suffix or '(none)'!r}; use .geojson, .json, .kml, .kmz or .plan")
 
 
-def read_kml_area(path: str | Path, *, index: int | None = 0, field: str = "area.file") -> AreaPolygon:
-    """The area polygon of a KML file (see the module docstring)."""
+# --- KML and KMZ --------------------------------------------------------------------------------
+def _kmz_member(data: bytes, *, path: Path, field: str, tally: _Tally) -> tuple[bytes, str]:
+    """(bytes, name) of a KMZ's ``doc.kml`` (or else its first ``.kml``), decompressed with a bound
+    on what is actually inflated: the archive's declared sizes are never trusted."""
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+        infos = archive.infolist()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, ValueError, EOFError) as exc:
+        raise ConfigError(field, f"{path.name} is not a KMZ (zip) archive ({type(exc).__name__})") from None
+    kml_infos = [i for i in infos if i.filename.lower().endswith(".kml") and not i.is_dir()]
+    if not kml_infos:
+        raise ConfigError(field, f"{path.name}: the KMZ holds no .kml file ({len(infos)} member(s))")
+    chosen = next((i for i in kml_infos if i.filename.lower() == "doc.kml"), kml_infos[0])
+    if chosen.flag_bits & 0x1:
+        raise ConfigError(field, f"{path.name}: {chosen.filename} is encrypted")
+    for info in infos:
+        if info is not chosen and not info.is_dir():
+            suffix = Path(info.filename).suffix.lower() or "(no suffix)"
+            tally.add("KMZ members", suffix, reason=f"the area is read from {chosen.filename}")
+    chunks: list[bytes] = []
+    total = 0
+    try:
+        with archive.open(chosen) as member:
+            while True:
+                chunk = member.read(1 << 20)
+                if not chunk:
+                    break
+                total += len(chunk)
+                if total > MAX_KMZ_UNCOMPRESSED_BYTES:
+                    raise ConfigError(
+                        field,
+                        f"{path.name}: {chosen.filename} inflates to more than "
+                        f"{MAX_KMZ_UNCOMPRESSED_BYTES // (1 << 20)} MiB; refused (a zip bomb, or not an area)",
+                    )
+                chunks.append(chunk)
+    except (zipfile.BadZipFile, NotImplementedError, RuntimeError, EOFError, OSError, ValueError) as exc:
+        raise ConfigError(
+            field, f"{path.name}: {chosen.filename} cannot be decompressed ({type(exc).__name__})"
+        ) from None
+    return b"".join(chunks), chosen.filename
+
+
+def _kml_document(data: bytes, *, name: str, field: str) -> Any:
+    """The fastkml document of KML bytes, after defusedxml refused any DTD or entity."""
     import defusedxml.ElementTree as safe_xml
     from defusedxml import DefusedXmlException
     from fastkml import kml
 
-    path = Path(path)
-    data = _read_bytes(path, field)
     try:
-        safe_xml.fromstring(data, forbid_dtd=True)
+        root = safe_xml.fromstring(data, forbid_dtd=True)
     except DefusedXmlException as exc:
         raise ConfigError(
             field,
-            f"{path.name}: refused, the XML declares a DTD or entities "
-            f"({type(exc).__name__}); a KML area needs neither",
+            f"{name}: refused, the XML declares a DTD or entities ({type(exc).__name__}); a KML area needs neither",
         ) from None
     except safe_xml.ParseError as exc:
-        raise ConfigError(field, f"{path.name} is not well-formed XML ({exc})") from None
-    try:
-        doc = kml.KML.from_string(data)  # type: ignore[arg-type]  # annotated str; bytes keep the file's own encoding declaration
-    except Exception as exc:  # fastkml raises several kinds for a malformed document
+        raise ConfigError(field, f"{name} is not well-formed XML ({str(exc)[:120]})") from None
+    tag = str(root.tag)
+    ns, _, local = tag[1:].partition("}") if tag.startswith("{") else ("", "", tag)
+    if local != "kml":
+        raise ConfigError(field, f"{name}: the root element is <{local[:40]}>, not <kml>")
+    if ns not in KML_NAMESPACES:
         raise ConfigError(
-            field, f"{path.name} is not a KML document fastkml reads ({type(exc).__name__}: {str(exc)[:80]})"
+            field,
+            f"{name}: KML namespace {ns[:80]!r} is not one this reader knows "
+            f"({', '.join(repr(n) for n in KML_NAMESPACES if n)})",
+        )
+    braced = f"{{{ns}}}" if ns else ""
+    try:
+        return kml.KML.from_string(data, ns=braced, name_spaces={"kml": braced})  # type: ignore[arg-type]  # bytes keep the file's own encoding declaration
+    except Exception as exc:  # fastkml raises several kinds for a malformed document
+        text = " ".join(str(exc).split())
+        raise ConfigError(
+            field, f"{name} is not a KML document fastkml reads ({type(exc).__name__}: {text[:160]})"
         ) from None
+
+
+def _kml_polygons(geometry: Any) -> list[Any]:
+    """The Polygons of a Placemark's geometry: itself, or those inside a (nested) MultiGeometry."""
+    kind = type(geometry).__name__
+    if kind == "Polygon":
+        return [geometry]
+    if kind == "MultiGeometry":
+        return [p for g in getattr(geometry, "kml_geometries", None) or [] for p in _kml_polygons(g)]
+    return []
+
+
+def _kml_kind(geometry: Any) -> str:
+    if geometry is None:
+        return "no geometry read"
+    kind = type(geometry).__name__
+    if kind == "MultiGeometry":
+        inner = Counter(type(g).__name__ for g in getattr(geometry, "kml_geometries", None) or [])
+        return "MultiGeometry of " + (", ".join(f"{n} {k}" for k, n in sorted(inner.items())) or "nothing")
+    return kind
+
+
+def _kml_ring(boundary: Any, *, at: str, field: str) -> NDArray[np.float64]:
+    ring = getattr(boundary, "kml_geometry", None)
+    coords = getattr(getattr(ring, "kml_coordinates", None), "coords", None)
+    if not coords:
+        raise ConfigError(field, f"{at}: a boundary without coordinates")
+    return _ring([list(c) for c in coords], order="lonlat", where=at, field=field)
+
+
+def read_kml_area(
+    path: str | Path, *, index: int | None = 0, part: int | None = None, field: str = "area.file"
+) -> AreaPolygon:
+    """The area polygon of a KML or KMZ file (see the module docstring)."""
+    path = Path(path)
+    tally = _Tally(path.name)
+    data = _read_bytes(path, field)
+    name = path.name
+    if path.suffix.lower() == ".kmz":
+        data, member = _kmz_member(data, path=path, field=field, tally=tally)
+        name = f"{path.name}!{member}"
+    doc = _kml_document(data, name=name, field=field)
     placemarks: list[tuple[str, Any]] = []
 
-    def walk(node: Any, where: str) -> None:
+    def walk(node: Any, where: str, depth: int) -> None:
+        if depth > 64:  # fastkml has built the tree already; this only bounds our own recursion
+            raise ConfigError(field, f"{name}: Documents and Folders nested deeper than 64")
         for k, child in enumerate(getattr(node, "features", None) or []):
             here = f"{where}/{type(child).__name__}[{k}]"
             if type(child).__name__ == "Placemark":
                 placemarks.append((here, child))
-            walk(child, here)
+            walk(child, here, depth + 1)
 
-    walk(doc, "kml")
-    polygons = [(w, p) for w, p in placemarks if type(getattr(p, "geometry", None)).__name__ == "Polygon"]
+    walk(doc, "kml", 0)
+    polygons = [(w, p, _kml_polygons(getattr(p, "kml_geometry", None))) for w, p in placemarks]
+    polygons = [(w, p, polys) for w, p, polys in polygons if polys]
     if not polygons:
-        raise ConfigError(field, f"{path.name}: no Placemark with a Polygon")
+        found = Counter(_kml_kind(getattr(p, "kml_geometry", None)) for _, p in placemarks)
+        raise ConfigError(
+            field,
+            f"{name}: no Placemark with a Polygon"
+            + (f" ({', '.join(f'{n} {k}' for k, n in found.most_common())})" if found else " (no Placemarks)"),
+        )
     index = 0 if index is None else index
     if index >= len(polygons):
         raise ConfigError(
-            "area.index", f"{path.name} has {len(polygons)} Polygon placemark(s), index {index} is out of range"
+            "area.index", f"{name} has {len(polygons)} Polygon placemark(s), index {index} is out of range"
         )
-    where, chosen = polygons[index]
-    geometry = chosen.geometry
-
-    def ring(coords: Any, at: str) -> NDArray[np.float64]:
-        return _ring([list(c) for c in coords], order="lonlat", where=at, field=field)
-
-    outer = ring(geometry.exterior.coords, f"{where}/outerBoundaryIs")
+    where, chosen, parts = polygons[index]
+    if part is None and len(parts) > 1:
+        raise ConfigError(
+            "area.part",
+            f"{name}: {where} is a MultiGeometry of {len(parts)} polygons; give area.part (0 to {len(parts) - 1})",
+        )
+    part = 0 if part is None else part
+    if part >= len(parts):
+        raise ConfigError("area.part", f"{name}: {where} has {len(parts)} polygon(s), part {part} is out of range")
+    geometry = parts[part]
+    if len(parts) > 1 or type(getattr(chosen, "kml_geometry", None)).__name__ == "MultiGeometry":
+        where = f"{where}/MultiGeometry/Polygon[{part}]"
+    outer = _kml_ring(getattr(geometry, "outer_boundary", None), at=f"{where}/outerBoundaryIs", field=field)
     zones = tuple(
         FileZone(
             where=f"{where}/innerBoundaryIs[{k}]",
             kind="polygon",
-            latlon_deg=ring(inner.coords, f"{where}/innerBoundaryIs[{k}]"),
+            latlon_deg=_kml_ring(inner, at=f"{where}/innerBoundaryIs[{k}]", field=field),
         )
-        for k, inner in enumerate(geometry.interiors)
+        for k, inner in enumerate(getattr(geometry, "inner_boundaries", None) or [])
     )
-    unused = tuple(
-        f"{path.name}: {w} ({type(getattr(p, 'geometry', None)).__name__}"
-        f"{' ' + repr(str(p.name)[:40]) if getattr(p, 'name', None) else ''}) is not used"
-        for w, p in placemarks
-        if p is not chosen
+    for _, p in placemarks:
+        if p is not chosen:
+            kind = _kml_kind(getattr(p, "kml_geometry", None))
+            group = "other Polygon placemarks" if _kml_polygons(getattr(p, "kml_geometry", None)) else "Placemarks"
+            reason = (
+                f"area.index picks {where.split('/MultiGeometry')[0]}"
+                if group != "Placemarks"
+                else "only polygons are areas"
+            )
+            tally.add(group, kind, reason=reason)
+    for k in range(len(parts)):
+        if k != part:
+            tally.add("other MultiGeometry parts", "Polygon", reason=f"area.part picks part {part}")
+    label = f" {str(chosen.name)[:40]!r}" if getattr(chosen, "name", None) else ""
+    used = [f"{name}: used: area {where}{label} ({_vertices(len(outer))})"]
+    if zones:
+        used.append(f"{name}: used: zones {len(zones)} inner boundar{'y' if len(zones) == 1 else 'ies'}")
+    return AreaPolygon(
+        latlon_deg=outer, source=f"{name}: {where}{label}", unused=tally.lines(), zones=zones, used=tuple(used)
     )
-    name = f" {str(chosen.name)[:40]!r}" if getattr(chosen, "name", None) else ""
-    return AreaPolygon(latlon_deg=outer, source=f"{path.name}: {where}{name}", unused=unused, zones=zones)

@@ -23,7 +23,10 @@ class Collector:
     def __init__(self) -> None:
         self.errors: list[ConfigError] = []
         self.warnings: list[str] = []
-        """Things the mission file holds that are not used (said, never dropped silently)."""
+        """Things the mission's files hold that are not used or not taken as they stand (said,
+        never dropped silently), grouped (one line per kind, not per item)."""
+        self.used: list[str] = []
+        """What was taken from an area file (its part, vertices, zones), for the same summary."""
 
     def add(self, field: str, reason: str) -> None:
         self.errors.append(ConfigError(field, reason))

@@ -194,14 +194,26 @@ class MissionPlan:
     signing_required: bool = False
     """Whether unsigned traffic must be refused (`signing.require`)."""
     warnings: tuple[str, ...] = ()
-    """Parts of the mission's files that are not used, each naming its place (shown by
-    `validate` and logged by `fly` and `demo`)."""
+    """What the mission's files hold that is not used, or not taken as it stands (a zone
+    clipped to the area, a CRS transformed, a plan's home position), grouped by kind, each
+    naming the file (shown by `validate`, `simulate`, `fly` and `demo`)."""
+    area_used: tuple[str, ...] = ()
+    """What was taken from the area file: the area's part and vertex count, its zones by kind."""
     free_space: FreeSpace | None = None
     """The free space F (the area minus its no-fly zones, or a non-convex area), ENU metres;
     None for a convex area without zones (then `area` is all there is). With F, `area` is the
     convex hull of F's outer ring, where the planner cuts its Voronoi cells."""
     zones: tuple[ZonePlan, ...] = ()
     """Every no-fly zone F leaves out, in the order of `free_space`'s holes."""
+
+    def summary_lines(self) -> tuple[str, ...]:
+        """The mission's files in a few grouped lines: what was used, then every warning
+        (what was ignored, what was changed); what `validate`, `simulate`, `fly` and `demo` show."""
+        return (*self.area_used, *(f"warning: {w}" for w in self.warnings))
+
+    def summary_record(self) -> dict[str, list[str]]:
+        """The same summary for a run's report (summary.json): ``{"used": [...], "warnings": [...]}``."""
+        return {"used": list(self.area_used), "warnings": list(self.warnings)}
 
     @property
     def swarm_params(self) -> tuple[SwarmParams, ...]:

@@ -34,6 +34,7 @@ from bridge.mission.schema import DensityMapSpec, Mission
 from bridge.mission.zones import (
     build_free_space,
     check_free_space,
+    clip_file_zones,
     check_zones_in_area,
     zones_from_file,
     zones_from_yaml,
@@ -62,11 +63,19 @@ def _area_latlon_or_enu(
     if not path.is_absolute():
         path = base_dir / path
     try:
-        poly = read_area_file(path, polygon=spec.polygon, index=spec.index, field="area.file")
+        poly = read_area_file(path, polygon=spec.polygon, index=spec.index, part=spec.part, field="area.file")
     except ConfigError as exc:
         errs.add(exc.field, exc.reason)
         return None, None, str(path), "area.file"
-    errs.warnings.extend(f"area.file: {note}" for note in poly.unused)
+    errs.used.extend(f"area.file: {line}" for line in poly.used)
+    errs.warnings.extend(f"area.file: {note}" for note in (*poly.unused, *poly.notes))
+    if poly.home is not None and mission.origin is None:
+        lat, lon, alt = poly.home
+        errs.warnings.append(
+            f"area.file: {path.name}: plannedHomePosition {lat:.7f}, {lon:.7f}, {alt:g} m AMSL is not "
+            "taken as the origin (the area's centroid at 0 m AMSL is); to fly from it, give "
+            f"origin: {{lat_deg: {lat!r}, lon_deg: {lon!r}, alt_amsl_m: {alt!r}}}"
+        )
     file_zones.extend(poly.zones)
     return poly.latlon_deg, None, poly.source, "area.file"
 
@@ -330,6 +339,13 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
     free_space: FreeSpace | None = None
     ordered_zones: tuple[ZonePlan, ...] = ()
     area: ConvexArea | None = None
+    n_zones_expected = len(mission.area.exclusions) + len(file_zones)
+    if area_enu is not None and file_zones:
+        # A file's zone across the area's edge is clipped to it (the edge follows the zone), one
+        # outside it is ignored: a fence is flown inside its inclusion and outside every exclusion.
+        n_before = len(zones)
+        area_enu, zones = clip_file_zones(area_enu, zones, errs)
+        n_zones_expected -= n_before - len(zones)
     if area_enu is not None and (mission.area.exclusions or file_zones or checks.convexity_problems(area_enu)):
         # Zones or a non-convex outer ring: the planner gets F, and the hull of its outer ring.
         area_field = next(
@@ -337,7 +353,7 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
             for k in ("area.enu_m", "area.latlon_deg", "area.file")
             if getattr(mission.area, k.split(".")[1]) is not None
         )
-        if check_zones_in_area(area_enu, zones, errs) and len(zones) == len(mission.area.exclusions) + len(file_zones):
+        if check_zones_in_area(area_enu, zones, errs) and len(zones) == n_zones_expected:
             free_space, ordered_zones = build_free_space(area_enu, zones, area_field, errs)
         if free_space is not None:
             area = free_space.hull_area
@@ -427,6 +443,7 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
         signing_key_hex=signing_key,
         signing_required=bool(mission.signing is not None and mission.signing.require),
         warnings=tuple(errs.warnings),
+        area_used=tuple(errs.used),
         free_space=free_space,
         zones=ordered_zones,
     )

@@ -27,7 +27,14 @@ from bridge.mission.schema import Mission
 if TYPE_CHECKING:
     from planner.freespace import FreeSpace
 
-__all__ = ["build_free_space", "check_free_space", "check_zones_in_area", "zones_from_file", "zones_from_yaml"]
+__all__ = [
+    "build_free_space",
+    "check_free_space",
+    "check_zones_in_area",
+    "clip_file_zones",
+    "zones_from_file",
+    "zones_from_yaml",
+]
 
 
 def zones_from_yaml(
@@ -211,3 +218,56 @@ def check_free_space(
         fs.check_room_for(mission.swarms[s_big].radius_m)
     except FreeSpaceError as exc:
         errs.add(f"swarms[{s_big}].radius_m", str(exc).removeprefix("free space: "))
+
+
+def clip_file_zones(
+    area_enu: NDArray[np.float64], zones: list[ZonePlan], errs: Collector
+) -> tuple[NDArray[np.float64] | None, list[ZonePlan]]:
+    """An area file's zones against the area, as PX4 and ArduPilot fly a fence (inside the
+    inclusion and outside every exclusion): a zone inside the area stays a zone; one reaching
+    across the area's edge is cut out of the area (its edge follows the zone there) and said
+    so, with how much lay outside; one wholly outside is ignored, with a warning. A zone whose
+    cut would split the area is an error on `area.file`. `area.exclusions` (typed in the
+    mission) are left to `check_zones_in_area`, which refuses them outside the area.
+
+    Returns (the area's ring, CCW, or None when it cannot be cut; the zones that remain)."""
+    from shapely.geometry.polygon import orient
+
+    outer = shapely.Polygon(area_enu)
+    if not outer.is_valid:
+        return area_enu, zones  # the area's own checks say why
+    kept: list[ZonePlan] = []
+    changed = False
+    for z in zones:
+        poly = z.polygon
+        if z.field != "area.file" or outer.covers(poly):
+            kept.append(z)
+            continue
+        outside_m2 = float(poly.difference(outer).area)
+        if outside_m2 <= 1e-9 * max(1.0, float(poly.area)):
+            kept.append(z)  # a rounding sliver on the edge: check_zones_in_area decides
+            continue
+        inside_m2 = float(poly.intersection(outer).area)
+        if inside_m2 <= 1e-9 * max(1.0, float(poly.area)):
+            errs.warnings.append(f"area.file: {z.source}: ignored: the zone lies outside the area ({z.kind})")
+            continue
+        cut = outer.difference(poly)
+        if not isinstance(cut, shapely.Polygon) or cut.is_empty or len(cut.interiors) > 0:
+            pieces = len(getattr(cut, "geoms", [cut]))
+            errs.add(
+                z.field,
+                f"{z.prefix}the zone reaches across the area and cuts it into {pieces} pieces "
+                f"({inside_m2:.3g} m^2 of it inside); the vehicles could not cover both sides",
+            )
+            return None, kept
+        outer = orient(cut, sign=1.0)
+        changed = True
+        errs.warnings.append(
+            f"area.file: {z.source}: clipped: the {z.kind} zone reaches across the area's edge "
+            f"({outside_m2:.3g} m^2 of it outside, ignored); its {inside_m2:.3g} m^2 inside are cut "
+            "out of the area, whose edge follows the zone there"
+        )
+    if not changed:
+        return area_enu, kept
+    ring = np.asarray(outer.exterior.coords, dtype=float)[:-1]
+    return ring, kept

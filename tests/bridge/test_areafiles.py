@@ -69,13 +69,12 @@ def test_geojson_three_dimensional_positions_are_accepted(tmp_path: Path) -> Non
 @pytest.mark.parametrize(
     ("doc", "reason"),
     [
-        ({"type": "MultiPolygon", "coordinates": [[lonlat_ring()], [lonlat_ring()]]}, "MultiPolygon of 2 parts"),
         ({"type": "LineString", "coordinates": lonlat_ring()}, "must be a Polygon"),
         ({"type": "FeatureCollection", "features": []}, "no Polygon feature"),
         ({"type": "Polygon", "coordinates": [[[0, "a"], [1, 1], [1, 0]]]}, "two finite numbers"),
         ({"coordinates": []}, "not a GeoJSON object"),
     ],
-    ids=["multipolygon", "linestring", "empty collection", "bad position", "no type"],
+    ids=["linestring", "empty collection", "bad position", "no type"],
 )
 def test_geojson_errors_are_config_errors(tmp_path: Path, doc: Any, reason: str) -> None:
     with pytest.raises(ConfigError) as exc:
@@ -104,7 +103,7 @@ def test_invalid_json_names_the_line(tmp_path: Path) -> None:
     path.write_text('{"type": "Polygon",\n "coordinates": [[[0, 0], }\n')
     with pytest.raises(ConfigError) as exc:
         read_area_file(path)
-    assert "not valid JSON (line 2" in exc.value.reason
+    assert "JSON syntax error at line 2" in exc.value.reason
 
 
 def test_unknown_extension(tmp_path: Path) -> None:
@@ -286,10 +285,14 @@ def test_unused_parts_of_a_plan_and_a_feature_collection_are_named(tmp_path: Pat
     doc["rallyPoints"]["points"] = [[45.5, -73.6, 20.0]]
     poly = read_plan_area(write_json(tmp_path, "p.plan", doc), index=0)
     text = "\n".join(poly.unused)
-    assert "geoFence.polygons[1].polygon is not used" in text
-    assert "mission.items[1].polygon is not used" in text
-    assert "rallyPoints (1 point(s)) are not used" in text
-    assert "mission.items [0, 1] (2 item(s)) are not flown" in text
+    # Grouped by kind, one line a kind (issue 24: never one line per item).
+    assert text.splitlines() == [
+        "p.plan: ignored: 2 other candidate areas (1 geoFence.polygons, 1 mission.items); "
+        "the area is geoFence.polygons[0].polygon",
+        "p.plan: ignored: 1 rally points (1 rallyPoints.points); a swarm holds or lands where it is",
+        "p.plan: ignored: 2 mission items (1 ComplexItem survey, 1 SimpleItem); "
+        "swarmcover flies its own plan over the area",
+    ]
     ring = [[lon, lat] for lat, lon in RING_LATLON]
     fc = {
         "type": "FeatureCollection",
@@ -303,4 +306,4 @@ def test_unused_parts_of_a_plan_and_a_feature_collection_are_named(tmp_path: Pat
         ],
     }
     poly = read_geojson_area(write_json(tmp_path, "a.geojson", fc))
-    assert poly.unused == ("a.geojson: features[1] (Polygon 'pond') is not used (area.index picks features[0])",)
+    assert poly.unused == ("a.geojson: ignored: 1 other polygon features (1 Polygon); area.index picks features[0]",)

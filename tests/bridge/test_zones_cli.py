@@ -355,7 +355,6 @@ def test_a_feature_marked_no_fly_is_a_zone_not_a_candidate_area(
 @pytest.mark.parametrize(
     ("marker", "geometry", "reason"),
     [
-        ({"zone": "maybe"}, None, "no other value is guessed at"),
         ({"no_fly": "yes"}, None, "no other value is guessed at"),
         ({"zone": "no-fly"}, {"type": "Point", "coordinates": [-71.2, 46.8]}, "must be a Polygon"),
     ],
@@ -402,7 +401,7 @@ def test_a_kml_polygon_is_the_area_and_its_inner_boundaries_are_zones(
     assert code == 0, err
     assert "1 no-fly zone(s) respected" in out
     assert "zone park.kml: kml/Document[0]/Folder[0]/Placemark[0]/innerBoundaryIs[0]: polygon, 100.0" in out
-    assert "Placemark[1] (Point 'car park') is not used" in out + err  # said, not dropped
+    assert "park.kml: ignored: 1 Placemarks (1 Point); only polygons are areas" in out + err  # said, not dropped
 
 
 def test_a_kml_with_an_entity_expansion_is_refused_before_parsing(
