@@ -12,6 +12,10 @@ The lat/lon swap heuristic (documented here because operators will meet it):
 3. Any point farther than `MAX_SITE_RADIUS_M` from the origin is an error in any case:
    the mission frame is a local tangent plane, meant for sites of a few km (tests cover
    20 km), and a far-away vertex is nearly always a typo or a swap.
+
+The same rule holds for points given in ENU metres when the mission has a geographic origin
+(`enu_extent_problem`); a purely local mission's points must lie within `MAX_LOCAL_RADIUS_M`
+(beyond it a coordinate is a typo, and 1e300 would overflow every squared distance).
 """
 
 from __future__ import annotations
@@ -27,6 +31,8 @@ from numpy.typing import NDArray
 
 __all__ = [
     "MAX_SITE_RADIUS_M",
+    "MAX_LOCAL_RADIUS_M",
+    "enu_extent_problem",
     "CONVEXITY_TOL_M",
     "HEX_PACKING_DENSITY",
     "Endpoint",
@@ -41,6 +47,8 @@ __all__ = [
 
 #: Largest distance of any mission point from the origin, metres.
 MAX_SITE_RADIUS_M = 50_000.0
+#: Largest distance of a point from the origin of a purely local mission (no geography), metres.
+MAX_LOCAL_RADIUS_M = 1_000_000.0
 #: How far a vertex may lie on the reflex side of its neighbours' chord and still count as
 #: convex: 1 mm, the scale of the curvature of straight lat/lon edges over a few km.
 CONVEXITY_TOL_M = 1e-3
@@ -125,11 +133,39 @@ def swap_or_distance_problem(
     )
 
 
+def enu_extent_problem(points_enu_m: NDArray[np.float64], *, geographic: bool) -> tuple[int, str] | None:
+    """(index, reason) of the first ENU point `(k, 2)` too far from the origin, or None.
+
+    Within `MAX_SITE_RADIUS_M` when the mission has a geographic origin (as for lat/lon input),
+    within `MAX_LOCAL_RADIUS_M` otherwise.
+    """
+    p = np.asarray(points_enu_m, dtype=float).reshape(-1, 2)
+    limit_m = MAX_SITE_RADIUS_M if geographic else MAX_LOCAL_RADIUS_M
+    dist = np.hypot(p[:, 0], p[:, 1])  # no overflow, even for 1e300
+    bad = np.flatnonzero(~(dist <= limit_m))
+    if not bad.size:
+        return None
+    k = int(bad[0])
+    frame = "the geographic origin (the mission frame is a local tangent plane)" if geographic else "the origin"
+    return k, (
+        f"({p[k, 0]:.6g}, {p[k, 1]:.6g}) m lies {dist[k] / 1000:.4g} km from the origin, "
+        f"beyond {limit_m / 1000:.0f} km from {frame}"
+    )
+
+
 def polygon_problems(vertices_m: NDArray[np.float64], *, what: str = "polygon") -> list[str]:
-    """Reasons a planar polygon (k, 2) is unusable: too few vertices, repeats, self-crossing, no area."""
+    """Reasons a planar polygon (k, 2) is unusable: too many or too few vertices, coordinates
+    beyond any site, repeats, self-crossing, no area."""
+    from planner.area import MAX_AREA_VERTICES
+
     k = len(vertices_m)
     if k < 3:
         return [f"{what} needs at least 3 vertices, got {k}"]
+    if k > MAX_AREA_VERTICES:
+        return [f"{what} has {k} vertices (at most {MAX_AREA_VERTICES})"]
+    far = enu_extent_problem(vertices_m, geographic=False)
+    if far is not None:
+        return [f"{what} vertex {far[0]} {far[1]}"]
     problems = []
     scale = max(1.0, float(np.ptp(vertices_m, axis=0).max()))
     for i in range(k):

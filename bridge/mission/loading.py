@@ -16,7 +16,10 @@ from typing import Any
 from pydantic import BaseModel, ValidationError
 from pydantic_core import ErrorDetails
 
+import numpy as np
+
 from bridge.errors import ConfigError
+from bridge.mission import checks
 from bridge.mission.safe_io import MAX_MISSION_BYTES, decode_text, load_yaml_bounded, read_bounded, short_repr
 from bridge.mission.schema import UNION_TAGS, Mission
 
@@ -196,9 +199,49 @@ def parse_mission(data: Any, *, source: str = "mission") -> Mission:
     if bad_keys:
         raise ConfigError("(top level)", f"keys must be strings, got {_short(bad_keys[0])}")
     try:
-        return Mission.model_validate(data)
+        mission = Mission.model_validate(data)
     except ValidationError as exc:
         raise MissionErrors(errors_from_validation(exc), source=source) from None
+    extent = _enu_extent_errors(mission)
+    if extent:
+        raise MissionErrors(extent, source=source)
+    return mission
+
+
+def _enu_points(mission: Mission) -> list[tuple[str, Sequence[tuple[float, float]]]]:
+    """(field, points) of every ENU point list of a mission, for the extent rule."""
+    out: list[tuple[str, Sequence[tuple[float, float]]]] = []
+    area = mission.area
+    if area.enu_m is not None:
+        out.append(("area.enu_m", area.enu_m))
+    for k, zone in enumerate(area.exclusions):
+        if zone.enu_m is not None:
+            out.append((f"area.exclusions[{k}].enu_m", zone.enu_m))
+        if zone.center_enu_m is not None:
+            out.append((f"area.exclusions[{k}].center_enu_m", (zone.center_enu_m,)))
+    for s, swarm in enumerate(mission.swarms):
+        for v, vehicle in enumerate(swarm.vehicles):
+            if vehicle.start_enu_m is not None:
+                out.append((f"swarms[{s}].vehicles[{v}].start_enu_m", (vehicle.start_enu_m,)))
+        if swarm.start_region_enu_m is not None:
+            out.append((f"swarms[{s}].start_region_enu_m", swarm.start_region_enu_m))
+    return out
+
+
+def _enu_extent_errors(mission: Mission) -> list[ConfigError]:
+    """Every ENU point within 50 km of a geographic origin (the rule lat/lon points obey), or
+    within 1,000 km of a local mission's origin: one error per list, naming its first far point."""
+    geographic = mission.origin is not None
+    errors: list[ConfigError] = []
+    for field, points in _enu_points(mission):
+        if not points:
+            continue
+        problem = checks.enu_extent_problem(np.array(points, dtype=float), geographic=geographic)
+        if problem is not None:
+            k, reason = problem
+            single = field.endswith(("start_enu_m", "center_enu_m"))  # one point, not a list
+            errors.append(ConfigError(field if single else f"{field}[{k}]", reason))
+    return errors
 
 
 def load_mission(path: str | Path) -> Mission:

@@ -39,6 +39,8 @@ import numpy as np
 import yaml
 
 from bridge.errors import ConfigError
+from planner.area import MAX_AREA_VERTICES
+from planner.freespace import MAX_AREA_HOLES
 
 __all__ = [
     "MAX_AREA_FILE_BYTES",
@@ -66,10 +68,8 @@ MAX_AREA_FILE_BYTES = 16 * 1024 * 1024
 MAX_KEY_FILE_BYTES = 4 * 1024
 #: Largest total uncompressed size of a KMZ archive's members read, bytes (the zip-bomb bound).
 MAX_KMZ_UNCOMPRESSED_BYTES = 64 * 1024 * 1024
-#: Most vertices in an area ring or in all its holes together.
-MAX_AREA_VERTICES = 20_000
-#: Most holes (no-fly zones) in one area.
-MAX_AREA_HOLES = 500
+# MAX_AREA_VERTICES (most vertices of a ring, and of an area's rings together) and
+# MAX_AREA_HOLES (most no-fly zones of an area) are the planner's own bounds, imported above.
 #: Most cells in a raster density (rows x columns).
 MAX_RASTER_CELLS = 100_000
 #: Deepest nesting of JSON arrays and objects (a GeoJSON MultiPolygon is 4 deep).

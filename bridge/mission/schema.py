@@ -25,6 +25,8 @@ from pydantic import (
     model_validator,
 )
 
+from bridge.mission.safe_io import MAX_AREA_HOLES, MAX_AREA_VERTICES, MAX_RASTER_CELLS
+
 __all__ = [
     "Mission",
     "AreaSpec",
@@ -69,6 +71,9 @@ SystemId = Annotated[int, Strict(), Field(ge=1, le=255)]
 PointEnu = tuple[FiniteFloat, FiniteFloat]
 #: A geodetic point: [lat_deg, lon_deg] (range-checked in checks.py, to name the swap case).
 PointLatLon = tuple[FiniteFloat, FiniteFloat]
+#: A polygon's vertices, at most MAX_AREA_VERTICES of them (the planner's bound, issue 24).
+RingEnu = Annotated[tuple[PointEnu, ...], Field(max_length=MAX_AREA_VERTICES)]
+RingLatLon = Annotated[tuple[PointLatLon, ...], Field(max_length=MAX_AREA_VERTICES)]
 
 #: Swarm names appear on the command line (`fly --swarm NAME`), in CSV columns and file names.
 SWARM_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,31}$"
@@ -89,9 +94,9 @@ class ExclusionSpec(_Spec):
     `latlon_deg`) or a circle (exactly one of `center_enu_m` or `center_latlon_deg`, with
     `radius_m`)."""
 
-    enu_m: tuple[PointEnu, ...] | None = None
+    enu_m: RingEnu | None = None
     """Polygon vertices in the mission ENU frame, metres, ``[[east, north], ...]``."""
-    latlon_deg: tuple[PointLatLon, ...] | None = None
+    latlon_deg: RingLatLon | None = None
     """Polygon vertices as ``[[lat, lon], ...]`` in degrees (WGS84)."""
     center_enu_m: PointEnu | None = None
     """Circle centre in the mission ENU frame, metres."""
@@ -126,9 +131,9 @@ class ExclusionSpec(_Spec):
 class AreaSpec(_Spec):
     """The coverage area: exactly one of `enu_m`, `latlon_deg` or `file`, minus `exclusions`."""
 
-    enu_m: tuple[PointEnu, ...] | None = None
+    enu_m: RingEnu | None = None
     """Vertices in the mission ENU frame, metres, ``[[east, north], ...]``."""
-    latlon_deg: tuple[PointLatLon, ...] | None = None
+    latlon_deg: RingLatLon | None = None
     """Vertices as ``[[lat, lon], ...]`` in degrees (WGS84); note the order: latitude first."""
     file: Annotated[str, Field(min_length=1)] | None = None
     """A GeoJSON (``.geojson``/``.json``, lon-lat order), KML (``.kml``) or QGroundControl ``.plan`` file,
@@ -143,8 +148,8 @@ class AreaSpec(_Spec):
     part: Annotated[int, Strict(), Field(ge=0)] | None = None
     """Which part of a GeoJSON MultiPolygon or of a KML MultiGeometry holding several polygons
     (needed when there are several), from 0."""
-    exclusions: tuple[ExclusionSpec, ...] = ()
-    """No-fly zones inside the area, beside any of the file's own."""
+    exclusions: Annotated[tuple[ExclusionSpec, ...], Field(max_length=MAX_AREA_HOLES)] = ()
+    """No-fly zones inside the area, beside any of the file's own (at most MAX_AREA_HOLES)."""
 
     @model_validator(mode="after")
     def _exactly_one_source(self) -> AreaSpec:
@@ -204,6 +209,17 @@ class RasterSpec(_Spec):
         tuple[Annotated[tuple[NonNegativeFloat, ...], Field(min_length=1)], ...],
         Field(min_length=1),
     ]
+
+    @field_validator("values", mode="before")
+    @classmethod
+    def _bounded(cls, values: Any) -> Any:
+        """At most MAX_RASTER_CELLS cells, counted from the rows' lengths before any value is
+        validated (a row aliased many times in YAML is counted as often as it appears)."""
+        if isinstance(values, list | tuple) and all(isinstance(row, list | tuple) for row in values):
+            cells = sum(len(row) for row in values)
+            if cells > MAX_RASTER_CELLS:
+                raise ValueError(f"{cells} cells in {len(values)} rows (at most {MAX_RASTER_CELLS})")
+        return values
 
     @field_validator("values")
     @classmethod
