@@ -360,8 +360,9 @@ def load_yaml_bounded(
     passed, a duplicate key or a value PyYAML cannot construct.
     """
     loader_type = type("_Loader", (BoundedSafeLoader,), {"max_depth": max_depth, "max_nodes": max_nodes})
-    loader = loader_type(text)
+    loader: BoundedSafeLoader | None = None
     try:
+        loader = loader_type(text)  # the reader checks every character here
         return loader.get_single_data()
     except _Refused as exc:
         raise ConfigError(field, exc.reason) from None
@@ -373,4 +374,5 @@ def load_yaml_bounded(
     except (ValueError, OverflowError, RecursionError) as exc:  # an int past the digit limit, say
         raise ConfigError(field, f"YAML value cannot be read: {_cut(str(exc), 80)}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
