@@ -316,6 +316,17 @@ def read_geojson_area(
     doc = _read_json(path, field)
     if not isinstance(doc, dict) or "type" not in doc:
         raise ConfigError(field, f"{path.name} is not a GeoJSON object (no 'type')")
+    try:
+        return _read_geojson_doc(doc, path=path, index=index, part=part, field=field)
+    except ConfigError as exc:
+        if exc.reason.startswith(path.name):
+            raise
+        raise ConfigError(exc.field, f"{path.name}: {exc.reason}") from None
+
+
+def _read_geojson_doc(
+    doc: dict[str, Any], *, path: Path, index: int | None, part: int | None, field: str
+) -> AreaPolygon:
     crs = _geojson_crs(doc, path=path, field=field)
     kind = doc["type"]
     index = 0 if index is None else index
@@ -555,7 +566,7 @@ def _plan_contents(doc: dict[str, Any]) -> str:
         len(fence.get(k) or []) if isinstance(fence, dict) and isinstance(fence.get(k), list) else 0
         for k in ("polygons", "circles")
     )
-    return f" (it holds {n_items} mission item(s) and {n_fence} geofence exclusion(s))"
+    return f" (it holds {n_items} mission item(s) and {n_fence} geofence exclusion region(s))"
 
 
 def _plan_unused(
@@ -816,18 +827,49 @@ def _kml_document(data: bytes, *, name: str, field: str) -> Any:
         return kml.KML.from_string(data, ns=braced, name_spaces={"kml": braced})  # type: ignore[arg-type]  # bytes keep the file's own encoding declaration
     except Exception as exc:  # fastkml raises several kinds for a malformed document
         text = " ".join(str(exc).split())
+        bad = _bad_kml_vertex(text)
+        if bad is not None:
+            raise ConfigError(field, f"{name}: {bad}") from None
         raise ConfigError(
             field, f"{name} is not a KML document fastkml reads ({type(exc).__name__}: {text[:160]})"
         ) from None
 
 
+_KML_COORDINATES = re.compile(r"Invalid coordinates in '<coordinates[^>]*>(.*?)</coordinates>'")
+
+
+def _bad_kml_vertex(message: str) -> str | None:
+    """fastkml's "Invalid coordinates" error as the vertex it is about, or None for another error."""
+    match = _KML_COORDINATES.search(message[:100_000])
+    if match is None:
+        return None
+    for k, token in enumerate(match.group(1).split()):
+        try:
+            values = [float(v) for v in token.split(",")]
+        except ValueError:
+            values = []
+        if len(values) < 2 or not all(math.isfinite(v) for v in values[:2]):
+            return f"a <coordinates> vertex {k} is not a position of two finite numbers: {short_repr(token, limit=60)}"
+    return f"a <coordinates> element fastkml cannot read ({short_repr(match.group(1), limit=80)})"
+
+
 def _kml_polygons(geometry: Any) -> list[Any]:
-    """The Polygons of a Placemark's geometry: itself, or those inside a (nested) MultiGeometry."""
+    """The Polygons of a Placemark's geometry with an outer boundary: itself, or those inside a
+    (nested) MultiGeometry (an empty ``<Polygon/>`` is no candidate, and is counted as ignored)."""
     kind = type(geometry).__name__
     if kind == "Polygon":
-        return [geometry]
+        ring = getattr(getattr(geometry, "outer_boundary", None), "kml_geometry", None)
+        return [geometry] if getattr(getattr(ring, "kml_coordinates", None), "coords", None) else []
     if kind == "MultiGeometry":
-        return [p for g in getattr(geometry, "kml_geometries", None) or [] for p in _kml_polygons(g)]
+        found: list[Any] = []
+        seen: set[tuple[Any, ...]] = set()
+        for p in (p for g in getattr(geometry, "kml_geometries", None) or [] for p in _kml_polygons(g)):
+            # fastkml 1.4 lists a MultiGeometry's children twice in a document without a namespace.
+            key = tuple(p.outer_boundary.kml_geometry.kml_coordinates.coords)
+            if key not in seen:
+                seen.add(key)
+                found.append(p)
+        return found
     return []
 
 
@@ -835,6 +877,8 @@ def _kml_kind(geometry: Any) -> str:
     if geometry is None:
         return "no geometry read"
     kind = type(geometry).__name__
+    if kind == "Polygon" and not _kml_polygons(geometry):
+        return "empty Polygon"
     if kind == "MultiGeometry":
         inner = Counter(type(g).__name__ for g in getattr(geometry, "kml_geometries", None) or [])
         return "MultiGeometry of " + (", ".join(f"{n} {k}" for k, n in sorted(inner.items())) or "nothing")
@@ -860,7 +904,19 @@ def read_kml_area(
     if path.suffix.lower() == ".kmz":
         data, member = _kmz_member(data, path=path, field=field, tally=tally)
         name = f"{path.name}!{member}"
-    doc = _kml_document(data, name=name, field=field)
+    try:
+        return _read_kml_doc(
+            _kml_document(data, name=name, field=field), name=name, index=index, part=part, field=field, tally=tally
+        )
+    except ConfigError as exc:
+        if exc.reason.startswith(path.name):
+            raise
+        raise ConfigError(exc.field, f"{name}: {exc.reason}") from None
+
+
+def _read_kml_doc(
+    doc: Any, *, name: str, index: int | None, part: int | None, field: str, tally: _Tally
+) -> AreaPolygon:
     placemarks: list[tuple[str, Any]] = []
 
     def walk(node: Any, where: str, depth: int) -> None:

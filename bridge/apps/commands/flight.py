@@ -151,6 +151,8 @@ def fly_one_swarm(
 
     plan = load_and_resolve(mission_path)
     mission = swarm_mission_from_plan(plan, swarm)
+    for line in plan.area_used:
+        LOG.info("%s", line)
     for warning in plan.warnings:
         LOG.warning("%s", warning)
     if duration_s is not None and duration_s <= 0:
@@ -182,6 +184,7 @@ def fly_one_swarm(
     finally:
         report = flight.report.as_dict()
         report["error"] = None if error is None else f"{type(error).__name__}: {error}"
+        report["mission_files"] = plan.summary_record()  # what the area file gave, what it left out
         if report_path is not None:
             from bridge.apps.outputs import write_json
 

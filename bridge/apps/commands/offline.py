@@ -71,6 +71,7 @@ def mission_metadata(plan: MissionPlan, mission_path: Path) -> dict[str, Any]:
             for s in plan.swarms
         },
         "swarmcover_version": _version(),
+        "mission_files": plan.summary_record(),  # what the area file gave and what it left out
         **(
             {}
             if plan.free_space is None
@@ -113,11 +114,14 @@ def _validate_report(plan: MissionPlan, path: Path) -> str:
             f" ({'given' if plan.origin_given else 'area centroid'})"
         )
     e0, n0, e1, n1 = plan.area.bounds
+    hull = ""
+    if plan.free_space is not None and checks.convexity_problems(plan.free_space.outer_enu_m):
+        hull = "; the convex hull of a non-convex field, flown as its free space (below)"
     lines = [
         f"OK {path}: mission {plan.name!r}",
         f"  swarms: {len(plan.swarms)}, vehicles: {n_vehicles}",
         f"  area: {plan.area.area_m2:.2f} m^2, {plan.area.n_vertices} vertices, "
-        f"{e1 - e0:.1f} m x {n1 - n0:.1f} m (from {plan.area_source})",
+        f"{e1 - e0:.1f} m x {n1 - n0:.1f} m (from {plan.area_source}{hull})",
         f"  origin: {origin}",
         f"  control: dt {plan.dt_s:g} s, tau {plan.avoidance.tau_s:g} s, avoidance "
         f"{'on (' + plan.avoidance.mode + ')' if plan.avoidance.enabled else 'off'}, {plan.rate_hz:g} Hz",
@@ -130,7 +134,7 @@ def _validate_report(plan: MissionPlan, path: Path) -> str:
             f"system ids {min(ids)}-{max(ids)}, {s.urls[0]}{' ...' if len(s.urls) > 1 else ''}"
         )
     lines.extend(_zone_lines(plan))
-    lines.extend(f"  warning: {w}" for w in plan.warnings)
+    lines.extend(f"  {line}" for line in plan.summary_lines())
     return "\n".join(lines)
 
 
@@ -163,6 +167,8 @@ def run_simulate(
     plan = load_and_resolve(mission)
     if max_steps is not None and max_steps < 0:
         raise ConfigError("--max-steps", f"must be >= 0, got {max_steps}")
+    for line in plan.summary_lines():
+        typer.echo(f"simulate: {line}", err=True)
     out = _out_dir(out)
     params = plan.avoidance if not no_avoidance else dataclasses.replace(plan.avoidance, enabled=False)
     steps = plan.max_steps if max_steps is None else max_steps
