@@ -1,0 +1,1 @@
+"""Hostile input files for `swarmcover validate` (issue 24): generated, never stored."""
