@@ -408,8 +408,8 @@ def run_demo(
     t0 = time.monotonic()
     mission_path = Path(mission_path)
     plan = load_and_resolve(mission_path)
-    for warning in plan.warnings:
-        _say(f"demo: warning: {warning}")
+    for line in plan.summary_lines():
+        _say(f"demo: {line}")
     if out.exists() and not out.is_dir():
         raise ConfigError("--out", f"{out} exists and is not a directory")
     out.mkdir(parents=True, exist_ok=True)
@@ -518,6 +518,7 @@ def run_demo(
     summary["tlogs"] = tlogs
     summary["swarm_reports"] = {k: {kk: vv for kk, vv in r.items() if kk != "links"} for k, r in reports.items()}
     summary["autopilot"] = autopilot
+    summary["mission_files"] = plan.summary_record()  # what the area file gave and what it left out
     summary["cpu"] = cpu_use
     summary["wall_time_s"] = time.monotonic() - t0
     summary["files"] = {
