@@ -57,10 +57,13 @@ class Outcome:
             return f"traceback: {lines[-1][:110] if lines else '?'}"
         if self.code == 0:
             return "accepted (exit 0)"
-        head = lines[0] if lines else ""
-        if head.startswith("error: ") and len(lines) > 1 and "problems" in head:
-            head = lines[1].strip()
-        return f"exit {self.code}: {head.removeprefix('error: ')[:160]}"
+        errors = [ln for ln in lines if ln.startswith("error: ")]
+        head = errors[0] if errors else (lines[0] if lines else "")
+        if "problems" in head and len(lines) > lines.index(head) + 1:
+            head = lines[lines.index(head) + 1].strip()
+        warned = " (with a RuntimeWarning)" if any("RuntimeWarning" in ln for ln in lines) else ""
+        head += warned
+        return f"exit {self.code}: {head.removeprefix('error: ')[:200]}"
 
 
 def _limit_memory() -> None:  # pragma: no cover - runs in the child

@@ -33,8 +33,12 @@ def main() -> None:
     parser.add_argument("--before", type=Path)
     parser.add_argument("--after", type=Path)
     parser.add_argument("--json", type=Path, help="also write the raw outcomes here")
+    parser.add_argument("--before-json", type=Path, help="take the 'before' outcomes from an earlier --json")
     args = parser.parse_args()
     runs = {label: measure(root.resolve()) for label, root in (("before", args.before), ("after", args.after)) if root}
+    if args.before_json:
+        earlier = json.loads(args.before_json.read_text(encoding="utf-8"))["before"]
+        runs = {"before": {n: Outcome(**o) for n, o in earlier.items()}, **runs}
     labels = list(runs)
     head = "| case | " + " | ".join(f"{lb} | {lb} s | {lb} MiB" for lb in labels) + " |"
     print(head)
