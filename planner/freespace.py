@@ -49,7 +49,14 @@ from numpy.typing import ArrayLike
 from planner.area import MAX_AREA_VERTICES, MAX_COORDINATE_M, ConvexArea
 from planner.errors import FreeSpaceError, PlannerInputError
 
-__all__ = ["FreeSpace", "circle_polygon", "QUAD_SEGS", "DEFAULT_CHORD_ERROR_M", "MAX_AREA_HOLES"]
+__all__ = [
+    "FreeSpace",
+    "circle_polygon",
+    "overlapping_pairs",
+    "QUAD_SEGS",
+    "DEFAULT_CHORD_ERROR_M",
+    "MAX_AREA_HOLES",
+]
 
 #: Most no-fly zones (holes and circles) in one free space.
 MAX_AREA_HOLES = 500
@@ -124,19 +131,25 @@ def _ring(vertices: ArrayLike, part: str) -> np.ndarray:
     return v
 
 
-def _first_overlap(polys: Sequence[shapely.Polygon]) -> tuple[int, int] | None:
-    """The first pair (a, b), a < b, of polygons that intersect (touching counts), in the order
-    of a pairwise loop, or None: an STRtree gives the candidate pairs, O(h log h + pairs)."""
+def overlapping_pairs(polys: Sequence[shapely.Polygon]) -> tuple[np.ndarray, np.ndarray]:
+    """Every pair (a[i], b[i]), a < b, of polygons that intersect (touching counts), sorted by
+    (a, b): an STRtree gives the candidate pairs, O(h log h + pairs) instead of a pairwise loop."""
     if len(polys) < 2:
-        return None
+        empty = np.zeros(0, dtype=np.intp)
+        return empty, empty
     tree = shapely.STRtree(polys)
     a, b = tree.query(np.asarray(polys, dtype=object), predicate="intersects")
     keep = a < b
-    if not keep.any():
-        return None
     a, b = a[keep], b[keep]
-    first = np.lexsort((b, a))[0]
-    return int(a[first]), int(b[first])
+    order = np.lexsort((b, a))
+    return a[order], b[order]
+
+
+def _first_overlap(polys: Sequence[shapely.Polygon]) -> tuple[int, int] | None:
+    """The first pair (a, b), a < b, of polygons that intersect (touching counts), in the order
+    of a pairwise loop, or None (`overlapping_pairs`)."""
+    a, b = overlapping_pairs(polys)
+    return (int(a[0]), int(b[0])) if a.size else None
 
 
 def _collinear(v: np.ndarray) -> bool:

@@ -62,6 +62,7 @@ from numpy.typing import NDArray
 from bridge.errors import ConfigError
 from bridge.mission.safe_io import (
     MAX_AREA_FILE_BYTES,
+    MAX_AREA_HOLES,
     MAX_KMZ_UNCOMPRESSED_BYTES,
     decode_text,
     load_json_bounded,
@@ -204,6 +205,19 @@ class _Tally:
         return tuple(out)
 
 
+def _check_zone_count(n: int, *, what: str, where: str, field: str) -> None:
+    """At most `MAX_AREA_HOLES` no-fly zones in one area (the planner's bound), counted before
+    any of them is read: 10,000 holes are refused at once, not after 10,000 rings' checks."""
+    if n > MAX_AREA_HOLES:
+        raise ConfigError(field, f"{where}: {n} {what} (no-fly zones; at most {MAX_AREA_HOLES} in an area)")
+
+
+def _text(value: object, limit: int = 40) -> str:
+    """A file's label or kind as text for a summary line: a string as it stands (cut), anything
+    else as `short_repr` (never ``str()`` of a value that may be a huge list)."""
+    return value[:limit] if isinstance(value, str) else short_repr(value, limit=limit)
+
+
 def _vertices(n: int) -> str:
     return f"{n} vertices"
 
@@ -239,7 +253,7 @@ def _geojson_crs(doc: dict[str, Any], *, path: Path, field: str) -> Any:
     try:
         source = CRS.from_user_input(name)
     except CRSError:
-        raise ConfigError(field, f"{path.name}: crs {name!r} is not a CRS pyproj knows") from None
+        raise ConfigError(field, f"{path.name}: crs {short_repr(name)} is not a CRS pyproj knows") from None
     if source.to_epsg() == 4326 or source.equals(CRS.from_user_input("OGC:CRS84")):
         return None
     return name, Transformer.from_crs(source, "EPSG:4326", always_xy=True)
@@ -289,6 +303,8 @@ def _geojson_polygon(
         raise ConfigError(field, f"{where}: geometry type {short_repr(kind)}; the area must be a Polygon")
     if not isinstance(rings, list) or not rings:
         raise ConfigError(field, f"{where}: Polygon without coordinates")
+
+    _check_zone_count(len(rings) - 1, what="holes", where=where, field=field)
 
     def ring(k: int) -> NDArray[np.float64]:
         at = f"{where}[{k}]"
@@ -364,8 +380,15 @@ def _read_geojson_doc(
                 "area.index", f"{path.name} has {len(polygons)} polygon feature(s), index {index} is out of range"
             )
         k, feature = polygons[index]
+        _check_zone_count(len(no_fly), what="no-fly features", where="features", field=field)
         ring, holes, where = _geojson_polygon(
             feature["geometry"], where=f"features[{k}].geometry", part=part, field=field, crs=crs
+        )
+        _check_zone_count(
+            len(holes) + len(no_fly),
+            what=f"zones ({len(holes)} holes, {len(no_fly)} no-fly features)",
+            where=f"features[{k}] and the no-fly features",
+            field=field,
         )
         holes = holes + tuple(
             _no_fly_feature(f, where=f"features[{j}].geometry", field=field, crs=crs) for j, f in no_fly
@@ -479,7 +502,7 @@ def _no_fly_feature(feature: dict[str, Any], *, where: str, field: str, crs: Any
 def _feature_name(feature: dict[str, Any]) -> str:
     props = feature.get("properties")
     name = props.get("name") if isinstance(props, dict) else None
-    return f" {str(name)[:40]!r}" if name else ""
+    return f" {short_repr(name, limit=40)}" if name else ""
 
 
 # --- QGroundControl plan ------------------------------------------------------------------------
@@ -590,8 +613,8 @@ def _plan_unused(
             continue
         kind = item.get("type") if isinstance(item, dict) else None
         if kind == "ComplexItem":
-            kind = f"ComplexItem {str(item.get('complexItemType', '?'))[:20]}"
-        tally.add("mission items", str(kind)[:40], reason="swarmcover flies its own plan over the area")
+            kind = f"ComplexItem {_text(item.get('complexItemType', '?'), 20)}"
+        tally.add("mission items", _text(kind), reason="swarmcover flies its own plan over the area")
         alt = item.get("Altitude") if isinstance(item, dict) else None
         if _number(alt):
             altitudes.append(float(alt))
@@ -652,12 +675,18 @@ def _plan_zones(doc: dict[str, Any], *, path: Path, field: str) -> tuple[FileZon
         return ()
     zones: list[FileZone] = []
     polygons = fence.get("polygons")
+    circles = fence.get("circles")
+    n_exclusions = sum(
+        isinstance(item, dict) and item.get("inclusion", True) is False
+        for items in (polygons, circles)
+        for item in (items if isinstance(items, list) else [])
+    )
+    _check_zone_count(n_exclusions, what="exclusion polygons and circles", where=f"{path.name}: geoFence", field=field)
     for k, item in enumerate(polygons if isinstance(polygons, list) else []):
         if isinstance(item, dict) and item.get("inclusion", True) is False:
             where = f"geoFence.polygons[{k}]"
             ring = _ring(item.get("polygon"), order="latlon", where=f"{path.name}: {where}.polygon", field=field)
             zones.append(FileZone(where=where, kind="polygon", latlon_deg=ring))
-    circles = fence.get("circles")
     for k, item in enumerate(circles if isinstance(circles, list) else []):
         if isinstance(item, dict) and item.get("inclusion", True) is False:
             where = f"geoFence.circles[{k}]"
@@ -719,7 +748,8 @@ def _plan_surveys(doc: dict[str, Any], *, path: Path, field: str) -> list[tuple[
     for k, item in enumerate(items):
         if not isinstance(item, dict) or item.get("type") != "ComplexItem":
             continue
-        if str(item.get("complexItemType", "")).lower() != "survey":
+        complex_type = item.get("complexItemType", "")
+        if not (isinstance(complex_type, str) and complex_type.lower() == "survey"):
             continue
         if "polygon" in item:
             found.append((f"mission.items[{k}].polygon", item["polygon"]))
@@ -752,7 +782,9 @@ def read_area_file(
         if suffix in (".kml", ".kmz"):
             return read_kml_area(path, index=index, part=part, field=field)
         return read_geojson_area(path, index=index, part=part, field=field)
-    raise ConfigError(field, f"unknown area file type {suffix or '(none)'!r}; use .geojson, .json, .kml, .kmz or .plan")
+    raise ConfigError(
+        field, f"unknown area file type {short_repr(suffix or '(none)')}; use .geojson, .json, .kml, .kmz or .plan"
+    )
 
 
 # --- KML and KMZ --------------------------------------------------------------------------------
@@ -819,14 +851,14 @@ def _kml_document(data: bytes, *, name: str, field: str) -> Any:
     if ns not in KML_NAMESPACES:
         raise ConfigError(
             field,
-            f"{name}: KML namespace {ns[:80]!r} is not one this reader knows "
+            f"{name}: KML namespace {short_repr(ns)} is not one this reader knows "
             f"({', '.join(repr(n) for n in KML_NAMESPACES if n)})",
         )
     braced = f"{{{ns}}}" if ns else ""
     try:
         return kml.KML.from_string(data, ns=braced, name_spaces={"kml": braced})  # type: ignore[arg-type]  # bytes keep the file's own encoding declaration
     except Exception as exc:  # fastkml raises several kinds for a malformed document
-        text = " ".join(str(exc).split())
+        text = " ".join(str(exc)[:100_000].split())  # fastkml may quote a whole element
         bad = _bad_kml_vertex(text)
         if bad is not None:
             raise ConfigError(field, f"{name}: {bad}") from None
@@ -956,13 +988,15 @@ def _read_kml_doc(
     if len(parts) > 1 or type(getattr(chosen, "kml_geometry", None)).__name__ == "MultiGeometry":
         where = f"{where}/MultiGeometry/Polygon[{part}]"
     outer = _kml_ring(getattr(geometry, "outer_boundary", None), at=f"{where}/outerBoundaryIs", field=field)
+    inner_boundaries = getattr(geometry, "inner_boundaries", None) or []
+    _check_zone_count(len(inner_boundaries), what="inner boundaries", where=where, field=field)
     zones = tuple(
         FileZone(
             where=f"{where}/innerBoundaryIs[{k}]",
             kind="polygon",
             latlon_deg=_kml_ring(inner, at=f"{where}/innerBoundaryIs[{k}]", field=field),
         )
-        for k, inner in enumerate(getattr(geometry, "inner_boundaries", None) or [])
+        for k, inner in enumerate(inner_boundaries)
     )
     for _, p in placemarks:
         if p is not chosen:
@@ -977,7 +1011,7 @@ def _read_kml_doc(
     for k in range(len(parts)):
         if k != part:
             tally.add("other MultiGeometry parts", "Polygon", reason=f"area.part picks part {part}")
-    label = f" {str(chosen.name)[:40]!r}" if getattr(chosen, "name", None) else ""
+    label = f" {short_repr(chosen.name, limit=40)}" if getattr(chosen, "name", None) else ""
     used = [f"{name}: used: area {where}{label} ({_vertices(len(outer))})"]
     if zones:
         used.append(f"{name}: used: zones {len(zones)} inner boundar{'y' if len(zones) == 1 else 'ies'}")

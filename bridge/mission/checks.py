@@ -29,6 +29,8 @@ import numpy as np
 import shapely
 from numpy.typing import NDArray
 
+from bridge.mission.safe_io import short_repr
+
 __all__ = [
     "MAX_SITE_RADIUS_M",
     "MAX_LOCAL_RADIUS_M",
@@ -84,7 +86,7 @@ def parse_url(url: str) -> Endpoint | str:
     if _SERIAL_URL.match(url.strip()):
         return Endpoint(url=url, kind="serial", host=None, port=None)
     return (
-        f"{url!r} is not a pymavlink connection string "
+        f"{short_repr(url)} is not a pymavlink connection string "
         "(e.g. udpin:127.0.0.1:14540, udpout:HOST:PORT, tcp:HOST:PORT, /dev/ttyUSB0,57600)"
     )
 

@@ -11,6 +11,7 @@ from typing import Any
 from bridge.errors import ConfigError
 from bridge.mission import checks
 from bridge.mission.collect import Collector
+from bridge.mission.safe_io import short_repr
 from bridge.mission.schema import FaultSpec, Mission, SitlSpec
 
 __all__ = ["PX4_SITL_BASE_PORT", "SITL_ICAO_BASE", "read_signing_key", "resolve_connections", "vehicle_faults"]
@@ -57,7 +58,7 @@ def resolve_connections(mission: Mission, errs: Collector) -> list[list[tuple[st
                 port = endpoint.port
                 norm = url.strip()
                 if norm in seen_url:
-                    errs.add(url_field, f"duplicate URL {norm!r} (also {seen_url[norm]})")
+                    errs.add(url_field, f"duplicate URL {short_repr(norm)} (also {seen_url[norm]})")
                 else:
                     seen_url[norm] = url_field
                     if endpoint.kind == "listen" and port is not None:

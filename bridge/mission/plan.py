@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from bridge.errors import ConfigError
 from bridge.mission.geo import GeodeticPoint, MissionFrame
+from bridge.mission.safe_io import short_repr
 from bridge.mission.schema import Mission
 
 if TYPE_CHECKING:
@@ -266,5 +267,5 @@ class MissionPlan:
             if s.name == name:
                 return s
         raise ConfigError(
-            "--swarm", f"no swarm {name!r} in the mission (swarms: {', '.join(s.name for s in self.swarms)})"
+            "--swarm", f"no swarm {short_repr(name)} in the mission (swarms: {', '.join(s.name for s in self.swarms)})"
         )

@@ -30,6 +30,7 @@ from bridge.mission.connections import SITL_ICAO_BASE, read_signing_key, resolve
 from bridge.mission.geo import MissionFrame, geodetic_centroid
 from bridge.mission.loading import MissionErrors, load_mission
 from bridge.mission.plan import MissionPlan, SwarmPlan, VehiclePlan, ZonePlan, frozen_array
+from bridge.mission.safe_io import short_repr
 from bridge.mission.schema import DensityMapSpec, Mission
 from bridge.mission.zones import (
     build_free_space,
@@ -74,7 +75,7 @@ def _area_latlon_or_enu(
         errs.warnings.append(
             f"area.file: {path.name}: plannedHomePosition {lat:.7f}, {lon:.7f}, {alt:g} m AMSL is not "
             "taken as the origin (the area's centroid at 0 m AMSL is); to fly from it, give "
-            f"origin: {{lat_deg: {lat!r}, lon_deg: {lon!r}, alt_amsl_m: {alt!r}}}"
+            f"origin: {{lat_deg: {short_repr(lat)}, lon_deg: {short_repr(lon)}, alt_amsl_m: {short_repr(alt)}}}"
         )
     file_zones.extend(poly.zones)
     return poly.latlon_deg, None, poly.source, "area.file"
@@ -258,7 +259,9 @@ def _check_names(mission: Mission, errs: Collector) -> None:
     seen: dict[str, int] = {}
     for s, swarm in enumerate(mission.swarms):
         if swarm.name in seen:
-            errs.add(f"swarms[{s}].name", f"duplicate swarm name {swarm.name!r} (also swarms[{seen[swarm.name]}])")
+            errs.add(
+                f"swarms[{s}].name", f"duplicate swarm name {short_repr(swarm.name)} (also swarms[{seen[swarm.name]}])"
+            )
         else:
             seen[swarm.name] = s
 

@@ -120,31 +120,39 @@ def zones_from_file(
 
 
 def check_zones_in_area(area_enu: NDArray[np.float64], zones: list[ZonePlan], errs: Collector) -> bool:
-    """Each zone inside the area's outer ring, no two overlapping; True if all is well."""
+    """Each zone inside the area's outer ring, no two overlapping; True if all is well. The
+    overlap test goes through an STRtree (`planner.freespace.overlapping_pairs`): O(h log h +
+    pairs) for h zones; each zone overlapping an earlier one is reported with the first of them."""
+    from planner.freespace import overlapping_pairs
+
     outer = shapely.Polygon(area_enu)
     ok = True
     polys = [z.polygon for z in zones]
-    for z, poly in zip(zones, polys):
-        if not outer.covers(poly):
-            ok = False
-            if not outer.intersects(poly):
-                errs.add(z.field, f"{z.prefix}the zone lies outside the area (the inclusion region)")
-            else:
-                errs.add(
-                    z.field,
-                    f"{z.prefix}the zone is not inside the area (the inclusion region): "
-                    f"{poly.difference(outer).area:.3g} m^2 of it lies outside",
-                )
-    for b in range(1, len(zones)):
-        for a in range(b):
-            if polys[a].intersects(polys[b]):
-                ok = False
-                errs.add(
-                    zones[b].field,
-                    f"{zones[b].prefix}the zone overlaps {zones[a].source} "
-                    f"({polys[a].intersection(polys[b]).area:.3g} m^2 in common); merge them into one",
-                )
-                break
+    inside = shapely.covers(outer, polys) if polys else np.zeros(0, dtype=bool)
+    for z, poly, covered in zip(zones, polys, inside):
+        if covered:
+            continue
+        ok = False
+        if not outer.intersects(poly):
+            errs.add(z.field, f"{z.prefix}the zone lies outside the area (the inclusion region)")
+        elif poly.covers(outer):
+            errs.add(z.field, f"{z.prefix}the zone covers the whole area (the inclusion region): no free space is left")
+        else:
+            errs.add(
+                z.field,
+                f"{z.prefix}the zone is not inside the area (the inclusion region): "
+                f"{poly.difference(outer).area:.3g} m^2 of it lies outside",
+            )
+    first_partner: dict[int, int] = {}
+    for a, b in zip(*(idx.tolist() for idx in overlapping_pairs(polys))):
+        first_partner[b] = min(a, first_partner.get(b, a))
+    for b, a in sorted(first_partner.items()):
+        ok = False
+        errs.add(
+            zones[b].field,
+            f"{zones[b].prefix}the zone overlaps {zones[a].source} "
+            f"({polys[a].intersection(polys[b]).area:.3g} m^2 in common); merge them into one",
+        )
     return ok
 
 
@@ -167,7 +175,10 @@ def build_free_space(
     except FreeSpaceError as exc:
         text = str(exc)
         if text.startswith("free space:"):
-            errs.add("area.exclusions" if zones else area_field, text.removeprefix("free space: "))
+            # The zones together: area.file when they all come from the file, else area.exclusions.
+            from_file = bool(zones) and all(z.field == "area.file" for z in zones)
+            field = "area.file" if from_file else "area.exclusions" if zones else area_field
+            errs.add(field, text.removeprefix("free space: "))
         elif text.startswith("outer ring:"):
             errs.add(area_field, text.removeprefix("outer ring: "))
         else:
@@ -226,9 +237,13 @@ def clip_file_zones(
     """An area file's zones against the area, as PX4 and ArduPilot fly a fence (inside the
     inclusion and outside every exclusion): a zone inside the area stays a zone; one reaching
     across the area's edge is cut out of the area (its edge follows the zone there) and said
-    so, with how much lay outside; one wholly outside is ignored, with a warning. A zone whose
-    cut would split the area is an error on `area.file`. `area.exclusions` (typed in the
-    mission) are left to `check_zones_in_area`, which refuses them outside the area.
+    so, with how much lay outside; one wholly outside is ignored, with a warning. A zone that
+    covers the whole area (what is left of it), or whose cut would split the area, is an error
+    on `area.file`. `area.exclusions` (typed in the mission) are left to `check_zones_in_area`,
+    which refuses them outside the area.
+
+    "Outside" and "whole" are judged against the area's size (`1e-9` of its area), never the
+    zone's: a circle of radius 1e12 m covers an 80 m field, it does not lie outside it.
 
     Returns (the area's ring, CCW, or None when it cannot be cut; the zones that remain)."""
     from shapely.geometry.polygon import orient
@@ -243,16 +258,25 @@ def clip_file_zones(
         if z.field != "area.file" or outer.covers(poly):
             kept.append(z)
             continue
-        outside_m2 = float(poly.difference(outer).area)
-        if outside_m2 <= 1e-9 * max(1.0, float(poly.area)):
-            kept.append(z)  # a rounding sliver on the edge: check_zones_in_area decides
-            continue
+        area_m2 = float(outer.area)
+        tol_m2 = 1e-9 * max(1.0, area_m2)
         inside_m2 = float(poly.intersection(outer).area)
-        if inside_m2 <= 1e-9 * max(1.0, float(poly.area)):
+        if inside_m2 <= tol_m2:
             errs.warnings.append(f"area.file: {z.source}: ignored: the zone lies outside the area ({z.kind})")
             continue
         cut = outer.difference(poly)
-        if not isinstance(cut, shapely.Polygon) or cut.is_empty or len(cut.interiors) > 0:
+        if cut.is_empty or float(cut.area) <= tol_m2:
+            what = "the whole area" if not changed else "all the earlier exclusions leave of the area"
+            errs.add(
+                z.field,
+                f"{z.prefix}the exclusion covers {what} ({area_m2:.3g} m^2): no free space is left to cover",
+            )
+            return None, kept
+        outside_m2 = float(poly.difference(outer).area)
+        if outside_m2 <= 1e-9 * max(1.0, min(float(poly.area), area_m2)):
+            kept.append(z)  # a rounding sliver on the edge: check_zones_in_area decides
+            continue
+        if not isinstance(cut, shapely.Polygon) or len(cut.interiors) > 0:
             pieces = len(getattr(cut, "geoms", [cut]))
             errs.add(
                 z.field,

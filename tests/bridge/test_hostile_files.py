@@ -61,10 +61,19 @@ EXPECTED: dict[str, tuple[int, str, str] | None] = {
         "area.file",
         "area (area.geojson: geometry) has 200000 vertices (at most 20000)",
     ),
-    "GeoJSON of 10,000 holes": (2, "area.exclusions", "10000 zones (10000 holes, 0 circles; at most 500)"),
+    "GeoJSON of 10,000 holes": (
+        2,
+        "area.file",
+        "area.geojson: geometry.coordinates: 10000 holes (no-fly zones; at most 500 in an area)",
+    ),
     "duplicate key radius_m": (2, M, "duplicate key 'radius_m' at line 22"),
     "duplicate key in a GeoJSON area file": (2, "area.file", "area.geojson: JSON: duplicate key 'type'"),
-    ".plan exclusion circle of radius 1e12": (2, "area.file", ""),
+    ".plan exclusion circle of radius 1e12": (
+        2,
+        "area.file",
+        "area.plan: geoFence.circles[0]: the exclusion covers the whole area (6.41e+03 m^2): no free space is "
+        "left to cover",
+    ),
     "ENU vertices of 1e300": (
         2,
         "area.enu_m[1]",
@@ -84,14 +93,6 @@ EXPECTED: dict[str, tuple[int, str, str] | None] = {
     ),
 }
 
-#: Cases whose outcome depends on the area-file readers' work (issue 24, item 1), not yet right.
-PENDING = {
-    ".plan exclusion circle of radius 1e12": (
-        "zones.clip_file_zones takes a zone covering the whole area for one 'outside' it (its threshold "
-        "is relative to the zone's area): the mission is accepted with a wrong warning"
-    ),
-}
-
 
 def test_every_case_has_an_expected_outcome() -> None:
     assert set(EXPECTED) == set(case_builders())
@@ -99,8 +100,6 @@ def test_every_case_has_an_expected_outcome() -> None:
 
 @pytest.mark.parametrize("name", list(case_builders()))
 def test_hostile_file_is_refused_cleanly_within_budget(name: str, tmp_path: Path) -> None:
-    if name in PENDING:
-        pytest.xfail(PENDING[name])
     mission = case_builders()[name](tmp_path)
     outcome = run_validate(mission, root=ROOT)
     assert outcome.code is not None, f"{name}: no answer within {TIME_BUDGET_S} s"

@@ -31,9 +31,11 @@ def latlon(east_m: float, north_m: float) -> list[float]:
     return [LAT0 + north_m / M_PER_DEG_LAT, LON0 + east_m / M_PER_DEG_LON]
 
 
-def mission(tmp_path: Path, area: dict[str, Any], name: str = "mission.yaml") -> Path:
-    """A 2 x 3 mission on `area`: starts in ENU about the area's centroid (the origin)."""
-    data = {
+def mission(
+    tmp_path: Path, area: dict[str, Any], name: str = "mission.yaml", *, origin: dict[str, float] | None = None
+) -> Path:
+    """A 2 x 3 mission on `area`: starts in ENU about the origin (the area's centroid unless given)."""
+    data: dict[str, Any] = {
         "name": "real-file",
         "area": area,
         "swarms": [
@@ -46,19 +48,28 @@ def mission(tmp_path: Path, area: dict[str, Any], name: str = "mission.yaml") ->
             for swarm, y in (("A", 0.0), ("B", 8.0))
         ],
     }
+    if origin is not None:
+        data["origin"] = origin
     path = tmp_path / name
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
 
 
-def corpus_mission(tmp_path: Path, file: str, **keys: Any) -> Path:
+#: The declared origin of the cases that give one (else the area's centroid): the QGIS UTM 13N
+#: rectangle's centre, rounded (the file's crs lands it in South Dakota's Black Hills).
+ORIGINS: dict[str, dict[str, float]] = {
+    "qgis_polygon_rect_utm13n": {"lat_deg": 43.57, "lon_deg": -103.64, "alt_amsl_m": 1500.0},
+}
+
+
+def corpus_mission(tmp_path: Path, file: str, *, origin: dict[str, float] | None = None, **keys: Any) -> Path:
     if file.endswith(".kmz"):  # the real KML zipped as Google Earth saves it (doc.kml)
         with zipfile.ZipFile(tmp_path / file, "w", zipfile.ZIP_DEFLATED) as archive:
             archive.write(CORPUS / "gdal_geometries.kml", "doc.kml")
             archive.writestr("files/icon.png", b"\x89PNG")
     else:
         shutil.copy(CORPUS / file, tmp_path / file)
-    return mission(tmp_path, {"file": file, **keys})
+    return mission(tmp_path, {"file": file, **keys}, origin=origin)
 
 
 def refusal(path: Path) -> tuple[str, str]:
@@ -138,17 +149,77 @@ REAL: dict[str, tuple[str, dict[str, Any], tuple[Any, ...]]] = {
         {},
         ("refused", "area.file", "gdal_placemark_with_kml_prefix.kml: no Placemark with a Polygon (1 Point)"),
     ),
+    "qgc_good_polygon_kml": ("qgc_good_polygon.kml", {}, ("ok", 4, 0)),
+    "mavsdk_survey": ("mavsdk_qgroundcontrol_sample_with_survey.plan", {}, ("ok", 4, 0)),
+    "mavsdk_survey_polygon_survey": (
+        "mavsdk_qgroundcontrol_sample_with_survey.plan",
+        {"polygon": "survey"},
+        ("ok", 4, 0),
+    ),
+    "mavsdk_survey_polygon_geofence": (
+        "mavsdk_qgroundcontrol_sample_with_survey.plan",
+        {"polygon": "geofence"},
+        (
+            "refused",
+            "area.file",
+            "mavsdk_qgroundcontrol_sample_with_survey.plan has no inclusion geofence polygon or circle "
+            "(it holds 2 mission item(s) and 0 geofence exclusion region(s))",
+        ),
+    ),
+    "qgis_polygon_rect_utm13n": ("qgis_polygon_rect_utm13n.geojson", {}, ("ok", 4, 0)),
+    "qgis_dem_zones": ("qgis_dem_zones.geojson", {}, ("ok", 4, 0)),
+}
+
+#: What the accepted real files' missions say they used and ignored (validate's grouped summary).
+SUMMARIES: dict[str, tuple[tuple[str, ...], tuple[str, ...]]] = {
+    "qgc_good_polygon_kml": (
+        ("area.file: qgc_good_polygon.kml: used: area kml/Document[0]/Placemark[0] 'Untitled Polygon' (4 vertices)",),
+        (),
+    ),
+    "mavsdk_survey": (
+        ("area.file: mavsdk_qgroundcontrol_sample_with_survey.plan: used: area mission.items[1].polygon (4 vertices)",),
+        (
+            "area.file: mavsdk_qgroundcontrol_sample_with_survey.plan: ignored: 1 mission items (1 SimpleItem); "
+            "swarmcover flies its own plan over the area",
+            "area.file: mavsdk_qgroundcontrol_sample_with_survey.plan: plannedHomePosition 47.3980178, 8.5451496, "
+            "483.426 m AMSL is not taken as the origin (the area's centroid at 0 m AMSL is); to fly from it, give "
+            "origin: {lat_deg: 47.39801775617688, lon_deg: 8.545149580000002, alt_amsl_m: 483.4261075265049}",
+        ),
+    ),
+    "qgis_polygon_rect_utm13n": (
+        ("area.file: qgis_polygon_rect_utm13n.geojson: used: area features[0].geometry.coordinates[0] (4 vertices)",),
+        (
+            "area.file: qgis_polygon_rect_utm13n.geojson: positions transformed from its crs "
+            "urn:ogc:def:crs:EPSG::32613 to WGS84 (pyproj)",
+        ),
+    ),
+    "qgis_dem_zones": (
+        ("area.file: qgis_dem_zones.geojson: used: area features[0].geometry.coordinates[0] (4 vertices)",),
+        (
+            "area.file: qgis_dem_zones.geojson: ignored: 2 other polygon features (2 Polygon); "
+            "area.index picks features[0]",
+        )
+        + tuple(
+            f"area.file: qgis_dem_zones.geojson: features[{k}].properties.zone is 'zone {k + 1}', not a no-fly "
+            "marker (zone: 'no-fly' marks one); the feature is read as an ordinary feature"
+            for k in range(3)
+        ),
+    ),
 }
 
 
 @pytest.mark.parametrize("case", sorted(REAL))
 def test_real_file_outcome(tmp_path: Path, case: str) -> None:
     file, keys, expected = REAL[case]
-    path = corpus_mission(tmp_path, file, **keys)
+    path = corpus_mission(tmp_path, file, origin=ORIGINS.get(case), **keys)
     if expected[0] == "ok":
         plan = load_and_resolve(path)
-        assert plan.free_space is not None and len(plan.free_space.outer_enu_m) == expected[1]
+        # With zones or a non-convex ring the area is F's outer ring, else the convex area itself.
+        ring = plan.free_space.outer_enu_m if plan.free_space is not None else plan.area.vertices_enu_m
+        assert len(ring) == expected[1]
         assert len(plan.zones) == expected[2]
+        if case in SUMMARIES:
+            assert (plan.area_used, plan.warnings) == SUMMARIES[case]
         return
     field, reason = refusal(path)
     assert field == expected[1]
@@ -175,7 +246,7 @@ def test_swarmcover_validate_on_every_real_file(tmp_path: Path) -> None:
         file, keys, expected = REAL[case]
         folder = tmp_path / case
         folder.mkdir()
-        path = corpus_mission(folder, file, **keys)
+        path = corpus_mission(folder, file, origin=ORIGINS.get(case), **keys)
         run = subprocess.run(
             [sys.executable, "-m", "bridge.apps.cli", "validate", str(path)],
             capture_output=True,
