@@ -461,3 +461,103 @@ def test_kmz_inflation_is_bounded_whatever_the_zip_declares(tmp_path: Path, monk
     with pytest.raises(ConfigError) as exc:
         read_area_file(tmp_path / "bomb.kmz")
     assert "inflates to more than 1 MiB" in exc.value.reason or "cannot be decompressed" in exc.value.reason
+
+
+# --- zones that leave nothing, and too many zones (issue 24, leftovers 1 and 2) --------------------
+def test_plan_exclusion_covering_the_whole_area_is_refused_naming_it(tmp_path: Path) -> None:
+    huge = {"inclusion": False, "version": 1, "circle": {"center": latlon(10, 0), "radius": 1e12}}
+    write(tmp_path, "f.plan", plan_doc(circles=[huge]))
+    field, reason = refusal(mission(tmp_path, {"file": "f.plan"}))
+    assert field == "area.file"
+    assert reason.startswith("f.plan: geoFence.circles[0]: the exclusion covers the whole area (1.44e+04 m^2)")
+
+
+def test_plan_exclusion_covering_what_the_clipped_ones_leave_is_refused(tmp_path: Path) -> None:
+    # The first circle cuts the area's east side off; the second covers what is left.
+    notch = {"inclusion": False, "version": 1, "circle": {"center": latlon(60, 0), "radius": 20.0}}
+    rest = {"inclusion": False, "version": 1, "circle": {"center": latlon(-200, 0), "radius": 300.0}}
+    write(tmp_path, "f.plan", plan_doc(circles=[notch, rest]))
+    field, reason = refusal(mission(tmp_path, {"file": "f.plan"}))
+    assert field == "area.file"
+    assert "f.plan: geoFence.circles[1]: the exclusion covers all the earlier exclusions leave of the area" in reason
+
+
+def _tiny_square(e: float, n: float, *, half_m: float = 0.2) -> list[list[float]]:
+    return [
+        latlon(e + de, n + dn)
+        for de, dn in ((-half_m, -half_m), (half_m, -half_m), (half_m, half_m), (-half_m, half_m))
+    ]
+
+
+def test_geojson_holes_beyond_the_cap_are_refused_at_reading(tmp_path: Path) -> None:
+    holes = [lonlat(_tiny_square(-50 + (k % 50) * 2.0, -50 + (k // 50) * 2.0))[::-1] for k in range(501)]
+    doc = {"type": "Polygon", "coordinates": [lonlat(SQUARE), *holes]}
+    write(tmp_path, "a.geojson", doc)
+    with pytest.raises(ConfigError) as exc:
+        read_area_file(tmp_path / "a.geojson")
+    assert (exc.value.field, exc.value.reason) == (
+        "area.file",
+        "a.geojson: (geometry).coordinates: 501 holes (no-fly zones; at most 500 in an area)",
+    )
+
+
+def test_geojson_holes_and_no_fly_features_count_together(tmp_path: Path) -> None:
+    holes = [lonlat(_tiny_square(-50 + k * 2.0, 0.0))[::-1] for k in range(10)]
+    area = {
+        "type": "Feature",
+        "properties": {},
+        "geometry": {"type": "Polygon", "coordinates": [lonlat(SQUARE), *holes]},
+    }
+    no_fly = [
+        {
+            "type": "Feature",
+            "properties": {"zone": "no-fly"},
+            "geometry": {
+                "type": "Polygon",
+                "coordinates": [lonlat(_tiny_square(-50 + (k % 50) * 2.0, 10.0 + k // 50))],
+            },
+        }
+        for k in range(491)
+    ]
+    write(tmp_path, "a.geojson", {"type": "FeatureCollection", "features": [area, *no_fly]})
+    with pytest.raises(ConfigError) as exc:
+        read_area_file(tmp_path / "a.geojson")
+    assert exc.value.field == "area.file"
+    assert exc.value.reason == (
+        "a.geojson: features[0] and the no-fly features: 501 zones (10 holes, 491 no-fly features) "
+        "(no-fly zones; at most 500 in an area)"
+    )
+
+
+def test_plan_exclusions_beyond_the_cap_are_refused_at_reading(tmp_path: Path) -> None:
+    circles = [
+        {"inclusion": False, "version": 1, "circle": {"center": latlon(-50 + k % 50, k // 50), "radius": 0.1}}
+        for k in range(501)
+    ]
+    write(tmp_path, "f.plan", plan_doc(circles=circles))
+    with pytest.raises(ConfigError) as exc:
+        read_area_file(tmp_path / "f.plan")
+    assert (exc.value.field, exc.value.reason) == (
+        "area.file",
+        "f.plan: geoFence: 501 exclusion polygons and circles (no-fly zones; at most 500 in an area)",
+    )
+
+
+def test_kml_inner_boundaries_beyond_the_cap_are_refused_at_reading(tmp_path: Path) -> None:
+    def ring(points: list[list[float]]) -> str:
+        return " ".join(f"{lon!r},{lat!r},0" for lon, lat in lonlat(points))
+
+    inner = "".join(
+        f"<innerBoundaryIs><LinearRing><coordinates>{ring(_tiny_square(-50 + (k % 50) * 2.0, -50 + (k // 50) * 2.0))}"
+        "</coordinates></LinearRing></innerBoundaryIs>"
+        for k in range(501)
+    )
+    polygon = kml_polygon(SQUARE).replace("</outerBoundaryIs>", "</outerBoundaryIs>" + inner)
+    (tmp_path / "m.kml").write_text(kml_text("http://www.opengis.net/kml/2.2", f"<Placemark>{polygon}</Placemark>"))
+    with pytest.raises(ConfigError) as exc:
+        read_area_file(tmp_path / "m.kml")
+    assert exc.value.field == "area.file"
+    assert exc.value.reason == (
+        "m.kml: kml/Document[0]/Folder[0]/Folder[0]/Placemark[0]: 501 inner boundaries "
+        "(no-fly zones; at most 500 in an area)"
+    )

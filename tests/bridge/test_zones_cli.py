@@ -126,6 +126,39 @@ def test_overlapping_zones_are_refused(tmp_path: Path, capsys: pytest.CaptureFix
     )
 
 
+def test_every_overlapping_zone_is_reported_with_its_first_partner() -> None:
+    """The overlap check goes through an STRtree; each zone overlapping an earlier one is named
+    once, with the first zone it overlaps, as the pairwise loop did."""
+    import tempfile
+
+    from bridge.errors import ConfigError
+    from bridge.mission import load_and_resolve
+
+    zones = [
+        {"enu_m": [[3, 3], [5, 3], [5, 5], [3, 5]]},
+        {"enu_m": [[4, 4], [6, 4], [6, 6], [4, 6]]},  # overlaps [0]
+        {"center_enu_m": [7.0, 7.0], "radius_m": 0.5},  # alone
+        {"enu_m": [[4.5, 4.5], [7, 4.5], [7, 6.5], [4.5, 6.5]]},  # overlaps [0], [1] and [2]
+    ]
+    with tempfile.TemporaryDirectory() as folder:
+        with pytest.raises(ConfigError) as exc:
+            load_and_resolve(write_yaml(Path(folder), _square_mission(zones)))
+    overlaps = [(e.field, e.reason.split(" (")[0]) for e in exc.value.errors if "overlaps" in e.reason]  # type: ignore[attr-defined]
+    assert overlaps == [
+        ("area.exclusions[1].enu_m", "the zone overlaps area.exclusions[0]"),
+        ("area.exclusions[3].enu_m", "the zone overlaps area.exclusions[0]"),
+    ]
+
+
+def test_a_zone_covering_the_whole_area_is_refused_as_such(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    expect_error(
+        write_yaml(tmp_path, _square_mission([{"center_enu_m": [5.0, 5.0], "radius_m": 50.0}])),
+        capsys,
+        "area.exclusions[0].radius_m",
+        reason="the zone covers the whole area (the inclusion region): no free space is left",
+    )
+
+
 def test_a_zone_splitting_the_area_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     zones = [{"enu_m": [[0, 5], [5, 4], [10, 5], [5, 6]]}]  # a diamond touching both sides
     expect_error(write_yaml(tmp_path, _square_mission(zones)), capsys, "area.exclusions", reason="several pieces")

@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from planner.area import MAX_AREA_VERTICES, ConvexArea, _first_crossing, farthest_pair
 from planner.errors import AreaError, FreeSpaceError
-from planner.freespace import MAX_AREA_HOLES, FreeSpace, _first_overlap, circle_polygon
+from planner.freespace import MAX_AREA_HOLES, FreeSpace, _first_overlap, circle_polygon, overlapping_pairs
 
 SQUARE = [[0.0, 0.0], [100.0, 0.0], [100.0, 100.0], [0.0, 100.0]]
 
@@ -134,3 +134,12 @@ def test_first_overlap_matches_the_pairwise_loop(boxes: list[tuple[int, int, int
         ((a, b) for a in range(len(polys)) for b in range(a + 1, len(polys)) if polys[a].intersects(polys[b])), None
     )
     assert _first_overlap(polys) == expected
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 20), st.integers(0, 20), st.integers(1, 4)), min_size=0, max_size=25))
+def test_overlapping_pairs_match_the_pairwise_loop(boxes: list[tuple[int, int, int]]) -> None:
+    polys = [shapely.box(x, y, x + w, y + w) for x, y, w in boxes]
+    expected = [(a, b) for a in range(len(polys)) for b in range(a + 1, len(polys)) if polys[a].intersects(polys[b])]
+    a, b = overlapping_pairs(polys)
+    assert list(zip(a.tolist(), b.tolist())) == expected
