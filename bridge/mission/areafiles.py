@@ -42,7 +42,12 @@ boundary a no-fly zone. The namespaces ``http://www.opengis.net/kml/2.2`` and Go
 that is not two finite numbers (``nan,nan,0``, ``abc,5``) is refused naming it, never
 dropped. Read with fastkml, after defusedxml has refused any DTD or entity declaration.
 
-Every problem is a `ConfigError` naming the area key and the place in the file.
+Every reader counts the no-fly zones before it builds any (a plan's exclusions, a KML
+polygon's inner boundaries, a GeoJSON polygon's holes and a FeatureCollection's no-fly
+features): more than `MAX_AREA_HOLES` (the planner's bound) is refused at once.
+
+Every problem is a `ConfigError` naming the area key and the place in the file; a value from
+the file reaches a message only through `safe_io.short_repr`.
 """
 
 from __future__ import annotations
