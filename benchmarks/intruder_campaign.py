@@ -26,9 +26,10 @@ every covering vehicle up and calm (settled on its cell, `intruder_pilot.CALM_SP
 `--calm-timeout-s` after they are up), then `--start-delay-s` more. It then flies its case (`--case`: transit, head_on, crossing,
 hover; see `intruder_geometry.decide_encounter`) at `--speed-fraction` x S1's max speed
 (one value, ``LOW:HIGH`` drawn uniformly per run, or a comma list cycled through), velocity
-setpoints at 10 Hz, and holds outside the area after it. `TAIL_S` later the harness ends the
-covering flight as an operator would, with SIGINT (`fly` holds, lands as `--land-at-end` asks,
-exits 0); `--duration` is only a backstop.
+setpoints at 10 Hz, and holds outside the area after it, listening for the swarm to settle again.
+`TAIL_S` after that (at most `MAX_TAIL_S` after the line) the harness ends the covering flight as
+an operator would, with SIGINT (`fly` holds, lands as `--land-at-end` asks, exits 0);
+`--duration` is only a backstop.
 
 Scored from the ground-truth CSV (50 Hz here), not telemetry: the least disc-to-disc clearance
 between the intruder and each covering vehicle while both are above 3 m and within 3 m of each
@@ -47,12 +48,14 @@ import argparse
 import csv
 import json
 import math
+import os
 import random
 import signal
 import subprocess
 import sys
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -94,8 +97,10 @@ TRUTH_RATE_HZ = 50.0
 #: Seconds allowed, on top of the flight, for the planner's start (links, preflight, numba warm-up)
 #: and its landing; past them the run is stopped and recorded as such.
 PLANNER_OVERHEAD_S = 120.0
-#: Seconds the planner keeps covering after the intruder's line should have ended.
-TAIL_S = 8.0
+#: Seconds the planner keeps covering after the swarm settled again behind the intruder, and the
+#: most it waits for that after the intruder's line.
+TAIL_S = 3.0
+MAX_TAIL_S = 40.0
 #: The runs.csv columns, in order.
 COLUMNS = (
     "run",
@@ -117,6 +122,7 @@ COLUMNS = (
     "trigger",
     "line_start_s",
     "line_end_s",
+    "resettled_after_s",
     "swarm_min_clearance_m",
     "intruder_error",
     "wall_s",
@@ -242,22 +248,54 @@ def planner_duration_s(
     reach_m = float(np.max(np.linalg.norm(vertices_enu_m - home_enu_m, axis=1))) + STAND_OFF_M
     line_s = reach_m / speed_m_s * (2.0 if case == "hover" else 1.0) + 5.0  # + PX4's velocity response
     climb_s = altitude_m / 1.0 + 10.0
-    return climb_s + calm_timeout_s + start_delay_s + line_s + (HOVER_S if case == "hover" else 0.0) + TAIL_S
+    return climb_s + calm_timeout_s + start_delay_s + line_s + (HOVER_S if case == "hover" else 0.0) + MAX_TAIL_S
+
+
+@contextmanager
+def _working_directory(path: Path) -> Iterator[None]:
+    old = Path.cwd()
+    os.chdir(path)
+    try:
+        yield
+    finally:
+        os.chdir(old)
+
+
+def export_commit(rev: str, out: Path) -> Path:
+    """`git archive` of `rev` under `out`: a tree nobody edits while the campaign flies (the work
+    tree is shared with engineers whose changes in progress would otherwise be what is measured)."""
+    sha = subprocess.run(
+        ["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True, text=True, check=True
+    ).stdout.strip()
+    target = out / f"code-{sha}"
+    if not (target / "bridge").is_dir():
+        target.mkdir(parents=True, exist_ok=True)
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", sha], capture_output=True, check=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(target)], input=archive, check=True)
+    return target
 
 
 def end_covering_flight(planner: subprocess.Popen[bytes], pilot: IntruderPilot, *, deadline_s: float) -> int | None:
-    """Wait for the planner; TAIL_S after the intruder is done, end its flight as an operator
-    would (SIGINT: `fly` holds, lands, as `--land-at-end` asks, and exits). Returns its exit status,
-    None if it was still running at `deadline_s` (monotonic; it is then stopped by the caller)."""
+    """Wait for the planner; once the intruder is done and the swarm has settled again (TAIL_S
+    later; at most MAX_TAIL_S after the intruder), end its flight as an operator would (SIGINT:
+    `fly` holds, lands, as `--land-at-end` asks, and exits). Returns its exit status, None if it
+    was still running at `deadline_s` (monotonic; it is then stopped by the caller)."""
     done_at: float | None = None
+    settled_at: float | None = None
     interrupted = False
     while time.monotonic() < deadline_s:
         code = planner.poll()
         if code is not None:
             return code
+        now = time.monotonic()
         if pilot.done.is_set() and done_at is None:
-            done_at = time.monotonic()
-        if done_at is not None and not interrupted and time.monotonic() - done_at >= TAIL_S:
+            done_at = now
+        if pilot.resettled.is_set() and settled_at is None:
+            settled_at = now
+        due = (settled_at is not None and now - settled_at >= TAIL_S) or (
+            done_at is not None and now - done_at >= MAX_TAIL_S
+        )
+        if due and not interrupted:
             planner.send_signal(signal.SIGINT)
             interrupted = True
         time.sleep(0.2)
@@ -319,7 +357,8 @@ def fly_run(spec: RunSpec, out: Path, options: Options = Options()) -> dict[str,
     planner: subprocess.Popen[bytes] | None = None
     exit_code: int | None = None
     try:
-        sim.start()
+        with _working_directory(options.code_root):  # `python -m sitl` imports from the code root too
+            sim.start()
         pilot.start()
         if not pilot.on_ground.wait(20.0):
             raise TimeoutError(
@@ -394,7 +433,7 @@ def row_for(
         "speed_fraction": round(spec.speed_fraction, 4),
         "speed_m_s": round(speed_m_s, 3),
         "exit_code": exit_code,
-        "outcome": report.get("outcome"),
+        "outcome": report.get("outcome", "no report: the planner did not fly (see fly.log)"),
         "converged": report.get("converged"),
         "converged_after_s": report.get("converged_after_s"),
         "min_clearance_m": score.min_clearance_m,
@@ -410,6 +449,10 @@ def row_for(
         "trigger": rec.trigger,
         "line_start_s": rec.line_start_boot_s,
         "line_end_s": rec.line_end_boot_s,
+        # How long after the intruder's line the swarm was calm again (its covering restored).
+        "resettled_after_s": None
+        if rec.resettled_boot_s is None or rec.line_end_boot_s is None
+        else round(rec.resettled_boot_s - rec.line_end_boot_s, 2),
         "swarm_min_clearance_m": score.swarm_min_clearance_m,
         "intruder_error": rec.error,
         "wall_s": round(wall_s, 1),
@@ -459,13 +502,18 @@ def code_state(root: Path) -> dict[str, Any]:
     """The commit the planner ran from and the files that differed from it (others' work in
     progress shares the tree): the figures belong to that code, not to a commit alone."""
 
+    if (root / ".git").exists() is False and root.name.startswith("code-"):
+        # An export of `export_commit`: exactly that commit, nothing modified.
+        return {"root": str(root), "commit": root.name.removeprefix("code-"), "modified": [], "exported": True}
+
     def git(*args: str) -> str:
         done = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, check=False)
-        return done.stdout.strip() if done.returncode == 0 else ""
+        return done.stdout if done.returncode == 0 else ""
 
     return {
         "root": str(root),
-        "commit": git("log", "-1", "--format=%h") or None,
+        "commit": git("log", "-1", "--format=%h").strip() or None,
+        # Porcelain lines are "XY path": the two status letters (either may be a space), then the path.
         "modified": [line[3:] for line in git("status", "--porcelain", "--untracked-files=no").splitlines()],
     }
 
@@ -482,6 +530,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
             "contact_s": round(sum(r["contact_s"] for r in sel), 3),
             "real_encounters": sum(1 for r in sel if r["real_encounter"]),
             "converged": sum(1 for r in sel if r["converged"]),
+            "resettled_after_line": sum(1 for r in sel if r["resettled_after_s"] is not None),
             "planner_exit_nonzero": sum(1 for r in sel if r["exit_code"] != 0),
             "intruder_errors": sum(1 for r in sel if r["intruder_error"]),
             "by_case": {
@@ -504,7 +553,7 @@ def _fmt(value: Any, spec: str = ".2f") -> str:
 def print_row(row: dict[str, Any]) -> None:
     print(
         f"| {row['run']} | {row['case']} | {row['speed_fraction']:.2f} | {_fmt(row['exit_code'])} | "
-        f"{'yes' if row['converged'] else 'no'} | {_fmt(row['min_clearance_m'], '.3f')} | {row['contact_samples']} "
+        f"{'yes' if row['converged'] else 'no'} / {_fmt(row['resettled_after_s'], '.0f')} | {_fmt(row['min_clearance_m'], '.3f')} | {row['contact_samples']} "
         f"({row['contact_s']:.2f} s) | {_fmt(row['encounter_miss_m'])} | {_fmt(row['target'])} | "
         f"{_fmt(row['crossing_angle_deg'], '.0f')} | {_fmt(row['swarm_min_clearance_m'], '.3f')} | "
         f"{row['intruder_error'] or ''} |",
@@ -533,9 +582,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--past-aim-m", type=float, default=None, help="end head_on/crossing lines this far past the target"
     )
-    ap.add_argument(
-        "--code-root", type=Path, default=ROOT, help="source tree the planner runs from (default: this one)"
-    )
+    code = ap.add_mutually_exclusive_group()
+    code.add_argument("--code-root", type=Path, default=ROOT, help="source tree the planner and simulator run from")
+    code.add_argument("--code-commit", help="fly this commit (git archive of it under --out), e.g. HEAD")
     args = ap.parse_args(argv)
     cases = list(CASES) if args.case == "all" else [c.strip() for c in args.case.split(",")]
     for c in cases:
@@ -543,18 +592,19 @@ def main(argv: list[str] | None = None) -> int:
             ap.error(f"--case: {c!r} is not one of {', '.join(CASES)}")
     if args.runs < 1:
         ap.error("--runs: must be >= 1")
+    args.out = args.out.resolve()
+    args.out.mkdir(parents=True, exist_ok=True)
     options = Options(
         altitude_m=args.altitude_m,
         start_delay_s=args.start_delay_s,
         calm_timeout_s=args.calm_timeout_s,
         past_aim_m=args.past_aim_m,
-        code_root=args.code_root.resolve(),
+        code_root=(export_commit(args.code_commit, args.out) if args.code_commit else args.code_root).resolve(),
     )
-    args.out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     code_at_start = code_state(options.code_root)
     print(
-        "| run | case | speed x | exit | converged | min clearance (m) | contacts (samples, s) | "
+        "| run | case | speed x | exit | converged / settled again after (s) | min clearance (m) | contacts (samples, s) | "
         "line miss (m) | target | crossing (deg) | swarm min clearance (m) | intruder error |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
@@ -588,7 +638,8 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{name}: {s['runs']} runs, min clearance min {_fmt(d['min'], '.3f')} / p5 {_fmt(d['p5'], '.3f')} / "
                 f"median {_fmt(d['median'], '.3f')} m; runs with contact {s['runs_with_contact']} "
-                f"({s['contact_s']:.2f} s in all); real encounters {s['real_encounters']}; converged {s['converged']}; "
+                f"({s['contact_s']:.2f} s in all); real encounters {s['real_encounters']}; converged {s['converged']}, "
+                f"settled again after the line {s['resettled_after_line']}; "
                 f"planner exit != 0: {s['planner_exit_nonzero']}"
             )
     return 130 if interrupted else 0

@@ -157,6 +157,9 @@ class Traffic:
     system_id: int
     pos_enu_m: tuple[float, float, float]
     vel_enu_m_s: tuple[float, float]
+    moved_enu_m: tuple[float, float] = (0.0, 0.0)
+    """Its displacement since the receiver first heard it (on the ground at its start): the way it
+    went to cover, its direction of motion once it has settled."""
 
 
 @dataclass(frozen=True)
@@ -208,9 +211,10 @@ def decide_encounter(
     transit: straight to `transit_end_enu_m` (drawn before the flight; it waits at the line's start).
     head_on: straight at the covering vehicle nearest the area's middle and on out of the area.
     crossing: straight at the covering vehicle whose motion is nearest perpendicular to the line
-    from the intruder to it (among those moving; the line goes through its position at the trigger,
-    and the angle is recorded: the intruder does not reposition, so it is only as perpendicular as
-    the swarm's motion allows). hover: to the Lloyd target (cell centroid) of the vehicle nearest the
+    from the intruder to it; the line goes through its position at the trigger. Its motion is its
+    velocity while it moves (MOVING_SPEED_M_S), else, settled, the way it came (`moved_enu_m`).
+    The angle is recorded: the intruder does not reposition, so the line is only as perpendicular
+    as the four vehicles' directions allow from where it waits. hover: to the Lloyd target (cell centroid) of the vehicle nearest the
     middle, `HOVER_S` there, then on out of the area along the same line. `past_aim_m` ends
     head_on and crossing lines that far past the aim point instead (see `line_through`).
     """
@@ -226,15 +230,18 @@ def decide_encounter(
         raise ValueError(f"{case} needs the covering vehicles' traffic reports")
     angle: float | None = None
     if case == "crossing":
-        moving = [t for t in traffic if math.hypot(*t.vel_enu_m_s) >= MOVING_SPEED_M_S]
-        pool = moving or list(traffic)
+
+        def motion(t: Traffic) -> np.ndarray:
+            moving = math.hypot(*t.vel_enu_m_s) >= MOVING_SPEED_M_S
+            return unit(np.array(t.vel_enu_m_s if moving else t.moved_enu_m))
 
         def cos_to_line(t: Traffic) -> float:
-            line = unit(np.array(t.pos_enu_m[:2]) - own_enu_m)
-            return abs(float(line @ unit(np.array(t.vel_enu_m_s))))
+            return abs(float(unit(np.array(t.pos_enu_m[:2]) - own_enu_m) @ motion(t)))
 
-        target = min(pool, key=cos_to_line)
-        angle = math.degrees(math.acos(min(1.0, cos_to_line(target)))) if target in moving else None
+        candidates = [t for t in traffic if float(np.linalg.norm(motion(t))) > 0.0] or list(traffic)
+        target = min(candidates, key=cos_to_line)
+        if float(np.linalg.norm(motion(target))) > 0.0:
+            angle = math.degrees(math.acos(min(1.0, cos_to_line(target))))
     else:
         target = nearest_to_middle(area, traffic)
     if case == "hover":

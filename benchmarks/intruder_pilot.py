@@ -111,6 +111,8 @@ class PilotRecord:
     """What started the line: "calm" (the swarm settled) or "calm timeout"."""
     line_start_boot_s: float | None = None
     line_end_boot_s: float | None = None
+    resettled_boot_s: float | None = None
+    """When the swarm was calm again after the line (its ADS-B; None: not before the flight ended)."""
     encounter: Encounter | None = None
     traffic_at_start: list[Traffic] = field(default_factory=list)
     error: str | None = None
@@ -135,6 +137,8 @@ class IntruderPilot:
         """Set once the vehicle's heartbeat says disarmed and its telemetry puts it at home, landed."""
         self.done = threading.Event()
         """Set when its legs are flown (or it gave up): it holds where it is from then on."""
+        self.resettled = threading.Event()
+        """Set once, after its legs, every covering vehicle is calm again (CALM_HOLD_S)."""
         self._thread: threading.Thread | None = None
         self._conn: Any = None
         self._boot_s: float | None = None
@@ -142,6 +146,7 @@ class IntruderPilot:
         self._armed = False
         self._landed_state: int | None = None
         self._traffic: dict[int, tuple[float, Traffic]] = {}
+        self._first_heard: dict[int, tuple[float, float]] = {}
         self._pending: tuple[str, int, tuple[float, ...], int, float] | None = None
 
     # --- the thread -----------------------------------------------------------------------
@@ -204,7 +209,8 @@ class IntruderPilot:
         speed_m_s = msg.hor_velocity / 100.0
         heading_rad = math.radians(msg.heading / 100.0)
         vel = (speed_m_s * math.sin(heading_rad), speed_m_s * math.cos(heading_rad))
-        self._traffic[sid] = (time.monotonic(), Traffic(sid, (e, n, u), vel))
+        first = self._first_heard.setdefault(sid, (e, n))
+        self._traffic[sid] = (time.monotonic(), Traffic(sid, (e, n, u), vel, (e - first[0], n - first[1])))
 
     def _velocity(self, ve_m_s: float, vn_m_s: float, *, alt_target_m: float) -> None:
         """One velocity setpoint (NED), the vertical part from the altitude error."""
@@ -367,8 +373,16 @@ class IntruderPilot:
             rec.line_end_boot_s = self._boot_s
             rec.phase = "holding after its line"
             self.done.set()
+            # Watch the swarm settle again (the harness ends the flight then): the covering the
+            # intruder disturbed, restored or not.
             stay = self._own_enu_m()
+            calm_since = None
             while True:
+                now = time.monotonic()
+                calm_since = (calm_since or now) if self._swarm_calm() else None
+                if calm_since is not None and now - calm_since >= CALM_HOLD_S and not self.resettled.is_set():
+                    rec.resettled_boot_s = self._boot_s
+                    self.resettled.set()
                 self._hold(stay, speed_cap_m_s=1.0)
                 self._tick()
         except _Stopped:
