@@ -15,6 +15,8 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -32,6 +34,7 @@ def load_campaign():
 campaign = load_campaign()
 
 
+@pytest.mark.long  # 80-90 s: with the long flights CI runs after the default suite
 def test_head_on_intruder_at_full_speed_is_met_and_kept_clear(tmp_path: Path) -> None:
     # Low, at once, and a short line past the target: a run of the default suite's length.
     options = campaign.Options(altitude_m=5.0, start_delay_s=0.0, past_aim_m=10.0)
