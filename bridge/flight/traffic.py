@@ -49,7 +49,6 @@ class PlannerOthers:
     def add(
         self,
         params: SwarmParams,
-        views: list[TrackView] | None,
         pos: np.ndarray,
         vel: np.ndarray,
         *,
@@ -256,7 +255,6 @@ class TrafficIntake(FlightParts):
             )
             out.add(
                 replace(declared, safety_margin_m=margin),
-                group,
                 np.array([v.pos_enu_m for v in group]),
                 np.array([v.vel_enu_m_s for v in group]),
                 keys=[v.key for v in group],
@@ -294,7 +292,6 @@ class TrafficIntake(FlightParts):
                     max_speed_m_s=max(OBSTACLE_SPEED_M_S, fastest),
                     gain=1.0,
                 ),
-                kept,
                 np.array([v.pos_enu_m for v in kept]),
                 np.array([v.vel_enu_m_s for v in kept]),
                 keys=[v.key for v in kept],
@@ -308,7 +305,6 @@ class TrafficIntake(FlightParts):
             noise = self.mission.margin_model(known).noise_m(view.pos_sigma_m) if known else 0.0
             out.add(
                 _obstacle_params(f"track-{view.key:06X}", radius, view.inflation_m + noise),
-                [view],
                 np.array([view.pos_enu_m]),
                 np.zeros((1, 2)),
                 keys=[view.key],
@@ -327,7 +323,6 @@ class TrafficIntake(FlightParts):
                 inflation += self.mission.margin_model(self.mission.own).noise_m(sigma)
                 out.add(
                     _obstacle_params(f"own-{own.target.name}", self.mission.own_params.radius_m, inflation),
-                    None,
                     np.array([own.last_pos_enu_m]),
                     np.zeros((1, 2)),
                     keys=[None],
