@@ -398,7 +398,8 @@ def test_a_flood_of_spoofed_addresses_during_a_flight_keeps_the_control_period(
     """One vehicle per swarm; S1-0's receiver hears 10,000 addresses at 2 Hz (20,000 reports/s).
 
     Measured (2-core machine): whole step p99 17 and 22 ms with the machine otherwise quiet,
-    111 ms (2 setpoints expired) in a flight while others' PX4 instances loaded it: the flood
+    111 and 115 ms (2 and 0 setpoints expired; 5 % of the relays lost at the bridge's socket in
+    the second) in flights while others' PX4 instances loaded it (load average 4-5): the flood
     leaves the control period little room on a busy machine (see the whole-swarm case)."""
     figures = fly_through_flood(tmp_path, free_udp_base_port(2), per_swarm=1, addresses=ADDRESSES)
     summary, report = figures.pop("_summary"), figures.pop("_report")
