@@ -189,6 +189,7 @@ class Finishing(FlightParts):
                 "streams_full": s.signing_streams_full,
             },
             "parse_errors": s.parse_errors,
+            "traffic_shed": s.traffic_shed,
             "foreign_address_ignored": s.foreign_address,
             "bad_data": s.bad_data,
             "handler_errors": s.handler_errors,

@@ -53,6 +53,7 @@ class StartupSequence(FlightParts):
                 signing=self.mission.signing,
             )
             link.add_traffic_listener(self._on_traffic)
+            link.prioritise_traffic(frozenset(self._names_by_icao))
             self._own.append(OwnVehicle(target=target, link=link))
             link.open()
         for url in self.mission.observe:

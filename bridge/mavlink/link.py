@@ -85,6 +85,15 @@ _VERDICT_COUNTERS = {
     mav_signing.SignatureVerdict.FUTURE: "signing_future",
     mav_signing.SignatureVerdict.STREAMS_FULL: "signing_streams_full",
 }
+#: ADSB_VEHICLE's message id, and unknown aircraft's reports a `udpin:` link decodes per second
+#: (a token bucket of TRAFFIC_BURST): a receiver hears a few dozen aircraft at 2 Hz, while a
+#: spoofer on 1090 MHz (which the autopilot relays) can send 20,000 reports a second, and pymavlink
+#: decoding each on the reader thread took the planner's CPU (whole control step p99 over its
+#: 100 ms period). The excess is shed from the raw datagram before pymavlink sees it; reports of
+#: the mission's own aircraft (`prioritise_traffic`) are never shed.
+ADSB_VEHICLE_MSG_ID = 246
+TRAFFIC_REPORTS_PER_S = 200.0
+TRAFFIC_BURST = 200.0
 #: Received but not needed by the controller: handled by doing nothing, off the "unknown" note.
 IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "AUTOPILOT_VERSION", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
 
@@ -138,6 +147,9 @@ class VehicleLink:
         self._statustexts: deque[Stamped[str]] = deque(maxlen=STATUSTEXT_KEPT)
         self._round_trips = RoundTrips()
         self._verifier: mav_signing.SignatureVerifier | None = None
+        self._traffic_known: frozenset[int] = frozenset()
+        self._traffic_tokens = TRAFFIC_BURST
+        self._traffic_tokens_s: float | None = None
         self._failure_budget = WarningBudget(FAILURE_LOG_INTERVAL_S)
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
@@ -224,6 +236,59 @@ class VehicleLink:
         """Call `listener(link, stamped_report)` from the reader thread for every ADSB_VEHICLE."""
         self._traffic_listeners.append(listener)
 
+    def prioritise_traffic(self, addresses: frozenset[int]) -> None:
+        """ICAO addresses whose ADSB_VEHICLE reports are never shed (the mission's aircraft)."""
+        self._traffic_known = frozenset(addresses)
+
+    def _shed_traffic(self, datagram: bytes) -> list[bytes | tuple[int, int, int]]:
+        """`datagram` cut into runs of frames to decode (bytes) and the unknown aircraft's
+        ADSB_VEHICLE frames shed beyond the budget (TRAFFIC_REPORTS_PER_S), each as its
+        (system id, component id, sequence), in the datagram's order; read from the raw MAVLink 2
+        headers: no decode, a few microseconds a frame. Anything it cannot walk (MAVLink 1,
+        damage) is one run, left whole for pymavlink to judge."""
+        if len(datagram) < 12 or datagram[0] != 0xFD:
+            return [datagram]
+        now_s = self.clock()
+        if self._traffic_tokens_s is not None:
+            self._traffic_tokens = min(
+                TRAFFIC_BURST, self._traffic_tokens + TRAFFIC_REPORTS_PER_S * max(0.0, now_s - self._traffic_tokens_s)
+            )
+        self._traffic_tokens_s = now_s
+        out: list[bytes | tuple[int, int, int]] = []
+        run_from = 0
+        at = 0
+        n = len(datagram)
+        while at < n:
+            if datagram[at] != 0xFD or at + 12 > n:
+                return [datagram]  # not a clean run of MAVLink 2 frames: pymavlink judges it whole
+            length = datagram[at + 1]
+            end = at + 12 + length + (13 if datagram[at + 2] & MAVLINK2_SIGNED_FLAG else 0)
+            if end > n:
+                return [datagram]
+            msg_id = datagram[at + 7] | datagram[at + 8] << 8 | datagram[at + 9] << 16
+            if msg_id == ADSB_VEHICLE_MSG_ID:
+                icao = int.from_bytes((datagram[at + 10 : at + 10 + min(4, length)] + b"\0\0\0\0")[:4], "little")
+                if icao not in self._traffic_known:
+                    if self._traffic_tokens >= 1.0:
+                        self._traffic_tokens -= 1.0
+                    else:
+                        if at > run_from:
+                            out.append(datagram[run_from:at])
+                        out.append((datagram[at + 5], datagram[at + 6], datagram[at + 4]))
+                        run_from = end
+            at = end
+        if run_from == 0:
+            return [datagram]
+        if run_from < n:
+            out.append(datagram[run_from:])
+        return out
+
+    def _shed(self, system_id: int, component_id: int, seq: int) -> None:
+        """A shed frame: counted, and its sequence taken, so that it is not counted as lost."""
+        self.stats.traffic_shed += 1
+        if system_id == self.system_id:
+            self._last_seq[component_id] = seq
+
     def _read_loop(self) -> None:
         if _is_udp_server(self._conn):
             self._read_datagrams()
@@ -265,8 +330,14 @@ class VehicleLink:
             self.stats.datagrams_in += 1
             if datagram[:1] == b"\xfd" and len(datagram) > 2 and not datagram[2] & MAVLINK2_SIGNED_FLAG:
                 self.stats.unsigned_in += 1  # an autopilot that cannot sign shows here (PX4 v1.17)
-            accepted = [self._handle(msg, addr) for msg in self._parse_datagram(datagram)]  # every one
-            if any(accepted):
+            accepted = False
+            for part in self._shed_traffic(datagram):
+                if isinstance(part, tuple):
+                    self._shed(*part)
+                    continue
+                for msg in self._parse_datagram(part):
+                    accepted = self._handle(msg, addr) or accepted  # every one, in order
+            if accepted:
                 self._learn_peer(addr)
 
     def _parse_datagram(self, datagram: bytes) -> list[Any]:

@@ -30,6 +30,9 @@ class LinkStats:
     """Messages ignored because they came from a system id other than the vehicle's, per id."""
     bad_data: int = 0
     datagrams_in: int = 0
+    traffic_shed: int = 0
+    """Unknown aircraft's ADSB_VEHICLE frames shed before decoding, over the link's budget
+    (`link.TRAFFIC_REPORTS_PER_S`)."""
     foreign_address: int = 0
     """Messages with the vehicle's system id from a second UDP address while it was live."""
     signing_rejected: int = 0

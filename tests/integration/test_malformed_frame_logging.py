@@ -89,6 +89,9 @@ def test_10000_malformed_frames_give_a_bounded_number_of_log_records(
     frames = adsb_frames(N_FRAMES)
     link = VehicleLink("v1", f"udpin:127.0.0.1:{port}", system_id=1)
     link.add_traffic_listener(refuse_implausible)
+    # Known aircraft, so the link's traffic budget sheds none of them before decoding: this test
+    # is about what a failing consumer logs (the budget has its own test, test_traffic_shedding).
+    link.prioritise_traffic(frozenset(range(0xABC000, 0xABC000 + N_FRAMES)))
     with caplog.at_level(logging.DEBUG, logger=LOGGER):
         link.open()
         try:

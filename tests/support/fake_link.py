@@ -474,6 +474,9 @@ class FakeLink:
     def close(self) -> None:
         self.closed = True
 
+    def prioritise_traffic(self, addresses: frozenset[int]) -> None:
+        """As `VehicleLink.prioritise_traffic` (a fake link sheds nothing)."""
+
     def add_traffic_listener(self, listener: Callable[..., None]) -> None:
         self._listeners.append(listener)
 
