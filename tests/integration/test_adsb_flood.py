@@ -357,7 +357,10 @@ def fly_through_flood(tmp_path: Path, base_port: int, *, per_swarm: int | None, 
         "send_errors": flood.send_errors,
         "relayed": flood.relayed,
         "relayed_per_s": round(flood.relayed / max(flood.seconds, 1e-9)),
-        "received_by_bridge": sum(report["traffic_reports"].get(n, 0) for n in names),
+        "received_by_bridge": sum(report["traffic_reports"].get(n, 0) for n in names)
+        + sum(summary["links"][n].get("traffic_shed", 0) for n in names),
+        "shed_before_decoding": sum(summary["links"][n].get("traffic_shed", 0) for n in names),
+        "decoded_by_bridge": sum(report["traffic_reports"].get(n, 0) for n in names),
         "adsb_received_by_link": {n: summary["links"][n]["received_by_type"].get("ADSB_VEHICLE") for n in names},
         "traffic_rejected": rejected,
         "traffic_gated": report["traffic_gated"],
@@ -397,19 +400,23 @@ def test_a_flood_of_spoofed_addresses_during_a_flight_keeps_the_control_period(
 ) -> None:
     """One vehicle per swarm; S1-0's receiver hears 10,000 addresses at 2 Hz (20,000 reports/s).
 
-    Measured (2-core machine): whole step p99 17 and 22 ms with the machine otherwise quiet,
-    111 and 115 ms (2 and 0 setpoints expired; 5 % of the relays lost at the bridge's socket in
-    the second) in flights while others' PX4 instances loaded it (load average 4-5): the flood
-    leaves the control period little room on a busy machine (see the whole-swarm case)."""
+    Measured (2-core machine): before the links shed unknown aircraft's reports before decoding
+    them, whole step p99 17 and 22 ms on a quiet machine but 111 and 115 ms (2 and 0 setpoints
+    expired) on one loaded to a load average of 4-5. With the shedding, on a machine at load
+    average 5: 500,375 reports relayed to the bridge, 494,827 shed before decoding, 5,548 decoded;
+    plan step p99 64 ms, whole step p99 78 ms, no setpoint expired."""
     figures = fly_through_flood(tmp_path, free_udp_base_port(2), per_swarm=1, addresses=ADDRESSES)
     summary, report = figures.pop("_summary"), figures.pop("_report")
     rejected = report["traffic_rejected"]
-    refused = sum(rejected.get(why, 0) for why in ("new_track_rate", "table_full", "evicted"))
+    refused = figures["shed_before_decoding"] + sum(
+        rejected.get(why, 0) for why in ("new_track_rate", "table_full", "evicted")
+    )
     # The flood happened, at the rate asked, and reached the planner through the vehicle's relay.
     assert figures["sent_per_receiver_per_s"] >= 0.9 * ADDRESSES * RATE_HZ, figures
     assert figures["received_by_bridge"] >= 0.9 * figures["relayed"] > 0, figures
-    # Counted: nearly every report of a new address is refused by the bucket or the table (or
-    # took the place of a farther track); only the tracks held (64 at 2 Hz) are updates.
+    # Counted: nearly every report is shed by the link's budget before it is decoded, or refused
+    # by the new-address bucket or the table (or took the place of a farther track); only the
+    # tracks held (64 at 2 Hz) are updates.
     assert refused >= 0.95 * figures["relayed"], figures
     assert report["traffic_not_planned"] > 0, figures
     # The control period kept, nothing expired, the flight went on unharmed.
@@ -425,10 +432,10 @@ def test_a_flood_of_spoofed_addresses_during_a_flight_keeps_the_control_period(
 
 @pytest.mark.long
 @pytest.mark.xfail(
-    reason="the reader threads take the planner's share of the GIL: 4 x 5,000 reports/s into one swarm "
-    "process, two flights: plan step mean 34 ms, p99 101-120 ms, whole step p99 135-155 ms, 12-26 "
-    "setpoints expired (the unflooded S2 of the same flights: mean 4.9-7.6 ms, p99 11-21 ms); the same "
-    "volume refused by range at once (no track, no planning): plan p99 67 ms, step p99 89 ms, 2 expired",
+    reason="the built-in simulator cannot relay it: 4 x 5,000 reports/s into its vehicles starve its "
+    "event loop (both swarms' telemetry stale within 3 s on a loaded machine, both planners stop, as they "
+    "should); before the links shed reports before decoding, the swarm process itself also missed its "
+    "period (plan step p99 101-120 ms, whole step p99 135-155 ms, 12-26 setpoints expired)",
     strict=False,
 )
 def test_a_flood_heard_by_every_receiver_of_a_swarm_keeps_the_control_period(
