@@ -101,13 +101,21 @@ def test_foreign_swarm_and_stale_track_get_the_margin_of_their_age(tmp_path: Pat
     mission = swarm_mission_from_plan(load_and_resolve(_mission(tmp_path)), "S1")
     flight = SwarmFlight(mission, clock=lambda: now[0])
     s2 = [v for v in mission.vehicles if v.swarm == "S2"]
-    # S2-0 heard 0.4 s ago (fresh), S2-1 heard 5 s ago (stale: past track_stale_after_s).
+    # S2-0 heard 0.4 s ago (fresh), S2-1 heard 5 s ago (stale: past track_stale_after_s); each
+    # heard twice, half a second apart (a confirmed track: a one-off report never coasts).
     for vehicle, age_s in ((s2[0], 0.4), (s2[1], 5.0)):
         key = SITL_ICAO_BASE + vehicle.system_id
         flight._track_swarm[key] = "S2"
-        flight.tracks.update(
-            TrackReport(key=key, pos_enu_m=(50.0, 60.0 + age_s), vel_enu_m_s=(0.0, 0.0), alt_m=5.0, t_s=now[0] - age_s)
-        )
+        for earlier_s in (0.5, 0.0):
+            flight.tracks.update(
+                TrackReport(
+                    key=key,
+                    pos_enu_m=(50.0, 60.0 + age_s),
+                    vel_enu_m_s=(0.0, 0.0),
+                    alt_m=5.0,
+                    t_s=now[0] - age_s - earlier_s,
+                )
+            )
     obstacles = flight._obstacles(now[0], active=[])
     fresh = [p for p, pos, _ in obstacles if p.name == "S2"]
     assert len(fresh) == 1
