@@ -5,6 +5,8 @@ reacts to nobody flown through it, scored from the simulator's ground truth.
     python benchmarks/intruder_campaign.py --runs 4 --case head_on --speed-fraction 1.0 --out out/intruder_h1
     python benchmarks/intruder_campaign.py --runs 4 --speed-fraction 1.5 --out out/intruder_fast
     python benchmarks/intruder_campaign.py --runs 100 --seed 1 --speed-fraction 0.5:1.0 --out out/intruder100
+    python benchmarks/intruder_campaign.py --autopilot px4 --runs 5 --code-commit HEAD --out out/intruder_px4
+    python benchmarks/intruder_campaign.py --autopilot ardupilot --runs 3 --case head_on,crossing,hover --out out/intruder_ap
 
 Each run is a product user's flight, nothing in process: the built-in simulator
 (``python -m sitl --manifest FILE``), ``swarmcover fly MISSION --swarm S1 --duration D
@@ -36,7 +38,23 @@ between the intruder and each covering vehicle while both are above 3 m and with
 other's height (`bridge.apps.flown`'s rule), contact samples and seconds, whether the intruder's
 line really met its target (its closest approach to where the target was when the line started),
 the covering vehicles' own clearance, the planner's exit status and convergence (its report).
-Speed fractions above 1.0 are reported as their own class. Output in `--out`: one folder per run
+Speed fractions above 1.0 are reported as their own class.
+
+`--autopilot px4|ardupilot` flies the same runs on real autopilots instead (`bridge.apps.demo.Backend`,
+the backend ``swarmcover sitl MISSION --autopilot px4`` runs): S1's four vehicles are real PX4
+(SIH) or ArduCopter SITL instances, and so is the intruder. The backend is started from a second
+mission, the planner's plus a one-vehicle swarm ``X`` (`write_vehicle_mission`): X gets its own
+instance, its own link port (the planner mission's fifth port, where the intruder's script
+listens), ICAO `INTRUDER_ICAO` (no swarm's), and the backend's ADS-B receivers hear it as any
+other aircraft (and it hears S1). The planner flies the mission without X, with the same S1
+vehicles, system ids and ports, so it knows nothing of X but what its vehicles' receivers relay.
+On PX4 the instance number is the vehicle's index in the mission and its system id that plus one,
+so the intruder is system id 5; on ArduCopter it keeps `INTRUDER_SYSTEM_ID`. The intruder is
+flown as its firmware wants (`intruder_pilot`: PX4's OFFBOARD sequence; ArduCopter's GUIDED, arm,
+takeoff). Ground truth is the backend's CSV (PX4's SIH state, ArduPilot's SIM_STATE) at the
+backends' 10 Hz, interpolated to 50 Hz for scoring (`intruder_geometry.resample_tracks`), on the
+monotonic clock the backend counts from. The backend runs in this process, from this source tree
+(the planner from `--code-root`/`--code-commit`): the summary records both trees' state. Output in `--out`: one folder per run
 (mission, manifest, truth.csv, the planner's log and report, sitl.log), ``runs.csv``,
 ``summary.json``; the table is printed. Every process ends with the harness: children are
 started through `bridge.procs.popen_child` (they die with it) and stopped in `finally`.
@@ -56,9 +74,9 @@ import sys
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import yaml
@@ -70,6 +88,7 @@ for entry in (str(ROOT), str(HERE)):
         sys.path.insert(0, entry)
 
 from bridge.apps.netports import free_udp_port_block  # noqa: E402
+from bridge.errors import SwarmcoverError  # noqa: E402
 from bridge.backends.builtin import SimulatorProcess, build_manifest, write_manifest  # noqa: E402
 from bridge.mission import MissionPlan, load_and_resolve  # noqa: E402
 from bridge.procs import popen_child, stop_child  # noqa: E402
@@ -81,17 +100,31 @@ from intruder_geometry import (  # noqa: E402
     area_polygon,
     distribution,
     read_truth_tracks,
+    resample_tracks,
     score_run,
     staging_point,
     transit_line,
 )
 from intruder_pilot import IntruderPilot, PilotConfig  # noqa: E402
 
+if TYPE_CHECKING:
+    from bridge.apps.demo import Backend
+
 SOURCE_MISSION = ROOT / "configs" / "paper_example2_geo.yaml"
 COVERING_SWARM = "S1"
 #: The intruder's system id: none of the mission's (S1 is 1..4); its ICAO is 0xC0FFEE00 + it.
 INTRUDER_SYSTEM_ID = 42
 SIM_ICAO_BASE = 0xC0FFEE00
+#: The intruder's ICAO address on every backend (the built-in simulator derives it from the system
+#: id; on a real backend the vehicle mission gives it): no vehicle of the planner's mission has it.
+INTRUDER_ICAO = SIM_ICAO_BASE + INTRUDER_SYSTEM_ID
+#: The backends the campaign flies on.
+AUTOPILOTS = ("builtin", "px4", "ardupilot")
+#: The vehicle mission's one-vehicle swarm of the intruder (never in the planner's mission).
+INTRUDER_SWARM = "X"
+#: UDP port ranges the real autopilots bind or send to on their own (PX4 instance i: 13030+i ..
+#: 19450+i; ArduCopter instance 20+: 5501+10i, 5762+10i): a planner block is never drawn there.
+RESERVED_PORTS = ((5000, 7000), (13000, 19500))
 #: Ground truth rate (Hz): at 6 m/s closing speed a 0.02 s sample moves the minimum by < 0.06 m.
 TRUTH_RATE_HZ = 50.0
 #: Seconds allowed, on top of the flight, for the planner's start (links, preflight, numba warm-up)
@@ -104,6 +137,7 @@ MAX_TAIL_S = 40.0
 #: The runs.csv columns, in order.
 COLUMNS = (
     "run",
+    "autopilot",
     "case",
     "speed_fraction",
     "speed_m_s",
@@ -124,6 +158,8 @@ COLUMNS = (
     "line_end_s",
     "resettled_after_s",
     "swarm_min_clearance_m",
+    "min_horizontal_clearance_m",
+    "height_difference_at_closest_m",
     "intruder_error",
     "wall_s",
     "folder",
@@ -155,6 +191,12 @@ class Options:
     code_root: Path = ROOT
     """The source tree the planner process runs from (its working directory, first on its path):
     another tree (e.g. ``git archive`` of an older commit) flies the same runs on older code."""
+    autopilot: str = "builtin"
+    """The vehicles: the built-in simulator, or real PX4 or ArduCopter instances (`AUTOPILOTS`)."""
+    px4_path: str | None = None
+    """A PX4 SITL build or tarball (None: the backend's default, ``../shared/px4-sitl``)."""
+    ardupilot_path: str | None = None
+    """An ArduCopter SITL build or tarball (None: ``../shared/ardupilot-sitl``)."""
 
 
 def write_mission(run_dir: Path, base_port: int, *, altitude_m: float | None) -> Path:
@@ -172,6 +214,80 @@ def write_mission(run_dir: Path, base_port: int, *, altitude_m: float | None) ->
     path = run_dir / "mission.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
     return path
+
+
+def intruder_system_id(autopilot: str, plan: MissionPlan) -> int:
+    """The intruder's system id: PX4 SITL gives instance i id i+1 and the intruder is the vehicle
+    mission's last vehicle; the other backends take `INTRUDER_SYSTEM_ID`."""
+    return len(plan.vehicles) + 1 if autopilot == "px4" else INTRUDER_SYSTEM_ID
+
+
+def write_vehicle_mission(run_dir: Path, mission: Path, *, port: int, system_id: int) -> Path:
+    """The mission a real backend is started from: the planner's `mission` plus swarm
+    INTRUDER_SWARM, one vehicle on `port` with `system_id` and INTRUDER_ICAO. Its start here is a
+    placeholder inside the area (the schema refuses a start outside it, rightly for a vehicle a
+    planner flies); `vehicle_plan` moves it to the intruder's home."""
+    data = yaml.safe_load(mission.read_text(encoding="utf-8"))
+    swarm = data["swarms"][0]
+    vertices = np.asarray(load_and_resolve(mission).area.vertices_enu_m, dtype=float)
+    middle = np.array(area_polygon(vertices).centroid.coords[0])
+    data["name"] = "intruder-campaign-vehicles"
+    data["swarms"].append(
+        {
+            "name": INTRUDER_SWARM,
+            "radius_m": swarm["radius_m"],
+            "max_speed_m_s": swarm["max_speed_m_s"],
+            "gain": swarm.get("gain", 1.0),
+            "altitude_m": swarm.get("altitude_m", 20.0),
+            "vehicles": [
+                {
+                    "start_enu_m": [round(float(middle[0]), 3), round(float(middle[1]), 3)],
+                    "url": f"udpin:127.0.0.1:{port}",
+                    "system_id": system_id,
+                    "icao_address": INTRUDER_ICAO,
+                }
+            ],
+        }
+    )
+    path = run_dir / "vehicles.yaml"
+    path.write_text(yaml.safe_dump(data, sort_keys=False), encoding="utf-8")
+    return path
+
+
+def vehicle_plan(path: Path, planner_plan: MissionPlan, home_enu_m: np.ndarray) -> MissionPlan:
+    """`write_vehicle_mission`'s file resolved, with the intruder's start moved to `home_enu_m`
+    (outside the area), and checked against the planner's mission: the same S1 vehicles (system
+    ids, ports, ICAO addresses, starts), in the same order (PX4's instance numbers)."""
+    plan = load_and_resolve(path)
+    swarms = []
+    for swarm in plan.swarms:
+        if swarm.name == INTRUDER_SWARM:
+            (vehicle,) = swarm.vehicles
+            home = np.array([float(home_enu_m[0]), float(home_enu_m[1])])
+            home.setflags(write=False)
+            swarm = replace(swarm, vehicles=(replace(vehicle, start_enu_m=home),))
+        swarms.append(swarm)
+    plan = replace(plan, swarms=tuple(swarms))
+    covering = [v for v in plan.vehicles if v.swarm != INTRUDER_SWARM]
+
+    def key(v: Any) -> tuple[Any, ...]:
+        return (v.swarm, v.index, v.global_index, v.system_id, v.port, v.icao_address, tuple(v.start_enu_m))
+
+    if [key(v) for v in covering] != [key(v) for v in planner_plan.vehicles]:
+        raise ValueError("the vehicle mission's covering vehicles differ from the planner's")
+    if INTRUDER_ICAO in {v.icao_address for v in planner_plan.vehicles}:
+        raise ValueError(f"ICAO 0x{INTRUDER_ICAO:X} is a vehicle of the planner's mission")
+    return plan
+
+
+def port_block(count: int) -> int:
+    """`free_udp_port_block(count)` clear of RESERVED_PORTS (a block there would be one a real
+    autopilot binds or sends its other links to, and the backend refuses it)."""
+    for _ in range(50):
+        base = free_udp_port_block(count)
+        if not any(lo <= base + count - 1 and base <= hi for lo, hi in RESERVED_PORTS):
+            return base
+    raise RuntimeError(f"no free block of {count} UDP ports outside {RESERVED_PORTS}")
 
 
 def intruder_manifest(plan: MissionPlan, *, truth_csv: Path, home_enu_m: np.ndarray, port: int) -> dict[str, Any]:
@@ -207,8 +323,18 @@ def check_clear_of_starts(plan: MissionPlan, home_enu_m: np.ndarray, *, intruder
             )
 
 
-def wait_in_truth(truth_csv: Path, home_enu_m: np.ndarray, plan: MissionPlan, *, timeout_s: float = 20.0) -> None:
-    """Wait until the ground truth shows the intruder disarmed on the ground at its home."""
+def wait_in_truth(
+    truth_csv: Path,
+    home_enu_m: np.ndarray,
+    plan: MissionPlan,
+    *,
+    intruder_id: int = INTRUDER_SYSTEM_ID,
+    height_tolerance_m: float = 0.1,
+    timeout_s: float = 20.0,
+) -> None:
+    """Wait until the ground truth shows the intruder disarmed on the ground at its home (within
+    `height_tolerance_m`: a real autopilot's physics puts a landed vehicle a few cm off its home
+    altitude)."""
     frame = plan.require_frame("read the truth")
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
@@ -216,7 +342,7 @@ def wait_in_truth(truth_csv: Path, home_enu_m: np.ndarray, plan: MissionPlan, *,
         if truth_csv.exists():
             with truth_csv.open(newline="", encoding="utf-8") as handle:
                 for row in csv.DictReader(handle):
-                    if row["system_id"] == str(INTRUDER_SYSTEM_ID):
+                    if row["system_id"] == str(intruder_id):
                         last = row
         if last is not None:
             e, n, _ = (
@@ -226,7 +352,7 @@ def wait_in_truth(truth_csv: Path, home_enu_m: np.ndarray, plan: MissionPlan, *,
                 )
             )
             at_home = math.hypot(e - home_enu_m[0], n - home_enu_m[1]) < 0.5
-            if last["armed"] == "0" and abs(float(last["down_m"])) < 0.1 and at_home:
+            if last["armed"] == "0" and abs(float(last["down_m"])) < height_tolerance_m and at_home:
                 return
         time.sleep(0.5)
     raise TimeoutError(f"the ground truth never showed the intruder disarmed on the ground at {home_enu_m.round(1)}")
@@ -302,13 +428,76 @@ def end_covering_flight(planner: subprocess.Popen[bytes], pilot: IntruderPilot, 
     return None
 
 
+class _Vehicles:
+    """The run's vehicles: the built-in simulator from a manifest, or a real backend (`Backend`)
+    from the vehicle mission. `start` returns once every vehicle is ready; `stop` ends them all."""
+
+    def __init__(self, run_dir: Path, options: Options) -> None:
+        self.run_dir = run_dir
+        self.options = options
+        self.sim: SimulatorProcess | None = None
+        self.backend: Backend | None = None
+
+    @property
+    def real(self) -> bool:
+        return self.options.autopilot != "builtin"
+
+    def prepare(
+        self, plan: MissionPlan, mission: Path, home_enu_m: np.ndarray, *, port: int, gcs_port: int, intruder_id: int
+    ) -> None:
+        """Write what the vehicles are started from (nothing runs yet)."""
+        truth_csv = self.run_dir / "truth.csv"
+        if not self.real:
+            manifest = write_manifest(
+                intruder_manifest(plan, truth_csv=truth_csv, home_enu_m=home_enu_m, port=port),
+                self.run_dir / "manifest.json",
+            )
+            self.sim = SimulatorProcess(manifest, log_path=self.run_dir / "sitl.log")
+            return
+        from bridge.apps.demo import Backend
+
+        path = write_vehicle_mission(self.run_dir, mission, port=port, system_id=intruder_id)
+        self.backend = Backend(
+            vehicle_plan(path, plan, home_enu_m),
+            self.options.autopilot,
+            self.run_dir,
+            px4_path=self.options.px4_path,
+            ardupilot_path=self.options.ardupilot_path,
+            # PX4 instances send their GCS link somewhere: a port of the run's block nobody binds.
+            gcs_port=gcs_port if self.options.autopilot == "px4" else None,
+            truth_csv=truth_csv,
+        )
+
+    def start(self) -> None:
+        if self.sim is not None:
+            with _working_directory(self.options.code_root):  # `python -m sitl` imports from the code root too
+                self.sim.start()
+        if self.backend is not None:
+            self.backend.start()  # from this (the main) thread: the instances die with it
+
+    def stop(self) -> None:
+        if self.sim is not None:
+            self.sim.stop()
+        if self.backend is not None:
+            self.backend.stop()
+
+    def truth_time_s(self, boot_s: float | None, mono_s: float | None) -> float | None:
+        """An instant the pilot recorded, on the ground truth's clock: the built-in simulator's
+        truth runs on the vehicles' boot clock, a real backend's on the monotonic clock from
+        `Backend.truth_t0_s`."""
+        if not self.real:
+            return boot_s
+        t0 = None if self.backend is None else self.backend.truth_t0_s
+        return None if mono_s is None or t0 is None else round(mono_s - t0, 3)
+
+
 def fly_run(spec: RunSpec, out: Path, options: Options = Options()) -> dict[str, Any]:
     """Fly one run in `out/run{index}` and return its runs.csv row (see the module docstring)."""
     rng = random.Random(spec.seed * 100_003 + spec.index)
     run_dir = out / f"run{spec.index:03d}"
     run_dir.mkdir(parents=True, exist_ok=True)
     started = time.monotonic()
-    base = free_udp_port_block(5)
+    base = port_block(6)  # S1's 4, the intruder's, and a GCS sink nobody binds
     mission = write_mission(run_dir, base, altitude_m=options.altitude_m)
     plan = load_and_resolve(mission)
     swarm = next(s for s in plan.swarms if s.name == COVERING_SWARM)
@@ -322,10 +511,9 @@ def fly_run(spec: RunSpec, out: Path, options: Options = Options()) -> dict[str,
         home = staging_point(area, rng.uniform(0.0, 2.0 * math.pi))
     check_clear_of_starts(plan, home, intruder_radius_m=swarm.params.radius_m)
     speed_m_s = spec.speed_fraction * swarm.params.max_speed_m_s
-    truth_csv = run_dir / "truth.csv"
-    manifest = write_manifest(
-        intruder_manifest(plan, truth_csv=truth_csv, home_enu_m=home, port=base + 4), run_dir / "manifest.json"
-    )
+    intruder_id = intruder_system_id(options.autopilot, plan)
+    vehicles = _Vehicles(run_dir, options)
+    vehicles.prepare(plan, mission, home, port=base + 4, gcs_port=base + 5, intruder_id=intruder_id)
     duration_s = planner_duration_s(
         spec.case,
         home,
@@ -335,11 +523,11 @@ def fly_run(spec: RunSpec, out: Path, options: Options = Options()) -> dict[str,
         start_delay_s=options.start_delay_s,
         calm_timeout_s=options.calm_timeout_s,
     )
-    covering = {SIM_ICAO_BASE + int(v.system_id): int(v.system_id) for v in plan.vehicles}
+    covering = {int(v.icao_address): int(v.system_id) for v in plan.vehicles}
     pilot = IntruderPilot(
         PilotConfig(
             port=base + 4,
-            system_id=INTRUDER_SYSTEM_ID,
+            system_id=intruder_id,
             home_enu_m=(float(home[0]), float(home[1])),
             altitude_m=swarm.altitude_m,
             case=spec.case,
@@ -350,21 +538,26 @@ def fly_run(spec: RunSpec, out: Path, options: Options = Options()) -> dict[str,
             calm_timeout_s=options.calm_timeout_s,
             past_aim_m=options.past_aim_m,
             transit_end_enu_m=None if transit_end is None else (float(transit_end[0]), float(transit_end[1])),
+            firmware="ardupilot" if options.autopilot == "ardupilot" else "px4",
         ),
         frame.geodetic_to_enu,
     )
-    sim = SimulatorProcess(manifest, log_path=run_dir / "sitl.log")
     planner: subprocess.Popen[bytes] | None = None
     exit_code: int | None = None
     try:
-        with _working_directory(options.code_root):  # `python -m sitl` imports from the code root too
-            sim.start()
+        vehicles.start()
         pilot.start()
-        if not pilot.on_ground.wait(20.0):
+        if not pilot.on_ground.wait(30.0 if vehicles.real else 20.0):
             raise TimeoutError(
                 f"the intruder did not report on the ground ({pilot.record.error or pilot.record.phase})"
             )
-        wait_in_truth(truth_csv, home, plan)
+        wait_in_truth(
+            run_dir / "truth.csv",
+            home,
+            plan,
+            intruder_id=intruder_id,
+            height_tolerance_m=0.5 if vehicles.real else 0.1,
+        )
         cmd = [
             sys.executable,
             "-m",
@@ -392,9 +585,17 @@ def fly_run(spec: RunSpec, out: Path, options: Options = Options()) -> dict[str,
         if planner is not None and planner.poll() is None:
             stop_child(planner, name="planner", signals=(signal.SIGINT, signal.SIGTERM, signal.SIGKILL))
         pilot.stop()
-        sim.stop()
+        vehicles.stop()
     return row_for(
-        spec, run_dir, plan, pilot, exit_code=exit_code, speed_m_s=speed_m_s, wall_s=time.monotonic() - started
+        spec,
+        run_dir,
+        plan,
+        pilot,
+        exit_code=exit_code,
+        speed_m_s=speed_m_s,
+        wall_s=time.monotonic() - started,
+        intruder_id=intruder_id,
+        vehicles=vehicles,
     )
 
 
@@ -407,6 +608,8 @@ def row_for(
     exit_code: int | None,
     speed_m_s: float,
     wall_s: float,
+    intruder_id: int = INTRUDER_SYSTEM_ID,
+    vehicles: _Vehicles | None = None,
 ) -> dict[str, Any]:
     """The run's row: the ground truth's figures, the planner's report, the intruder's record."""
     swarm = next(s for s in plan.swarms if s.name == COVERING_SWARM)
@@ -416,19 +619,26 @@ def row_for(
     if (run_dir / "report.json").exists():
         report = json.loads((run_dir / "report.json").read_text(encoding="utf-8"))
     tracks = read_truth_tracks(run_dir / "truth.csv", plan.require_frame("score").geodetic_to_enu)
+    real = vehicles is not None and vehicles.real
+    if real:
+        tracks = resample_tracks(tracks, TRUTH_RATE_HZ)
+    on_truth = vehicles.truth_time_s if vehicles is not None else (lambda boot_s, mono_s: boot_s)
+    line_start_s = on_truth(rec.line_start_boot_s, rec.line_start_mono_s)
+    line_end_s = on_truth(rec.line_end_boot_s, rec.line_end_mono_s)
     covering_ids = [int(v.system_id) for v in plan.vehicles]
     score: Score = score_run(
         tracks,
-        intruder_id=INTRUDER_SYSTEM_ID,
+        intruder_id=intruder_id,
         covering_ids=covering_ids,
         radius_sum_m=2.0 * swarm.params.radius_m,
         covering_radius_m=swarm.params.radius_m,
-        line_start_s=rec.line_start_boot_s,
+        line_start_s=line_start_s,
         target_id=None if enc is None else enc.target_system_id,
     )
     miss = score.encounter_miss_m
     return {
         "run": spec.index,
+        "autopilot": "builtin" if vehicles is None else vehicles.options.autopilot,
         "case": spec.case,
         "speed_fraction": round(spec.speed_fraction, 4),
         "speed_m_s": round(speed_m_s, 3),
@@ -447,24 +657,28 @@ def row_for(
         "target": None if enc is None else enc.target_system_id,
         "crossing_angle_deg": None if enc is None else enc.crossing_angle_deg,
         "trigger": rec.trigger,
-        "line_start_s": rec.line_start_boot_s,
-        "line_end_s": rec.line_end_boot_s,
+        # On the ground truth's clock.
+        "line_start_s": line_start_s,
+        "line_end_s": line_end_s,
         # How long after the intruder's line the swarm was calm again (its covering restored).
         "resettled_after_s": None
         if rec.resettled_boot_s is None or rec.line_end_boot_s is None
         else round(rec.resettled_boot_s - rec.line_end_boot_s, 2),
         "swarm_min_clearance_m": score.swarm_min_clearance_m,
+        "min_horizontal_clearance_m": score.min_horizontal_clearance_m,
+        "height_difference_at_closest_m": score.height_difference_at_closest_m,
         "intruder_error": rec.error,
         "wall_s": round(wall_s, 1),
         "folder": str(run_dir),
     }
 
 
-def failed_row(spec: RunSpec, exc: BaseException, out: Path) -> dict[str, Any]:
+def failed_row(spec: RunSpec, exc: BaseException, out: Path, *, autopilot: str = "builtin") -> dict[str, Any]:
     """The row of a run that did not get as far as a scored flight (the error says why)."""
     row: dict[str, Any] = {k: None for k in COLUMNS}
     row.update(
         run=spec.index,
+        autopilot=autopilot,
         case=spec.case,
         speed_fraction=round(spec.speed_fraction, 4),
         contact_samples=0,
@@ -525,6 +739,7 @@ def summarise(rows: Sequence[dict[str, Any]]) -> dict[str, Any]:
         return {
             "runs": len(sel),
             "min_clearance_m": distribution([r["min_clearance_m"] for r in sel]),
+            "min_horizontal_clearance_m": distribution([r.get("min_horizontal_clearance_m") for r in sel]),
             "runs_with_contact": sum(1 for r in sel if r["contact_samples"] > 0),
             "contact_samples": sum(r["contact_samples"] for r in sel),
             "contact_s": round(sum(r["contact_s"] for r in sel), 3),
@@ -569,6 +784,96 @@ def write_rows(path: Path, rows: Sequence[dict[str, Any]]) -> None:
             writer.writerow({k: ("" if row[k] is None else row[k]) for k in COLUMNS})
 
 
+def wait_for_cpu(below_percent: float, *, unless_absent: Path | None, poll_s: float = 3.0) -> float:
+    """Before a run (none of ours running): wait until the machine's CPU use over `poll_s` is
+    under `below_percent`, or the file `unless_absent` does not exist (another campaign's marker:
+    with it gone the machine is ours). Returns the last CPU figure (percent of all cores)."""
+    import psutil
+
+    waited_s = 0.0
+    while True:
+        if unless_absent is not None and not unless_absent.exists():
+            return float(psutil.cpu_percent(0.5))
+        cpu = float(psutil.cpu_percent(poll_s))
+        if cpu < below_percent:
+            return cpu
+        waited_s += poll_s
+        if waited_s % 60.0 < poll_s:
+            print(f"waiting for CPU under {below_percent:.0f} % (now {cpu:.0f} %)", file=sys.stderr, flush=True)
+
+
+def _parsed(row: dict[str, str]) -> dict[str, Any]:
+    """A runs.csv row with its numbers and flags as the harness wrote them (empty: None)."""
+    out: dict[str, Any] = {}
+    for key in COLUMNS:
+        text = row.get(key, "")
+        if text == "":
+            out[key] = None
+        elif text in ("True", "False"):
+            out[key] = text == "True"
+        else:
+            try:
+                out[key] = int(text)
+            except ValueError:
+                try:
+                    out[key] = float(text)
+                except ValueError:
+                    out[key] = text
+    out["contact_samples"] = out["contact_samples"] or 0
+    out["contact_s"] = out["contact_s"] or 0.0
+    return out
+
+
+def rescore(out: Path) -> list[dict[str, Any]]:
+    """Score every run of `out/runs.csv` again from its folder's truth.csv (the line's start and
+    target as the row recorded them) with this harness's scoring, and rewrite runs.csv and the
+    summary's distributions: figures added to the scoring later are computed for runs flown before."""
+    with (out / "runs.csv").open(newline="", encoding="utf-8") as handle:
+        rows = [_parsed(r) for r in csv.DictReader(handle)]
+    for row in rows:
+        folder = Path(str(row["folder"]))
+        if not (folder / "truth.csv").exists() or row["line_start_s"] is None:
+            continue
+        plan = load_and_resolve(folder / "mission.yaml")
+        swarm = next(s for s in plan.swarms if s.name == COVERING_SWARM)
+        autopilot = str(row.get("autopilot") or "builtin")
+        tracks = read_truth_tracks(folder / "truth.csv", plan.require_frame("score").geodetic_to_enu)
+        if autopilot != "builtin":
+            tracks = resample_tracks(tracks, TRUTH_RATE_HZ)
+        score = score_run(
+            tracks,
+            intruder_id=intruder_system_id(autopilot, plan),
+            covering_ids=[int(v.system_id) for v in plan.vehicles],
+            radius_sum_m=2.0 * swarm.params.radius_m,
+            covering_radius_m=swarm.params.radius_m,
+            line_start_s=float(row["line_start_s"]),
+            target_id=None if row["target"] is None else int(row["target"]),
+        )
+        miss = score.encounter_miss_m
+        row.update(
+            min_clearance_m=score.min_clearance_m,
+            closest_vehicle=score.closest_system_id,
+            contact_samples=score.contact_samples,
+            contact_s=round(score.contact_s, 3),
+            encounter_miss_m=miss,
+            real_encounter=miss is not None and miss < 2.0 * swarm.params.radius_m,
+            swarm_min_clearance_m=score.swarm_min_clearance_m,
+            min_horizontal_clearance_m=score.min_horizontal_clearance_m,
+            height_difference_at_closest_m=score.height_difference_at_closest_m,
+        )
+    write_rows(out / "runs.csv", rows)
+    path = out / "summary.json"
+    summary = json.loads(path.read_text(encoding="utf-8")) if path.exists() else {"runs": len(rows)}
+    summary.update(summarise(rows))
+    summary["rescored_by"] = code_state(ROOT)
+    path.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    return rows
+
+
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt(f"signal {signum}")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=(__doc__ or "").split("\n")[0])
     ap.add_argument("--runs", type=int, default=4)
@@ -585,7 +890,32 @@ def main(argv: list[str] | None = None) -> int:
     code = ap.add_mutually_exclusive_group()
     code.add_argument("--code-root", type=Path, default=ROOT, help="source tree the planner and simulator run from")
     code.add_argument("--code-commit", help="fly this commit (git archive of it under --out), e.g. HEAD")
+    ap.add_argument(
+        "--autopilot",
+        choices=AUTOPILOTS,
+        default="builtin",
+        help="the vehicles, intruder included: the built-in simulator, or real PX4 / ArduCopter SITL instances",
+    )
+    ap.add_argument(
+        "--px4", default=None, help="PX4 SITL build or tarball (default: the backend's, ../shared/px4-sitl)"
+    )
+    ap.add_argument(
+        "--ardupilot", default=None, help="ArduCopter SITL build or tarball (default: ../shared/ardupilot-sitl)"
+    )
+    ap.add_argument(
+        "--wait-cpu-below",
+        type=float,
+        default=None,
+        metavar="PERCENT",
+        help="before each run, wait until the machine's CPU use is under PERCENT (or --unless-absent's file is gone)",
+    )
+    ap.add_argument("--unless-absent", type=Path, default=None, help="a marker file: once it is gone, do not wait")
+    ap.add_argument("--rescore", action="store_true", help="score --out's runs again from their truth.csv, fly nothing")
     args = ap.parse_args(argv)
+    if args.rescore:
+        for row in rescore(args.out.resolve()):
+            print_row(row)
+        return 0
     cases = list(CASES) if args.case == "all" else [c.strip() for c in args.case.split(",")]
     for c in cases:
         if c not in CASES:
@@ -600,32 +930,46 @@ def main(argv: list[str] | None = None) -> int:
         calm_timeout_s=args.calm_timeout_s,
         past_aim_m=args.past_aim_m,
         code_root=(export_commit(args.code_commit, args.out) if args.code_commit else args.code_root).resolve(),
+        autopilot=args.autopilot,
+        px4_path=args.px4,
+        ardupilot_path=args.ardupilot,
     )
     rows: list[dict[str, Any]] = []
     code_at_start = code_state(options.code_root)
+    print(f"autopilot: {options.autopilot}; planner code: {code_at_start.get('commit')}", flush=True)
     print(
         "| run | case | speed x | exit | converged / settled again after (s) | min clearance (m) | contacts (samples, s) | "
         "line miss (m) | target | crossing (deg) | swarm min clearance (m) | intruder error |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     interrupted = False
+    # SIGTERM ends the campaign as Ctrl-C does: every run's `finally` stops its processes (the
+    # autopilots would die with us anyway, PR_SET_PDEATHSIG, but PX4's sockets would stay).
+    old_term = signal.signal(signal.SIGTERM, _interrupt)
     try:
         for spec in campaign_specs(args.runs, args.seed, cases, args.speed_fraction):
+            if args.wait_cpu_below is not None:
+                cpu = wait_for_cpu(args.wait_cpu_below, unless_absent=args.unless_absent)
+                print(f"run {spec.index}: CPU {cpu:.0f} % before it", file=sys.stderr, flush=True)
             try:
                 rows.append(fly_run(spec, args.out, options))
-            except (OSError, TimeoutError, ValueError, RuntimeError) as exc:  # a run that never flew
-                rows.append(failed_row(spec, exc, args.out))
+            except (OSError, TimeoutError, ValueError, RuntimeError, SwarmcoverError) as exc:  # a run that never flew
+                rows.append(failed_row(spec, exc, args.out, autopilot=options.autopilot))
             print_row(rows[-1])
             write_rows(args.out / "runs.csv", rows)
     except KeyboardInterrupt:
         interrupted = True
         print("interrupted: writing the runs flown so far", file=sys.stderr)
+    finally:
+        signal.signal(signal.SIGTERM, old_term)
     summary = {
         "runs": len(rows),
         "seed": args.seed,
         "options": {k: str(v) if isinstance(v, Path) else v for k, v in asdict(options).items()},
         "code_at_start": code_at_start,
         "code_at_end": code_state(options.code_root),
+        # The vehicles' backend (and this harness) ran from this tree, whatever the planner ran from.
+        "harness_code": code_state(ROOT),
         "interrupted": interrupted,
         **summarise(rows),
     }

@@ -305,6 +305,29 @@ def read_truth_tracks(path: Path, geodetic_to_enu: Any) -> TruthTracks:
     return TruthTracks(np.array([float(t) for t in times]), pos, height, armed)
 
 
+def resample_tracks(tracks: TruthTracks, rate_hz: float) -> TruthTracks:
+    """`tracks` linearly interpolated onto a uniform `rate_hz` grid over their span.
+
+    A real autopilot's ground truth comes at 10 Hz (ArduPilot's SIM_STATE as the backend asks for
+    it; the backends' CSV rate): at 6 m/s of closing speed its samples are 0.6 m apart, and the
+    least clearance between two samples would be missed. Between samples a multirotor's path is
+    a straight line to within a few millimetres (0.5 * 3 m/s^2 * (0.05 s)^2), so interpolating
+    scores the truth at the built-in simulator's rate. `armed` is taken from the sample before.
+    """
+    t = tracks.time_s
+    if t.size < 2:
+        return tracks
+    grid = np.arange(float(t[0]), float(t[-1]) + 1e-9, 1.0 / rate_hz)
+    before = np.clip(np.searchsorted(t, grid, side="right") - 1, 0, t.size - 1)
+    pos = {
+        sid: np.stack([np.interp(grid, t, p[:, k]) for k in range(p.shape[1])], axis=1)
+        for sid, p in tracks.pos_enu_m.items()
+    }
+    height = {sid: np.interp(grid, t, h) for sid, h in tracks.height_m.items()}
+    armed = {sid: a[before] for sid, a in tracks.armed.items()}
+    return TruthTracks(grid, pos, height, armed)
+
+
 def pair_clearance(
     a_enu_m: np.ndarray, b_enu_m: np.ndarray, a_height_m: np.ndarray, b_height_m: np.ndarray, *, radii_m: float
 ) -> np.ndarray:
@@ -338,6 +361,13 @@ class Score:
     the discs would have met had the covering vehicle not moved away."""
     swarm_min_clearance_m: float | None
     """Least clearance between covering vehicles themselves (the same counting rules)."""
+    min_horizontal_clearance_m: float | None = None
+    """Least intruder-to-covering disc clearance while both are airborne, at any height difference:
+    on a real autopilot each vehicle holds its altitude on its own estimate (PX4's EKF was seen
+    4-5 m off the truth), so the level-pair rule may leave an encounter uncounted; this says how
+    close the discs came seen from above."""
+    height_difference_at_closest_m: float | None = None
+    """The true height difference at that horizontal closest approach (m)."""
 
 
 def score_run(
@@ -380,6 +410,7 @@ def score_run(
         for b in covering_ids[i + 1 :]
     ]
     swarm_least = min(swarm_gaps, default=math.inf)
+    flat_least, flat_dz = _horizontal_closest(tracks, intruder_id, covering_ids, radius_sum_m=radius_sum_m)
     return Score(
         min_clearance_m=least if np.isfinite(least) else None,
         closest_system_id=closest,
@@ -387,7 +418,25 @@ def score_run(
         contact_s=float(np.count_nonzero(touching.any(axis=0)) * dt_s),
         encounter_miss_m=miss,
         swarm_min_clearance_m=swarm_least if math.isfinite(swarm_least) else None,
+        min_horizontal_clearance_m=flat_least,
+        height_difference_at_closest_m=flat_dz,
     )
+
+
+def _horizontal_closest(
+    tracks: TruthTracks, intruder_id: int, covering_ids: Sequence[int], *, radius_sum_m: float
+) -> tuple[float | None, float | None]:
+    """(least disc clearance seen from above while both airborne, true height difference then)."""
+    ipos, ih = tracks.pos_enu_m[intruder_id], tracks.height_m[intruder_id]
+    best: tuple[float, float] | None = None
+    for c in covering_ids:
+        cpos, ch = tracks.pos_enu_m[c], tracks.height_m[c]
+        gap = np.linalg.norm(ipos[:, :2] - cpos[:, :2], axis=1) - radius_sum_m
+        gap = np.where((ih > AIRBORNE_HEIGHT_M) & (ch > AIRBORNE_HEIGHT_M), gap, np.inf)
+        k = int(np.argmin(gap))
+        if np.isfinite(gap[k]) and (best is None or gap[k] < best[0]):
+            best = (float(gap[k]), float(abs(ipos[k, 2] - cpos[k, 2])))
+    return (None, None) if best is None else best
 
 
 def distribution(values: Sequence[float | None]) -> dict[str, float | int | None]:

@@ -1,7 +1,10 @@
-"""The intruder: one simulated PX4 vehicle flown by a plain pymavlink script that reacts to nobody.
+"""The intruder: one vehicle (the built-in simulator's, real PX4 or real ArduCopter) flown by a
+plain pymavlink script that reacts to nobody.
 
-It does what a hobbyist's script would: PX4's arming sequence (velocity setpoints streamed first,
-OFFBOARD, arm), a climb to the covering swarm's altitude where it waits, and, once the swarm is
+It does what a hobbyist's script would: the firmware's own arming sequence (PX4 and the built-in
+simulator: velocity setpoints streamed first, OFFBOARD, arm, then a climb on velocity setpoints;
+ArduCopter: GUIDED, arm, MAV_CMD_NAV_TAKEOFF, since a velocity setpoint cancels ArduCopter's
+takeoff), a climb to the covering swarm's altitude where it waits, and, once the swarm is
 covering, the legs `intruder_geometry.decide_encounter` chose: straight lines at a fixed velocity,
 SET_POSITION_TARGET_LOCAL_NED velocity setpoints at 10 Hz, altitude held by a vertical-velocity
 correction. It hears the covering vehicles only through its own ADS-B receiver (ADSB_VEHICLE on its
@@ -10,8 +13,9 @@ never again: no avoidance of any kind.
 
 One thread does everything (receive, decide, send) on one pymavlink connection, a small state
 machine stepped every 0.1 s, so no two threads share the connection. Times it records are on the
-vehicle's own clock (`time_boot_ms` of its LOCAL_POSITION_NED: the simulator's clock, the one the
-ground-truth CSV is written on), so the run is scored against the truth without a clock mapping.
+vehicle's own clock (`time_boot_ms` of its LOCAL_POSITION_NED: the built-in simulator's clock, the
+one its ground-truth CSV is written on) and on this machine's monotonic clock (`*_mono_s`: the one
+a real autopilot backend's ground truth counts from, `Backend.truth_t0_s`).
 """
 
 from __future__ import annotations
@@ -46,6 +50,21 @@ VELOCITY_ONLY = (
     | ML.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
 )
 PX4_OFFBOARD_MAIN = 6
+#: ArduCopter's GUIDED custom mode (`mode.h`), where it obeys velocity setpoints.
+COPTER_GUIDED = 4
+#: The firmwares the pilot knows: PX4's sequence ("px4"; the built-in simulator follows PX4's
+#: rules, so it is flown as "px4" too) and ArduCopter's ("ardupilot").
+FIRMWARES = ("px4", "ardupilot")
+#: ArduCopter sends little on a link nobody asked anything of: the messages the pilot needs, at
+#: these intervals (us), asked for with MAV_CMD_SET_MESSAGE_INTERVAL until they arrive.
+ARDUPILOT_STREAMS_US = {
+    ML.MAVLINK_MSG_ID_LOCAL_POSITION_NED: 100_000,
+    ML.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 500_000,
+}
+STREAM_REQUEST_S = 2.0
+#: Height (m) below the covering altitude at which ArduCopter's takeoff counts as done and the
+#: pilot's own velocity setpoints take over.
+TAKEOFF_DONE_M = 0.5
 SETPOINT_PERIOD_S = 0.1
 #: Setpoints streamed before OFFBOARD is asked for (PX4 wants a recent one; a second of them is
 #: what the documented sequence does).
@@ -96,6 +115,8 @@ class PilotConfig:
     """End head_on and crossing lines this far past the aim point (None: out of the area)."""
     trigger_timeout_s: float = 180.0
     """Give up (and hold) if the swarm is not up by then, counted from arming."""
+    firmware: str = "px4"
+    """Whose arming and takeoff sequence to fly (`FIRMWARES`)."""
 
 
 @dataclass
@@ -111,6 +132,9 @@ class PilotRecord:
     """What started the line: "calm" (the swarm settled) or "calm timeout"."""
     line_start_boot_s: float | None = None
     line_end_boot_s: float | None = None
+    line_start_mono_s: float | None = None
+    """The line's start on this machine's monotonic clock (a real backend's truth clock)."""
+    line_end_mono_s: float | None = None
     resettled_boot_s: float | None = None
     """When the swarm was calm again after the line (its ADS-B; None: not before the flight ended)."""
     encounter: Encounter | None = None
@@ -148,6 +172,10 @@ class IntruderPilot:
         self._traffic: dict[int, tuple[float, Traffic]] = {}
         self._first_heard: dict[int, tuple[float, float]] = {}
         self._pending: tuple[str, int, tuple[float, ...], int, float] | None = None
+        self._streams_asked_s = -math.inf
+        self._heartbeat_sent_s = -math.inf
+        if config.firmware not in FIRMWARES:
+            raise ValueError(f"firmware {config.firmware!r} is not one of {FIRMWARES}")
 
     # --- the thread -----------------------------------------------------------------------
     def start(self) -> IntruderPilot:
@@ -185,14 +213,17 @@ class IntruderPilot:
             if msg is None:
                 return
             kind = msg.get_type()
-            if kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+            # Only its own autopilot's heartbeat and position: a real autopilot also forwards what
+            # other systems on its other links say (the ground-truth monitor, the receivers).
+            own = msg.get_srcSystem() == self.config.system_id
+            if kind == "HEARTBEAT" and msg.get_srcComponent() == 1 and own:
                 self._armed = bool(msg.base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED)
                 self._conn.target_system = msg.get_srcSystem()
                 self._conn.target_component = 1
-            elif kind == "LOCAL_POSITION_NED":
+            elif kind == "LOCAL_POSITION_NED" and own:
                 self._boot_s = msg.time_boot_ms / 1000.0
                 self._pos_ned_m = (msg.x, msg.y, msg.z)
-            elif kind == "EXTENDED_SYS_STATE":
+            elif kind == "EXTENDED_SYS_STATE" and own:
                 self._landed_state = int(msg.landed_state)
             elif kind == "ADSB_VEHICLE":
                 self._on_adsb(msg)
@@ -289,7 +320,74 @@ class IntruderPilot:
         if self._stop.is_set():
             raise _Stopped
         self._drain()
+        if self.config.firmware == "ardupilot":
+            self._ardupilot_link()
         self._pump_command()
+
+    def _ardupilot_link(self) -> None:
+        """What a script talking to ArduCopter does besides flying: a 1 Hz GCS heartbeat, and the
+        streams it needs asked for until they come (STREAM_REQUEST_S apart)."""
+        now = time.monotonic()
+        if now - self._heartbeat_sent_s >= 1.0:
+            self._conn.mav.heartbeat_send(ML.MAV_TYPE_GCS, ML.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self._heartbeat_sent_s = now
+        missing = self._pos_ned_m is None or self._landed_state is None
+        if missing and self._conn.target_system and now - self._streams_asked_s >= STREAM_REQUEST_S:
+            for msg_id, interval_us in ARDUPILOT_STREAMS_US.items():
+                self._conn.mav.command_long_send(
+                    self._conn.target_system,
+                    self._conn.target_component,
+                    ML.MAV_CMD_SET_MESSAGE_INTERVAL,
+                    0,
+                    float(msg_id),
+                    float(interval_us),
+                    0,
+                    0,
+                    0,
+                    0,
+                    0,
+                )
+            self._streams_asked_s = now
+
+    def _arm_and_climb_px4(self, home: np.ndarray) -> None:
+        """PX4's sequence: setpoints first, then OFFBOARD, then arm; the climb on setpoints."""
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < PRE_STREAM_S:
+            self._velocity(0.0, 0.0, alt_target_m=0.0)
+            self._tick()
+        for name, params in (
+            ("offboard", (float(ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PX4_OFFBOARD_MAIN))),
+            ("arm", (1.0,)),
+        ):
+            command = ML.MAV_CMD_DO_SET_MODE if name == "offboard" else ML.MAV_CMD_COMPONENT_ARM_DISARM
+            self._command(name, command, *params)
+            while self._pending is not None:
+                self._velocity(0.0, 0.0, alt_target_m=0.0)
+                self._tick()
+        self.record.armed_boot_s = self._boot_s
+        self.record.phase = "climbing"
+        assert self._pos_ned_m is not None
+        while -self._pos_ned_m[2] < self.config.altitude_m - 0.3:
+            self._hold(home, speed_cap_m_s=1.0)
+            self._tick()
+
+    def _arm_and_climb_ardupilot(self) -> None:
+        """ArduCopter's sequence: GUIDED, arm, MAV_CMD_NAV_TAKEOFF (param7: metres above home),
+        nothing streamed until it is up (a setpoint would cancel the takeoff)."""
+        for name, command, params in (
+            ("guided", ML.MAV_CMD_DO_SET_MODE, (float(ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(COPTER_GUIDED))),
+            ("arm", ML.MAV_CMD_COMPONENT_ARM_DISARM, (1.0,)),
+            ("takeoff", ML.MAV_CMD_NAV_TAKEOFF, (0.0, 0.0, 0.0, math.nan, math.nan, math.nan, self.config.altitude_m)),
+        ):
+            self._command(name, command, *params)
+            while self._pending is not None:
+                self._tick()
+            if name == "arm":
+                self.record.armed_boot_s = self._boot_s
+        self.record.phase = "climbing"
+        assert self._pos_ned_m is not None
+        while -self._pos_ned_m[2] < self.config.altitude_m - TAKEOFF_DONE_M:
+            self._tick()
 
     def _fly(self) -> None:
         cfg = self.config
@@ -304,29 +402,15 @@ class IntruderPilot:
             self.on_ground.set()
             while not self._takeoff.is_set():
                 self._tick()
-            # 2. PX4's sequence: setpoints first, then OFFBOARD, then arm.
+            # 2. The firmware's sequence, and the climb over home (outside the area).
             home = np.array(cfg.home_enu_m)
             rec.phase = "arming"
-            t0 = time.monotonic()
-            while time.monotonic() - t0 < PRE_STREAM_S:
-                self._velocity(0.0, 0.0, alt_target_m=0.0)
-                self._tick()
-            for name, params in (
-                ("offboard", (float(ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED), float(PX4_OFFBOARD_MAIN))),
-                ("arm", (1.0,)),
-            ):
-                command = ML.MAV_CMD_DO_SET_MODE if name == "offboard" else ML.MAV_CMD_COMPONENT_ARM_DISARM
-                self._command(name, command, *params)
-                while self._pending is not None:
-                    self._velocity(0.0, 0.0, alt_target_m=0.0)
-                    self._tick()
-            rec.armed_boot_s = self._boot_s
             armed_at = time.monotonic()
-            # 3. Climb over home and wait there, outside the area, until the swarm is covering.
-            rec.phase = "climbing"
-            while -self._pos_ned_m[2] < cfg.altitude_m - 0.3:
-                self._hold(home, speed_cap_m_s=1.0)
-                self._tick()
+            if cfg.firmware == "ardupilot":
+                self._arm_and_climb_ardupilot()
+            else:
+                self._arm_and_climb_px4(home)
+            # 3. Wait there until the swarm is covering.
             rec.up_boot_s = self._boot_s
             rec.phase = "waiting for the swarm"
             while not self._swarm_up():
@@ -367,10 +451,12 @@ class IntruderPilot:
                 transit_end_enu_m=end,
             )
             rec.line_start_boot_s = self._boot_s
+            rec.line_start_mono_s = time.monotonic()
             rec.phase = "flying its line"
             for leg in rec.encounter.legs:
                 self._fly_leg(leg)
             rec.line_end_boot_s = self._boot_s
+            rec.line_end_mono_s = time.monotonic()
             rec.phase = "holding after its line"
             self.done.set()
             # Watch the swarm settle again (the harness ends the flight then): the covering the

@@ -15,7 +15,9 @@ import importlib.util
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+from shapely.geometry import Point
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -47,3 +49,42 @@ def test_head_on_intruder_at_full_speed_is_met_and_kept_clear(tmp_path: Path) ->
     assert row["min_clearance_m"] is not None, row  # both airborne and level together at some point
     assert row["min_clearance_m"] >= 0.0, row
     assert row["contact_samples"] == 0, row
+
+
+@pytest.mark.parametrize("autopilot, intruder_id", [("px4", 5), ("ardupilot", 42)])
+def test_real_autopilot_vehicle_mission_adds_an_intruder_the_planner_does_not_know(
+    tmp_path: Path, autopilot: str, intruder_id: int
+) -> None:
+    # What `--autopilot px4|ardupilot` starts its backend from, built without starting anything.
+    base = campaign.port_block(6)
+    mission = campaign.write_mission(tmp_path, base, altitude_m=None)
+    plan = campaign.load_and_resolve(mission)
+    area = campaign.area_polygon(np.asarray(plan.area.vertices_enu_m, dtype=float))
+    home = campaign.staging_point(area, 1.0)
+    assert campaign.intruder_system_id(autopilot, plan) == intruder_id
+    path = campaign.write_vehicle_mission(tmp_path, mission, port=base + 4, system_id=intruder_id)
+    vehicles = campaign.vehicle_plan(path, plan, home)
+    *covering, intruder = vehicles.vehicles
+    assert [(v.system_id, v.port, v.icao_address) for v in covering] == [
+        (v.system_id, v.port, v.icao_address) for v in plan.vehicles
+    ]
+    assert (intruder.system_id, intruder.port, intruder.icao_address) == (intruder_id, base + 4, campaign.INTRUDER_ICAO)
+    assert campaign.INTRUDER_ICAO not in {v.icao_address for v in plan.vehicles}
+    assert intruder.start_enu_m.tolist() == home.tolist()
+    assert not area.contains(Point(*home))  # it waits outside the area
+    # PX4 SITL's rule (instance i has system id i+1) holds for every vehicle of the PX4 mission.
+    if autopilot == "px4":
+        assert all(v.system_id == v.global_index + 1 for v in vehicles.vehicles)
+
+
+def test_resampled_truth_keeps_the_samples_and_interpolates_between_them() -> None:
+    import intruder_geometry as geometry  # benchmarks/ is on the path once the campaign is loaded
+
+    t = np.array([0.0, 0.1, 0.2])
+    pos = np.array([[0.0, 0.0, 20.0], [0.3, 0.0, 20.0], [0.6, 0.3, 20.0]])
+    tracks = geometry.TruthTracks(t, {1: pos}, {1: pos[:, 2]}, {1: np.array([False, True, True])})
+    fine = geometry.resample_tracks(tracks, 50.0)
+    assert fine.time_s.size == 11
+    assert np.allclose(fine.pos_enu_m[1][::5], pos)
+    assert np.allclose(fine.pos_enu_m[1][1], [0.06, 0.0, 20.0])
+    assert fine.armed[1].tolist() == [False] * 5 + [True] * 6
