@@ -432,10 +432,11 @@ def test_a_flood_of_spoofed_addresses_during_a_flight_keeps_the_control_period(
 
 @pytest.mark.long
 @pytest.mark.xfail(
-    reason="the built-in simulator cannot relay it: 4 x 5,000 reports/s into its vehicles starve its "
-    "event loop (both swarms' telemetry stale within 3 s on a loaded machine, both planners stop, as they "
-    "should); before the links shed reports before decoding, the swarm process itself also missed its "
-    "period (plan step p99 101-120 ms, whole step p99 135-155 ms, 12-26 setpoints expired)",
+    reason="on a loaded machine the built-in simulator cannot relay it: 4 x 5,000 reports/s into its vehicles "
+    "starve its event loop (both swarms' telemetry stale within 3 s, both planners stop, as they should). "
+    "With the links shedding before decoding it passed beside the CI long tests (476,242 of 506,663 shed, "
+    "plan step p99 63 ms, whole step p99 80 ms, 0 expired); before that the swarm process itself missed "
+    "its period (whole step p99 135-155 ms, 12-26 setpoints expired)",
     strict=False,
 )
 def test_a_flood_heard_by_every_receiver_of_a_swarm_keeps_the_control_period(
