@@ -142,8 +142,12 @@ def test_stream_delivers_each_update_to_five_browsers(served) -> None:
     assert elapsed_s < 3.0  # 4 events at 4 Hz each
 
 
-def test_a_browser_that_stops_reading_is_dropped_and_holds_up_nobody(served) -> None:
-    board, server = served
+def test_a_browser_that_stops_reading_is_dropped_and_holds_up_nobody() -> None:
+    # A send timeout well above what a loaded machine can stall a thread for (one update of the
+    # full suite's run once took 0.51 s beside a 0.5 s timeout): waiting for the stuck browser
+    # would show as an update of the whole timeout, and nothing else can take that long.
+    board = StateBoard(scene())
+    server = WebServer(board, WebAddress("127.0.0.1", 0), send_timeout_s=2.5).start()
     stuck = socket.create_connection(("127.0.0.1", server.port))
     stuck.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     stuck.sendall(b"GET /api/stream HTTP/1.1\r\nHost: 127.0.0.1:%d\r\n\r\n" % server.port)  # never reads
@@ -158,13 +162,14 @@ def test_a_browser_that_stops_reading_is_dropped_and_holds_up_nobody(served) -> 
             update_s.append(time.perf_counter() - t0)
             time.sleep(0.02)
         assert server.dropped_streams >= 1, "the stuck browser was never dropped"
-        # The board never waited for it: waiting would take the send timeout (0.5 s) or forever;
+        # The board never waited for it: waiting would take the send timeout (2.5 s) or forever;
         # what is left is encoding ~100 kB of JSON on a machine maybe busy with other work.
         assert float(np.median(update_s)) < 0.05 and max(update_s) < 0.8 * server.send_timeout_s, update_s
         fresh = sse_events(server.url + "api/stream", 1)
         assert fresh[0]["seq"] == board.snapshot().seq
     finally:
         stuck.close()
+        server.stop()
 
 
 def test_an_address_in_use_is_a_config_error_naming_web() -> None:
