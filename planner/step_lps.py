@@ -244,21 +244,19 @@ def _fast_lps(
         d = scene.pos_all[:, None, :] - nc_pos[None, :, :]
         near = np.any(d[..., 0] ** 2 + d[..., 1] ** 2 < reach_m**2, axis=1) & targets
         if near.any():
-            lp_v, infeasible, violation = lp_v.copy(), infeasible.copy(), violation.copy()
-            for k in np.flatnonzero(near).tolist():
-                one = _vehicle_lp(
-                    k,
-                    scene=scene,
-                    vel_ref_all=vel_ref_all,
-                    pref_k=pref_all[k],
-                    radius_of=radius_of,
-                    swarms=swarms,
-                    area=area,
-                    params=params,
-                )
-                lp_v[k] = one.velocity_enu_m_s
-                infeasible[k] = not one.feasible
-                violation[k] = one.max_violation_m_s
+            ref_v, ref_infeasible, ref_violation = _reference_lps(
+                scene=scene,
+                targets=near,
+                vel_ref_all=vel_ref_all,
+                pref_all=pref_all,
+                radius_of=radius_of,
+                swarms=swarms,
+                area=area,
+                params=params,
+            )
+            lp_v = np.where(near[:, None], ref_v, lp_v)
+            infeasible = np.where(near, ref_infeasible, infeasible)
+            violation = np.where(near, ref_violation, violation)
     return lp_v, infeasible, violation
 
 
