@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from bridge.mavlink.stats import TokenBucket
+
 #: The fastest traffic report believed, m/s: above any small multirotor or fixed-wing UAV that
 #: shares low airspace with a swarm (racing quadcopters reach ~40 m/s). A faster report is
 #: refused ("speed"); a real aircraft that fast is beyond what a 2-D swarm planner can avoid.
@@ -80,8 +82,7 @@ class TrafficGate:
     """The mission frame's origin, for the cheap range check before any transform."""
     rejected: Counter[str] = field(default_factory=Counter)
     """Reports refused, by reason."""
-    _tokens: float = NEW_TRACK_BURST
-    _tokens_s: float | None = None
+    _new_tracks: TokenBucket = field(default_factory=lambda: TokenBucket(NEW_TRACKS_PER_S, NEW_TRACK_BURST))
 
     def check_claim(self, *, lat_deg: float, lon_deg: float, alt_m: float, speed_m_s: float) -> str | None:
         """The reason to refuse a report from its raw fields (None: go on). Cheap (no
@@ -104,16 +105,10 @@ class TrafficGate:
 
     def admit_new_track(self, now_s: float) -> bool:
         """Whether a new address may take a track now (the NEW_TRACKS_PER_S bucket)."""
-        if self._tokens_s is not None:
-            self._tokens = min(
-                float(NEW_TRACK_BURST), self._tokens + NEW_TRACKS_PER_S * max(0.0, now_s - self._tokens_s)
-            )
-        self._tokens_s = now_s
-        if self._tokens < 1.0:
-            self._refuse("new_track_rate")
-            return False
-        self._tokens -= 1.0
-        return True
+        if self._new_tracks.take(now_s):
+            return True
+        self._refuse("new_track_rate")
+        return False
 
     def check_position(self, pos_enu_m: tuple[float, float, float]) -> str | None:
         """The reason to ignore a report at `pos_enu_m` (None: go on)."""

@@ -47,7 +47,7 @@ from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.mavlink.stats import LinkStats as LinkStats
 from bridge.mavlink.stats import Stamped as Stamped
-from bridge.mavlink.stats import WarningBudget
+from bridge.mavlink.stats import TokenBucket, WarningBudget
 from bridge.mavlink.streamer import SetpointLatency, StreamSlot
 from bridge.mavlink.timesync import LATENCY_WINDOW_S, RoundTrips
 from bridge.mavlink.udp import check_udp_port_free
@@ -148,8 +148,7 @@ class VehicleLink:
         self._round_trips = RoundTrips()
         self._verifier: mav_signing.SignatureVerifier | None = None
         self._traffic_known: frozenset[int] = frozenset()
-        self._traffic_tokens = TRAFFIC_BURST
-        self._traffic_tokens_s: float | None = None
+        self._traffic_budget = TokenBucket(TRAFFIC_REPORTS_PER_S, TRAFFIC_BURST)
         self._failure_budget = WarningBudget(FAILURE_LOG_INTERVAL_S)
         self._dispatch: dict[str, Callable[[Any, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
@@ -249,11 +248,6 @@ class VehicleLink:
         if len(datagram) < 12 or datagram[0] != 0xFD:
             return [datagram]
         now_s = self.clock()
-        if self._traffic_tokens_s is not None:
-            self._traffic_tokens = min(
-                TRAFFIC_BURST, self._traffic_tokens + TRAFFIC_REPORTS_PER_S * max(0.0, now_s - self._traffic_tokens_s)
-            )
-        self._traffic_tokens_s = now_s
         out: list[bytes | tuple[int, int, int]] = []
         run_from = 0
         at = 0
@@ -268,14 +262,11 @@ class VehicleLink:
             msg_id = datagram[at + 7] | datagram[at + 8] << 8 | datagram[at + 9] << 16
             if msg_id == ADSB_VEHICLE_MSG_ID:
                 icao = int.from_bytes((datagram[at + 10 : at + 10 + min(4, length)] + b"\0\0\0\0")[:4], "little")
-                if icao not in self._traffic_known:
-                    if self._traffic_tokens >= 1.0:
-                        self._traffic_tokens -= 1.0
-                    else:
-                        if at > run_from:
-                            out.append(datagram[run_from:at])
-                        out.append((datagram[at + 5], datagram[at + 6], datagram[at + 4]))
-                        run_from = end
+                if icao not in self._traffic_known and not self._traffic_budget.take(now_s):
+                    if at > run_from:
+                        out.append(datagram[run_from:at])
+                    out.append((datagram[at + 5], datagram[at + 6], datagram[at + 4]))
+                    run_from = end
             at = end
         if run_from == 0:
             return [datagram]

@@ -82,6 +82,30 @@ class LinkStats:
 
 
 @dataclass
+class TokenBucket:
+    """At most `rate_per_s` events a second on average, `burst` at once (pure; the caller's
+    clock): the budget a link keeps for unknown aircraft's traffic reports and a flight for new
+    track addresses."""
+
+    rate_per_s: float
+    burst: float
+    _tokens: float | None = None
+    _last_s: float | None = None
+
+    def take(self, now_s: float) -> bool:
+        """One event at `now_s`: True if the budget has room for it (and spends it)."""
+        tokens = self.burst if self._tokens is None else self._tokens
+        if self._last_s is not None:
+            tokens = min(self.burst, tokens + self.rate_per_s * max(0.0, now_s - self._last_s))
+        self._last_s = now_s
+        if tokens < 1.0:
+            self._tokens = tokens
+            return False
+        self._tokens = tokens - 1.0
+        return True
+
+
+@dataclass
 class WarningBudget:
     """When a repeated failure earns another log line: the first of each kind at once, then at
     most one per `interval_s`, which says how many were not logged since the previous one.
