@@ -292,15 +292,21 @@ def ground_rules_takeoff_steps_loss(client: Client, truth: TruthFn) -> dict:
         prev = (0.0, 0.0, 0.0)
         # The step figures come from the velocity the autopilot reports (LOCAL_POSITION_NED), the
         # one its loop tracks; PX4's estimate wanders from the truth by up to 0.5 m/s (below).
-        est = [(r.t_s, r.msg.vx, r.msg.vy) for r in client.messages("LOCAL_POSITION_NED", since_s=starts[0][1])]
+        # They are timed on the autopilot's own clock (time_boot_ms; each step's start mapped onto
+        # it by `autopilot_clock_s`), not on when the client happened to read them: on a loaded
+        # machine it reads in bursts (a CI run read a 1.33 s rise of `sitl/`, 0.6-0.7 s otherwise).
+        lpn = client.messages("LOCAL_POSITION_NED", since_s=starts[0][1])
+        est = [(r.t_s, r.msg.time_boot_ms / 1000.0, r.msg.vx, r.msg.vy) for r in lpn]
         est_t = np.array([e[0] for e in est])
-        est_v = np.array([[e[1], e[2], 0.0] for e in est]).reshape(-1, 3)
+        est_ap_t = np.array([e[1] for e in est])
+        est_v = np.array([[e[2], e[3], 0.0] for e in est]).reshape(-1, 3)
         for name, t0, t1, vel in starts:
             if not name.startswith("zero"):
                 axis = 1 if vel[1] != 0.0 else 0
                 sel = (est_t >= t0) & (est_t <= t1)
-                tt, vv = est_t[sel], est_v[sel]
-                if tt.size > 10:
+                ap_t0 = autopilot_clock_s(client, t0)
+                tt, vv = est_ap_t[sel] - (t0 if ap_t0 is None else ap_t0) + t0, est_v[sel]
+                if ap_t0 is not None and tt.size > 10:
                     m = step_metrics(tt, vv[:, axis], t0_s=t0, v_from=prev[axis], v_to=vel[axis])
                     for k, v in m.items():
                         out[f"step_{name}_{k}"] = v

@@ -75,12 +75,14 @@ def test_offboard_accepted_after_one_setpoint_and_arming_refused_without_one(con
 
 # --- takeoff ----------------------------------------------------------------------------------
 #: (key, tolerance): delay before the climb (s), climb rate 25-75 % (m/s), final height (m),
-#: time until Hold (s). PX4's spread over four runs: 4.8-5.4 s, 0.50-0.74 m/s, 2.25-2.45 m, 6.7-8.0 s;
-#: since then PX4 has held its takeoff at 2.72 m once (a CI run), hence 0.45 m on the height.
+#: time until Hold (s). PX4's spread over four idle runs: 4.8-5.4 s, 0.50-0.74 m/s, 2.25-2.45 m,
+#: 6.7-8.0 s. Its height spreads further when its SIH shares the machine with the suite: 2.72 m and
+#: 2.78 m in two CI runs, so the height's tolerance covers 2.25-2.78 m around `sitl/`'s 2.32 m
+#: with 0.09 m to spare.
 TAKEOFF_TOLERANCES = (
     ("takeoff_delay_s", 0.8),
     ("takeoff_climb_rate_m_s", 0.3),
-    ("takeoff_final_height_m", 0.45),
+    ("takeoff_final_height_m", 0.55),
     ("takeoff_duration_s", 2.5),
 )
 
