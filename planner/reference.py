@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from planner.algorithm import _obstacles_of, lloyd_velocity, path_clearance_m
+from planner.algorithm import _noncooperative_of, _obstacles_of, lloyd_velocity, path_clearance_m
 from planner.area import ConvexArea
 from planner.deadlock import blocked_vehicles, holding_vehicles, sidestep_objectives
 from planner.density import Density
@@ -38,6 +38,7 @@ from planner.orca import (
 from planner.params import (
     OWN_SWARM_RESPONSIBILITY,
     AvoidanceParams,
+    NonCooperative,
     StepResult,
     SwarmParams,
     _contact_radii,
@@ -186,6 +187,7 @@ def plan_step_reference(
     params: AvoidanceParams,
     plan_for: Sequence[int | str] | None = None,
     free_space: FreeSpace | None = None,
+    noncooperative: NonCooperative | None = None,
 ) -> StepResult:
     """Algorithm 1 written line by line for each vehicle, tessellations recomputed in the loop.
 
@@ -196,8 +198,27 @@ def plan_step_reference(
     mode a planner swarm also runs the loop for the other swarms' vehicles, with its own view of
     the gains, exactly as `plan_step` documents. `free_space` as in `plan_step`: lines 3-5 and
     8-10 take the free cells and the free path's next point, the hard lines are the obstacles'.
+    `noncooperative` as in `plan_step` (`planner.params.NonCooperative`), read vehicle by
+    vehicle: such a vehicle runs no loop of its own, flies its given velocity, and the loop of
+    every other vehicle takes the whole of the avoidance toward it, over its horizon, around its
+    disc grown by its margin; the safety pass leaves it unscaled (`uncontrolled`).
     """
     scene = _scene(positions_enu_m, velocities_enu_m_s, swarms)
+    # The same input errors as plan_step (counts; no non-cooperative vehicle in a planned
+    # swarm); below, each vehicle's flag and margin are read from `noncooperative` itself.
+    planners = _plan_indices(plan_for, swarms)
+    _noncooperative_of(noncooperative, scene, planners, swarms)
+
+    def is_noncooperative(i: int, j: int) -> bool:
+        """Vehicle i of swarm j is taken to fly its given velocity and react to nobody."""
+        return noncooperative is not None and bool(noncooperative.flags[j][i])
+
+    def extra_radius_m(i: int, j: int) -> float:
+        """Vehicle (i, j)'s non-cooperative margin, m (0 for a cooperating vehicle)."""
+        return float(noncooperative.margin_m[j][i]) if noncooperative is not None and is_noncooperative(i, j) else 0.0
+
+    # ORCA's horizon toward a non-cooperative vehicle (never shorter than the reciprocal one).
+    tau_noncoop_s = params.tau_s if noncooperative is None else max(params.tau_s, noncooperative.horizon_s)
     obstacles = None if free_space is None else _obstacles_of(free_space)
     path_radius = _orca_radii(swarms, params) if params.enabled else _contact_radii(swarms)
 
@@ -213,7 +234,6 @@ def plan_step_reference(
         goals = free_waypoints(x_swarm, free_tess, roadmap(free_space, path_clearance_m(path_radius[s])))[1]
         return free_tess, np.asarray(free_tess.centroids_enu_m)[i], goals[i]
 
-    planners = _plan_indices(plan_for, swarms)
     n_swarms = len(swarms)
     X = scene.positions  # line 1: X <- update(X), as given
     orca_radius = _orca_radii(swarms, params)
@@ -267,10 +287,17 @@ def plan_step_reference(
             for k in range(X[l].shape[0]):  # line 7
                 if (k, l) == (i, j):
                     continue
-                _, cm_kl, goal_kl = cell_target(X[l], l, k)  # lines 8-9
-                v_hat = desired_velocity(goal_kl, cm_kl, X[l][k], gains[l], l)  # line 10
-                other_ref = v_hat if params.reference == "preferred" else scene.velocities[l][k]
-                share = OWN_SWARM_RESPONSIBILITY if l == j else params.foreign_responsibility
+                if is_noncooperative(k, l):
+                    # Not estimated by line 10: it flies what it is seen to fly, avoids nobody,
+                    # so (i, j) takes the whole avoidance over the longer horizon, its disc grown.
+                    other_ref = scene.velocities[l][k]
+                    share, tau_s = 1.0, tau_noncoop_s
+                else:
+                    _, cm_kl, goal_kl = cell_target(X[l], l, k)  # lines 8-9
+                    v_hat = desired_velocity(goal_kl, cm_kl, X[l][k], gains[l], l)  # line 10
+                    other_ref = v_hat if params.reference == "preferred" else scene.velocities[l][k]
+                    share = OWN_SWARM_RESPONSIBILITY if l == j else params.foreign_responsibility
+                    tau_s = params.tau_s
                 d = X[l][k] - x_ij
                 centre_dist_sq.append(float(d[0] * d[0] + d[1] * d[1]))
                 vehicle_planes.append(  # lines 11-12: VO and its ORCA half-plane
@@ -280,8 +307,8 @@ def plan_step_reference(
                         orca_radius[j],
                         X[l][k][None, :],
                         other_ref[None, :],
-                        np.array([orca_radius[l]]),
-                        tau_s=params.tau_s,
+                        np.array([orca_radius[l] + extra_radius_m(k, l)]),
+                        tau_s=tau_s,
                         dt_s=params.dt_s,
                         responsibility=np.array([share]),
                     )
@@ -330,14 +357,24 @@ def plan_step_reference(
             continue
         gains = _view_gains(p, swarms, params)
         who = range(n_swarms) if _runs_pass(params) else [p]
-        results = {(i, j): algorithm_1(i, j, gains) for j in who for i in range(X[j].shape[0])}
+        # A non-cooperative vehicle runs no loop: nothing here decides what it flies.
+        results = {
+            (i, j): algorithm_1(i, j, gains) for j in who for i in range(X[j].shape[0]) if not is_noncooperative(i, j)
+        }
         keys = [(i, j) for j in range(n_swarms) for i in range(X[j].shape[0])]
+        noncoop_all = np.array([is_noncooperative(i, j) for (i, j) in keys])
+        margin_all = np.array([extra_radius_m(i, j) for (i, j) in keys])
         hold_all = np.zeros(len(keys), dtype=bool)
         side_all = np.zeros(len(keys), dtype=bool)
         if _resolves_deadlocks(params):
             # planner.deadlock on this planner's view: every vehicle's LP (safe mode) is known.
             view_pref = np.array(
-                [desired_velocity(goals[j][i], centroids[j][i], X[j][i], gains[j], j) for (i, j) in keys]
+                [
+                    scene.velocities[j][i]  # its "preference" is what it is seen to fly
+                    if is_noncooperative(i, j)
+                    else desired_velocity(goals[j][i], centroids[j][i], X[j][i], gains[j], j)
+                    for (i, j) in keys
+                ]
             )
             rule = params.deadlock_rule
             lp_now = np.array([results[key].velocity_enu_m_s if key in results else np.zeros(2) for key in keys])
@@ -348,7 +385,7 @@ def plan_step_reference(
                 view_pref,
                 np.concatenate(goals),
                 blocked,
-                orca_radius[scene.swarm_of],
+                orca_radius[scene.swarm_of] + margin_all,
                 tau_s=params.tau_s,
                 rule=rule,
             )
@@ -358,28 +395,36 @@ def plan_step_reference(
             hold_all = holding_vehicles(lp_now, view_pref, blocked, tau_s=params.tau_s, rule=rule)
 
         def lp_velocity(i: int, j: int) -> NDArray[np.float64]:
+            if is_noncooperative(i, j):
+                given: NDArray[np.float64] = scene.velocities[j][i]
+                return given
             k = int(scene.offsets[j]) + i
             return np.zeros(2) if hold_all[k] else results[(i, j)].velocity_enu_m_s
 
         limit_zones = free_space is not None and params.mode == "safe"
+        zoned[p] = np.zeros(X[p].shape[0], dtype=bool)  # as plan_step: no zone limit, none limited
         sl = slice(scene.offsets[p], scene.offsets[p + 1])
         if _runs_pass(params):
             lp_all = np.array([lp_velocity(i, j) for (i, j) in keys])
             # As plan_step: the disc's step kept in F, then the pairs' pass.
             if limit_zones and free_space is not None:
                 lp_all, zoned_all = zone_limit(
-                    scene.pos_all, lp_all, contact[scene.swarm_of], free_space, dt_s=params.dt_s
+                    scene.pos_all, lp_all, contact[scene.swarm_of] + margin_all, free_space, dt_s=params.dt_s
                 )
+                # Nor does the zone limit change what a non-cooperative vehicle flies.
+                lp_all[noncoop_all] = scene.vel_all[noncoop_all]
+                zoned_all[noncoop_all] = False
                 zoned[p] = zoned_all[sl].copy()
             view_of = planner_groups(swarms, params)
             safe = safety_pass(
                 scene.pos_all,
                 lp_all,
-                contact[scene.swarm_of],
+                contact[scene.swarm_of] + margin_all,
                 dt_s=params.dt_s,
                 min_clearance_m=clearance_floor_m(swarms, params),
                 pairs="all",
                 groups=None if view_of is None else view_of[scene.swarm_of],
+                uncontrolled=noncoop_all if noncoop_all.any() else None,
             )
             fallback = fallback or safe.fallback
             v_final, l_mask, s_mask = safe.velocities_enu_m_s[sl], safe.limited[sl], safe.stopped[sl]
