@@ -9,6 +9,7 @@ until Ctrl-C or SIGTERM and exits with the simulator's status.
 from __future__ import annotations
 
 import signal
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -81,20 +82,48 @@ def register(app: typer.Typer) -> None:
             cmd += ["--manifest", str(path), *extra]
         from bridge.procs import popen_child
 
-        # The child gets SIGTERM from the kernel if we die; our own SIGTERM is passed on as the
-        # SIGINT it stops cleanly on (no simulator left sending heartbeats).
+        # The child gets SIGTERM from the kernel if we die. Our own SIGINT and SIGTERM only set a
+        # flag (no KeyboardInterrupt raised into Popen.wait, which holds a lock it can leave
+        # taken), and the simulator is then stopped within a bound (`_wait_stopping`).
         proc = popen_child(cmd)
-        old_term = signal.signal(signal.SIGTERM, lambda *_: proc.send_signal(signal.SIGINT))
-        try:
-            code = proc.wait()
-        except KeyboardInterrupt:
-            # Ctrl-C reached the simulator too (same process group); let it finish cleanly.
-            proc.send_signal(signal.SIGINT)
-            code = proc.wait()
-        finally:
-            signal.signal(signal.SIGTERM, old_term)
+        code = _wait_stopping(proc)
         if code:
-            raise typer.Exit(code)
+            raise typer.Exit(1 if code < 0 else code)  # < 0: killed by a signal
+
+
+#: Seconds the simulator has to stop after our SIGINT before it is killed. It stops in about a
+#: second: median 0.7 s, max 1.4 s from the signal to the command's exit over 50 runs with two
+#: busy loops on this 2-core machine (`python -m benchmarks.bench_sigint_stop --runs 50 --load 2`).
+STOP_BOUND_S = 5.0
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _wait_stopping(proc: subprocess.Popen[bytes]) -> int:
+    """Wait for `proc`; on SIGINT or SIGTERM ask it to stop with SIGINT (what it stops cleanly
+    on, no simulator left sending heartbeats) and kill it after `STOP_BOUND_S`, saying so."""
+    signalled: list[int] = []
+    old = {sig: signal.signal(sig, lambda signum, _f: signalled.append(signum)) for sig in _STOP_SIGNALS}
+    try:
+        while True:
+            try:
+                return proc.wait(timeout=0.1)
+            except subprocess.TimeoutExpired:
+                if signalled:
+                    break
+        # A terminal's Ctrl-C reached the simulator too (same process group): once more is harmless.
+        proc.send_signal(signal.SIGINT)
+        try:
+            return proc.wait(timeout=STOP_BOUND_S)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            typer.echo(f"sitl: the simulator did not stop within {STOP_BOUND_S:g} s of SIGINT: killed", err=True)
+            return proc.wait()
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def _run_px4(
