@@ -167,48 +167,65 @@ class CvFilter:
         """Take one sample measured at `t_s`; False when the gate rejected it (or it is older
         than the last accepted sample)."""
         n = self.params.axes
-        z_p = np.asarray(pos_m, dtype=float).reshape(n)
-        z_v = None if vel_m_s is None else np.asarray(vel_m_s, dtype=float).reshape(n)
-        if not np.all(np.isfinite(z_p)) or (z_v is not None and not np.all(np.isfinite(z_v))):
+        z_p = _floats(pos_m, n)
+        z_v = None if vel_m_s is None else _floats(vel_m_s, n)
+        if not all(map(math.isfinite, z_p)) or (z_v is not None and not all(map(math.isfinite, z_v))):
             self.rejected += 1
             return False
         if self.t_s is None:
-            self._start(t_s, z_p, z_v)
+            self._start(t_s, np.array(z_p), None if z_v is None else np.array(z_v))
             return True
         if t_s < self.t_s:
             return False  # reordered by the link: the filter has moved past it
-        x, P = self._predicted(t_s)
-        h_pos = [1.0, 0.0, 0.0][: self._dim]
-        if z_v is None:
-            H = np.array([h_pos])
-            R = np.array([[self._r_pos]])
-            z = z_p[:, None]
-        else:
-            H = np.array([h_pos, [0.0, 1.0, 1.0][: self._dim]])  # z_v = v (+ b)
-            R = np.diag([self._r_pos, self._r_vel])
-            z = np.stack([z_p, z_v], axis=1)
-        S = H @ P @ H.T + R
-        S_inv = np.linalg.inv(S)
-        nu = z - x @ H.T  # (axes, measured)
+        # In Python floats: a filter is a few 3x3 operations (see the module docstring), where
+        # numpy's per-array overhead cost 57 us an update and each traffic report takes one.
+        xs, (p00, p01, p02, p11, p12, p22) = self._predicted(t_s)
         # The gate looks at the position only: a velocity may change as fast as the vehicle is
         # commanded (a stop), a position may not jump.
-        nis = float(np.sum(nu[:, 0] ** 2) / S[0, 0])
-        if nis > CHI2_999[n]:
+        s00 = p00 + self._r_pos
+        nu_pos = [z - x[0] for z, x in zip(z_p, xs)]
+        if sum([v * v for v in nu_pos]) / s00 > CHI2_999[n]:
             self.rejected += 1
             self._rejected_in_row += 1
             if self._rejected_in_row >= self.params.reset_after:
                 self.resets += 1
-                self._start(t_s, z_p, z_v, keep_noise=True)
+                self._start(t_s, np.array(z_p), None if z_v is None else np.array(z_v), keep_noise=True)
                 return True
             return False
         self._rejected_in_row = 0
-        K = P @ H.T @ S_inv
-        self.x = x + nu @ K.T
-        self.P = (np.eye(self._dim) - K @ H) @ P
-        self.P = 0.5 * (self.P + self.P.T)
+        hp0 = (p00, p01, p02)  # H P: the position's row
+        if z_v is None:
+            # K = P H^T / S (one measurement per axis)
+            gains = [(h / s00, 0.0) for h in hp0]
+            hp1 = (0.0, 0.0, 0.0)
+            nu_vel = [0.0] * n
+        else:
+            # The velocity's row: z_v = v (+ b), so H P's second row is P's rows 1 (+ 2).
+            hp1 = (p01 + p02, p11 + p12, p12 + p22)
+            s01 = p01 + p02
+            s11 = hp1[1] + hp1[2] + self._r_vel
+            det = s00 * s11 - s01 * s01  # S is positive definite
+            i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+            gains = [(h0 * i00 + h1 * i01, h0 * i01 + h1 * i11) for h0, h1 in zip(hp0, hp1)]  # P H^T S^-1
+            nu_vel = [z - (x[1] + x[2]) for z, x in zip(z_v, xs)]
+        dim = self._dim
+        self.x = np.array(
+            [
+                [x[r] + k0 * e0 + k1 * e1 for r, (k0, k1) in enumerate(gains[:dim])]
+                for x, e0, e1 in zip(xs, nu_pos, nu_vel)
+            ]
+        )
+        # (I - K H) P, its upper triangle mirrored (it is symmetric)
+        pp = [[0.0] * dim for _ in range(dim)]
+        prior = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
+        for r in range(dim):
+            k0, k1 = gains[r]
+            for c in range(r, dim):
+                pp[r][c] = pp[c][r] = prior[r][c] - (k0 * hp0[c] + k1 * hp1[c])
+        self.P = np.array(pp)
         self.t_s = t_s
         self.accepted += 1
-        self._match_noise(nu, P, H)
+        self._match_noise(nu_pos, nu_vel if z_v is not None else None, p00, hp1[1] + hp1[2])
         return True
 
     def _start(
@@ -238,45 +255,61 @@ class CvFilter:
             self._pos_innov.clear()
             self._vel_innov.clear()
 
-    def _match_noise(self, nu: NDArray[np.float64], P_prior: NDArray[np.float64], H: NDArray[np.float64]) -> None:
-        """Covariance matching: R ~ E[nu nu^T] - H P^- H^T, per measured quantity."""
+    def _match_noise(self, nu_pos: list[float], nu_vel: list[float] | None, hph_pos: float, hph_vel: float) -> None:
+        """Covariance matching: R ~ E[nu nu^T] - H P^- H^T (`hph_*`, the predicted measurement's
+        variance), per measured quantity; `nu_*` the innovations, one per axis."""
         window = self.params.noise_window
-        predicted = np.einsum("ij,jk,ik->i", H, P_prior, H)  # diag(H P^- H^T)
-        self._pos_innov.append(float(np.mean(nu[:, 0] ** 2)))
+        self._pos_innov.append(sum([v * v for v in nu_pos]) / len(nu_pos))
         if len(self._pos_innov) > window:
             self._pos_innov.popleft()
         if len(self._pos_innov) >= window // 2:
-            self._r_pos = _matched(self._pos_innov, float(predicted[0]), self.params.min_pos_sigma_m)
-        if H.shape[0] == 2:
-            self._vel_innov.append(float(np.mean(nu[:, 1] ** 2)))
+            self._r_pos = _matched(self._pos_innov, hph_pos, self.params.min_pos_sigma_m)
+        if nu_vel is not None:
+            self._vel_innov.append(sum([v * v for v in nu_vel]) / len(nu_vel))
             if len(self._vel_innov) > window:
                 self._vel_innov.popleft()
             if len(self._vel_innov) >= window // 2:
-                self._r_vel = _matched(self._vel_innov, float(predicted[1]), self.params.min_vel_sigma_m_s)
+                self._r_vel = _matched(self._vel_innov, hph_vel, self.params.min_vel_sigma_m_s)
 
     # --- prediction ----------------------------------------------------------------------------
-    def _predicted(self, t_s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def _predicted(self, t_s: float) -> tuple[list[list[float]], tuple[float, float, float, float, float, float]]:
+        """The state predicted to `t_s`: one ``[p, v, b]`` per axis (b = 0 without the bias
+        state) and the shared covariance's upper triangle ``(p00, p01, p02, p11, p12, p22)``
+        (zeros in row 2 without it, which leaves the two-state filter exactly as it is)."""
         assert self.t_s is not None
         dt = max(0.0, t_s - self.t_s)
         q = self.params.accel_psd_m2_s3
+        P = self.P.tolist()
         if self._dim == 2:
-            F = np.array([[1.0, dt], [0.0, 1.0]])
-            Q = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
+            phi = 1.0
+            q22 = 0.0
+            (p00, p01), (_, p11) = P
+            p02 = p12 = p22 = 0.0
+            xs = [[p + dt * v, v, 0.0] for p, v in self.x.tolist()]
         else:
             phi = math.exp(-dt / self.params.vel_bias_tau_s)
-            F = np.array([[1.0, dt, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, phi]])
-            Q = np.zeros((3, 3))
-            Q[:2, :2] = q * np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]])
-            Q[2, 2] = self.params.vel_bias_sigma_m_s**2 * (1.0 - phi * phi)
-        return self.x @ F.T, F @ self.P @ F.T + Q
+            q22 = self.params.vel_bias_sigma_m_s**2 * (1.0 - phi * phi)
+            (p00, p01, p02), (_, p11, p12), (_, _, p22) = P
+            xs = [[p + dt * v, v, phi * b] for p, v, b in self.x.tolist()]
+        # F P F^T + Q with F = [[1, dt, 0], [0, 1, 0], [0, 0, phi]] and the white-acceleration Q.
+        return xs, (
+            p00 + dt * p01 + dt * (p01 + dt * p11) + q * dt**3 / 3.0,
+            p01 + dt * p11 + q * dt**2 / 2.0,
+            phi * (p02 + dt * p12),
+            p11 + q * dt,
+            phi * p12,
+            phi * phi * p22 + q22,
+        )
 
     def estimate(self, t_s: float) -> FilterEstimate:
         """The state predicted to `t_s` (no earlier than the last sample); needs a first sample."""
         if self.t_s is None:
             raise RuntimeError("the filter has no sample yet")
-        x, P = self._predicted(t_s)
+        xs, cov = self._predicted(t_s)
         return FilterEstimate(
-            pos_m=x[:, 0].copy(), vel_m_s=x[:, 1].copy(), pos_sigma_m=math.sqrt(max(0.0, float(P[0, 0])))
+            pos_m=np.array([x[0] for x in xs]),
+            vel_m_s=np.array([x[1] for x in xs]),
+            pos_sigma_m=math.sqrt(max(0.0, cov[0])),
         )
 
     def position_sigma_m(self, t_s: float) -> float:
@@ -284,7 +317,20 @@ class CvFilter:
         return self.estimate(t_s).pos_sigma_m
 
 
+def _floats(values: NDArray[np.float64] | tuple[float, ...] | float, n: int) -> list[float]:
+    """A sample's `n` axes as Python floats (a scalar for one axis, a sequence or an array)."""
+    if isinstance(values, (int, float)):
+        out = [float(values)]
+    elif isinstance(values, tuple):
+        out = [float(v) for v in values]  # the traffic intake's (east, north): no array at all
+    else:
+        out = [float(v) for v in np.asarray(values, dtype=float).reshape(-1)]
+    if len(out) != n:
+        raise ValueError(f"expected {n} axes, got {len(out)}")
+    return out
+
+
 def _matched(squares: deque[float], predicted_var: float, floor_sigma: float) -> float:
     """Covariance matching with the bias guard described in the module docstring."""
-    mean_sq = float(np.mean(squares))
+    mean_sq = sum(squares) / len(squares)
     return max(mean_sq - predicted_var, 0.5 * mean_sq, floor_sigma**2)

@@ -283,6 +283,10 @@ class FlightReport:
     tracks_seen: int = 0
     traffic_reports: dict[str, int] = field(default_factory=dict)
     """ADSB_VEHICLE reports taken in, per link (own vehicles and `observe:` feeds)."""
+    traffic_duplicates: int = 0
+    """Of those, copies of a report another link had already relayed (same address and fields,
+    within `trust.RELAY_DUPLICATE_WINDOW_S`): dropped before the gate, the transform and the
+    filter (`trust.RelayDedup`)."""
     start_monotonic_s: float | None = None
     """The process's monotonic clock when events' ``t_s`` was 0 (CLOCK_MONOTONIC is system-wide)."""
     margin_max_m: float | None = None

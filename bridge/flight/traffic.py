@@ -7,15 +7,12 @@ import logging
 import math
 from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from bridge.flight.base import FlightParts
-from bridge.flight.constants import (
-    LANDED_TRACK_ALT_M,
-    OBSTACLE_SPEED_M_S,
-    TRAFFIC_ENU_MEMO,
-)
+from bridge.flight.constants import LANDED_TRACK_ALT_M, OBSTACLE_SPEED_M_S
 from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
@@ -25,6 +22,9 @@ from bridge.flight.trust import MAX_TRACKS, MAX_TRACKS_PLANNED, own_claim_confli
 from bridge.mavlink import codecs
 from bridge.mavlink.link import Stamped, VehicleLink
 from planner.algorithm import StepResult, SwarmParams
+
+if TYPE_CHECKING:
+    from bridge.flight.mission import VehicleTarget
 
 LOG = logging.getLogger(__name__)
 
@@ -76,12 +76,20 @@ class TrafficIntake(FlightParts):
 
     # --- traffic -------------------------------------------------------------------------
     def _on_traffic(self, link: VehicleLink, stamped: Stamped[codecs.TrafficReport]) -> None:
-        """Called on a reader thread for every ADSB_VEHICLE: judge it (`bridge.flight.trust`),
-        then update the track table."""
+        """Called on a reader thread for every ADSB_VEHICLE: drop a copy another own vehicle
+        already relayed, judge it (`bridge.flight.trust`), then update the track table.
+
+        The cheap refusals come first (a copy, a claim that cannot be true, a flood of new
+        addresses), then the transform (about 1 us) and the filter; all under the tracks lock,
+        since nothing here waits."""
         report = stamped.value
         gate = self._traffic_gate
         with self._tracks_lock:
             self.report.traffic_reports[link.name] = self.report.traffic_reports.get(link.name, 0) + 1
+            if gate.relays.is_copy(report, stamped.received_s):
+                # Every own vehicle relays every broadcast it hears: one track update per report.
+                self.report.traffic_duplicates += 1
+                return
             if not report.has_position:
                 gate.count("no_position")
                 return
@@ -89,56 +97,45 @@ class TrafficIntake(FlightParts):
                 lat_deg=report.lat_deg, lon_deg=report.lon_deg, alt_m=report.alt_m, speed_m_s=report.hor_speed_m_s
             ):
                 return
+            # Identity by ICAO address only: callsigns are free text and may collide.
+            target = self._names_by_icao.get(report.icao_address)
             held = self.tracks.latest(report.icao_address) is not None
-            if (
-                not held
-                and report.icao_address not in self._names_by_icao
-                and not gate.admit_new_track(stamped.received_s)
-            ):
+            if not held and target is None and not gate.admit_new_track(stamped.received_s):
                 return  # before the transform: a flood of new addresses is cheap to refuse
-        # Identity by ICAO address only: callsigns are free text and may collide.
-        target = self._names_by_icao.get(report.icao_address)
-        swarm = target.swarm if target is not None else None
-        own_vehicle = target is not None and target.name in self._own_names
-        pos = self._traffic_enu_m(report.lat_deg, report.lon_deg, report.alt_m)
-        vn, ve = report.vel_ne_m_s
-        track = TrackReport(
-            key=report.icao_address,
-            pos_enu_m=(float(pos[0]), float(pos[1])),
-            vel_enu_m_s=(ve, vn),
-            alt_m=float(pos[2]),
-            t_s=stamped.received_s - report.tslc_s,
-            source=link.name,
-        )
-        with self._tracks_lock:
+            pos = self.mission.frame.point_to_enu_m(report.lat_deg, report.lon_deg, report.alt_m)
             if gate.check_position(pos):
                 return
-            if own_vehicle:
+            vn, ve = report.vel_ne_m_s
+            track = TrackReport(
+                key=report.icao_address,
+                pos_enu_m=(pos[0], pos[1]),
+                vel_enu_m_s=(ve, vn),
+                alt_m=pos[2],
+                t_s=stamped.received_s - report.tslc_s,
+                source=link.name,
+            )
+            if target is not None and target.name in self._own_names:
                 # Our own address: our own telemetry is authoritative, so traffic never moves an
                 # own vehicle (a stale one is avoided where its telemetry last put it, grown by
                 # how far it could have flown). A claim that conflicts with the telemetry is a
                 # spoof, counted and reported.
-                assert target is not None
                 self._own_claim(target.name, track, stamped.received_s)
                 return
-            held = self.tracks.latest(report.icao_address) is not None
             if not held and not self._room_for(track):
                 gate.count("table_full")
                 return
             if not held:
-                self.report.tracks_seen += 1
-                if self.report.tracks_seen <= NEW_TRACK_LOGS or self.report.tracks_seen % 1000 == 0:
-                    # Bounded: a flood of addresses must not flood the log.
-                    who = f"{target.name} of swarm {swarm}" if target else "unidentified: non-cooperative"
-                    self._log(
-                        "new track %06X (%s) via %s (%d tracks seen)",
-                        report.icao_address,
-                        who,
-                        link.name,
-                        self.report.tracks_seen,
-                    )
-            self._track_swarm[report.icao_address] = swarm
+                self._note_new_track(report.icao_address, target, link.name)
+            self._track_swarm[report.icao_address] = target.swarm if target is not None else None
             self.tracks.update(track)
+
+    def _note_new_track(self, icao: int, target: VehicleTarget | None, via: str) -> None:
+        """Count a new track and log it (the tracks lock held); bounded: a flood of addresses
+        must not flood the log (one by one up to NEW_TRACK_LOGS, then every thousandth)."""
+        self.report.tracks_seen += 1
+        if self.report.tracks_seen <= NEW_TRACK_LOGS or self.report.tracks_seen % 1000 == 0:
+            who = f"{target.name} of swarm {target.swarm}" if target else "unidentified: non-cooperative"
+            self._log("new track %06X (%s) via %s (%d tracks seen)", icao, who, via, self.report.tracks_seen)
 
     def _own_claim(self, name: str, track: TrackReport, received_s: float) -> None:
         """A report with an own vehicle's address (the tracks lock held): ignored; counted as
@@ -177,22 +174,6 @@ class TrafficIntake(FlightParts):
         self._reciprocity.forget(far_key)
         self._traffic_gate.count("evicted")
         return True
-
-    def _traffic_enu_m(self, lat_deg: float, lon_deg: float, alt_m: float) -> tuple[float, float, float]:
-        """A traffic report's position in mission ENU, memoised: every own receiver relays the
-        same broadcast of another aircraft, and pyproj's transform of one point was the largest
-        cost of a swarm process on real PX4 (13 % of its CPU at 68 reports/s per vehicle)."""
-        key = (lat_deg, lon_deg, alt_m)
-        with self._enu_memo_lock:
-            pos = self._enu_memo.get(key)
-        if pos is None:
-            e, n, u = (float(x) for x in self.mission.frame.geodetic_to_enu(lat_deg, lon_deg, alt_m))
-            pos = (e, n, u)
-            with self._enu_memo_lock:
-                self._enu_memo[key] = pos
-                while len(self._enu_memo) > TRAFFIC_ENU_MEMO:
-                    self._enu_memo.popitem(last=False)
-        return pos
 
     def _obstacles(self, now_s: float, active: list[OwnVehicle]) -> PlannerOthers:
         """Foreign swarms (grouped by mission swarm, their non-cooperative members flagged),

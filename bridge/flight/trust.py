@@ -11,6 +11,10 @@ traffic report is a claim. Two pure parts here, on the caller's clock:
   the mission (`TRAFFIC_ALT_BAND_M`), and not claiming to be one of our own vehicles (our own
   telemetry is authoritative; a conflicting claim is counted as spoofing). Every refusal is
   counted by its reason; the track table's own innovation gate judges continuity after it.
+- `RelayDedup`, held by the gate, drops the copies of one report that several own vehicles
+  relay (every autopilot relays every ADSB_VEHICLE its receiver hears, so a swarm of 25 hands
+  its planner 25 copies of each broadcast) before any of them costs a transform, the gate or a
+  filter update.
 - `ReciprocityTest` classifies each foreign vehicle of a known swarm as cooperative (its
   observed velocity follows what its swarm's Algorithm 1 would command, the paper's
   assumption 2: it keeps the shared responsibility) or not (avoided in full,
@@ -32,7 +36,8 @@ no track can push a vehicle out of the area, into a zone or into another vehicle
 from __future__ import annotations
 
 import math
-from collections import Counter
+from collections import Counter, OrderedDict
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -65,7 +70,53 @@ NEW_TRACK_BURST = 64
 OWN_CLAIM_TOLERANCE_M = 10.0
 
 
+#: Two reports with the same address and fields received this close together are one broadcast
+#: relayed by several own vehicles (their copies arrive within a few ms of each other, on
+#: different links), s. A real new report of the aircraft comes one broadcast period later
+#: (0.5 s at ADS-B Out's 2 Hz, 0.1 s at the 10 Hz some simulated receivers used) and differs in
+#: position unless the aircraft hovers; a hovering one's unchanged report is a new one after this.
+RELAY_DUPLICATE_WINDOW_S = 0.3
+#: Distinct reports remembered for that check (oldest forgotten first): every aircraft's last few
+#: reports at MAX_TRACKS aircraft; a flood of addresses only makes its own copies cost a full
+#: intake again, never memory or a genuine report.
+MAX_RELAY_REPORTS = 4 * MAX_TRACKS
+
 _EARTH_RADIUS_M = 6_371_000.0
+
+
+@dataclass
+class RelayDedup:
+    """The reports already taken in the last `RELAY_DUPLICATE_WINDOW_S` (pure, O(1) a report,
+    at most `MAX_RELAY_REPORTS` remembered).
+
+    A report is identified by its whole content: the address AND every field (position,
+    altitude, velocity, heading, time since last contact, flags, callsign), so a report of
+    another content, a forged one included, can never make a genuine one look like a copy. A
+    frame reaches it only once its link has accepted it (signature, system id, address): a
+    forged frame is refused before it could be remembered. One that carried exactly the same
+    content as a genuine report would add nothing the genuine one does not.
+    """
+
+    window_s: float = RELAY_DUPLICATE_WINDOW_S
+    capacity: int = MAX_RELAY_REPORTS
+    duplicates: int = 0
+    """Copies dropped."""
+    _first_s: OrderedDict[Hashable, float] = field(default_factory=OrderedDict)
+    """Each remembered report's first receipt, monotonic s, oldest first."""
+
+    def is_copy(self, report: Hashable, received_s: float) -> bool:
+        """True (and counted) when `report` was already taken less than `window_s` ago;
+        otherwise it is remembered as taken at `received_s`."""
+        first_s = self._first_s.get(report)
+        if first_s is not None and 0.0 <= received_s - first_s < self.window_s:
+            self.duplicates += 1
+            return True
+        if first_s is not None:
+            del self._first_s[report]  # the same content heard again later: a new report
+        self._first_s[report] = received_s
+        if len(self._first_s) > self.capacity:
+            self._first_s.popitem(last=False)
+        return False
 
 
 @dataclass
@@ -82,6 +133,8 @@ class TrafficGate:
     """The mission frame's origin, for the cheap range check before any transform."""
     rejected: Counter[str] = field(default_factory=Counter)
     """Reports refused, by reason."""
+    relays: RelayDedup = field(default_factory=RelayDedup)
+    """The copies of one report relayed by several own vehicles (`RelayDedup`)."""
     _new_tracks: TokenBucket = field(default_factory=lambda: TokenBucket(NEW_TRACKS_PER_S, NEW_TRACK_BURST))
 
     def check_claim(self, *, lat_deg: float, lon_deg: float, alt_m: float, speed_m_s: float) -> str | None:
