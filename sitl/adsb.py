@@ -2,8 +2,10 @@
 
 Non-cooperating swarms learn where the others are from sensors, not from each other's planners.
 Each simulated vehicle forwards, on its own link, a report of every other simulated vehicle
-within `range_m` (as PX4 forwards what an ADS-B or Remote ID receiver hears), with its own noise
-and loss. The ICAO address is stable per vehicle: `ICAO_BASE + system_id`.
+within `range_m` (as PX4 forwards what an ADS-B or Remote ID receiver hears). The broadcast is
+the transmitter's: every receiver in range hears the same report at the same instant (its noise
+drawn once, by the transmitter), and loses it or not on its own draw. The ICAO address is stable
+per vehicle: `ICAO_BASE + system_id`.
 """
 
 from __future__ import annotations

@@ -88,7 +88,10 @@ class AdsbConfig:
     range_m: float = 500.0
     """Other vehicles within this 3-D distance (m) are reported; 0 turns traffic off."""
     rate_hz: float = 2.0
-    """Reports per second per reported vehicle."""
+    """Reports per second per reported vehicle. 2 Hz as the real autopilots' receivers: ADS-B
+    Out broadcasts an airborne position at 2 Hz (1090ES, DO-260B), which PX4 v1.17 relays as it
+    hears it (every ADSB_VEHICLE re-sent on all its links) and ArduCopter 4.6 re-sends about once
+    a second (../shared/px4-sitl/README.md, ../shared/ardupilot-sitl/README.md)."""
     pos_noise_m: float = 0.0
     """Standard deviation (m) of the noise on each reported position axis."""
     loss: float = 0.0

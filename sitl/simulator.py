@@ -114,6 +114,7 @@ class Simulator:
         self._selector = selectors.DefaultSelector()
         for index, link in enumerate(self.links):
             self._selector.register(link.sock, selectors.EVENT_READ, index)
+        # Each vehicle's next ADS-B broadcast (the transmitter's schedule, phases staggered).
         self._next_adsb_s = [(i * 0.0173) % (1.0 / m.adsb.rate_hz) for i in range(len(self.vehicles))]
         if m.ground_truth_csv:
             path = Path(m.ground_truth_csv)
@@ -232,6 +233,15 @@ class Simulator:
     # --- ADS-B ---------------------------------------------------------------------------
 
     def _adsb_due(self, t: float) -> list | None:
+        """The ADSB_VEHICLE messages each vehicle's link relays now (None: nobody broadcast).
+
+        The schedule is the transmitter's, as ADS-B's is: each vehicle broadcasts its position
+        every `1 / rate_hz` s (phases staggered), and every receiver within range hears that
+        one broadcast in the same tick, with the same content (its position noise is the
+        transmitter's, drawn once a broadcast); each receiver may lose it (`loss`, its own
+        draw). So the copies one planner gets through several of its vehicles are one report,
+        as on real autopilots.
+        """
         adsb = self.manifest.adsb
         if adsb.range_m <= 0.0 or len(self.vehicles) < 2:
             return None
@@ -243,33 +253,30 @@ class Simulator:
         near = neighbours_within(world, adsb.range_m)
         period = 1.0 / adsb.rate_hz
         out: list = [None] * len(self.vehicles)
-        for i, receiver in enumerate(self.vehicles):
-            if not due[i]:
+        for j, sender in enumerate(self.vehicles):
+            if not due[j]:
                 continue
-            self._next_adsb_s[i] += period
-            if self._next_adsb_s[i] <= t:
-                self._next_adsb_s[i] = t + period
-            rng = self._adsb_rngs[i]
-            reports = []
-            for j in np.flatnonzero(near[i]):
-                if adsb.loss > 0.0 and rng.random() < adsb.loss:
+            self._next_adsb_s[j] += period
+            if self._next_adsb_s[j] <= t:
+                self._next_adsb_s[j] = t + period
+            noise = (0.0, 0.0, 0.0)
+            if adsb.pos_noise_m > 0.0:
+                n = self._adsb_rngs[j].normal(0.0, adsb.pos_noise_m, 3)
+                noise = (float(n[0]), float(n[1]), float(n[2]))
+            report = adsb_report(
+                system_id=sender.system_id,
+                name=sender.config.name,
+                point=_geo(truths[j]),
+                vel_ned_m_s=sender.reported_vel_ned_m_s(),
+                frame=sender.frame,
+                noise_ned_m=noise,
+            )
+            for i in np.flatnonzero(near[:, j]):
+                if adsb.loss > 0.0 and self._adsb_rngs[i].random() < adsb.loss:
                     continue
-                other = truths[j]
-                noise = (0.0, 0.0, 0.0)
-                if adsb.pos_noise_m > 0.0:
-                    n = rng.normal(0.0, adsb.pos_noise_m, 3)
-                    noise = (float(n[0]), float(n[1]), float(n[2]))
-                reports.append(
-                    adsb_report(
-                        system_id=other.system_id,
-                        name=self.vehicles[j].config.name,
-                        point=_geo(other),
-                        vel_ned_m_s=self.vehicles[j].reported_vel_ned_m_s(),
-                        frame=receiver.frame,
-                        noise_ned_m=noise,
-                    )
-                )
-            out[i] = reports
+                if out[i] is None:
+                    out[i] = []
+                out[i].append(report)
         return out
 
     # --- ground truth --------------------------------------------------------------------

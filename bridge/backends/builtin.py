@@ -41,9 +41,12 @@ if TYPE_CHECKING:
 
 LOG = logging.getLogger(__name__)
 
-#: ADS-B report rate of the simulated receivers unless the mission sets one. Faster than the
-#: simulator's own default (2 Hz) so the planners' picture of the other swarm stays fresh.
-DEFAULT_ADSB_RATE_HZ = 10.0
+#: ADS-B report rate of the simulated receivers unless the mission sets one (`sitl.adsb_rate_hz`):
+#: 2 Hz, as the real autopilots' (`bridge.backends.common.DEFAULT_ADSB_RATE_HZ`, ADS-B Out's
+#: airborne position rate, relayed by PX4 as heard) and the simulator's own default. It was 10 Hz:
+#: each planner then took 5 times the reports real vehicles hand it, once per own vehicle (4 x 25
+#: vehicles stepped at 1.6-1.9 Hz, issue 25).
+DEFAULT_ADSB_RATE_HZ = 2.0
 #: How far the simulated receivers hear (m) unless the mission sets it.
 DEFAULT_ADSB_RANGE_M = 2000.0
 

@@ -28,7 +28,7 @@ from bridge.procs import BackgroundWorker
 
 #: ADS-B receivers' defaults on the real autopilots' SITL (a mission's `sitl.adsb_rate_hz` and
 #: `adsb_range_m` override them). 2 Hz is what ADS-B Out broadcasts an airborne position at
-#: (1090ES, DO-260B). The built-in simulator's default stays 10 Hz (`bridge.backends.builtin`).
+#: (1090ES, DO-260B); the built-in simulator's default is the same (`bridge.backends.builtin`).
 #: At 10 Hz each report costs a planner about 0.5 ms (decoding, gating, its track's filter): 8
 #: vehicles' planners spent 30 % of a core each against 16 % at 2 Hz
 #: (`benchmarks/bench_fleet_scale.py --swarms 2 --per-swarm 4 --adsb-rate-hz 10` and `2`), which

@@ -101,7 +101,9 @@ class TrackTable:
         self._reports += 1
         if held is not None and report.t_s <= held.t_s:
             return  # reordered or duplicated by the relays; keep the newer one
-        kf = self._filters.setdefault(report.key, CvFilter(self.filter_params))
+        kf = self._filters.get(report.key)
+        if kf is None:  # (not setdefault: that built a filter, arrays and all, for every report)
+            kf = self._filters[report.key] = CvFilter(self.filter_params)
         if not kf.update(report.t_s, report.pos_enu_m, report.vel_enu_m_s):
             self._gated += 1
             return

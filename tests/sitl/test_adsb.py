@@ -69,3 +69,22 @@ def test_icao_and_callsign_are_stable() -> None:
     assert callsign("alpha-1", 3) == b"ALPHA1"
     assert callsign("***", 12) == b"SC012"
     assert len(callsign("a-very-long-name", 1)) == 8
+
+
+def test_every_receiver_relays_the_same_broadcast(sim_factory) -> None:
+    """The schedule and the noise are the transmitter's: two receivers in range hear the same
+    reports of a third vehicle (same position noise, same instants), so a planner that gets both
+    copies can tell they are one report (`bridge.flight.trust.RelayDedup`)."""
+    sim, clients = sim_factory(
+        3, spacing_m=5.0, adsb=AdsbConfig(range_m=50.0, rate_hz=5.0, pos_noise_m=1.0), physics_rate_hz=50.0
+    )
+    first = _reports(clients[0], 1.5)
+    second = _reports(clients[1], 0.3)  # its socket kept what was sent meanwhile
+
+    def heard(reports: list) -> set[tuple[int, int, int]]:
+        return {(m.lat, m.lon, m.altitude) for m in reports if m.ICAO_address == icao_address(3)}
+
+    a, b = heard(first), heard(second)
+    assert len(a) >= 5
+    # Noisy positions at 1 m: only the same broadcast gives the same three integers.
+    assert len(a & b) >= len(a) - 1
