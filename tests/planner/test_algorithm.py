@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 import planner.algorithm as algorithm
+from planner import step_dispatch
 from planner.algorithm import AvoidanceParams, SwarmParams, lloyd_velocity, plan_step
 from planner.area import ConvexArea
 from planner.density import UniformDensity
@@ -224,7 +225,8 @@ def test_each_swarm_is_tessellated_once_per_step(monkeypatch, fast: bool) -> Non
     monkeypatch.setattr(algorithm, "tessellate_many", counting_many)
     swarms = _swarms(3)
     pos, vel = _random_scene(5, [4, 4, 4])
-    plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=AvoidanceParams(), fast=fast)
+    with step_dispatch.uncompiled():  # the compiled step tessellates inside its kernel
+        plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=AvoidanceParams(), fast=fast)
     assert calls == [4, 4, 4]
 
 

@@ -30,7 +30,7 @@ import json
 import numpy as np
 from dataclasses import replace
 from numba.core.registry import CPUDispatcher
-import planner.fast_orca, planner.neighbours
+import planner.fast_cells, planner.fast_kernel, planner.fast_orca, planner.fast_safety, planner.neighbours
 from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
 from planner.area import ConvexArea
 from planner.density import UniformDensity
@@ -38,7 +38,7 @@ from planner.warmup import timing_scene, warm_up
 
 def kernels():
     out = {}
-    for module in (planner.fast_orca, planner.neighbours):
+    for module in (planner.fast_kernel, planner.fast_cells, planner.fast_safety, planner.fast_orca, planner.neighbours):
         for name, obj in vars(module).items():
             if isinstance(obj, CPUDispatcher):
                 out[f"{module.__name__}.{name}"] = len(obj.signatures)
@@ -65,9 +65,10 @@ def test_warm_up_compiles_every_kernel_and_flight_steps_compile_nothing_more() -
     assert done.returncode == 0, done.stderr[-3000:]
     counts = json.loads(done.stdout.strip().splitlines()[-1])
     assert counts["before"] and all(n == 0 for n in counts["before"].values())
-    # Kernels called from Python get a signature; their callees are compiled into them.
+    # Kernels called from Python get a signature; their callees are compiled into them. A flight's
+    # cooperative step is the compiled step (`planner.step_dispatch`): one kernel.
     entry = sorted(name for name, n in counts["flight"].items() if n > 0)
-    assert "planner.fast_orca._orca_batch" in entry and "planner.neighbours._grid_fill" in entry
+    assert "planner.fast_kernel._step_kernel" in entry, entry
     not_warm = [name for name in entry if counts["warm"][name] == 0]
     assert not not_warm, f"kernels a flight step calls that warm_up never ran: {not_warm}"
     assert counts["flight"] == counts["warm"], "a flight step compiled a new signature after warm_up"
@@ -76,12 +77,15 @@ def test_warm_up_compiles_every_kernel_and_flight_steps_compile_nothing_more() -
 def test_every_kernel_keeps_its_machine_code_on_disk() -> None:
     from numba.core.registry import CPUDispatcher
 
+    import planner.fast_cells
+    import planner.fast_kernel
     import planner.fast_orca
+    import planner.fast_safety
     import planner.neighbours
 
     kernels = [
         (m.__name__, name, obj)
-        for m in (planner.fast_orca, planner.neighbours)
+        for m in (planner.fast_kernel, planner.fast_cells, planner.fast_safety, planner.fast_orca, planner.neighbours)
         for name, obj in vars(m).items()
         if isinstance(obj, CPUDispatcher)
     ]

@@ -13,17 +13,19 @@ Times three planner stages, each side by side with a baseline on the *same* scen
   Python calls that set preferred velocities).
   Same positions, velocities, preferred velocities, radius, tau, time step, neighbour distance and
   max neighbours; the harness checks that both give the same new velocities (float32 precision);
-- `step`: the whole Algorithm 1 step, `planner.algorithm.plan_step`, with its default parameters
-  (tau and dt set to the scene's), for every swarm at once. No baseline.
+- `step`: the whole Algorithm 1 step as a flight runs it, `planner.algorithm.plan_step` (through the
+  compiled step, `planner.step_dispatch`, for these uniform-density scenes), with its default
+  parameters (tau and dt set to the scene's), for every swarm at once. No baseline.
 - `fast_step`: the same step through the per-step fast path (`planner.fast_step.StepPlanner`,
   validated once, one compiled call per step), against the whole step a user of shapely and
   pyrvo would write (`ShapelyPyrvoStep`: shapely's cells and centroids for each swarm, Lloyd's
   law in numpy, the preferred velocities handed to pyrvo, `do_step`, the new velocities read
-  back), and against `plan_step` on the same scene (`reference_median_ms`, `ratio_reference`);
+  back), and against `plan_step`'s own uncompiled fast path on the same scene (`reference_median_ms`,
+  `ratio_reference`: the step the flights ran before `planner.step_dispatch`);
 - `montecarlo` (not per size): the paper's Monte Carlo (`configs/paper_montecarlo.yaml`, 2 x 4,
   with its no-avoidance baseline flight per run) through `bridge.apps.campaign.run_rows`, `mc_runs`
   runs on 1 and 2 worker processes, in runs per minute, against the same campaign's first
-  `mc_baseline_runs` runs flown through `plan_step` (serial); the rows of every worker count are
+  `mc_baseline_runs` runs flown through `plan_step`'s uncompiled fast path (serial); the rows of every worker count are
   checked identical to the serial ones (`rows_identical`), and the fast rows against the
   `plan_step` rows (`max_abs_diff`, over every numeric column).
 

@@ -110,8 +110,12 @@ def step_avoidance_params() -> AvoidanceParams:
     return AvoidanceParams(tau_s=TAU_S, dt_s=DT_S)
 
 
-def _step_callable(scene: Scene) -> Callable[[], StepResult]:
+def _step_callable(scene: Scene, *, compiled: bool = True) -> Callable[[], StepResult]:
+    """`plan_step` on the scene as a flight calls it (`compiled`: through the compiled step where
+    it takes the scene, `planner.step_dispatch`), or its own uncompiled fast path (the baseline the
+    compiled step replaced)."""
     from planner.algorithm import SwarmParams, plan_step
+    from planner.step_dispatch import uncompiled
 
     area = _convex_area(scene.area_vertices_enu_m)
     density = _uniform_density()
@@ -126,7 +130,11 @@ def _step_callable(scene: Scene) -> Callable[[], StepResult]:
     def step() -> StepResult:
         return plan_step(positions, velocities, swarms, area, density=density, params=params)
 
-    return step
+    def step_uncompiled() -> StepResult:
+        with uncompiled():
+            return step()
+
+    return step if compiled else step_uncompiled
 
 
 def _scene_swarms(scene: Scene) -> list[SwarmParams]:

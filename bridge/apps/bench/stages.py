@@ -179,7 +179,7 @@ def _bench_fast_step(scene: Scene, config: BenchConfig, n: int, skip: str | None
         return replace(row, note=skip)
     try:
         planner = _fast_step_planner(scene)
-        reference = _step_callable(scene)
+        reference = _step_callable(scene, compiled=False)
     except ImportError as exc:
         return replace(row, note=f"unavailable: {exc}")
     baseline = ShapelyPyrvoStep(scene)
@@ -259,6 +259,7 @@ def _numeric_diff(rows_a: Sequence[CampaignRow], rows_b: Sequence[CampaignRow]) 
 def _bench_montecarlo(config: BenchConfig) -> list[BenchRow]:
     """The `montecarlo` rows (module docstring): one per worker count."""
     from bridge.apps.campaign import run_rows
+    from planner.step_dispatch import uncompiled
 
     setup = paper_campaign_setup(compiled=True)
     runs, seed = config.mc_runs, config.mc_seed
@@ -266,7 +267,8 @@ def _bench_montecarlo(config: BenchConfig) -> list[BenchRow]:
     run_rows(replace(setup, max_steps=5), runs=1, seed=seed)
     gc.collect()
     start = time.perf_counter()
-    base_rows = run_rows(replace(setup, compiled=False), runs=config.mc_baseline_runs, seed=seed)
+    with uncompiled():  # the baseline: plan_step's own fast path every step, not the compiled step
+        base_rows = run_rows(replace(setup, compiled=False), runs=config.mc_baseline_runs, seed=seed)
     base_s = time.perf_counter() - start
     serial_rows = None
     out = []
