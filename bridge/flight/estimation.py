@@ -122,10 +122,6 @@ class CvFilter:
     params: FilterParams = field(default_factory=FilterParams)
     t_s: float | None = None
     """Time of the last accepted sample (None before the first)."""
-    x: NDArray[np.float64] = field(default_factory=lambda: np.zeros((0, 2)))
-    """State, one row per axis: (position, velocity[, reported velocity's bias])."""
-    P: NDArray[np.float64] = field(default_factory=lambda: np.zeros((2, 2)))
-    """Covariance of the state, shared by both axes."""
     accepted: int = 0
     rejected: int = 0
     resets: int = 0
@@ -136,15 +132,29 @@ class CvFilter:
     _r_vel: float = 0.0
     _dim: int = field(init=False, default=2)
     """State size per axis: 2, or 3 with the reported velocity's bias."""
+    _x: list[list[float]] = field(init=False, repr=False, default_factory=list)
+    """The state as Python floats (see `x`): one update costs no array at all."""
+    _p: list[list[float]] = field(init=False, repr=False, default_factory=list)
+    """The covariance as Python floats (see `P`)."""
 
     def __post_init__(self) -> None:
         self._dim = 3 if self.params.vel_bias_sigma_m_s > 0.0 else 2
-        self.x = np.zeros((self.params.axes, self._dim))
-        self.P = np.zeros((self._dim, self._dim))
+        self._x = [[0.0] * self._dim for _ in range(self.params.axes)]
+        self._p = [[0.0] * self._dim for _ in range(self._dim)]
         self._r_pos = self.params.prior_pos_sigma_m**2
         self._r_vel = self.params.prior_vel_sigma_m_s**2
 
     # --- measurements ------------------------------------------------------------------------
+    @property
+    def x(self) -> NDArray[np.float64]:
+        """State, one row per axis: (position, velocity[, reported velocity's bias]), (axes, dim)."""
+        return np.array(self._x)
+
+    @property
+    def P(self) -> NDArray[np.float64]:
+        """Covariance of the state, shared by the axes, (dim, dim)."""
+        return np.array(self._p)
+
     @property
     def started(self) -> bool:
         return self.t_s is not None
@@ -209,12 +219,10 @@ class CvFilter:
             gains = [(h0 * i00 + h1 * i01, h0 * i01 + h1 * i11) for h0, h1 in zip(hp0, hp1)]  # P H^T S^-1
             nu_vel = [z - (x[1] + x[2]) for z, x in zip(z_v, xs)]
         dim = self._dim
-        self.x = np.array(
-            [
-                [x[r] + k0 * e0 + k1 * e1 for r, (k0, k1) in enumerate(gains[:dim])]
-                for x, e0, e1 in zip(xs, nu_pos, nu_vel)
-            ]
-        )
+        self._x = [
+            [x[r] + k0 * e0 + k1 * e1 for r, (k0, k1) in enumerate(gains[:dim])]
+            for x, e0, e1 in zip(xs, nu_pos, nu_vel)
+        ]
         # (I - K H) P, its upper triangle mirrored (it is symmetric)
         pp = [[0.0] * dim for _ in range(dim)]
         prior = ((p00, p01, p02), (p01, p11, p12), (p02, p12, p22))
@@ -222,7 +230,7 @@ class CvFilter:
             k0, k1 = gains[r]
             for c in range(r, dim):
                 pp[r][c] = pp[c][r] = prior[r][c] - (k0 * hp0[c] + k1 * hp1[c])
-        self.P = np.array(pp)
+        self._p = pp
         self.t_s = t_s
         self.accepted += 1
         self._match_noise(nu_pos, nu_vel if z_v is not None else None, p00, hp1[1] + hp1[2])
@@ -235,20 +243,21 @@ class CvFilter:
         columns = [z_p, z_v if z_v is not None else np.zeros_like(z_p)]
         vel_var = self._r_vel if z_v is not None else 25.0  # unknown velocity: +-5 m/s
         if self._dim == 2:
-            self.P = np.diag([self._r_pos, vel_var])
+            P = np.diag([self._r_pos, vel_var])
         else:
             # v = z_v - b with b unknown (its stationary variance): v and b anti-correlated.
             bias_var = self.params.vel_bias_sigma_m_s**2
             columns.append(np.zeros_like(z_p))
             cross = -bias_var if z_v is not None else 0.0
-            self.P = np.array(
+            P = np.array(
                 [
                     [self._r_pos, 0.0, 0.0],
                     [0.0, vel_var + (bias_var if z_v is not None else 0.0), cross],
                     [0.0, cross, bias_var],
                 ]
             )
-        self.x = np.stack(columns, axis=1)
+        self._x = np.stack(columns, axis=1).tolist()
+        self._p = P.tolist()
         self._rejected_in_row = 0
         self.accepted += 1
         if not keep_noise:
@@ -279,18 +288,18 @@ class CvFilter:
         assert self.t_s is not None
         dt = max(0.0, t_s - self.t_s)
         q = self.params.accel_psd_m2_s3
-        P = self.P.tolist()
+        P = self._p
         if self._dim == 2:
             phi = 1.0
             q22 = 0.0
             (p00, p01), (_, p11) = P
             p02 = p12 = p22 = 0.0
-            xs = [[p + dt * v, v, 0.0] for p, v in self.x.tolist()]
+            xs = [[p + dt * v, v, 0.0] for p, v in self._x]
         else:
             phi = math.exp(-dt / self.params.vel_bias_tau_s)
             q22 = self.params.vel_bias_sigma_m_s**2 * (1.0 - phi * phi)
             (p00, p01, p02), (_, p11, p12), (_, _, p22) = P
-            xs = [[p + dt * v, v, phi * b] for p, v, b in self.x.tolist()]
+            xs = [[p + dt * v, v, phi * b] for p, v, b in self._x]
         # F P F^T + Q with F = [[1, dt, 0], [0, 1, 0], [0, 0, phi]] and the white-acceleration Q.
         return xs, (
             p00 + dt * p01 + dt * (p01 + dt * p11) + q * dt**3 / 3.0,
