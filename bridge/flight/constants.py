@@ -29,8 +29,6 @@ TRACK_FILTER = FilterParams(
     vel_bias_sigma_m_s=VEL_BIAS_SIGMA_M_S,
     vel_bias_tau_s=VEL_BIAS_TAU_S,
 )
-#: Traffic positions remembered (`SwarmFlight._traffic_enu_m`): a few ticks of every aircraft.
-TRAFFIC_ENU_MEMO = 256
 #: Each own vehicle is asked for a TIMESYNC round trip this often (the link latency), s.
 TIMESYNC_PERIOD_S = 1.0
 #: Heartbeats (1 Hz) newer than this after a vehicle became active must show it armed in OFFBOARD.
