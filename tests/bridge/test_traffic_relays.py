@@ -102,3 +102,18 @@ def test_a_forged_report_cannot_suppress_the_genuine_one(tmp_path: Path) -> None
     assert flight.report.traffic_duplicates == 1
     latest = flight.tracks.latest(icao)
     assert latest is not None and latest.t_s == T0_S + 0.002 and latest.source == "S1-1"
+
+
+def test_a_one_off_report_relayed_by_every_vehicle_stays_unconfirmed(tmp_path: Path) -> None:
+    """A track is confirmed by 2 reports (a real transmitter repeats itself, a one-off forgery
+    does not); the 25 copies of one broadcast are one report, so a one-off is forgotten as soon
+    as it is stale instead of coasting (before the dedup its copies confirmed it at once)."""
+    flight = _flight(tmp_path)
+    icao = 0xABC123  # no vehicle of the mission
+    report = traffic_report(flight.mission, icao, (50.0, 50.0), (0.0, 0.0))
+    for i in range(25):
+        _relay(flight, report, T0_S + 0.002 * i, f"S1-{i}")
+    assert [v.key for v in flight.tracks.views(T0_S + 1.0)] == [icao]
+    stale_s = flight.tracks.params.stale_after_s
+    assert flight.tracks.views(T0_S + stale_s + 0.1) == []
+    assert flight.tracks.latest(icao) is None
