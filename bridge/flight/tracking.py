@@ -37,7 +37,9 @@ class TrackingParams:
     confirm_reports: int = 2
     """A track is confirmed by this many accepted reports; an unconfirmed one (a single report:
     a real ADS-B transmitter repeats itself at 2 Hz, a one-off forgery does not) is forgotten as
-    soon as it is stale instead of coasting with a growing radius."""
+    soon as it is stale instead of coasting with a growing radius. The copies of one broadcast
+    that several own vehicles relay are one report (`bridge.flight.trust.RelayDedup` drops the
+    rest before they reach the table); before it, a one-off heard by two vehicles confirmed itself."""
 
     def __post_init__(self) -> None:
         if not (0.0 < self.stale_after_s < self.drop_after_s):
