@@ -21,6 +21,7 @@ import numpy as np
 from numba import njit
 
 from planner.fast_cells import _cells
+from planner.fast_noncoop import _merge_noncooperative_lines, _noncooperative_setup
 from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK, _boundary_lines, _orca_line, _solve_velocity_tol
 from planner.fast_safety import _grid, _safety
 from planner.linear_program import _REL_TOL
@@ -142,6 +143,13 @@ def _vehicle_lines(
     (n,) scratch. Returns (status, m, tol): tol is `planner.fast_orca._tolerance`
     over every line, those left out included, so the LP runs with the tolerance it had.
 
+    A non-cooperative vehicle (`planner.fast_noncoop`) has a negative `sorted_swarm` and no
+    line here: the kernel merges its lines into the rows afterwards
+    (`_merge_noncooperative_lines`), by the keys of the kept rows, which `cand_key[:m -
+    n_edges]` and `cand_j` hold on return. (Its ids and horizon are not arguments here: three
+    more arguments to this function cost the cooperative step 8-20 %, measured on the bench's
+    2 x 4 to 10 x 100 scenes.)
+
     A line left out changes nothing (`planner.neighbours`' module docstring): linearProgram2
     never finds it violated (every result lies within the disc, up to `tol` where a chord is
     tangent), so linearProgram1 is never run on it, and the bound it puts on another line lies
@@ -196,8 +204,11 @@ def _vehicle_lines(
             d_sq = rx * rx + ry * ry
             if d_sq >= far_sq or s == here:
                 continue
+            swarm_b = sorted_swarm[s]
+            if swarm_b < 0:
+                continue  # non-cooperative: merged by the kernel
             # The sorted copies hold the same numbers: rp = p_b - p_a as before, bit for bit.
-            share = OWN_SWARM_RESPONSIBILITY if own_swarm == sorted_swarm[s] else foreign
+            share = OWN_SWARM_RESPONSIBILITY if own_swarm == swarm_b else foreign
             px, py, dx, dy = _orca_line(
                 sorted_pos[s, 0] - ax,
                 sorted_pos[s, 1] - ay,
@@ -242,6 +253,8 @@ def _vehicle_lines(
         if kept != q:
             for col in range(4):
                 lines[kept, col] = lines[q, col]
+            cand_key[kept - n_edges] = cand_key[q - n_edges]
+            cand_j[kept - n_edges] = cand_j[q - n_edges]
         kept += 1
     return _OK, kept, tol
 
@@ -265,6 +278,10 @@ def _max_speed(vel: FloatArray) -> float:
 def _step_kernel(
     pos: FloatArray,
     vel: FloatArray,
+    nc_flags: BoolArray,
+    nc_margin: FloatArray,
+    nc_horizon: float,
+    nc_ids: IntArray,
     swarm_start: IntArray,
     swarm_of: IntArray,
     area_vertices: FloatArray,
@@ -297,7 +314,11 @@ def _step_kernel(
     scratch_done: BoolArray,
     scratch_area: FloatArray,
 ) -> tuple[int, bool]:
-    """One planner step (module docstring) into the output buffers. Returns (status, fallback)."""
+    """One planner step (module docstring) into the output buffers. Returns (status, fallback).
+
+    `nc_flags (n,)`, `nc_margin (n,)` (m), `nc_horizon` (s): the step's non-cooperative
+    vehicles (`planner.params.NonCooperative`, flat; `planner.fast_noncoop`), none flagged for a
+    step of cooperating vehicles only; `nc_ids (n,)`: scratch for their indices."""
     n = pos.shape[0]
     for a in range(n):
         if not (
@@ -342,12 +363,23 @@ def _step_kernel(
     tau = fp[_F_TAU]
     dt = fp[_F_DT]
     preferred = ip[_I_PREFERRED] == 1
+    # The non-cooperative vehicles' discs grown (the constant radii when nobody is flagged).
+    n_nc = 0
+    for a in range(n):
+        if nc_flags[a]:
+            nc_ids[n_nc] = a
+            n_nc += 1
+    if n_nc > 0:
+        radius, contact, group = _noncooperative_setup(nc_ids, n_nc, nc_margin, radius, contact, group)
     # planner.neighbours.neighbour_limits: the distance beyond which no line cuts the disc.
     r_max = 0.0
     v_max = 0.0
     for a in range(n):
         r_max = max(r_max, radius[a])
         v_max = max(v_max, max_speed[a])
+    for q in range(n_nc):
+        # As fast as it is seen to fly (its reference velocity; plan_step's max_speed_of).
+        v_max = max(v_max, math.hypot(vel[nc_ids[q], 0], vel[nc_ids[q], 1]))
     w_max = v_max
     if not preferred:
         w_max = 0.0
@@ -368,6 +400,8 @@ def _step_kernel(
     for q in range(n):
         sorted_radius[q] = radius[order[q]]
         sorted_swarm[q] = swarm_of[order[q]]
+        if n_nc > 0 and nc_flags[order[q]]:
+            sorted_swarm[q] = -1 - sorted_swarm[q]  # `_vehicle_lines` leaves it to the merge
     n_edges = normals.shape[0]
     size = n + n_edges
     lines = np.empty((size, 4))
@@ -388,12 +422,17 @@ def _step_kernel(
     stopped = np.zeros(n, dtype=np.bool_)
     inv_tau = 1.0 / tau
     inv_dt = 1.0 / dt
+    inv_tau_nc = 1.0 / max(tau, nc_horizon)
     edge_h = fp[_F_EDGE_H]  # the area edges' horizon (AvoidanceParams.edge_horizon_s)
     foreign = fp[_F_FOREIGN]
     fraction = fp[_F_RETURN]
     any_fallback = False
     for view in range(view_gain.shape[0]):
         _lloyd(pos, out_centroid, view_gain[view], max_speed, deadband, pref)
+        for q in range(n_nc):
+            # A non-cooperative vehicle's "preference" is what it is seen to fly.
+            pref[nc_ids[q], 0] = vel[nc_ids[q], 0]
+            pref[nc_ids[q], 1] = vel[nc_ids[q], 1]
         vel_ref = pref if preferred else vel
         ref_max = 0.0
         for q in range(n):
@@ -409,7 +448,7 @@ def _step_kernel(
             violation[a] = 0.0
             side[a] = False
             hold[a] = False
-            if view_target[view, a]:
+            if view_target[view, a] and not nc_flags[a]:
                 st, m, tol = _vehicle_lines(
                     a,
                     pos,
@@ -442,6 +481,24 @@ def _step_kernel(
                 )
                 if st != _OK:
                     return st, False
+                if n_nc > 0:
+                    m, tol = _merge_noncooperative_lines(
+                        a,
+                        nc_ids,
+                        n_nc,
+                        pos,
+                        vel_ref,
+                        radius,
+                        max_speed[a],
+                        inv_tau_nc,
+                        inv_dt,
+                        tol,
+                        n_edges,
+                        m,
+                        lines,
+                        cand_key,
+                        cand_j,
+                    )
                 rx, ry, ok, worst = _solve_velocity_tol(
                     lines, m, n_edges, pref[a, 0], pref[a, 1], max_speed[a], projected, tol
                 )
@@ -458,7 +515,10 @@ def _step_kernel(
                 speed_sq = pref[a, 0] * pref[a, 0] + pref[a, 1] * pref[a, 1]
                 progress = lp_v[a, 0] * pref[a, 0] + lp_v[a, 1] * pref[a, 1]
                 blocked[a] = (
-                    view_target[view, a] and speed_sq >= min_speed_sq and progress < fp[_F_MAX_PROGRESS] * speed_sq
+                    view_target[view, a]
+                    and not nc_flags[a]
+                    and speed_sq >= min_speed_sq
+                    and progress < fp[_F_MAX_PROGRESS] * speed_sq
                 )
                 any_blocked = any_blocked or blocked[a]
             if any_blocked:
@@ -544,6 +604,24 @@ def _step_kernel(
                         )
                         if st != _OK:
                             return st, False
+                        if n_nc > 0:
+                            m, tol = _merge_noncooperative_lines(
+                                a,
+                                nc_ids,
+                                n_nc,
+                                pos,
+                                vel_ref,
+                                radius,
+                                max_speed[a],
+                                inv_tau_nc,
+                                inv_dt,
+                                tol,
+                                n_edges,
+                                m,
+                                lines,
+                                cand_key,
+                                cand_j,
+                            )
                         rx, ry, ok, worst = _solve_velocity_tol(
                             lines,
                             m,
@@ -569,6 +647,10 @@ def _step_kernel(
                     if hold[a]:
                         lp_v[a, 0] = 0.0
                         lp_v[a, 1] = 0.0
+        for q in range(n_nc):
+            # Nothing here decides what it flies: its result is its given velocity.
+            lp_v[nc_ids[q], 0] = vel[nc_ids[q], 0]
+            lp_v[nc_ids[q], 1] = vel[nc_ids[q], 1]
         if ip[_I_RUNS_PASS] == 1:
             fallback = _safety(
                 pos,
@@ -578,7 +660,7 @@ def _step_kernel(
                 fp[_F_FLOOR],
                 ip[_I_MAX_ROUNDS],
                 group,
-                ip[_I_GROUPS] == 1,
+                ip[_I_GROUPS] == 1 or n_nc > 0,  # the non-cooperative vehicles' labels
                 final_v,
                 limited,
                 stopped,

@@ -250,13 +250,32 @@ def _safety(
 ) -> bool:
     """`planner.safety.safety_pass(..., pairs="candidates", groups=group if use_groups)`: the
     safe velocities into `out_vel`, the limited and stopped masks; returns whether the fallback
-    was needed."""
+    was needed.
+
+    A negative label marks an uncontrolled vehicle (`safety_pass(..., uncontrolled=)`, each
+    with a label of its own, `planner.fast_noncoop._noncooperative_setup`): its velocity is
+    never scaled, its pairs take no part in the rounds, and every other vehicle keeps the
+    half-gap rule toward it (its label differs from everyone's). (A label rather than a mask
+    argument: the cooperative step's callees keep their signatures, `_vehicle_lines`' note.)"""
     n = pos.shape[0]
     pairs = _candidate_pairs(pos, vel, radii, dt, floor_m)
-    p = pairs.shape[0]
     scale = np.ones(n)
     if use_groups:
         _group_caps(pos, vel, radii, dt, floor_m, group, scale)
+        any_free = False
+        for a in range(n):
+            if group[a] < 0:
+                scale[a] = 1.0
+                any_free = True
+        if any_free:
+            kept = 0
+            for q in range(pairs.shape[0]):
+                if group[pairs[q, 0]] >= 0 and group[pairs[q, 1]] >= 0:
+                    pairs[kept, 0] = pairs[q, 0]
+                    pairs[kept, 1] = pairs[q, 1]
+                    kept += 1
+            pairs = pairs[:kept]
+    p = pairs.shape[0]
     factor = np.empty(p)
     per_vehicle = np.empty(n)
     fallback = False

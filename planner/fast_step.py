@@ -33,6 +33,13 @@ equal `plan_step`'s, fast or reference path, to 1e-9; `tests/planner/test_fast_s
    with the half-gap caps between vehicles of different views (`planner_groups`) first; the
    pairs come from a cell grid in no particular order (every rule is a minimum over pairs).
 
+Non-cooperative vehicles (`planner.params.NonCooperative`, `step(..., noncooperative=)`, new
+every step) are computed inside the kernel as `plan_step` defines them (`planner.fast_noncoop`):
+their given velocity as their reference and result, the grown disc, each other vehicle's line
+toward them with responsibility 1 over their horizon, merged into its LP rows in the same order,
+and the safety pass leaving them unscaled (each a group of its own for the half-gap rule). A
+step without them runs exactly the code and the numbers it ran before.
+
 Supported: a `UniformDensity` and no free space, any number of swarms, views and modes. A step
 the kernel does not take (coincident generators, whose shared cells `planner.voronoi` defines
 its own way) runs through `plan_step` instead, into the same buffers, and says so
@@ -47,6 +54,7 @@ clear its `__pycache__`), or the kernel keeps the old helpers' machine code.
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, cast
@@ -99,6 +107,7 @@ from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
 from planner.params import (
     OWN_SWARM_RESPONSIBILITY,
     AvoidanceParams,
+    NonCooperative,
     StepResult,
     SwarmParams,
     clearance_floor_m,
@@ -110,7 +119,7 @@ from planner.safety import DEFAULT_MAX_ROUNDS
 from planner.scene import _plan_indices
 from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, Tessellation, coverage_cost
 
-__all__ = ["FastStep", "StepPlanner"]
+__all__ = ["FastStep", "StepPlanner", "StepPlanners"]
 
 
 # --------------------------------------------------------------------------- the Python side
@@ -179,7 +188,8 @@ class StepPlanner:
     """`plan_step` for one scene's swarms, validated once, one compiled call per step.
 
     `swarms`, `area`, `density`, `params`, `plan_for`: as `plan_step`'s. `vehicle_counts`: each
-    swarm's number of vehicles, fixed for the planner's life. `StepPlanner.supports(density,
+    swarm's number of vehicles, fixed for the planner's life (`StepPlanners` keeps one planner
+    per set of counts). The non-cooperative vehicles are per step (`step`). `StepPlanner.supports(density,
     free_space)` says whether the compiled kernel takes the scene (a uniform density, no free
     space); the constructor refuses what it does not.
     """
@@ -312,6 +322,11 @@ class StepPlanner:
         self._scratch_n = np.zeros(n)
         self._scratch_done = np.zeros(n, dtype=bool)
         self._scratch_area = np.zeros(n)
+        # The step's non-cooperative vehicles, flat (`step(..., noncooperative=)` fills them);
+        # the all-False pair stands for None and is never written.
+        self._nc_none = (np.zeros(n, dtype=bool), np.zeros(n))
+        self._nc_given = (np.zeros(n, dtype=bool), np.zeros(n))
+        self._nc_ids = np.zeros(n, dtype=np.int64)  # the kernel's scratch
         self.result = FastStep(
             velocities_enu_m_s=np.zeros((n, 2)),
             lp_velocities_enu_m_s=np.zeros((n, 2)),
@@ -348,9 +363,29 @@ class StepPlanner:
         """Whether the compiled step takes a scene with this density and free space."""
         return type(density) is UniformDensity and free_space is None
 
-    def step(self, positions_enu_m: NDArray[np.float64], velocities_enu_m_s: NDArray[np.float64]) -> FastStep:
+    def step(
+        self,
+        positions_enu_m: NDArray[np.float64],
+        velocities_enu_m_s: NDArray[np.float64],
+        *,
+        noncooperative: NonCooperative | None = None,
+    ) -> FastStep:
         """One step from `positions_enu_m (n, 2)` and the current `velocities_enu_m_s (n, 2)`,
-        vehicles swarm by swarm; returns `self.result`, overwritten by the next step."""
+        vehicles swarm by swarm; returns `self.result`, overwritten by the next step.
+
+        `noncooperative` (None: every vehicle runs Algorithm 1): this step's non-cooperative
+        vehicles, one `(n_s,)` flag and margin array per swarm as `plan_step` takes them (they
+        change from step to step); the planner copies them into its own flat buffers, so a
+        step allocates nothing more, and none with None. None of them may be in a swarm this
+        planner plans. The results equal `plan_step(..., noncooperative=)`'s: such a vehicle's
+        rows are its given velocity, never limited by the pass."""
+        flags, margin = self._nc_none
+        horizon_s = 0.0
+        if noncooperative is not None and noncooperative.any():
+            flags, margin = self._noncooperative_buffers(noncooperative)
+            horizon_s = float(noncooperative.horizon_s)
+        else:
+            noncooperative = None
         pos = positions_enu_m
         vel = velocities_enu_m_s
         if not (type(pos) is np.ndarray and pos.dtype == np.float64 and pos.flags.c_contiguous):
@@ -362,7 +397,7 @@ class StepPlanner:
             raise PlannerInputError(
                 f"positions and velocities must have shape ({n}, 2), got {pos.shape} and {vel.shape}"
             )
-        status, fallback = _step_kernel(pos, vel, *self._consts, *self._outs)
+        status, fallback = _step_kernel(pos, vel, flags, margin, horizon_s, self._nc_ids, *self._consts, *self._outs)
         if status == _OK:
             self.result.status[0] = 1
             self.result.status[1] = int(fallback)
@@ -371,9 +406,32 @@ class StepPlanner:
             raise PlannerInputError("positions and velocities must be finite (NaN or infinite found)")
         if status == _EMPTY_SHRUNK_AREA:
             raise PlannerInputError("the area shrunk by the margin is empty (edges too close)")
-        return self._step_by_plan_step(pos, vel)
+        return self._step_by_plan_step(pos, vel, noncooperative)
 
-    def _step_by_plan_step(self, pos: NDArray[np.float64], vel: NDArray[np.float64]) -> FastStep:
+    def _noncooperative_buffers(self, noncooperative: NonCooperative) -> tuple[NDArray[np.bool_], NDArray[np.float64]]:
+        """`noncooperative` flat, in the planner's buffers: `(n,)` flags and `(n,)` margins (0
+        where cooperative), checked as `plan_step` checks them."""
+        counts = [int(np.shape(f)[0]) for f in noncooperative.flags]
+        if counts != list(self.vehicle_counts):
+            raise PlannerInputError(
+                f"noncooperative: flags for {counts} vehicles per swarm, the planner has {list(self.vehicle_counts)}"
+            )
+        flags, margin = self._nc_given
+        for s, planned in enumerate(self.planned):
+            sl = slice(int(self.swarm_start[s]), int(self.swarm_start[s + 1]))
+            flags[sl] = noncooperative.flags[s]
+            if planned and flags[sl].any():
+                raise PlannerInputError(
+                    f"noncooperative: swarm {self.swarms[s].name!r} is planned here; "
+                    "its vehicles cannot be non-cooperative"
+                )
+            margin[sl] = noncooperative.margin_m[s]
+        margin[~flags] = 0.0
+        return flags, margin
+
+    def _step_by_plan_step(
+        self, pos: NDArray[np.float64], vel: NDArray[np.float64], noncooperative: NonCooperative | None = None
+    ) -> FastStep:
         """A step the kernel does not take (coincident generators): `plan_step`, into the buffers."""
         bounds = self.swarm_start
         split = [slice(bounds[s], bounds[s + 1]) for s in range(len(self.swarms))]
@@ -385,6 +443,7 @@ class StepPlanner:
             density=self.density,
             params=self.params,
             plan_for=self.plan_for,
+            noncooperative=noncooperative,
         )
         self._fill_from(step, pos, split)
         return self.result
@@ -443,11 +502,77 @@ class StepPlanner:
             out.append(Tessellation(*arrays))
         return tuple(out)
 
-    def step_per_swarm(self, positions_enu_m: Sequence[ArrayLike], velocities_enu_m_s: Sequence[ArrayLike]) -> FastStep:
+    def step_per_swarm(
+        self,
+        positions_enu_m: Sequence[ArrayLike],
+        velocities_enu_m_s: Sequence[ArrayLike],
+        *,
+        noncooperative: NonCooperative | None = None,
+    ) -> FastStep:
         """`step` from one `(n_s, 2)` array per swarm, as `plan_step` takes them."""
-        return self.step(np.concatenate(positions_enu_m), np.concatenate(velocities_enu_m_s))
+        return self.step(
+            np.concatenate(positions_enu_m), np.concatenate(velocities_enu_m_s), noncooperative=noncooperative
+        )
 
     def split(self, values: NDArray[Any]) -> tuple[NDArray[Any] | None, ...]:
         """A flat `(n, ...)` array as one copy per swarm, `None` for swarms not computed."""
         b = self.swarm_start
         return tuple(values[b[s] : b[s + 1]].copy() if self.computed[s] else None for s in range(len(self.swarms)))
+
+
+class StepPlanners:
+    """`StepPlanner`s for one area and density, one per (swarms, params, vehicle counts,
+    plan_for), built on first use and kept, the least recently used dropped past
+    `max_planners`.
+
+    A planner's vehicle counts are fixed, and in flight the number of foreign vehicles observed
+    changes from step to step (tracks appear and time out), as may the swarms' measured margins:
+    building a planner costs 0.05 ms for 2 x 4 (about three of its 0.02 ms steps) and 0.8 ms for
+    10 x 100 (a fifth of its step), measured on the bench's scenes (the kernel is compiled once,
+    not per planner); a kept one is found in 2-5 us. So a flight calls `get(...)` every step and
+    builds only when the scene's shape is new. The planners share nothing: a `FastStep` stays
+    valid until the next step of the same planner.
+    """
+
+    def __init__(self, area: ConvexArea, *, density: Density, max_planners: int = 16) -> None:
+        if not StepPlanner.supports(density):
+            raise PlannerInputError(
+                f"StepPlanners: the compiled step takes a UniformDensity, got {type(density).__name__}"
+            )
+        if max_planners < 1:
+            raise PlannerInputError(f"StepPlanners: max_planners must be >= 1, got {max_planners}")
+        self.area = area
+        self.density = density
+        self.max_planners = int(max_planners)
+        self._planners: OrderedDict[tuple[object, ...], StepPlanner] = OrderedDict()
+
+    def get(
+        self,
+        swarms: Sequence[SwarmParams],
+        *,
+        params: AvoidanceParams,
+        vehicle_counts: Sequence[int],
+        plan_for: Sequence[int | str] | None = None,
+    ) -> StepPlanner:
+        """The planner for these swarms (frozen values, compared by value), parameters, counts
+        and `plan_for`: the kept one, or a new `StepPlanner` (whose checks apply)."""
+        key = (
+            tuple(swarms),
+            params,
+            tuple(int(c) for c in vehicle_counts),
+            None if plan_for is None else tuple(plan_for),
+        )
+        planner = self._planners.get(key)
+        if planner is not None:
+            self._planners.move_to_end(key)
+            return planner
+        planner = StepPlanner(
+            swarms, self.area, density=self.density, params=params, vehicle_counts=vehicle_counts, plan_for=plan_for
+        )
+        self._planners[key] = planner
+        if len(self._planners) > self.max_planners:
+            self._planners.popitem(last=False)
+        return planner
+
+    def __len__(self) -> int:
+        return len(self._planners)

@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from planner.algorithm import AvoidanceParams, SwarmParams, clearance_floor_m, plan_step
+from planner import step_dispatch
+from planner.algorithm import AvoidanceParams, NonCooperative, SwarmParams, clearance_floor_m, plan_step
 from planner.area import ConvexArea
 from planner.density import GaussianMixtureDensity, UniformDensity
 from planner.errors import PlannerInputError
@@ -35,6 +40,14 @@ PARAM_CASES = {
     "safe-edge-horizon": AvoidanceParams(boundary_horizon_s=2.8),
     "paper-edge-horizon": AvoidanceParams(mode="paper", boundary_horizon_s=2.8),
 }
+
+
+@pytest.fixture(autouse=True)
+def _plan_steps_own_paths() -> Iterator[None]:
+    """`plan_step(fast=True)` runs this very kernel for most scenes (`planner.step_dispatch`);
+    here the kernel is held to `plan_step`'s own paths, so every test runs inside `uncompiled`."""
+    with step_dispatch.uncompiled():
+        yield
 
 
 def _swarms(n: int = 2, **overrides) -> list[SwarmParams]:
@@ -397,3 +410,200 @@ def test_a_lone_vehicle_equals_plan_step() -> None:
     assert fast.compiled
     step = plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=AvoidanceParams())
     _assert_matches(planner, fast, step, pos)
+
+
+# --- non-cooperative vehicles (planner.params.NonCooperative) ---------------------------------
+
+
+def _noncooperative_scene(seed: int, *, max_count: int = 14):
+    """A random dense scene (`_dense_square_scene`) with random settings, a plan_for that leaves
+    some swarm unplanned (mostly), and random flags, margins (0-1.2 m) and horizon (also
+    below tau_s) in the unplanned swarms; the flagged vehicles fly up to 3 m/s."""
+    rng = np.random.default_rng(seed)
+    counts = [int(c) for c in rng.integers(1, max_count, size=int(rng.integers(2, 5)))]
+    pos, vel = _dense_square_scene(
+        seed, counts, spacing_m=float(rng.uniform(0.6, 2.0)), centre_m=float(rng.uniform(6.0, 14.0))
+    )
+    swarms = [
+        SwarmParams(
+            name=f"S{k}",
+            radius_m=float(rng.uniform(0.1, 0.3)),
+            max_speed_m_s=float(rng.uniform(0.5, 2.0)),
+            gain=float(rng.uniform(0.5, 2.0)),
+            safety_margin_m=float(rng.choice([0.0, 0.01])),
+        )
+        for k in range(len(counts))
+    ]
+    params = AvoidanceParams(
+        tau_s=float(rng.choice([0.1, 0.5, 1.0])),
+        reference=str(rng.choice(["preferred", "current"])),
+        mode=str(rng.choice(["paper", "safe", "safe"])),
+        foreign_responsibility=float(rng.choice([0.5, 0.75, 1.0])),
+        estimated_gain=None if rng.random() < 0.5 else 1.2,
+        boundary=bool(rng.random() < 0.8),
+        min_clearance_m=None if rng.random() < 0.7 else 0.03,
+    )
+    n_planned = len(counts) if rng.random() < 0.1 else int(rng.integers(1, len(counts)))
+    plan_for = sorted(int(s) for s in rng.choice(len(counts), size=n_planned, replace=False))
+    flags = tuple(np.zeros(c, dtype=bool) if s in plan_for else rng.random(c) < 0.5 for s, c in enumerate(counts))
+    vel = [np.where(f[:, None], 3.0 * v, v) for f, v in zip(flags, vel)]
+    noncooperative = NonCooperative(
+        flags=flags,
+        margin_m=tuple(rng.uniform(0.0, 1.2, c) * (rng.random(c) < 0.8) for c in counts),
+        horizon_s=float(rng.choice([0.05, 1.0, 3.0, float(rng.uniform(0.1, 4.0))])),
+    )
+    return pos, vel, swarms, params, plan_for, noncooperative
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_noncooperative_vehicles_equal_plan_step(seed: int) -> None:
+    pos, vel, swarms, params, plan_for, nc = _noncooperative_scene(seed)
+    planner = StepPlanner(
+        swarms, SQUARE, density=DENSITY, params=params, vehicle_counts=[len(p) for p in pos], plan_for=plan_for
+    )
+    fast = planner.step_per_swarm(pos, vel, noncooperative=nc)
+    assert fast.compiled
+    for reference_path in (False, True):
+        step = plan_step(
+            pos,
+            vel,
+            swarms,
+            SQUARE,
+            density=DENSITY,
+            params=params,
+            plan_for=plan_for,
+            fast=not reference_path,
+            noncooperative=nc,
+        )
+        _assert_matches(planner, fast, step, pos)
+    flat_flags = np.concatenate(nc.flags)
+    rows = np.repeat(np.asarray(planner.computed), planner.vehicle_counts) & flat_flags
+    np.testing.assert_array_equal(fast.velocities_enu_m_s[rows], np.concatenate(vel)[rows])
+    assert not fast.safety_limited[rows].any()
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 2**32 - 1))
+def test_noncooperative_vehicles_equal_the_per_vehicle_oracle(seed: int) -> None:
+    from planner.reference import plan_step_reference
+
+    pos, vel, swarms, params, plan_for, nc = _noncooperative_scene(seed, max_count=4)
+    planner = StepPlanner(
+        swarms, SQUARE, density=DENSITY, params=params, vehicle_counts=[len(p) for p in pos], plan_for=plan_for
+    )
+    fast = planner.step_per_swarm(pos, vel, noncooperative=nc)
+    oracle = plan_step_reference(
+        pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=plan_for, noncooperative=nc
+    )
+    for s in plan_for:
+        rows = slice(int(planner.swarm_start[s]), int(planner.swarm_start[s + 1]))
+        for name in ("velocities_enu_m_s", "lp_velocities_enu_m_s", "max_violation_m_s"):
+            np.testing.assert_allclose(getattr(fast, name)[rows], getattr(oracle, name)[s], atol=1e-9, rtol=0)
+        for name in ("infeasible", "safety_limited", "safety_stopped", "sidestepped", "held"):
+            np.testing.assert_array_equal(getattr(fast, name)[rows], getattr(oracle, name)[s], err_msg=name)
+
+
+def test_noncooperative_intruders_in_a_dense_10x100_scene_equal_plan_step() -> None:
+    """Flagged vehicles inside the crowd and far outside it (beyond the LP grid's block around
+    every vehicle: their lines are merged from the id list, not found on the grid), a 3 s
+    horizon over tau 1 s, margins up to 1 m."""
+    pos, vel = _dense_square_scene(3, [100] * 10, spacing_m=0.55, centre_m=10.0)
+    area = ConvexArea.from_vertices([(-30, -30), (50, -30), (50, 50), (-30, 50)])
+    swarms = _swarms(10)
+    rng = np.random.default_rng(4)
+    flags = [np.zeros(100, dtype=bool) for _ in range(10)]
+    flags[9][rng.choice(100, 6, replace=False)] = True
+    pos[9][:2] = [(-25.0, 10.0), (45.0, 40.0)]
+    flags[9][:2] = True
+    vel[9][flags[9]] *= 2.5
+    nc = NonCooperative(
+        flags=tuple(flags), margin_m=tuple(rng.uniform(0.0, 1.0, 100) for _ in range(10)), horizon_s=3.0
+    )
+    for params in (AvoidanceParams(tau_s=1.0), AvoidanceParams(tau_s=1.0, reference="current", mode="paper")):
+        planner = StepPlanner(
+            swarms, area, density=DENSITY, params=params, vehicle_counts=[100] * 10, plan_for=list(range(9))
+        )
+        fast = planner.step_per_swarm(pos, vel, noncooperative=nc)
+        step = plan_step(
+            pos, vel, swarms, area, density=DENSITY, params=params, plan_for=list(range(9)), noncooperative=nc
+        )
+        _assert_matches(planner, fast, step, pos)
+        plain = plan_step(pos, vel, swarms, area, density=DENSITY, params=params, plan_for=list(range(9)))
+        moved = np.abs(np.concatenate(plain.velocities_enu_m_s[:9]) - fast.velocities_enu_m_s[:900]).max()
+        assert moved > 0.1  # the intruders matter
+
+
+def test_noncooperative_flags_change_from_step_to_step_on_one_planner() -> None:
+    """One planner along a flight, the flags and margins new every step (and none at all every
+    third): each step equals plan_step's, and a step without them equals a fresh planner's."""
+    swarms = _swarms(3)
+    pos, vel = _dense_square_scene(8, [6, 5, 4], spacing_m=1.2)
+    params = AvoidanceParams()
+    planner = StepPlanner(swarms, SQUARE, density=DENSITY, params=params, vehicle_counts=[6, 5, 4], plan_for=[0])
+    rng = np.random.default_rng(8)
+    for k in range(12):
+        nc = None
+        if k % 3:
+            nc = NonCooperative(
+                flags=(np.zeros(6, dtype=bool), rng.random(5) < 0.5, rng.random(4) < 0.5),
+                margin_m=(np.zeros(6), rng.uniform(0, 1, 5), rng.uniform(0, 1, 4)),
+                horizon_s=float(rng.uniform(0.5, 3.0)),
+            )
+        fast = planner.step_per_swarm(pos, vel, noncooperative=nc)
+        step = plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=params, plan_for=[0], noncooperative=nc)
+        _assert_matches(planner, fast, step, pos)
+        if nc is None:
+            _, fresh = _fast(pos, vel, swarms, SQUARE, params, plan_for=[0])
+            np.testing.assert_array_equal(fast.velocities_enu_m_s, fresh.velocities_enu_m_s)
+        v_own = np.asarray(step.velocities_enu_m_s[0])
+        pos = [pos[0] + v_own * params.dt_s, *(p + v * params.dt_s for p, v in zip(pos[1:], vel[1:]))]
+
+
+def test_noncooperative_input_is_checked_and_coincident_generators_take_plan_step() -> None:
+    swarms = _swarms()
+    planner = StepPlanner(
+        swarms, PENTAGON, density=DENSITY, params=AvoidanceParams(), vehicle_counts=[4, 4], plan_for=[0]
+    )
+    pos = [S1_START.copy(), S2_START.copy()]
+    vel = [np.zeros((4, 2)), np.full((4, 2), 0.3)]
+    with pytest.raises(PlannerInputError, match="is planned here"):
+        flagged_own = NonCooperative(
+            flags=(np.ones(4, dtype=bool), np.zeros(4, dtype=bool)), margin_m=(np.zeros(4), np.zeros(4))
+        )
+        planner.step_per_swarm(pos, vel, noncooperative=flagged_own)
+    with pytest.raises(PlannerInputError, match="vehicles per swarm"):
+        short = NonCooperative(
+            flags=(np.zeros(4, dtype=bool), np.ones(3, dtype=bool)), margin_m=(np.zeros(4), np.zeros(3))
+        )
+        planner.step_per_swarm(pos, vel, noncooperative=short)
+    nc = NonCooperative(
+        flags=(np.zeros(4, dtype=bool), np.array([True, False, True, False])), margin_m=(np.zeros(4), np.full(4, 0.2))
+    )
+    pos[1][1] = pos[1][0]  # coincident generators: the step goes through plan_step
+    fast = planner.step_per_swarm(pos, vel, noncooperative=nc)
+    assert not fast.compiled
+    step = plan_step(
+        pos, vel, swarms, PENTAGON, density=DENSITY, params=AvoidanceParams(), plan_for=[0], noncooperative=nc
+    )
+    _assert_matches(planner, fast, step, pos)
+
+
+def test_step_planners_keep_one_planner_per_scene_shape() -> None:
+    from planner.fast_step import StepPlanners
+
+    swarms = _swarms()
+    planners = StepPlanners(PENTAGON, density=DENSITY, max_planners=2)
+    a = planners.get(swarms, params=AvoidanceParams(), vehicle_counts=[4, 4], plan_for=[0])
+    assert planners.get(list(swarms), params=AvoidanceParams(), vehicle_counts=(4, 4), plan_for=[0]) is a
+    b = planners.get(swarms, params=AvoidanceParams(), vehicle_counts=[4, 3], plan_for=[0])
+    assert b is not a and b.vehicle_counts == (4, 3)
+    pos, vel = [S1_START, S2_START[:3]], [np.zeros((4, 2)), np.zeros((3, 2))]
+    step = plan_step(pos, vel, swarms, PENTAGON, density=DENSITY, params=AvoidanceParams(), plan_for=[0])
+    _assert_matches(b, b.step_per_swarm(pos, vel), step, pos)
+    assert planners.get(swarms, params=AvoidanceParams(), vehicle_counts=[4, 4], plan_for=[0]) is a  # most recent
+    c = planners.get(_swarms(radius_m=0.25), params=AvoidanceParams(), vehicle_counts=[4, 4], plan_for=[0])
+    assert c is not a and len(planners) == 2  # the least recently used (4, 3) planner went
+    assert planners.get(swarms, params=AvoidanceParams(), vehicle_counts=[4, 3], plan_for=[0]) is not b
+    with pytest.raises(PlannerInputError, match="UniformDensity"):
+        StepPlanners(PENTAGON, density=object())  # type: ignore[arg-type]

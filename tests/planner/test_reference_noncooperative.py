@@ -15,6 +15,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from planner import step_dispatch
 from planner.algorithm import AvoidanceParams, NonCooperative, StepResult, SwarmParams, plan_step
 from planner.area import ConvexArea
 from planner.density import UniformDensity
@@ -95,7 +96,8 @@ def _step(case: _Case, *, free_space: bool, path: str) -> StepResult:
     )
     if path == "oracle":
         return plan_step_reference(case.positions, case.velocities, case.swarms, SQUARE, **kw)  # type: ignore[arg-type]
-    return plan_step(case.positions, case.velocities, case.swarms, SQUARE, fast=path == "fast", **kw)  # type: ignore[arg-type]
+    with step_dispatch.uncompiled():  # plan_step's own paths (a scene nobody is flagged in compiles)
+        return plan_step(case.positions, case.velocities, case.swarms, SQUARE, fast=path == "fast", **kw)  # type: ignore[arg-type]
 
 
 def _assert_same_planned(a: StepResult, b: StepResult, *, free_space: bool) -> None:
