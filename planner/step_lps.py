@@ -4,8 +4,8 @@
   others (with a free space, RVO2's obstacle lines instead of the area edges);
 - `_fast_lps`: every target vehicle's LP in one compiled call (`planner.fast_orca`), each
   vehicle over its neighbour table's row;
-- `_free_fast_lps`: with a free space, the vehicles' half-planes for all pairs in one numpy
-  pass, the obstacle lines and the LP one vehicle at a time;
+- `_free_fast_lps`: with a free space, every target's obstacle lines and LP in one compiled
+  call (`planner.fast_obstacles`), each vehicle over its neighbour table's row;
 - `_resolve_deadlocks`: `planner.deadlock`'s head-on sidestep and stand-off hold on one view's LPs.
 
 Constraint order (the definition all paths share; `planner.algorithm`'s module docstring): the
@@ -22,14 +22,14 @@ import numpy as np
 from numpy.typing import NDArray
 
 from planner.deadlock import blocked_vehicles, holding_vehicles, sidestep_objectives
-from planner.fast_orca import orca_velocities_fast
-from planner.neighbours import neighbour_limits
+from planner.fast_obstacles import free_lps_fast
+from planner.fast_orca import orca_velocities_fast, pair_responsibility
+from planner.neighbours import neighbour_limits, neighbour_table
 from planner.obstacles import Obstacles, obstacle_halfplanes
 from planner.orca import (
     HalfPlanes,
     boundary_halfplanes,
     orca_halfplanes,
-    orca_halfplanes_batch,
     solve_velocity,
 )
 from planner.params import OWN_SWARM_RESPONSIBILITY, AvoidanceParams, SwarmParams
@@ -306,51 +306,43 @@ def _free_fast_lps(
     params: AvoidanceParams,
     obstacles: Obstacles,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
-    """`_reference_lps` with obstacles, the vehicles' half-planes built for everyone in one numpy
-    pass (`orca_halfplanes_batch`, all pairs, each row nearest first as `_by_distance` orders
-    them); the obstacle lines and the LP one vehicle at a time."""
+    """`_reference_lps` with obstacles, every target's LP in one compiled call
+    (`planner.fast_obstacles.free_lps_fast`: RVO2's obstacle lines, hard, then the vehicles' ORCA
+    lines, nearest first as `_by_distance` orders them).
+
+    The vehicles' lines come from a neighbour table at `neighbour_limits`' vacuous distance
+    (every line it leaves out permits the whole max-speed disc, so the LP is the all-pairs one,
+    `planner.neighbours`' module docstring), the bound taken over this call's reference
+    velocities; the same limiting as the convex fast path (`_fast_lps`)."""
     pos = scene.pos_all
-    n = pos.shape[0]
-    d = pos[None, :, :] - pos[:, None, :]
-    dist_sq = d[..., 0] * d[..., 0] + d[..., 1] * d[..., 1]
-    np.fill_diagonal(dist_sq, np.inf)
-    neighbours = np.argsort(dist_sq, axis=1, kind="stable")[:, : n - 1]
-    share = np.where(
-        scene.swarm_of[neighbours] == scene.swarm_of[:, None],
-        OWN_SWARM_RESPONSIBILITY,
-        params.foreign_responsibility,
+    max_speed_of = np.array([s.max_speed_m_s for s in swarms], dtype=float)[scene.swarm_of]
+    ref_speed = float(np.max(np.hypot(vel_ref_all[:, 0], vel_ref_all[:, 1]), initial=0.0))
+    limits = neighbour_limits(
+        radius_of,
+        max_speed_of,
+        tau_s=params.tau_s,
+        min_responsibility=min(OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility),
+        ref_speed_m_s=ref_speed,
     )
-    if scene.noncoop is not None:
-        share = np.where(scene.noncoop[neighbours], 1.0, share)
-    batch = orca_halfplanes_batch(
+    table = neighbour_table(pos, neighbour_dist_m=limits.neighbour_dist_m, max_neighbours=None).indices
+    share = pair_responsibility(
+        scene.swarm_of,
+        table,
+        own=OWN_SWARM_RESPONSIBILITY,
+        foreign=params.foreign_responsibility,
+        full_toward=scene.noncoop,
+    )
+    return free_lps_fast(
         pos,
         vel_ref_all,
-        radius_of,
-        neighbours,
+        pref_all,
+        radius_m=radius_of,
+        max_speed_m_s=max_speed_of,
+        targets=targets,
+        neighbours=table,
+        share=share,
         tau_s=params.tau_s,
         dt_s=params.dt_s,
-        responsibility=share,
+        tau_obst_s=params.obstacle_horizon_s,
+        obstacles=obstacles,
     )
-    lp_v = np.zeros_like(pos)
-    infeasible = np.zeros(n, dtype=bool)
-    violation = np.zeros(n)
-    for k in np.flatnonzero(targets).tolist():
-        swarm = swarms[int(scene.swarm_of[k])]
-        hard = obstacle_halfplanes(
-            pos[k],
-            vel_ref_all[k],
-            radius_of[k],
-            obstacles,
-            tau_obst_s=params.obstacle_horizon_s,
-            max_speed_m_s=swarm.max_speed_m_s,
-        )
-        res = solve_velocity(
-            HalfPlanes.concatenate(hard, batch.for_agent(k)),
-            pref_all[k],
-            swarm.max_speed_m_s,
-            n_hard=len(hard.points),
-        )
-        lp_v[k] = res.velocity_enu_m_s
-        infeasible[k] = not res.feasible
-        violation[k] = res.max_violation_m_s
-    return lp_v, infeasible, violation
