@@ -185,16 +185,23 @@ def plan_step(
     (`planner.params.NonCooperative` says how they are avoided); none may belong to a swarm in
     `plan_for` (a vehicle we command is ours to command).
 
-    With `fast`, a scene of a uniform density without free space or non-cooperative vehicles
-    runs as one compiled call (`planner.step_dispatch`, the kernel of `planner.fast_step`, kept per
-    scene shape); the result is the same to 1e-9.
+    With `fast`, a scene of a uniform density without free space runs as one compiled call
+    (`planner.step_dispatch`, the kernel of `planner.fast_step`, kept per scene shape); the result
+    is the same to 1e-9.
     """
     if fast:
         from planner.step_dispatch import compiled_step, compiled_takes  # it imports this module
 
         if compiled_takes(positions_enu_m, density, free_space, noncooperative):
             result = compiled_step(
-                positions_enu_m, velocities_enu_m_s, swarms, area, density=density, params=params, plan_for=plan_for
+                positions_enu_m,
+                velocities_enu_m_s,
+                swarms,
+                area,
+                density=density,
+                params=params,
+                plan_for=plan_for,
+                noncooperative=noncooperative,
             )
             if result is not None:
                 return result

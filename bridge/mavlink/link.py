@@ -1,7 +1,8 @@
 """The one module that owns pymavlink connections: receiving, dispatch, commands, streaming.
 
-`VehicleLink` wraps one pymavlink connection to one vehicle. A reader thread receives every
-message, keeps only those from the vehicle's own system id (others are counted per system id
+`VehicleLink` wraps one pymavlink connection to one vehicle. A reader receives every message
+(for `udpin:` links the process's one reader thread, `bridge.mavlink.reader`; otherwise a thread
+of the link's own), keeps only those from the vehicle's own system id (others are counted per system id
 and ignored) and, on `udpin:`, from the one address the vehicle speaks from, writes it to the optional `.tlog`, and dispatches it through a table from message
 type to handler; an unknown type is noted once, a handler that raises is logged and the loop
 goes on (rate-limited: the first failure of each kind at once, then one line per
@@ -32,7 +33,6 @@ microseconds, because that is the format (and the only use of wall time here).
 from __future__ import annotations
 
 import logging
-import select
 import struct
 import threading
 import time
@@ -44,6 +44,7 @@ from typing import Any, BinaryIO
 from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
+from bridge.mavlink.reader import DATAGRAM_READER
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.mavlink.stats import LinkStats as LinkStats
 from bridge.mavlink.stats import Stamped as Stamped
@@ -69,6 +70,8 @@ TEMPORARY_REJECTION_WAIT_S = 0.3
 ADDRESS_HOLD_S = 2.0
 #: Largest UDP datagram read at once.
 UDP_MAX_DATAGRAM_BYTES = 65535
+#: Datagrams a `udpin:` link reads per wake of the process's reader before the others' turn.
+DATAGRAMS_PER_WAKE = 64
 #: What pymavlink's robust parser says of a message it rejected for its signature.
 _SIGNATURE_REJECT_REASON = "Invalid signature"
 #: MAVLink 2 incompat_flags bit of a signed frame.
@@ -135,6 +138,9 @@ class VehicleLink:
         self._cond = threading.Condition()
         self._stop = threading.Event()
         self._reader: threading.Thread | None = None
+        """The reader thread of a link that is not `udpin:`."""
+        self._server_sock: Any = None
+        """A `udpin:` link's socket while the process's reader serves it."""
         self._acks: list[Stamped[CommandAck]] = []
         self._latest: dict[str, Stamped[Any]] = {}
         self._last_rx_s: float | None = None
@@ -202,13 +208,21 @@ class VehicleLink:
         if self.tlog_path is not None:
             self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
             self._tlog = self.tlog_path.open("wb")
-        self._reader = threading.Thread(target=self._read_loop, name=f"mav-rx-{self.name}", daemon=True)
-        self._reader.start()
+        if _is_udp_server(self._conn):
+            # One thread and one selector for every udpin link of the process (bridge.mavlink.reader).
+            self._server_sock = self._conn.port
+            DATAGRAM_READER.add(self._server_sock, self._on_readable)
+        else:
+            self._reader = threading.Thread(target=self._read_loop, name=f"mav-rx-{self.name}", daemon=True)
+            self._reader.start()
         return self
 
     def close(self) -> None:
         """Stop the reader, close the socket and the tlog."""
         self._stop.set()
+        if self._server_sock is not None:
+            DATAGRAM_READER.remove(self._server_sock)  # its callback has returned for good
+            self._server_sock = None
         if self._reader is not None:
             self._reader.join(timeout=2.0)
         with self._send_lock:
@@ -281,9 +295,7 @@ class VehicleLink:
             self._last_seq[component_id] = seq
 
     def _read_loop(self) -> None:
-        if _is_udp_server(self._conn):
-            self._read_datagrams()
-            return
+        """The reader thread of a link that is not `udpin:` (pymavlink's own framing)."""
         while not self._stop.is_set():
             try:
                 msg = self._conn.recv_match(blocking=True, timeout=READ_POLL_S)
@@ -301,35 +313,37 @@ class VehicleLink:
             if msg is not None:
                 self._handle(msg)
 
-    def _read_datagrams(self) -> None:
-        """The reader for `udpin:` links: one datagram at a time (see the module docstring)."""
-        sock = self._conn.port
-        while not self._stop.is_set():
+    def _on_readable(self) -> None:
+        """`udpin:` links, from the process's reader thread: every datagram waiting on the socket,
+        one at a time (see the module docstring), at most `DATAGRAMS_PER_WAKE` before the other
+        links get their turn."""
+        sock = self._server_sock
+        if sock is None:
+            return
+        for _ in range(DATAGRAMS_PER_WAKE):
             try:
-                ready, _, _ = select.select([sock], [], [], READ_POLL_S)
-                if not ready:
-                    continue
                 datagram, addr = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
             except (BlockingIOError, InterruptedError):
-                continue
+                return
             except (OSError, ValueError) as exc:
-                if self._stop.is_set():
-                    return
                 # Linux reports an earlier ICMP port-unreachable here: not data.
                 self.log.debug("receive failed: %s", exc)
+                return
+            self._on_datagram(datagram, addr)
+
+    def _on_datagram(self, datagram: bytes, addr: tuple[str, int]) -> None:
+        self.stats.datagrams_in += 1
+        if datagram[:1] == b"\xfd" and len(datagram) > 2 and not datagram[2] & MAVLINK2_SIGNED_FLAG:
+            self.stats.unsigned_in += 1  # an autopilot that cannot sign shows here (PX4 v1.17)
+        accepted = False
+        for part in self._shed_traffic(datagram):
+            if isinstance(part, tuple):
+                self._shed(*part)
                 continue
-            self.stats.datagrams_in += 1
-            if datagram[:1] == b"\xfd" and len(datagram) > 2 and not datagram[2] & MAVLINK2_SIGNED_FLAG:
-                self.stats.unsigned_in += 1  # an autopilot that cannot sign shows here (PX4 v1.17)
-            accepted = False
-            for part in self._shed_traffic(datagram):
-                if isinstance(part, tuple):
-                    self._shed(*part)
-                    continue
-                for msg in self._parse_datagram(part):
-                    accepted = self._handle(msg, addr) or accepted  # every one, in order
-            if accepted:
-                self._learn_peer(addr)
+            for msg in self._parse_datagram(part):
+                accepted = self._handle(msg, addr) or accepted  # every one, in order
+        if accepted:
+            self._learn_peer(addr)
 
     def _parse_datagram(self, datagram: bytes) -> list[Any]:
         mav = self._conn.mav

@@ -10,7 +10,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from planner import step_dispatch
-from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
+from planner.algorithm import AvoidanceParams, NonCooperative, SwarmParams, plan_step
 from planner.area import ConvexArea
 from planner.density import GaussianMixtureDensity, UniformDensity
 from planner.voronoi import Tessellation
@@ -95,12 +95,53 @@ def test_the_compiled_plan_step_equals_its_fast_path_property(seed, counts, mode
     _assert_same(compiled, python_fast)
 
 
+def _kept_planners() -> int:
+    return sum(len(planners._planners) for _, planners in step_dispatch._KEPT.values())
+
+
 def test_a_flight_s_changing_track_count_reuses_one_planner_per_shape() -> None:
-    step_dispatch._CACHE.clear()
+    step_dispatch._KEPT.clear()
     for counts in ([4, 2], [4, 3], [4, 2], [4, 3]):
         pos, vel, swarms = _scene(1, counts)
         plan_step(pos, vel, swarms, SQUARE, density=DENSITY, params=PARAMS["safe"], plan_for=[0])
-    assert len(step_dispatch._CACHE) == 2
+    assert _kept_planners() == 2
+
+
+def test_non_cooperative_vehicles_run_compiled_and_equal_plan_step_s_own_paths() -> None:
+    pos, vel, swarms = _scene(21, [4, 3, 2])
+    flags = (np.zeros(4, bool), np.array([False, True, False]), np.array([True, True]))
+    margins = (np.zeros(4), np.array([0.0, 0.7, 0.0]), np.array([0.3, 1.1]))
+    nc = NonCooperative(flags=flags, margin_m=margins, horizon_s=3.0)
+    kw = dict(density=DENSITY, params=PARAMS["safe"], plan_for=[0], noncooperative=nc)
+    step_dispatch._KEPT.clear()
+    compiled = plan_step(pos, vel, swarms, SQUARE, **kw)
+    assert _kept_planners() == 1
+    with step_dispatch.uncompiled():
+        python_fast = plan_step(pos, vel, swarms, SQUARE, **kw)
+    reference = plan_step(pos, vel, swarms, SQUARE, fast=False, **kw)
+    _assert_same(compiled, python_fast)
+    _assert_same(compiled, reference)
+
+
+def test_a_planner_busy_in_another_thread_s_step_is_not_entered() -> None:
+    pos, vel, swarms = _scene(4, [4, 4])
+    kw = dict(density=DENSITY, params=PARAMS["safe"], plan_for=[0])
+    step_dispatch._KEPT.clear()
+    plan_step(pos, vel, swarms, SQUARE, **kw)
+    ((_, planners),) = step_dispatch._KEPT.values()
+    (planner,) = planners._planners.values()
+    token = step_dispatch._TOKENS[planner]
+    token.pop()  # as if another thread were in its step
+    try:
+        before = planner.result.velocities_enu_m_s.copy()
+        moved = [p + 0.5 for p in pos]
+        busy = plan_step(moved, vel, swarms, SQUARE, **kw)
+        np.testing.assert_array_equal(planner.result.velocities_enu_m_s, before)  # buffers untouched
+    finally:
+        token.append(True)
+    with step_dispatch.uncompiled():
+        expected = plan_step(moved, vel, swarms, SQUARE, **kw)
+    _assert_same(busy, expected)
 
 
 def test_results_are_copies_not_the_planner_s_buffers() -> None:
@@ -122,6 +163,7 @@ def test_what_the_kernel_does_not_take_runs_plan_step_s_own_paths() -> None:
     )
     assert not step_dispatch.compiled_takes(pos, gaussian, None, None)
     assert not step_dispatch.compiled_takes([pos[0], np.zeros((0, 2))], DENSITY, None, None)
+    assert not step_dispatch.compiled_takes(pos, DENSITY, object(), None)  # a free space
     assert step_dispatch.compiled_takes(pos, DENSITY, None, None)
     with step_dispatch.uncompiled():
         assert not step_dispatch.compiled_takes(pos, DENSITY, None, None)
