@@ -36,6 +36,7 @@ would leave a vehicle without a path).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -148,6 +149,18 @@ def _sees(geom: shapely.Geometry, a: np.ndarray, b: np.ndarray) -> bool:
     return bool(shapely.covers(geom, shapely.LineString([a, b])))
 
 
+def _sees_many(geom: shapely.Geometry, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """`(k,)` bool: `_sees(geom, a[i], b[i])` for rows of a, b `(k, 2)` in one predicate call
+    (a point where the rows are equal, else the segment: the same geometries `_sees` tests)."""
+    same = (a == b).all(axis=1)
+    out = np.zeros(len(a), dtype=bool)
+    if same.any():
+        out[same] = shapely.covers(geom, shapely.points(a[same]))
+    if not same.all():
+        out[~same] = shapely.covers(geom, _segments(a[~same], b[~same]))
+    return out
+
+
 def free_path(graph: Roadmap, start_enu_m: ArrayLike, goal_enu_m: ArrayLike) -> np.ndarray | None:
     """The shortest path `(k, 2)` from start to goal whose segments lie in `F_r` (start and goal
     included), or None when there is none (either end outside `F_r`, or no connection)."""
@@ -234,6 +247,13 @@ def _next_point(path: np.ndarray) -> np.ndarray:
     return point
 
 
+def _geometry_array(geoms: Sequence[shapely.Geometry]) -> np.ndarray:
+    """`(k,)` object array of `geoms`, for shapely's element-wise predicates."""
+    out = np.empty(len(geoms), dtype=object)
+    out[:] = list(geoms)
+    return out
+
+
 def free_waypoints(
     positions_enu_m: ArrayLike,
     tessellation: FreeTessellation,
@@ -249,16 +269,17 @@ def free_waypoints(
     cms = np.asarray(tessellation.centroids_enu_m, dtype=float)
     targets = np.empty_like(x)
     waypoints = np.empty_like(x)
-    for i in range(len(x)):
+    # Common case first, for every vehicle at once: the centroid is in the cell, clear of zones
+    # and in sight (Lloyd's law).
+    cm_points = shapely.points(cms)
+    straight = (
+        _sees_many(graph.sight, x, cms)
+        & shapely.covers(graph.targets, cm_points)
+        & shapely.covers(_geometry_array(tessellation.free_cells), cm_points)
+    )
+    targets[straight] = waypoints[straight] = cms[straight]
+    for i in np.flatnonzero(~straight).tolist():
         cm = cms[i]
-        # Common case first: the centroid is in the cell, clear of zones and in sight.
-        if (
-            _sees(graph.sight, x[i], cm)
-            and graph.targets.covers(shapely.Point(cm))
-            and (tessellation.free_cells[i].covers(shapely.Point(cm)))
-        ):
-            targets[i] = waypoints[i] = cm
-            continue
         target = reachable_target(graph, tessellation.own_piece(i), x[i], cm)
         targets[i] = target
         if not graph.sight.covers(shapely.Point(x[i])):
@@ -292,10 +313,14 @@ def zone_limit(
     r = np.broadcast_to(np.asarray(radii_m, dtype=float), (len(x),))
     limited = np.zeros(len(x), dtype=bool)
     ends = x + v * dt_s
-    for i in range(len(x)):
+    # The common case for all vehicles of one radius at once (one predicate call, the same
+    # geometry and coordinates as `_sees`): a vehicle standing still or whose step is clear.
+    clear = (ends == x).all(axis=1)
+    for radius in np.unique(r).tolist():
+        group = np.flatnonzero(r == radius)
+        clear[group] |= _sees_many(free_space.inflated(radius), x[group], ends[group])
+    for i in np.flatnonzero(~clear).tolist():
         region = free_space.inflated(float(r[i]))
-        if np.array_equal(ends[i], x[i]) or _sees(region, x[i], ends[i]):
-            continue
         if not region.covers(shapely.Point(x[i])):
             continue
         lo, hi = 0.0, 1.0
