@@ -180,6 +180,8 @@ class OwnVehicle:
     )
     """Its last telemetry samples as reported (time, position, velocity; mission ENU): their
     positions' own motion against their velocities is the estimator's consistency."""
+    _estimator_error: tuple[tuple[int, float], float] | None = field(default=None, repr=False)
+    """`estimator_error_m_s` of the samples it was computed from (their count and last time)."""
 
     def velocity_inconsistency_m_s(self, *, window_s: float = INCONSISTENCY_WINDOW_S) -> float:
         """How far the velocity its autopilot reports is from the motion of the positions it
@@ -215,8 +217,14 @@ class OwnVehicle:
         """The velocity inconsistency beyond what its positions' noise explains
         (`INCONSISTENCY_NOISE_SIGMAS` of a window's difference): an estimator in error, not GNSS
         noise (m/s; 0 when the noise explains it)."""
+        # Every control step asks, for every own vehicle: computed again only after a new sample.
+        key = (len(self.samples), self.samples[-1][0] if self.samples else -math.inf)
+        if self._estimator_error is not None and self._estimator_error[0] == key:
+            return self._estimator_error[1]
         noise_m_s = INCONSISTENCY_NOISE_SIGMAS * math.sqrt(2.0) * self.position_noise_m() / INCONSISTENCY_WINDOW_S
-        return max(0.0, self.velocity_inconsistency_m_s() - noise_m_s)
+        error = max(0.0, self.velocity_inconsistency_m_s() - noise_m_s)
+        self._estimator_error = (key, error)
+        return error
 
     def position_noise_m(self) -> float:
         """The reported positions' own noise (1 sigma per axis, m; 0 with too few samples), from
