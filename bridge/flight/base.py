@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     import threading
-    from collections import OrderedDict, deque
+    from collections import deque
     from collections.abc import Callable
     from pathlib import Path
     from typing import Any
@@ -81,8 +81,6 @@ class FlightParts:
     _traffic_gate: TrafficGate
     _reciprocity: ReciprocityTest
     _spoof_warned: set[str]
-    _enu_memo: OrderedDict[tuple[float, float, float], tuple[float, float, float]]
-    _enu_memo_lock: threading.Lock
 
     # --- margins (margins) -----------------------------------------------------------------
     _recent_age: dict[str, RecentMax]

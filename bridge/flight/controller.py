@@ -51,7 +51,7 @@ import logging
 import math
 import threading
 import time
-from collections import OrderedDict, deque
+from collections import deque
 from collections.abc import Callable
 from dataclasses import replace
 from functools import partial
@@ -162,8 +162,6 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             filter_params=TRACK_FILTER,
         )
         self._tracks_lock = threading.Lock()
-        self._enu_memo = OrderedDict()
-        self._enu_memo_lock = threading.Lock()
         self._track_swarm = {}
         vertices = np.asarray(mission.area.vertices_enu_m, dtype=float)
         centre = vertices.mean(axis=0)
