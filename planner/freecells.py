@@ -146,19 +146,36 @@ def tessellate_free_many(
     free_space = _validated_free_space(free_space, area)
     density = _validated_density(density)
     bases = tessellate_many(positions_per_swarm, area, UniformDensity())
-    polys, about, owner_cells = [], [], []
-    for s, t in enumerate(bases):
-        v, ptr = t.cell_vertices_enu_m, t.cell_indptr
+    vertex_parts, count_parts, about_parts, owner_cells = [], [], [], []
+    for t in bases:
         first_members = np.flatnonzero(t.representatives == np.arange(t.n_generators))
-        for c, member in enumerate(first_members.tolist()):
-            lo, hi = int(ptr[c]), int(ptr[c + 1])
-            polys.append(shapely.Polygon(v[lo:hi]) if hi - lo >= 3 else shapely.Polygon())
-            about.append(t.generators_enu_m[member])
-        owner_cells.append(len(first_members))
-    cut = shapely.intersection(np.asarray(polys, dtype=object), free_space.polygon)
-    # Keep only the areal parts (a cut can leave lines or points where a cell touches a zone).
-    cut = np.array([_areal(g) for g in cut], dtype=object)
-    mass, first, polar = free_moments(cut, np.asarray(about), density)
+        n_cells = len(first_members)
+        ptr = t.cell_indptr
+        vertex_parts.append(t.cell_vertices_enu_m[ptr[0] : ptr[n_cells]])
+        count_parts.append(np.diff(ptr[: n_cells + 1]))
+        about_parts.append(t.generators_enu_m[first_members])
+        owner_cells.append(n_cells)
+    vertices = np.concatenate(vertex_parts) if vertex_parts else np.zeros((0, 2))
+    counts = np.concatenate(count_parts) if count_parts else np.zeros(0, dtype=np.int64)
+    about = np.concatenate(about_parts) if about_parts else np.zeros((0, 2))
+    indptr = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    polys = _convex_polygons(vertices, indptr)
+    # A cell inside F is its own free part, a convex polygon: no overlay and no triangles.
+    inside = (counts >= 3) & shapely.covers(_free_or_outside(free_space, area), polys)
+    cut = polys.copy()
+    crossing = np.flatnonzero(~inside)
+    if crossing.size:
+        # Keep only the areal parts (a cut can leave lines or points where a cell touches a zone).
+        cut[crossing] = [_areal(g) for g in shapely.intersection(polys[crossing], free_space.polygon)]
+    mass, first, polar = np.zeros(len(polys)), np.zeros((len(polys), 2)), np.zeros(len(polys))
+    whole = np.flatnonzero(inside)
+    if whole.size:
+        rows, sub_ptr = _csr_rows(indptr, whole)
+        m, s1, s2 = _moments_batch(density, vertices[rows], sub_ptr, about[whole])
+        mass[whole], first[whole], polar[whole] = m, s1, s2
+    if crossing.size:
+        m, s1, s2 = free_moments(cut[crossing], about[crossing], density)
+        mass[crossing], first[crossing], polar[crossing] = m, s1, s2
     out = []
     start = 0
     for t, n_cells in zip(bases, owner_cells):
@@ -166,6 +183,52 @@ def tessellate_free_many(
         out.append(_assemble_free(t, cut[span], mass[span], first[span], polar[span]))
         start += n_cells
     return tuple(out)
+
+
+def _free_or_outside(free_space: FreeSpace, area: ConvexArea) -> shapely.Geometry:
+    """F joined with everything outside `area` (prepared; cached on F per area).
+
+    The cells are `area` cut into convex pieces, so a cell this covers is inside F up to what
+    clipping to `area` left outside it by rounding: its free part is the cell. Where F's outer
+    ring runs along `area`'s edges (F's hull as the area: the cells along F's straight sides),
+    covering by F alone would fail on those rounding slivers and send every such cell through
+    the overlay; with the outside joined they count as inside, as their overlay would have
+    found to rounding."""
+    key = ("free_or_outside", area.vertices_enu_m.tobytes())
+
+    def build() -> shapely.Geometry:
+        lo = np.minimum(area.vertices_enu_m.min(axis=0), free_space.outer_enu_m.min(axis=0))
+        hi = np.maximum(area.vertices_enu_m.max(axis=0), free_space.outer_enu_m.max(axis=0))
+        pad = float(np.max(hi - lo)) + 1.0
+        frame = shapely.box(lo[0] - pad, lo[1] - pad, hi[0] + pad, hi[1] + pad)
+        outside = frame.difference(shapely.Polygon(area.vertices_enu_m))
+        geom = shapely.union(free_space.polygon, outside)
+        shapely.prepare(geom)
+        return geom
+
+    return free_space.cached(key, build)
+
+
+def _csr_rows(indptr: np.ndarray, cells: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The vertex rows `(V',)` of the CSR cells `cells (k,)`, in order, and their own indptr `(k + 1,)`."""
+    starts, lengths = indptr[cells], indptr[cells + 1] - indptr[cells]
+    sub_ptr = np.concatenate([[0], np.cumsum(lengths)]).astype(np.int64)
+    rows = np.arange(sub_ptr[-1]) + np.repeat(starts - sub_ptr[:-1], lengths)
+    return rows, sub_ptr
+
+
+def _convex_polygons(vertices: np.ndarray, indptr: np.ndarray) -> np.ndarray:
+    """`(c,)` object array of the CSR cells as shapely Polygons (`shapely.Polygon(cell)`, built in
+    one call), an empty Polygon for a cell of fewer than 3 vertices."""
+    counts = np.diff(indptr)
+    out = np.empty(len(counts), dtype=object)
+    out[:] = [shapely.Polygon()] * len(counts)
+    valid = np.flatnonzero(counts >= 3)
+    if valid.size:
+        rows, _ = _csr_rows(indptr, valid)
+        ring_of = np.repeat(np.arange(valid.size), counts[valid])
+        out[valid] = shapely.polygons(shapely.linearrings(vertices[rows], indices=ring_of))
+    return out
 
 
 def _areal(geom: shapely.Geometry) -> shapely.Geometry:

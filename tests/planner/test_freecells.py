@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.area import ConvexArea
 from planner.density import GaussianMixtureDensity, RasterDensity, UniformDensity
@@ -113,3 +115,54 @@ def test_many_swarms_equal_one_at_a_time():
         one = tessellate_free(x, FIELD.hull_area, FIELD, DENSITIES["mixture"])
         np.testing.assert_allclose(t.masses, one.masses, rtol=1e-12)
         np.testing.assert_allclose(t.centroids_enu_m, one.centroids_enu_m, atol=1e-12)
+
+
+def _cut_every_cell(positions, area, free, density):
+    """The definition, cell by cell: each distinct convex cell cut by F with shapely's overlay,
+    its moments by triangles (`free_moments`); (masses, centroids, polar, free cells) per swarm."""
+    from planner.freecells import _areal, free_moments
+    from planner.voronoi import tessellate_many
+
+    out = []
+    for t in tessellate_many(positions, area, UniformDensity()):
+        first = np.flatnonzero(t.representatives == np.arange(t.n_generators))
+        ptr = t.cell_indptr
+        cells = [
+            shapely.Polygon(t.cell_vertices_enu_m[ptr[c] : ptr[c + 1]])
+            if ptr[c + 1] - ptr[c] >= 3
+            else shapely.Polygon()
+            for c in range(len(first))
+        ]
+        cut = [_areal(shapely.intersection(c, free.polygon)) for c in cells]
+        mass, s1, polar = free_moments(cut, t.generators_enu_m[first], density)
+        x = t.generators_enu_m[first]
+        centre = np.where(mass[:, None] > 0.0, x + s1 / np.where(mass > 0.0, mass, 1.0)[:, None], x)
+        slot = t.cell_slot
+        out.append((mass[slot], centre[slot], [cut[k] for k in slot]))
+    return out
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    counts=st.lists(st.integers(1, 12), min_size=1, max_size=3),
+    name=st.sampled_from(["uniform", "mixture"]),
+    wide=st.booleans(),
+)
+def test_cells_inside_f_skip_the_overlay_and_equal_every_cell_cut(seed, counts, name, wide):
+    """`tessellate_free_many` takes a cell that F (joined with the outside of the area) covers as
+    its own free part; against every cell cut by F: the same masses and centres to 1e-9, the
+    same free cells to 1e-9 (Hausdorff). `wide`: an area larger than F's hull."""
+    rng = np.random.default_rng(seed)
+    area = ConvexArea.from_vertices([(-2, -2), (12, -2), (12, 12), (-2, 12)]) if wide else FIELD.hull_area
+    lo, hi = (-2.0, 12.0) if wide else (0.0, 10.0)
+    positions = [rng.uniform(lo, hi, size=(k, 2)) for k in counts]
+    got = tessellate_free_many(positions, area, FIELD, DENSITIES[name])
+    want = _cut_every_cell(positions, area, FIELD, DENSITIES[name])
+    for t, (mass, centre, cells) in zip(got, want):
+        np.testing.assert_allclose(t.masses, mass, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(t.centroids_enu_m, centre, rtol=0.0, atol=1e-9)
+        for a, b in zip(t.free_cells, cells):
+            assert a.is_empty == b.is_empty
+            if not a.is_empty:
+                assert shapely.hausdorff_distance(a, b) <= 1e-9

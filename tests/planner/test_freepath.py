@@ -7,6 +7,8 @@ import math
 import numpy as np
 import pytest
 import shapely
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from planner.density import UniformDensity
 from planner.freecells import tessellate_free
@@ -135,3 +137,82 @@ def test_a_vehicle_sitting_on_a_node_heads_for_the_next_one():
     from planner.freepath import _next_point
 
     assert np.hypot(*(_next_point(again) - on_node)) > 1.0
+
+
+def _zone_limit_one_by_one(x, v, r, free, dt_s, iterations=30):
+    """zone_limit as its definition reads, vehicle by vehicle (the reference for its batched
+    common case)."""
+    from planner.freepath import _sees
+
+    v = np.array(v, dtype=float)
+    limited = np.zeros(len(x), dtype=bool)
+    for i in range(len(x)):
+        region = free.inflated(float(r[i]))
+        end = x[i] + v[i] * dt_s
+        if np.array_equal(end, x[i]) or _sees(region, x[i], end) or not region.covers(shapely.Point(x[i])):
+            continue
+        lo, hi = 0.0, 1.0
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if _sees(region, x[i], x[i] + mid * v[i] * dt_s):
+                lo = mid
+            else:
+                hi = mid
+        v[i] *= lo
+        limited[i] = True
+    return v, limited
+
+
+ZONED = FreeSpace.from_vertices(L_SHAPE, holes=[[(22, 4), (30, 4), (30, 10), (22, 10)]], circles=[((7.0, 28.0), 3.0)])
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 30), speed=st.floats(0.0, 60.0))
+def test_zone_limit_equals_its_vehicle_by_vehicle_definition(seed, n, speed):
+    from planner.freepath import zone_limit
+
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 41, size=(n, 2))  # some outside F_r, in zones or out of the L
+    v = rng.uniform(-speed, speed, size=(n, 2))
+    v[rng.random(n) < 0.2] = 0.0
+    r = rng.choice([0.5, 0.75, 1.0], size=n)
+    got_v, got_limited = zone_limit(x, v, r, ZONED, dt_s=0.1)
+    want_v, want_limited = _zone_limit_one_by_one(x, v, r, ZONED, 0.1)
+    np.testing.assert_array_equal(got_v, want_v)
+    np.testing.assert_array_equal(got_limited, want_limited)
+
+
+@settings(max_examples=30, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n=st.integers(1, 25))
+def test_free_waypoints_batched_common_case_equals_the_per_vehicle_test(seed, n):
+    """A vehicle takes its centroid (target and waypoint) exactly when the per-vehicle test of
+    the definition holds: in sight in F_r, in M, in its own cell; the others as before."""
+    from planner.freepath import _nearest, _next_point, _part_near, _sees
+
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 40, size=(4 * n, 2))
+    x = x[shapely.covers(ZONED.polygon, shapely.points(x))][:n]
+    tess = tessellate_free(x, ZONED.hull_area, ZONED, UniformDensity())
+    graph = roadmap(ZONED, R)
+    targets, waypoints = free_waypoints(x, tess, graph)
+    cms = tess.centroids_enu_m
+    for i in range(len(x)):
+        straight = (
+            _sees(graph.sight, x[i], cms[i])
+            and graph.targets.covers(shapely.Point(cms[i]))
+            and tess.free_cells[i].covers(shapely.Point(cms[i]))
+        )
+        if straight:
+            np.testing.assert_array_equal(targets[i], cms[i])
+            np.testing.assert_array_equal(waypoints[i], cms[i])
+        else:
+            target = reachable_target(graph, tess.own_piece(i), x[i], cms[i])
+            np.testing.assert_array_equal(targets[i], target)
+            here = shapely.Point(x[i])
+            if not graph.sight.covers(here):
+                back = _part_near(graph.targets, here)
+                want = x[i] if back.is_empty else _nearest(back, here)
+            else:
+                path = free_path(graph, x[i], target)
+                want = x[i] if path is None else _next_point(path)
+            np.testing.assert_array_equal(waypoints[i], want)
