@@ -2,6 +2,7 @@
 
     python -m sitl --count 3 --home 47.397742,8.545594,488 [--spacing-m 5] [--base-port 14540]
     python -m sitl --manifest vehicles.json
+    python -m sitl --count 4 --home ... --planner-host 192.168.1.20 --bind-host 0.0.0.0   (planner elsewhere)
 
 Prints one line per vehicle at start (system id, ports, home), then `sitl: ready`. Exit status:
 0 after a clean stop, 2 for bad arguments (the message names the option), 1 if a port is taken.
@@ -22,6 +23,7 @@ from sitl.geodesy import GeodeticPoint
 from sitl.manifest import (
     DEFAULT_BASE_PORT,
     DEFAULT_GCS_PORT,
+    DEFAULT_HOST,
     Faults,
     Manifest,
     ManifestError,
@@ -78,7 +80,7 @@ def _positive(text: str) -> float:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="swarmcover-sitl",
-        description="Simulated PX4 multicopters (first-order kinematics) speaking MAVLink 2 over UDP on 127.0.0.1.",
+        description="Simulated PX4 multicopters speaking MAVLink 2 over UDP (on 127.0.0.1 unless told otherwise).",
     )
     src = p.add_argument_group("vehicles (either --count and --home, or --manifest)")
     src.add_argument("--count", type=int, help="number of vehicles; vehicle i has system id i+1")
@@ -88,13 +90,23 @@ def build_parser() -> argparse.ArgumentParser:
         "--base-port",
         type=int,
         default=DEFAULT_BASE_PORT,
-        help="vehicle i sends to 127.0.0.1:BASE+i (default 14540, PX4's offboard port)",
+        help="vehicle i sends to HOST:BASE+i (default 14540, PX4's offboard port)",
+    )
+    src.add_argument(
+        "--planner-host",
+        default=None,
+        help="IPv4 address every vehicle sends to (its planner's host; default 127.0.0.1, or the manifest's)",
+    )
+    src.add_argument(
+        "--bind-host",
+        default=None,
+        help="IPv4 address the vehicle sockets bind (default 127.0.0.1; 0.0.0.0 to reach other machines)",
     )
     src.add_argument(
         "--bind-base-port",
         type=int,
         default=None,
-        help="vehicle i binds 127.0.0.1:BIND+i (PX4 uses 14580); default: any free port",
+        help="vehicle i binds BIND_HOST:BIND+i (PX4 uses 14580); default: any free port",
     )
     src.add_argument("--manifest", help="JSON manifest (docs/SITL.md)")
     g = p.add_argument_group("simulation")
@@ -142,6 +154,13 @@ def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
             if args.count is not None or args.home is not None:
                 parser.error("--manifest: give either --manifest or --count/--home, not both")
             manifest = load_manifest(args.manifest)
+            if args.planner_host is not None or args.bind_host is not None:
+                # One replace: a host off this machine is valid only with a bind_host that reaches it.
+                manifest = replace(
+                    manifest,
+                    bind_host=args.bind_host or manifest.bind_host,
+                    vehicles=tuple(replace(v, host=args.planner_host or v.host) for v in manifest.vehicles),
+                )
             if fault_kw:
                 manifest = replace(
                     manifest,
@@ -160,6 +179,8 @@ def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
                 spacing_m=args.spacing_m,
                 base_port=args.base_port,
                 bind_base_port=args.bind_base_port,
+                host=args.planner_host or DEFAULT_HOST,
+                bind_host=args.bind_host or DEFAULT_HOST,
                 faults=Faults(**fault_kw),
             )
         changes: dict[str, object] = {}
@@ -188,7 +209,10 @@ def manifest_from_args(args: argparse.Namespace, parser: argparse.ArgumentParser
             "spacing_m": "--spacing-m",
             "physics_rate_hz": "--physics-rate-hz",
             "telemetry_rate_hz": "--telemetry-rate-hz",
+            "bind_host": "--bind-host",
         }
+        if exc.field.endswith(".host") and args.planner_host is not None:
+            option[exc.field] = "--planner-host"
         name = option.get(exc.field, "--manifest" if args.manifest else f"--{exc.field.replace('_', '-')}")
         parser.error(f"{name}: {exc}")
     raise AssertionError("unreachable")
@@ -220,7 +244,8 @@ def main(argv: list[str] | None = None) -> int:
         h = vehicle.home
         print(
             f"sitl: vehicle {vehicle.config.name} system_id={vehicle.system_id} "
-            f"sends_to=udp:127.0.0.1:{vehicle.config.port} bound=udp:127.0.0.1:{link.bound_port} "
+            f"sends_to=udp:{vehicle.config.host}:{vehicle.config.port} "
+            f"bound=udp:{manifest.bind_host}:{link.bound_port} "
             f"home={h.lat_deg:.7f},{h.lon_deg:.7f},{h.alt_amsl_m:.2f}",
             flush=True,
         )

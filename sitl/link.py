@@ -1,4 +1,5 @@
-"""One vehicle's MAVLink 2 endpoint: a UDP socket on 127.0.0.1, the codec, and the link faults.
+"""One vehicle's MAVLink 2 endpoint: a UDP socket (on 127.0.0.1 unless the manifest binds another
+address), the codec, and the link faults.
 
 The only module of `sitl` that touches sockets or pymavlink's codec objects. Outbound messages are
 encoded with the vehicle's own sequence counter (so a dropped message leaves a visible gap in
@@ -125,6 +126,8 @@ class UdpLink:
         system_id: int,
         *,
         client_port: int,
+        client_host: str = LOCALHOST,
+        bind_host: str = LOCALHOST,
         bind_port: int | None,
         gcs_port: int | None,
         loss_in: float,
@@ -147,7 +150,7 @@ class UdpLink:
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
         try:
-            self.sock.bind((LOCALHOST, bind_port or 0))
+            self.sock.bind((bind_host, bind_port or 0))
         except OSError:
             self.sock.close()
             raise
@@ -161,8 +164,8 @@ class UdpLink:
         self.signature_check = (
             FirmwareSignatureCheck(signing_key, link=self.encoder.signing) if signing_key is not None else None
         )
-        self.peers: list[Address] = [(LOCALHOST, client_port)]
-        if gcs_port is not None and gcs_port != client_port:
+        self.peers: list[Address] = [(client_host, client_port)]
+        if gcs_port is not None and (client_host, client_port) != (LOCALHOST, gcs_port):
             self.peers.append((LOCALHOST, gcs_port))
         self._n_fixed_peers = len(self.peers)
         self._parsers: dict[Address, mavlink2.MAVLink] = {}

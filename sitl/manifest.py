@@ -3,10 +3,10 @@
 JSON, written by the bridge from a mission (`swarmcover sitl MISSION.yaml`) or built here from
 `--count N --home LAT,LON,ALT`. Format (docs/SITL.md has the full description):
 
-    {"physics_rate_hz": 50, "telemetry_rate_hz": 10, "gcs_port": 14550 | null,
+    {"physics_rate_hz": 50, "telemetry_rate_hz": 10, "gcs_port": 14550 | null, "bind_host": "127.0.0.1",
      "adsb": {"range_m": 500, "rate_hz": 2, "pos_noise_m": 0, "loss": 0},
      "seed": 0, "ground_truth_csv": "truth.csv" | null, "setpoint_log_csv": "sp.csv" | null,
-     "vehicles": [{"name": "v1", "system_id": 1, "port": 14540, "bind_port": null,
+     "vehicles": [{"name": "v1", "system_id": 1, "host": "127.0.0.1", "port": 14540, "bind_port": null,
                    "home": {"lat_deg": .., "lon_deg": .., "alt_amsl_m": ..},
                    "max_speed_h_m_s": 12, "max_speed_v_m_s": 3,
                    "params": {"COM_OF_LOSS_T": 1.0},
@@ -18,10 +18,16 @@ JSON, written by the bridge from a mission (`swarmcover sitl MISSION.yaml`) or b
 
 Every field but `vehicles` (and each vehicle's `system_id`, `port`, `home`) has a default.
 Unknown keys are errors, so a typo never passes silently. Validation names the field.
+
+`host` is where a vehicle's planner listens (its own host in a deployment with one host per swarm,
+docs/MULTIHOST.md); `bind_host` the address every vehicle socket binds. A socket bound to a
+loopback address reaches only loopback peers (any of 127.0.0.0/8 on Linux), so a vehicle sending
+to another machine needs `bind_host` "0.0.0.0" (every interface) or that interface's address.
 """
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import math
 import os
@@ -34,6 +40,8 @@ from sitl.geodesy import GeodeticPoint, offset_point
 from sitl.px4 import DEFAULT_PARAMS
 
 DEFAULT_BASE_PORT = 14540
+#: Where a vehicle sends and what the simulator binds unless the manifest says otherwise.
+DEFAULT_HOST = "127.0.0.1"
 DEFAULT_GCS_PORT = 14550
 MAX_SYSTEM_ID = 255
 
@@ -105,8 +113,10 @@ class VehicleConfig:
     name: str
     system_id: int
     port: int
-    """UDP port on 127.0.0.1 the vehicle sends to (where the offboard client listens)."""
+    """UDP port on `host` the vehicle sends to (where the offboard client listens)."""
     home: GeodeticPoint
+    host: str = DEFAULT_HOST
+    """IPv4 address the vehicle sends to: its planner's host (PX4's `mavlink start -t` partner)."""
     bind_port: int | None = None
     """Local UDP port the vehicle binds (PX4 uses 14580+i); None = any free port."""
     max_speed_h_m_s: float = 12.0
@@ -135,6 +145,9 @@ class Manifest:
     physics_rate_hz: float = 50.0
     telemetry_rate_hz: float = 10.0
     gcs_port: int | None = DEFAULT_GCS_PORT
+    bind_host: str = DEFAULT_HOST
+    """IPv4 address every vehicle socket binds: a loopback address, "0.0.0.0" (every interface) or
+    one interface's address. The GCS watch stream always goes to 127.0.0.1."""
     adsb: AdsbConfig = field(default_factory=AdsbConfig)
     seed: int = 0
     ground_truth_csv: str | None = None
@@ -175,8 +188,17 @@ def _check_port(path: str, value: int | None, *, allow_none: bool = False) -> No
         raise ManifestError(path, f"must be a UDP port 1..65535, got {value!r}")
 
 
+def _ipv4(path: str, value: object) -> ipaddress.IPv4Address:
+    """`value` as an IPv4 address (a literal: the simulator resolves no names)."""
+    try:
+        return ipaddress.IPv4Address(value if isinstance(value, str) else "")
+    except ValueError:
+        raise ManifestError(path, f"must be an IPv4 address such as 127.0.0.1, got {value!r}") from None
+
+
 def validate(manifest: Manifest) -> None:
     """Raise ManifestError naming the first invalid field."""
+    bind = _ipv4("bind_host", manifest.bind_host)
     _check_positive("physics_rate_hz", manifest.physics_rate_hz)
     _check_positive("telemetry_rate_hz", manifest.telemetry_rate_hz)
     _check_positive("ground_truth_rate_hz", manifest.ground_truth_rate_hz)
@@ -190,7 +212,7 @@ def validate(manifest: Manifest) -> None:
     if not manifest.vehicles:
         raise ManifestError("vehicles", "must list at least one vehicle")
     seen_ids: set[int] = set()
-    seen_ports: set[int] = set()
+    seen_ports: set[tuple[str, int]] = set()
     for i, v in enumerate(manifest.vehicles):
         p = f"vehicles[{i}]"
         if not isinstance(v.system_id, int) or not (1 <= v.system_id <= MAX_SYSTEM_ID):
@@ -199,9 +221,18 @@ def validate(manifest: Manifest) -> None:
             raise ManifestError(f"{p}.system_id", f"duplicate system id {v.system_id}")
         seen_ids.add(v.system_id)
         _check_port(f"{p}.port", v.port)
-        if v.port in seen_ports:
-            raise ManifestError(f"{p}.port", f"duplicate port {v.port}")
-        seen_ports.add(v.port)
+        host = _ipv4(f"{p}.host", v.host)
+        if host.is_unspecified:
+            raise ManifestError(f"{p}.host", "must name the planner's host, not 0.0.0.0")
+        if bind.is_loopback and not host.is_loopback:
+            raise ManifestError(
+                f"{p}.host",
+                f"{v.host} is not a loopback address and the sockets bind {manifest.bind_host}, "
+                "which reaches loopback peers only: give bind_host 0.0.0.0 or this machine's interface address",
+            )
+        if (v.host, v.port) in seen_ports:
+            raise ManifestError(f"{p}.port", f"duplicate port {v.host}:{v.port}")
+        seen_ports.add((v.host, v.port))
         _check_port(f"{p}.bind_port", v.bind_port, allow_none=True)
         _check_positive(f"{p}.max_speed_h_m_s", v.max_speed_h_m_s)
         _check_positive(f"{p}.max_speed_v_m_s", v.max_speed_v_m_s)
@@ -316,6 +347,7 @@ def _vehicle_from(data: Any, path: str) -> VehicleConfig:
         name=name,
         system_id=system_id,
         port=_int(data, "port", path + ".", None),
+        host=data.get("host", DEFAULT_HOST),
         bind_port=_int(data, "bind_port", path + ".", None),
         home=_home_from(data["home"], f"{path}.home"),
         max_speed_h_m_s=_num(data, "max_speed_h_m_s", path + ".", d.max_speed_h_m_s),
@@ -352,6 +384,7 @@ def manifest_from_dict(data: Any) -> Manifest:
             physics_rate_hz=_num(data, "physics_rate_hz", "", 50.0),
             telemetry_rate_hz=_num(data, "telemetry_rate_hz", "", 10.0),
             gcs_port=_int(data, "gcs_port", "", DEFAULT_GCS_PORT),
+            bind_host=data.get("bind_host", DEFAULT_HOST),
             adsb=adsb,
             seed=_int(data, "seed", "", 0),
             ground_truth_csv=truth,
@@ -423,12 +456,13 @@ def manifest_for_count(
     spacing_m: float = 5.0,
     base_port: int = DEFAULT_BASE_PORT,
     bind_base_port: int | None = None,
+    host: str = DEFAULT_HOST,
     faults: Faults | None = None,
     params: dict[str, float] | None = None,
     **options: Any,
 ) -> Manifest:
     """N vehicles in PX4 multi-vehicle SITL style: vehicle i has system id i+1, sends to
-    base_port+i, and spawns `i * spacing_m` east of `home` (its own home and local origin)."""
+    host:base_port+i, and spawns `i * spacing_m` east of `home` (its own home and local origin)."""
     if not isinstance(count, int) or count < 1:
         raise ManifestError("count", f"must be a positive integer, got {count!r}")
     if count > MAX_SYSTEM_ID:
@@ -442,6 +476,7 @@ def manifest_for_count(
             name=f"v{i + 1}",
             system_id=i + 1,
             port=base_port + i,
+            host=host,
             bind_port=None if bind_base_port is None else bind_base_port + i,
             home=offset_point(home, north_m=0.0, east_m=i * spacing_m),
             faults=faults or Faults(),

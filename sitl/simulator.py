@@ -96,6 +96,8 @@ class Simulator:
                 link = UdpLink(
                     cfg.system_id,
                     client_port=cfg.port,
+                    client_host=cfg.host,
+                    bind_host=m.bind_host,
                     bind_port=cfg.bind_port,
                     gcs_port=m.gcs_port,
                     loss_in=cfg.faults.loss_in,

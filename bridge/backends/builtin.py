@@ -5,7 +5,10 @@ writes it as plain JSON, so the simulator stays an independent implementation of
 conventions. It is the one module of `bridge/` that may import `sitl/`, and does so only in
 `in_process_simulator` (the fault campaign reads the simulator's true state directly). Each mission vehicle becomes one simulated vehicle: its
 home is its start (`start_enu_m` converted to geodetic at the origin's altitude), its system id
-the mission's, and the port it sends to the one its `udpin:` URL listens on. With `signing:` in the mission every
+the mission's, and the port it sends to the one its `udpin:` URL listens on, on the URL's address
+(`udpin:127.0.0.2:PORT`: a planner bound to another loopback address, standing in for another
+host) or on the host `planner_hosts` names for its swarm (`swarmcover sitl --planner-host`, for a
+planner that binds `udpin:0.0.0.0:PORT` on its own machine: docs/MULTIHOST.md). With `signing:` in the mission every
 vehicle gets the mission's key (`signing_key_hex`), so the simulator and the bridge share it.
 The manifest then holds the key: `write_manifest` creates the file readable by its owner only.
 
@@ -15,6 +18,7 @@ SIGINT (then SIGTERM, then SIGKILL, each after a bounded wait).
 
 from __future__ import annotations
 
+import ipaddress
 import json
 import logging
 import os
@@ -49,6 +53,25 @@ LOG = logging.getLogger(__name__)
 DEFAULT_ADSB_RATE_HZ = 2.0
 #: How far the simulated receivers hear (m) unless the mission sets it.
 DEFAULT_ADSB_RANGE_M = 2000.0
+#: Where a vehicle sends when its URL binds a wildcard or a name: the simulator's own machine.
+LOOPBACK_HOST = "127.0.0.1"
+#: What the simulator binds when some planner is on another machine: every interface.
+ANY_HOST = "0.0.0.0"
+
+
+def _planner_host(url_host: str, field: str, override: str | None) -> str:
+    """The IPv4 address a simulated vehicle sends to: `override`, else its `udpin:` URL's address
+    (a wildcard or ``localhost``: this machine)."""
+    host = override if override is not None else url_host
+    if host in ("localhost", ANY_HOST):
+        return LOOPBACK_HOST
+    try:
+        return str(ipaddress.IPv4Address(host))
+    except ValueError:
+        where = "--planner-host" if override is not None else field
+        raise ConfigError(
+            where, f"the built-in simulator sends to an IPv4 address, got {host!r} (give --planner-host SWARM=ADDRESS)"
+        ) from None
 
 
 def build_manifest(
@@ -58,11 +81,17 @@ def build_manifest(
     gcs_port: int | None = None,
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
+    planner_hosts: dict[str, str] | None = None,
+    bind_host: str | None = None,
 ) -> dict[str, Any]:
     """The simulator manifest (a JSON-ready dict) for every vehicle of a resolved mission.
 
     `overrides` maps a vehicle name (``S1-0``) to extra manifest keys for it (e.g. faults).
+    `planner_hosts` maps a vehicle name, a swarm name or ``*`` to the IPv4 address its vehicles
+    send to (default: each `udpin:` URL's own address). `bind_host` is what the simulator binds:
+    by default 127.0.0.1, or 0.0.0.0 when some vehicle sends off this machine.
     """
+    hosts = dict(planner_hosts or {})
     if plan.frame is None:
         raise ConfigError(
             "origin", "the simulator needs a geographic mission: give origin, or the area in latlon_deg or a file"
@@ -73,17 +102,16 @@ def build_manifest(
     for v in plan.vehicles:
         field = f"swarms[{[s.name for s in plan.swarms].index(v.swarm)}].vehicles[{v.index}].url"
         if not v.url.startswith("udpin:") or v.port is None:
-            raise ConfigError(field, f"the built-in simulator needs a udpin:127.0.0.1:PORT url, got {v.url!r}")
-        host = v.url.split(":")[1]
-        if host not in ("127.0.0.1", "localhost", "0.0.0.0"):
-            raise ConfigError(field, f"the built-in simulator runs on 127.0.0.1 only, got {host!r}")
+            raise ConfigError(field, f"the built-in simulator needs a udpin:ADDRESS:PORT url, got {v.url!r}")
         lat, lon, _ = (
             float(x) for x in plan.frame.enu_to_geodetic([float(v.start_enu_m[0]), float(v.start_enu_m[1]), 0.0])
         )
         name = vehicle_name(v.swarm, v.index)
+        override = hosts.get(name, hosts.get(v.swarm, hosts.get("*")))
         entry: dict[str, Any] = {
             "name": name,
             "system_id": int(v.system_id),
+            "host": _planner_host(v.url.split(":")[1], field, override),
             "port": int(v.port),
             "home": {"lat_deg": lat, "lon_deg": lon, "alt_amsl_m": float(origin.alt_amsl_m)},
             "faults": {k: val for k, val in v.faults.items() if val is not None},
@@ -96,7 +124,11 @@ def build_manifest(
             entry["faults"].update(extra.pop("faults", {}))
             entry.update(extra)
         vehicles.append(entry)
+    if bind_host is None:
+        remote = any(not ipaddress.IPv4Address(e["host"]).is_loopback for e in vehicles)
+        bind_host = ANY_HOST if remote else LOOPBACK_HOST
     manifest: dict[str, Any] = {
+        "bind_host": bind_host,
         "physics_rate_hz": float(knobs.get("physics_rate_hz", 50.0)),
         "telemetry_rate_hz": float(knobs.get("telemetry_rate_hz", max(10.0, plan.rate_hz))),
         "gcs_port": knobs.get("gcs_port", gcs_port),

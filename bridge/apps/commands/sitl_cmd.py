@@ -4,6 +4,11 @@ With a mission: writes the simulator manifest for every vehicle of it (`bridge.b
 and runs ``python -m sitl --manifest FILE``. Without one: every option (``--count N --home
 LAT,LON,ALT``, fault knobs, ...) goes to ``python -m sitl`` unchanged. Either way it runs
 until Ctrl-C or SIGTERM and exits with the simulator's status.
+
+``--planner-host S1=ADDR,S2=ADDR`` (or one ADDR for every swarm) sends each swarm's vehicles to
+its planner's host instead of the address in their `udpin:` URLs; ``--bind-host`` sets what the
+simulator binds (default 127.0.0.1, or 0.0.0.0 once a planner is off this machine). One host
+per swarm: docs/MULTIHOST.md.
 """
 
 from __future__ import annotations
@@ -13,14 +18,17 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
-from typing import Optional
+from typing import TYPE_CHECKING, Optional
 
 import typer
 
 from bridge.apps.commands.options import ArduPilotPathOption, AutopilotMixOption, Px4PathOption
 from bridge.errors import ConfigError
 
-__all__ = ["register"]
+if TYPE_CHECKING:
+    from bridge.mission import MissionPlan
+
+__all__ = ["parse_planner_hosts", "register"]
 
 #: The simulator's GCS watch port when the mission names none (QGroundControl's default).
 DEFAULT_GCS_PORT = 14550
@@ -47,6 +55,19 @@ def register(app: typer.Typer) -> None:
         autopilot: AutopilotMixOption = "builtin",
         px4: Px4PathOption = None,
         ardupilot: ArduPilotPathOption = None,
+        planner_host: Optional[str] = typer.Option(
+            None,
+            "--planner-host",
+            help="Where the vehicles send (their planners' hosts): ADDR for all, or SWARM=ADDR,... "
+            "(default: the address of each vehicle's udpin: URL).",
+            show_default=False,
+        ),
+        bind_host: Optional[str] = typer.Option(
+            None,
+            "--bind-host",
+            help="Address the simulator binds (default 127.0.0.1; 0.0.0.0 when a planner is on another host).",
+            show_default=False,
+        ),
     ) -> None:
         """Simulate every vehicle of a mission (or --count N --home LAT,LON,ALT) until Ctrl-C."""
         extra = list(ctx.args)
@@ -54,6 +75,9 @@ def register(app: typer.Typer) -> None:
             extra.insert(0, str(mission))
             mission = None
         if autopilot != "builtin":
+            if planner_host is not None or bind_host is not None:
+                option = "--planner-host" if planner_host is not None else "--bind-host"
+                raise ConfigError(option, "is an option of the built-in simulator (--autopilot builtin)")
             _run_px4(
                 mission,
                 autopilot=autopilot,
@@ -75,7 +99,13 @@ def register(app: typer.Typer) -> None:
             from bridge.mission import load_and_resolve
 
             plan = load_and_resolve(mission)
-            manifest = build_manifest(plan, ground_truth_csv=ground_truth, gcs_port=DEFAULT_GCS_PORT)
+            manifest = build_manifest(
+                plan,
+                ground_truth_csv=ground_truth,
+                gcs_port=DEFAULT_GCS_PORT,
+                planner_hosts=parse_planner_hosts(planner_host, plan),
+                bind_host=_bind_host(bind_host),
+            )
             path = manifest_out or Path(tempfile.mkdtemp(prefix="swarmcover-sitl-")) / "manifest.json"
             write_manifest(manifest, path)
             typer.echo(f"sitl: manifest for {len(manifest['vehicles'])} vehicles of {plan.name} in {path}", err=True)
@@ -89,6 +119,39 @@ def register(app: typer.Typer) -> None:
         code = _wait_stopping(proc)
         if code:
             raise typer.Exit(1 if code < 0 else code)  # < 0: killed by a signal
+
+
+def parse_planner_hosts(text: str | None, plan: MissionPlan) -> dict[str, str]:
+    """``--planner-host``: ``ADDR`` (every vehicle) or ``NAME=ADDR,...`` with NAME a swarm or a
+    vehicle (``S1-0``) of the mission; the addresses are checked by `build_manifest`."""
+    if text is None:
+        return {}
+    names = {s.name for s in plan.swarms} | {f"{v.swarm}-{v.index}" for v in plan.vehicles}
+    if "=" not in text:
+        return {"*": text.strip()}
+    out: dict[str, str] = {}
+    for item in text.split(","):
+        name, sep, host = (part.strip() for part in item.partition("="))
+        if not sep or not host:
+            raise ConfigError("--planner-host", f"expected ADDR or SWARM=ADDR,..., got {text!r}")
+        if name not in names:
+            raise ConfigError(
+                "--planner-host", f"{name!r} is no swarm or vehicle of the mission ({', '.join(sorted(names))})"
+            )
+        out[name] = host
+    return out
+
+
+def _bind_host(text: str | None) -> str | None:
+    """``--bind-host``: an IPv4 address, or None for `build_manifest`'s default."""
+    if text is None:
+        return None
+    import ipaddress
+
+    try:
+        return str(ipaddress.IPv4Address(text.strip()))
+    except ValueError:
+        raise ConfigError("--bind-host", f"must be an IPv4 address such as 0.0.0.0, got {text!r}") from None
 
 
 #: Seconds the simulator has to stop after our SIGINT before it is killed. It stops in about a
