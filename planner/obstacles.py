@@ -28,6 +28,10 @@ Each vertex knows its successor, the unit direction to it, and whether it is con
 The LP takes these lines first and never relaxes them (`solve_velocity(..., n_hard=len)`,
 RVO2's `linearProgram3(lines, numObstLines, ...)`). RVO2 computes in float32 with
 `RVO_EPSILON = 1e-5` in the covered test; we compute in float64 with the same epsilon.
+
+`planner.fast_obstacles` is the compiled twin of `obstacle_halfplanes` and `Obstacles.neighbours`
+(the free-space step's fast path); an edit here goes there too (`tests/planner/
+test_fast_obstacles.py` holds the two to 1e-9).
 """
 
 from __future__ import annotations

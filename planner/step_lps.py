@@ -315,6 +315,8 @@ def _free_fast_lps(
     `planner.neighbours`' module docstring), the bound taken over this call's reference
     velocities; the same limiting as the convex fast path (`_fast_lps`)."""
     pos = scene.pos_all
+    if pos.shape[0] == 0:
+        return np.zeros((0, 2)), np.zeros(0, dtype=bool), np.zeros(0)
     max_speed_of = np.array([s.max_speed_m_s for s in swarms], dtype=float)[scene.swarm_of]
     ref_speed = float(np.max(np.hypot(vel_ref_all[:, 0], vel_ref_all[:, 1]), initial=0.0))
     limits = neighbour_limits(
