@@ -66,9 +66,10 @@ With a free space F (`free_space=`; None keeps every result above bit for bit):
 - the zones and F's outer ring are RVO2's static obstacles (`planner.obstacles`, horizon
   `AvoidanceParams.obstacle_horizon_s`, built around the same reference velocity as the
   vehicle's own ORCA lines: the preferred one in the paper's variant, RVO2's current one for
-  `reference="current"`), their lines first and never relaxed, in place of the area edges; the compiled path has no obstacles, so the fast path builds the vehicles'
-  half-planes for all pairs in one numpy pass and solves the LPs one vehicle at a time
-  (`planner.step_lps._free_fast_lps`), the reference path as without a free space;
+  `reference="current"`), their lines first and never relaxed, in place of the area edges; the fast path builds every
+  target's obstacle lines and neighbour lines and solves its LP in one compiled call
+  (`planner.step_lps._free_fast_lps` -> `planner.fast_obstacles`), the reference path as
+  without a free space;
 - "safe" mode limits each velocity so the disc's straight step stays in F
   (`planner.freepath.zone_limit`) before the safety pass.
 
