@@ -238,6 +238,13 @@ class VehicleLink:
         for kind, quiet in self._failure_budget.drain().items():
             self.log.warning("%s failed %d more times since its last log line (not logged one by one)", kind, quiet)
 
+    def reading(self) -> bool:
+        """Whether something is reading this link now: the process's reader serving its `udpin:`
+        socket, or its own reader thread alive."""
+        if self._server_sock is not None:
+            return DATAGRAM_READER.serving(self._server_sock)
+        return self._reader is not None and self._reader.is_alive()
+
     def __enter__(self) -> VehicleLink:
         return self.open()
 

@@ -65,6 +65,16 @@ class DatagramReader:
                 self._generation += 1
                 self._thread = None
 
+    def serving(self, sock: socket.socket) -> bool:
+        """Whether `sock` is registered and the thread that reads it is alive."""
+        with self._lock:
+            if self._selector is None or self._thread is None or not self._thread.is_alive():
+                return False
+            try:
+                return self._selector.get_map().get(sock) is not None
+            except (KeyError, ValueError):
+                return False
+
     def sockets(self) -> int:
         """How many sockets are registered now."""
         with self._lock:

@@ -113,3 +113,14 @@ def test_udpin_vehicle_links_share_the_process_reader(free_udp_base_port) -> Non
         for link in links:
             link.close()
     assert DATAGRAM_READER.sockets() == before
+
+
+def test_a_link_says_whether_it_is_read(free_udp_base_port) -> None:
+    link = VehicleLink("v", f"udpin:127.0.0.1:{free_udp_base_port(1)}", system_id=1)
+    assert not link.reading()
+    link.open()
+    try:
+        assert link.reading()
+    finally:
+        link.close()
+    assert not link.reading()

@@ -260,7 +260,10 @@ def test_a_refused_rejoin_under_continue_leaves_that_vehicle_out_and_the_others_
     assert flown.events("S1-1 left out of the mission after refusing OFFBOARD (rejoin)")
     t0 = flown.clock.start_s
     refused_s = next(c.t_s for c in flown.fleet.links["S1-1"].commands_of("offboard") if c.result == "DENIED") - t0
-    assert flown.states("S1-1")[-3:] == ["stale", "rejoining", "failed"], flown.states("S1-1")
+    # "warming" is the state while the rejoin's OFFBOARD command is in flight (`_finish_rejoin`):
+    # a status sample catches it or not, depending on the threads' timing (as in the test above).
+    states = [s for s in flown.states("S1-1") if s != "warming"]
+    assert states[-3:] == ["stale", "rejoining", "failed"], flown.states("S1-1")
     assert flown.final_states() == {"S1-0": "hold", "S1-1": "failed", "S1-2": "hold"}
     # Left out: secured with a HOLD (it is in the air), no setpoints after, never OFFBOARD again.
     left = flown.fleet.vehicle("S1-1")

@@ -131,7 +131,7 @@ def test_bridge_counts_damage_and_takes_the_next_datagram(bridge_link, case: tup
     # The valid datagram after the damage arrives whole, exactly once, with its own content.
     assert wait(lambda: link.stats.received_by_type["HOME_POSITION"] == n_home + 1), kind
     assert link.latest("home").value.lat_deg == pytest.approx((473977420 + n_home + 1) * 1e-7)
-    assert link._reader is not None and link._reader.is_alive()
+    assert link.reading()
     if kind != "random":  # random bytes may happen to hold nothing countable (or a valid frame)
         assert bad_count(link) > bad, (kind, damaged.hex())
 
@@ -156,7 +156,7 @@ def test_bridge_survives_a_burst_of_random_datagrams_and_flies_on(bridge_link) -
     n_good = link.stats.received_by_type["GLOBAL_POSITION_INT"]
     sender.sendto(frames[1], ("127.0.0.1", port))
     assert wait(lambda: link.stats.received_by_type["GLOBAL_POSITION_INT"] > n_good)
-    assert link.stats.bad_data - bad > 300 and link._reader.is_alive()
+    assert link.stats.bad_data - bad > 300 and link.reading()
 
 
 # --- the simulator's socket ------------------------------------------------------------------
