@@ -21,7 +21,8 @@ from bridge.backends.px4 import HOW_TO_GET_PX4, Px4NotFoundError, find_px4
 from tests.conformance.backends import Px4Backend, SitlBackend
 from tests.conformance.run import VEHICLES, run_scripts
 
-#: Quantities without which a PX4 run counts as starved and is repeated once.
+#: Quantities without which a run counts as starved and is repeated once, alone (a timing taken
+#: while the autopilot or the client stalled is left unmeasured: `scripts.MAX_TELEMETRY_STALL_S`).
 REQUIRED = {
     "ground_rules_takeoff_steps_loss": (
         "takeoff_delay_s",

@@ -187,6 +187,26 @@ def autopilot_clock_s(client: Client, wall_s: float) -> float | None:
     return r.msg.time_boot_ms / 1000.0 + (wall_s - r.t_s)
 
 
+#: A LOCAL_POSITION_NED stream silent this much longer than its usual period (s, on the client's
+#: receive clock) while an offboard-loss timer runs makes that timing unmeasured: a stall below
+#: it moves the measured time by less than the 0.5 s tolerance minus PX4's own spread (1.05-1.21 s).
+MAX_TELEMETRY_STALL_S = 0.25
+
+
+def telemetry_stall_s(client: Client, t0_s: float, t1_s: float) -> float | None:
+    """How much longer than its median interval the longest gap between LOCAL_POSITION_NED
+    arrivals was over [t0_s, t1_s] (with the messages either side of it), on the client's clock;
+    None with fewer than three."""
+    arrivals = sorted(r.t_s for r in client.messages("LOCAL_POSITION_NED", since_s=t0_s - 1.0))
+    before = [t for t in arrivals if t < t0_s][-1:]
+    after = [t for t in arrivals if t > t1_s][:1]
+    span = before + [t for t in arrivals if t0_s <= t <= t1_s] + after
+    if len(span) < 3:
+        return None
+    gaps = np.diff(span)
+    return float(np.max(gaps) - np.median(gaps))
+
+
 def _offboard_loss(client: Client, out: dict, key: str, timeout_s: float = 6.0) -> float | None:
     """Stop the stream; time from the last setpoint to the first heartbeat out of OFFBOARD, on
     the autopilot's clock (`<key>_time_s`: the clock COM_OF_LOSS_T runs on; a starved `sitl/`
@@ -200,6 +220,13 @@ def _offboard_loss(client: Client, out: dict, key: str, timeout_s: float = 6.0) 
     client.poll_heartbeats(False)
     out[f"{key}_wall_s"] = None if t is None else t - last_sp
     a, b = (None, None) if t is None else (autopilot_clock_s(client, last_sp), autopilot_clock_s(client, t))
+    stall_s = None if t is None else telemetry_stall_s(client, last_sp, t)
+    out[f"{key}_telemetry_stall_s"] = stall_s
+    if stall_s is not None and stall_s > MAX_TELEMETRY_STALL_S:
+        # The autopilot or this client stalled while the timer ran: the wall-to-autopilot clock
+        # mapping is off by up to the stall (a CI run read 1.64 s for `sitl/`'s 1.0-1.07 s). Not
+        # measured, so the run counts as starved and is repeated alone (conftest.REQUIRED).
+        a = b = None
     out[f"{key}_time_s"] = None if a is None or b is None else b - a
     out[f"{key}_mode"] = mode
     return t
