@@ -119,10 +119,42 @@ from planner.safety import DEFAULT_MAX_ROUNDS
 from planner.scene import _plan_indices
 from planner.voronoi import DEFAULT_COINCIDENT_TOL_M, Tessellation, coverage_cost
 
-__all__ = ["FastStep", "StepPlanner", "StepPlanners"]
+__all__ = ["FastStep", "StepPlanner", "StepPlanners", "tessellation_from_cells"]
 
 
 # --------------------------------------------------------------------------- the Python side
+
+
+def tessellation_from_cells(
+    cell_buf: NDArray[np.float64],
+    cell_count: NDArray[np.int64],
+    masses: NDArray[np.float64],
+    centroids_enu_m: NDArray[np.float64],
+    positions_enu_m: NDArray[np.float64],
+    lo: int,
+    hi: int,
+) -> Tessellation:
+    """The `planner.voronoi.Tessellation` of vehicles `lo:hi` (one swarm) from the kernel's cell
+    buffers: `cell_buf (n, max_vertices, 2)` relative to each generator, `cell_count (n,)`, and
+    the step's masses, centroids and positions (read-only copies in the result)."""
+    counts = cell_count[lo:hi]
+    indptr = np.zeros(hi - lo + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    rows = np.repeat(np.arange(hi - lo), counts)
+    cols = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], counts)
+    vertices = cell_buf[lo:hi][rows, cols] + positions_enu_m[lo:hi][rows]
+    arrays = (
+        masses[lo:hi].copy(),
+        centroids_enu_m[lo:hi].copy(),
+        np.array(positions_enu_m[lo:hi], dtype=float),
+        np.arange(hi - lo),
+        np.ascontiguousarray(vertices),
+        indptr,
+        np.arange(hi - lo),
+    )
+    for array in arrays:
+        array.setflags(write=False)
+    return Tessellation(*arrays)
 
 
 @dataclass(frozen=True, eq=False)
@@ -478,29 +510,19 @@ class StepPlanner:
         with a repeated vertex where generators are cocircular). Only after a compiled step."""
         if not self.result.compiled:
             raise PlannerInputError("tessellations: the last step went through plan_step")
-        out = []
         r = self.result
-        for s in range(len(self.swarms)):
-            lo, hi = int(self.swarm_start[s]), int(self.swarm_start[s + 1])
-            counts = self._cell_count[lo:hi]
-            indptr = np.zeros(hi - lo + 1, dtype=np.int64)
-            np.cumsum(counts, out=indptr[1:])
-            rows = np.repeat(np.arange(hi - lo), counts)
-            cols = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], counts)
-            vertices = self._cell_buf[lo:hi][rows, cols] + positions_enu_m[lo:hi][rows]
-            arrays = (
-                r.masses[lo:hi].copy(),
-                r.centroids_enu_m[lo:hi].copy(),
-                np.array(positions_enu_m[lo:hi], dtype=float),
-                np.arange(hi - lo),
-                np.ascontiguousarray(vertices),
-                indptr,
-                np.arange(hi - lo),
+        return tuple(
+            tessellation_from_cells(
+                self._cell_buf,
+                self._cell_count,
+                r.masses,
+                r.centroids_enu_m,
+                positions_enu_m,
+                int(self.swarm_start[s]),
+                int(self.swarm_start[s + 1]),
             )
-            for array in arrays:
-                array.setflags(write=False)
-            out.append(Tessellation(*arrays))
-        return tuple(out)
+            for s in range(len(self.swarms))
+        )
 
     def step_per_swarm(
         self,

@@ -182,9 +182,10 @@ class StepResult:
     """Lloyd velocities `(n_s, 2)` with the swarm's own gain, limited to its max speed."""
     centroids_enu_m: tuple[NDArray[np.float64], ...]
     """Centroids `(n_s, 2)` of the swarm's own Voronoi cells (of their free parts with a free space)."""
-    tessellations: tuple[Tessellation | FreeTessellation, ...]
+    tessellations: Sequence[Tessellation | FreeTessellation]
     """Each swarm's bounded Voronoi tessellation of the area (with a free space, its cells cut
-    by F: `planner.freecells.FreeTessellation`)."""
+    by F: `planner.freecells.FreeTessellation`); a tuple, or from the compiled step a
+    `planner.step_dispatch.LazyTessellations` that builds each when first read."""
     infeasible: tuple[NDArray[np.bool_] | None, ...]
     """`(n_s,)`: the LP had no feasible point (the least-violating fallback was taken)."""
     max_violation_m_s: tuple[NDArray[np.float64] | None, ...]

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
+from typing import overload
 from contextlib import contextmanager
 from weakref import WeakKeyDictionary
 
@@ -34,11 +35,12 @@ from numpy.typing import ArrayLike, NDArray
 
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
-from planner.fast_step import StepPlanner, StepPlanners
+from planner.fast_step import StepPlanner, StepPlanners, tessellation_from_cells
 from planner.params import AvoidanceParams, NonCooperative, StepResult, SwarmParams
 from planner.scene import _scene
+from planner.voronoi import Tessellation
 
-__all__ = ["AREAS_KEPT", "compiled_step", "compiled_takes", "uncompiled"]
+__all__ = ["AREAS_KEPT", "LazyTessellations", "compiled_step", "compiled_takes", "uncompiled"]
 
 #: Areas (with their densities) whose planners are kept; a flight or a campaign has one.
 AREAS_KEPT = 4
@@ -133,6 +135,45 @@ def compiled_step(
         tokens.append(True)
 
 
+class LazyTessellations(Sequence[Tessellation]):
+    """A step's tessellations, one per swarm, built when first asked for: most callers read the
+    velocities every step and the cells a few times a second (the flight's status), and building
+    them cost half of a 2 x 4 step. The kernel's cell buffers are copied now (the planner's next
+    step overwrites them); the `Tessellation`s, equal to `StepPlanner.tessellations`', later."""
+
+    def __init__(self, planner: StepPlanner, positions_enu_m: NDArray[np.float64]) -> None:
+        n = planner.n_vehicles
+        self._cells = planner._cell_buf[:n].copy()
+        self._counts = planner._cell_count[:n].copy()
+        self._masses = planner.result.masses.copy()
+        self._centroids = planner.result.centroids_enu_m.copy()
+        self._positions = positions_enu_m
+        self._bounds = planner.swarm_start.copy()
+        self._built: list[Tessellation | None] = [None] * (len(self._bounds) - 1)
+
+    def __len__(self) -> int:
+        return len(self._built)
+
+    @overload
+    def __getitem__(self, index: int) -> Tessellation: ...
+
+    @overload
+    def __getitem__(self, index: slice) -> Sequence[Tessellation]: ...
+
+    def __getitem__(self, index: int | slice) -> Tessellation | Sequence[Tessellation]:
+        if isinstance(index, slice):
+            return tuple(self[k] for k in range(len(self))[index])
+        k = range(len(self))[index]  # IndexError as a tuple's
+        built = self._built[k]
+        if built is None:
+            lo, hi = int(self._bounds[k]), int(self._bounds[k + 1])
+            built = tessellation_from_cells(
+                self._cells, self._counts, self._masses, self._centroids, self._positions, lo, hi
+            )
+            self._built[k] = built
+        return built
+
+
 def _result(planner: StepPlanner, pos: NDArray[np.float64]) -> StepResult:
     """The `StepResult` of the planner's last (compiled) step, copied out of its buffers."""
     r = planner.result
@@ -149,7 +190,7 @@ def _result(planner: StepPlanner, pos: NDArray[np.float64]) -> StepResult:
         lp_velocities_enu_m_s=planner.split(r.lp_velocities_enu_m_s),
         preferred_enu_m_s=per_swarm(r.preferred_enu_m_s),
         centroids_enu_m=per_swarm(r.centroids_enu_m),
-        tessellations=planner.tessellations(pos),
+        tessellations=LazyTessellations(planner, pos),
         infeasible=flags["infeasible"],
         max_violation_m_s=planner.split(r.max_violation_m_s),
         safety_limited=flags["safety_limited"],

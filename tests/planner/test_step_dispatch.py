@@ -179,3 +179,27 @@ def test_coincident_generators_fall_back_and_still_match() -> None:
     with step_dispatch.uncompiled():
         python_fast = plan_step(pos, vel, swarms, SQUARE, **kw)
     _assert_same(compiled, python_fast)
+
+
+def test_tessellations_read_after_the_next_step_are_still_this_step_s() -> None:
+    pos, vel, swarms = _scene(8, [5, 4])
+    kw = dict(density=DENSITY, params=PARAMS["safe"], plan_for=[0])
+    first = plan_step(pos, vel, swarms, SQUARE, **kw)
+    assert isinstance(first.tessellations, step_dispatch.LazyTessellations)
+    plan_step([p[::-1] + 0.3 for p in pos], vel, swarms, SQUARE, **kw)  # overwrites the planner's buffers
+    with step_dispatch.uncompiled():
+        expected = plan_step(pos, vel, swarms, SQUARE, **kw)
+    assert len(first.tessellations) == 2
+    for lazy, eager in zip(first.tessellations, expected.tessellations):
+        np.testing.assert_allclose(lazy.masses, eager.masses, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(lazy.centroids_enu_m, eager.centroids_enu_m, rtol=0, atol=1e-9)
+        for c_lazy, c_eager in zip(lazy.cells, eager.cells):
+            assert _polygon_area(c_lazy) == pytest.approx(_polygon_area(c_eager), rel=1e-9)
+    assert first.tessellations[-1] is first.tessellations[1]  # built once
+    with pytest.raises(IndexError):
+        first.tessellations[2]
+
+
+def _polygon_area(vertices) -> float:
+    x, y = np.asarray(vertices, dtype=float).T
+    return 0.5 * abs(float(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
