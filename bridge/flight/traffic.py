@@ -121,7 +121,7 @@ class TrafficIntake(FlightParts):
                 # spoof, counted and reported.
                 self._own_claim(target.name, track, stamped.received_s)
                 return
-            if not held and not self._room_for(track):
+            if not held and target is None and not self._room_for(track):
                 gate.count("table_full")
                 return
             if not held:
@@ -158,10 +158,13 @@ class TrafficIntake(FlightParts):
                 )
 
     def _room_for(self, track: TrackReport) -> bool:
-        """A new address while the table is full (the tracks lock held): it replaces the track
-        farthest from the area if it is nearer (a flood of far addresses cannot keep a near
-        aircraft out), else it is refused."""
-        keys = self.tracks.keys
+        """A new address no mission vehicle has, while the unknown aircraft fill their share of
+        the table (the tracks lock held): it replaces the unknown track farthest from the area if
+        it is nearer (a flood of far addresses cannot keep a near aircraft out), else it is
+        refused. The mission's own aircraft always have room: they are bounded by the mission,
+        and a cap over them hid 11 of 75 foreign vehicles of a 4 x 25 flight from each planner
+        (a ground-truth contact)."""
+        keys = [k for k in self.tracks.keys if k not in self._names_by_icao]
         if len(keys) < MAX_TRACKS:
             return True
         centre = self._traffic_gate.centre_enu_m

@@ -53,9 +53,11 @@ TRAFFIC_MAX_SPEED_M_S = 45.0
 TRAFFIC_RANGE_M = 2000.0
 #: Reports more than this above or below the mission's flight altitude are ignored ("altitude"), m.
 TRAFFIC_ALT_BAND_M = 300.0
-#: Tracks held at once; a new address beyond this replaces the farthest track if it is nearer,
-#: and is refused ("table_full") otherwise, so a flood of addresses costs bounded memory and
-#: time and cannot hide a near aircraft behind far ones.
+#: Tracks of aircraft no mission vehicle is (unknown addresses) held at once, beside the
+#: mission's own aircraft (always held: the mission bounds them); a new unknown address beyond
+#: this replaces the farthest unknown track if it is nearer, and is refused ("table_full")
+#: otherwise, so a flood of addresses costs bounded memory and time and cannot hide a near
+#: aircraft behind far ones.
 MAX_TRACKS = 64
 #: Non-cooperative tracks given to the planner per step, the most urgent first (time to
 #: possible contact): a flood costs a bounded step.

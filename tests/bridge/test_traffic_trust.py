@@ -42,7 +42,8 @@ MAX_SPEED_M_S = 3.0
 ACTIVE_AT_S = 1.3
 
 
-def _mission(tmp_path: Path) -> Any:
+def _mission(tmp_path: Path, s2_starts: list[tuple[float, float]] | None = None) -> Any:
+    s2 = "\n".join(f"      - {{start_enu_m: [{x}, {y}]}}" for x, y in (s2_starts or [(80, 30), (80, 70)]))
     text = f"""\
 name: traffic-trust
 origin: {{lat_deg: 52.4735, lon_deg: 13.4010, alt_amsl_m: 45.0}}
@@ -61,8 +62,7 @@ swarms:
     max_speed_m_s: {MAX_SPEED_M_S}
     altitude_m: 4.0
     vehicles:
-      - {{start_enu_m: [80, 30]}}
-      - {{start_enu_m: [80, 70]}}
+{s2}
 """
     path = tmp_path / "mission.yaml"
     path.write_text(text, encoding="utf-8")
@@ -113,10 +113,12 @@ class Flown:
     error: BaseException | None = None
 
 
-def fly(tmp_path: Path, *, duration_s: float, traffic: Any) -> Flown:
+def fly(
+    tmp_path: Path, *, duration_s: float, traffic: Any, s2_starts: list[tuple[float, float]] | None = None
+) -> Flown:
     """Fly S1 on the fake clock; `traffic(flight, mission, t_s)` returns the reports to feed
     at fake time `t_s` (s from the start), called every 0.1 s from the vehicles' activation."""
-    mission = _mission(tmp_path)
+    mission = _mission(tmp_path, s2_starts)
     clock = FakeClock()
     stop = FakeStopEvent(clock)
     fleet = FakeFleet.for_mission(mission, clock, starts_enu_m=OWN_STARTS)
@@ -229,13 +231,41 @@ def test_a_flood_of_addresses_is_bounded(tmp_path: Path) -> None:
     report = flown.flight.report
     assert flown.error is None, flown.error
     assert report.outcome == "duration reached", report.outcome
-    assert len(flown.flight.tracks.keys) <= MAX_TRACKS
+    assert len(flown.flight.tracks.keys) <= MAX_TRACKS + len(S2_SPOTS)  # the unknown ones and S2
     rejected = report.traffic_rejected
     refused = sum(rejected.get(why, 0) for why in ("new_track_rate", "table_full", "evicted"))
     assert refused >= 10_000 - MAX_TRACKS, rejected
     assert report.traffic_not_planned > 0
     assert report.tracks_seen <= MAX_TRACKS + report.traffic_rejected.get("evicted", 0) + 2
     assert MAX_TRACKS_PLANNED < MAX_TRACKS
+
+
+def test_every_mission_aircraft_is_tracked_beyond_the_unknown_aircraft_cap(tmp_path: Path) -> None:
+    """A foreign swarm larger than MAX_TRACKS (80 vehicles) and a flood of unknown addresses:
+    each of the 80 keeps its track (a 4 x 25 flight lost 11 of its 75 foreign vehicles to the cap
+    and touched one), and the unknown ones stay within their share."""
+    starts = [(60.0 + 5.0 * (k % 8), 8.0 + 9.0 * (k // 8)) for k in range(80)]
+    assert len(starts) > MAX_TRACKS
+    rng = np.random.default_rng(9)
+    flood_pos = rng.uniform(40.0, 60.0, (500, 2))
+
+    def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
+        out: list[codecs.TrafficReport] = []
+        if round(t_s * 10) % 5 == 0 and t_s >= 2.0:  # at 2 Hz, the flood from 2 s, S2 from 3 s
+            out += [traffic_report(mission, 0x200000 + k, tuple(p), (0.0, 0.0)) for k, p in enumerate(flood_pos)]
+            if t_s >= 3.0:
+                out += [
+                    traffic_report(mission, icao_of(mission, f"S2-{k}"), p, (0.0, 0.0)) for k, p in enumerate(starts)
+                ]
+        return out
+
+    flown = fly(tmp_path, duration_s=8.0, traffic=traffic, s2_starts=starts)
+    assert flown.error is None, flown.error
+    keys = set(flown.flight.tracks.keys)
+    missing = [k for k in range(80) if icao_of(flown.flight.mission, f"S2-{k}") not in keys]
+    assert missing == [], f"S2 vehicles without a track: {missing}"
+    unknown = [k for k in keys if k >= 0x200000 and k < 0x200000 + 500]
+    assert 0 < len(unknown) <= MAX_TRACKS
 
 
 @pytest.mark.parametrize("identity", ["unknown", "S2-0"])
