@@ -27,6 +27,10 @@ LOG = logging.getLogger(__name__)
 #: A child that finds its parent is no longer that pid holds its vehicles and stops.
 SUPERVISOR_PID_ENV = "SWARMCOVER_SUPERVISOR_PID"
 
+#: How long a command that starts children (`sitl`, `fly`, `demo`) waits, once asked to stop
+#: (Ctrl-C, SIGTERM), before it kills a child that has not stopped, saying so.
+STOP_BOUND_S = 5.0
+
 #: prctl option number of PR_SET_PDEATHSIG (linux/prctl.h).
 _PR_SET_PDEATHSIG = 1
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import logging
+import math
 import os
 import signal
 import subprocess
@@ -22,7 +23,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from bridge.errors import SwarmcoverError
-from bridge.procs import SUPERVISOR_PID_ENV, popen_child
+from bridge.procs import STOP_BOUND_S, SUPERVISOR_PID_ENV, popen_child
 
 if TYPE_CHECKING:
     from bridge.apps.liveview import LiveView
@@ -85,9 +86,10 @@ def supervise_swarms(
     stop = threading.Event()
     children: list[_Child] = []
 
+    signalled: list[int] = []  # the handler only records (see `_stop_requests`)
+
     def forward(signum: int, frame: Any) -> None:
-        if not stop.is_set():
-            LOG.warning("%s received: asking every swarm to hold", signal.Signals(signum).name)
+        signalled.append(signum)
         stop.set()
 
     old_handlers = {}
@@ -145,10 +147,20 @@ def supervise_swarms(
         last_progress_s = start_s
         failed: list[_Child] = []
         stopping = False
+        requests_seen = 0
+        kill_at_s: float | None = None
         with view if use_live else _Null():
             while any(c.process.poll() is None for c in children):
                 time.sleep(0.25)
                 now_s = time.monotonic()
+                while len(signalled) > requests_seen:  # each request in turn (two may come in one tick)
+                    requests_seen += 1
+                    bound_s = _stop_request(children, signalled[:requests_seen], land_at_end=land_at_end, now_s=now_s)
+                    kill_at_s = kill_at_s if bound_s is None else min(bound_s, kill_at_s or math.inf)
+                    stopping = True
+                if kill_at_s is not None and now_s >= kill_at_s:
+                    _kill_stragglers(children, signalled[-1])
+                    kill_at_s = None
                 statuses = [s for s in (read_status_file(c.status_path) for c in children) if s]
                 if on_statuses is not None:
                     on_statuses(statuses)
@@ -181,13 +193,17 @@ def supervise_swarms(
             if c.pump is not None:
                 c.pump.join(timeout=2.0)
     finally:
-        for c in children:
-            if c.process.poll() is None:
-                c.process.send_signal(signal.SIGTERM)
-                try:
-                    c.process.wait(timeout=30)
-                except subprocess.TimeoutExpired:
-                    c.process.kill()
+        alive = [c for c in children if c.process.poll() is None]
+        for c in alive:
+            c.process.send_signal(signal.SIGTERM)
+        deadline_s = time.monotonic() + STOP_BOUND_S
+        for c in alive:
+            try:
+                c.process.wait(timeout=max(0.0, deadline_s - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                c.process.kill()
+                c.process.wait()
+                LOG.error("swarm %s did not stop within %g s: killed (SIGKILL)", c.swarm, STOP_BOUND_S)
         for sig, old in old_handlers.items():
             signal.signal(sig, old)
     reports: dict[str, dict[str, Any]] = {}
@@ -202,6 +218,44 @@ def supervise_swarms(
         reasons = "; ".join(f"{c.swarm} (exit {c.process.returncode}): {_last_error(c)}" for c in bad)
         raise SwarmProcessError(f"swarm process failed: {reasons}", reports)
     return reports
+
+
+def _stop_request(
+    children: Sequence[_Child], signalled: Sequence[int], *, land_at_end: bool, now_s: float
+) -> float | None:
+    """Pass the last of `signalled` on to every swarm (SIGTERM: the first holds, and lands with
+    --land-at-end; the next stops waiting for the landing); returns when to kill the swarms
+    still running (None: not yet bounded, they are landing)."""
+    name = signal.Signals(signalled[-1]).name
+    for c in children:
+        if c.process.poll() is None:
+            c.process.send_signal(signal.SIGTERM)
+    if len(signalled) == 1 and land_at_end:
+        LOG.warning(
+            "%s received: every swarm holds and lands; %s again to stop now (each vehicle left in its "
+            "autopilot's HOLD or LAND)",
+            name,
+            "Ctrl-C" if signalled[-1] == signal.SIGINT else name,
+        )
+        return None
+    if len(signalled) == 1:
+        LOG.warning("%s received: every swarm holds and stops (within %g s)", name, STOP_BOUND_S)
+    else:
+        LOG.warning("%s received again: every swarm stops now (within %g s)", name, STOP_BOUND_S)
+    return now_s + STOP_BOUND_S
+
+
+def _kill_stragglers(children: Sequence[_Child], signum: int) -> None:
+    for c in children:
+        if c.process.poll() is None:
+            c.process.kill()
+            LOG.error(
+                "swarm %s did not stop within %g s of %s: killed (SIGKILL); its vehicles are left to their "
+                "autopilot's offboard-loss failsafe",
+                c.swarm,
+                STOP_BOUND_S,
+                signal.Signals(signum).name,
+            )
 
 
 class _Null:

@@ -13,7 +13,7 @@ vehicle gets the mission's key (`signing_key_hex`), so the simulator and the bri
 The manifest then holds the key: `write_manifest` creates the file readable by its owner only.
 
 `SimulatorProcess` runs ``python -m sitl --manifest FILE`` as a subprocess and stops it with
-SIGINT (then SIGTERM, then SIGKILL, each after a bounded wait).
+SIGINT, then SIGKILL after `bridge.procs.STOP_BOUND_S`, saying so.
 """
 
 from __future__ import annotations
@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 
 from bridge.errors import ConfigError, LinkTimeoutError
 from bridge.flight.mission import vehicle_name
+from bridge.procs import STOP_BOUND_S
 
 if TYPE_CHECKING:
     from bridge.mission import MissionPlan
@@ -250,19 +251,20 @@ class SimulatorProcess:
         """True while the subprocess lives."""
         return self.process is not None and self.process.poll() is None
 
-    def stop(self, *, timeout_s: float = 5.0) -> int | None:
-        """SIGINT, then SIGTERM, then SIGKILL, each after `timeout_s`; returns the exit status."""
+    def stop(self, *, timeout_s: float = STOP_BOUND_S) -> int | None:
+        """SIGINT (what the simulator stops cleanly on), then SIGKILL after `timeout_s`, saying
+        so; returns the exit status."""
         proc = self.process
         if proc is None:
             return None
-        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
-            if proc.poll() is not None:
-                break
-            proc.send_signal(sig)
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGINT)
             try:
                 proc.wait(timeout=timeout_s)
             except subprocess.TimeoutExpired:
-                LOG.warning("simulator did not stop on %s", sig.name)
+                proc.kill()
+                proc.wait()
+                LOG.error("the simulator did not stop within %g s of SIGINT: killed (SIGKILL)", timeout_s)
         if self._pump is not None:
             self._pump.join(timeout=2.0)
         return proc.returncode

@@ -51,6 +51,7 @@ class FlightParts:
     duration_s: float | None
     land_at_end: bool
     stop_event: threading.Event
+    stop_now_event: threading.Event
     clock: Callable[[], float]
     tlog_dir: Path | None
     on_status: Callable[[FlightStatus], None] | None

@@ -121,6 +121,7 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         duration_s: float | None = None,
         land_at_end: bool = False,
         stop_event: threading.Event | None = None,
+        stop_now_event: threading.Event | None = None,
         clock: Clock = time.monotonic,
         tlog_dir: Path | None = None,
         on_status: Callable[[FlightStatus], None] | None = None,
@@ -132,6 +133,9 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         self.duration_s = duration_s
         self.land_at_end = land_at_end
         self.stop_event = stop_event or threading.Event()
+        self.stop_now_event = stop_now_event or threading.Event()
+        """Set on a second stop request: the landing is not waited for (each vehicle stays in its
+        autopilot's HOLD or LAND) and a stop's HOLD is not retried beyond `STOP_HOLD_RETRIES`."""
         self.clock = clock
         self.tlog_dir = tlog_dir
         self.on_status = on_status
@@ -213,13 +217,11 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         """Fly the whole sequence; returns the report. Raises the errors of `bridge.errors`."""
         threading.Thread(target=self._status_loop, daemon=True, name="status").start()
         try:
-            self._connect()
-            self._configure_telemetry()
-            self._preflight()
-            self._warm_up_planner()
-            if self.stop_event.is_set():
-                self.report.outcome = "stopped before arming"
-                return self.report
+            for phase in (self._connect, self._configure_telemetry, self._preflight, self._warm_up_planner):
+                phase()
+                if self.stop_event.is_set():  # nothing armed yet: nothing to hold
+                    self.report.outcome = "stopped before arming"
+                    return self.report
             if self.mission.takeoff == "offboard":
                 self._offboard_takeoff()
                 if self._flight_start_s is None:  # stopped before anything was armed

@@ -15,6 +15,9 @@ from bridge.flight.state import (
 )
 from bridge.mavlink.codecs import MavLandedState
 
+#: HOLD attempts per vehicle when the operator stops the flight (each `command_timeout_s`).
+STOP_HOLD_RETRIES = 2
+
 
 class Finishing(FlightParts):
     """`SwarmFlight`'s end (a part of it: it uses the flight's own vehicles and links)."""
@@ -30,6 +33,13 @@ class Finishing(FlightParts):
     def _hold_all(self) -> None:
         """HOLD every own vehicle in the air; its setpoints stream until the HOLD is accepted."""
 
+        # An operator's stop is bounded (`bridge.procs.STOP_BOUND_S`): a vehicle that has not
+        # answered a few HOLDs has a dead link, and its autopilot's offboard-loss failsafe acts
+        # once its setpoints stop.
+        retries = self.settings.command_retries
+        if self.stop_event.is_set():
+            retries = min(retries, STOP_HOLD_RETRIES)
+
         def hold(own: OwnVehicle) -> None:
             if own.state in (VehicleState.LANDED, VehicleState.FAILED, VehicleState.CONNECTING, VehicleState.READY):
                 return
@@ -37,7 +47,7 @@ class Finishing(FlightParts):
                 own.link.command_checked(
                     own.autopilot.set_hold(),
                     timeout_s=self.settings.command_timeout_s,
-                    retries=self.settings.command_retries,
+                    retries=retries,
                     what="HOLD",
                 )
                 own.state = VehicleState.HOLD
@@ -53,7 +63,7 @@ class Finishing(FlightParts):
         self._phase = "landing"
 
         def land(own: OwnVehicle) -> None:
-            if own.state != VehicleState.HOLD:
+            if own.state != VehicleState.HOLD or self.stop_now_event.is_set():
                 return
             own.link.command_checked(
                 own.autopilot.land(),
@@ -67,7 +77,12 @@ class Finishing(FlightParts):
                 ext = own.link.latest("ext_state")
                 return ext is not None and ext.value.landed_state == MavLandedState.ON_GROUND
 
-            own.link.wait_until(landed, what="landing", timeout_s=self.settings.land_timeout_s)
+            own.link.wait_until(
+                lambda: landed() or self.stop_now_event.is_set(), what="landing", timeout_s=self.settings.land_timeout_s
+            )
+            if not landed():  # a second stop request: the autopilot lands it on its own
+                self._event("warning", f"{own.target.name}: left landing in its autopilot's LAND mode")
+                return
             own.state = VehicleState.LANDED
             hb = own.link.latest("heartbeat")
             if hb is not None and hb.value.armed:
@@ -82,7 +97,8 @@ class Finishing(FlightParts):
                     pass  # PX4 auto-disarms after landing; a refusal here is harmless
 
         self._for_each(land, raise_errors=False)
-        self._event("info", "swarm landed")
+        if all(own.state in (VehicleState.LANDED, VehicleState.FAILED) for own in self._own):
+            self._event("info", "swarm landed")
 
     def _emergency_hold(self) -> None:
         """After an error: airborne vehicles HOLD, armed vehicles on the ground disarm."""

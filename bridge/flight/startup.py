@@ -77,10 +77,14 @@ class StartupSequence(FlightParts):
             def answered(link: VehicleLink = own.link) -> bool:
                 # An autopilot that cannot sign shows within a few of its heartbeats: stop
                 # waiting then, and say so below, rather than time out on silence.
-                return link.latest("heartbeat") is not None or (
-                    require_signed
-                    and link.stats.signing_rejected >= UNSIGNED_EVIDENCE
-                    and link.stats.unsigned_in >= UNSIGNED_EVIDENCE
+                return (
+                    self.stop_event.is_set()
+                    or link.latest("heartbeat") is not None
+                    or (
+                        require_signed
+                        and link.stats.signing_rejected >= UNSIGNED_EVIDENCE
+                        and link.stats.unsigned_in >= UNSIGNED_EVIDENCE
+                    )
                 )
 
             try:
@@ -89,6 +93,8 @@ class StartupSequence(FlightParts):
                 pass
             if own.link.latest("heartbeat") is None and not answered():
                 missing.append(f"{own.target.name} ({own.target.url}, system id {own.target.system_id})")
+        if self.stop_event.is_set():
+            return  # a stop while connecting: nothing was asked of any vehicle
         unsigned = [
             own
             for own in self._own

@@ -109,16 +109,23 @@ def setup_logging(level: str, log_file: Path | None) -> None:
 
 
 class StopOnSignal:
-    """Turn the first SIGINT/SIGTERM into `event.set()` (the second SIGINT interrupts for real)."""
+    """The first SIGINT/SIGTERM sets `event` (hold, and land with --land-at-end); the next sets
+    `now` (the landing is not waited for). Handlers only set flags: nothing is interrupted halfway
+    through a command or a lock's wait."""
 
-    def __init__(self, event: threading.Event) -> None:
+    def __init__(self, event: threading.Event, now: threading.Event | None = None) -> None:
         self.event = event
+        self.now = now or threading.Event()
         self._old: dict[int, Any] = {}
 
     def _handle(self, signum: int, frame: FrameType | None) -> None:
-        if self.event.is_set() and signum == signal.SIGINT:
-            raise KeyboardInterrupt
-        logging.getLogger("bridge").warning("%s received: holding and stopping", signal.Signals(signum).name)
+        name = signal.Signals(signum).name
+        if self.event.is_set():
+            if not self.now.is_set():
+                logging.getLogger("bridge").warning("%s received again: not waiting for the landing", name)
+            self.now.set()
+            return
+        logging.getLogger("bridge").warning("%s received: holding and stopping", name)
         self.event.set()
 
     def __enter__(self) -> StopOnSignal:
@@ -157,7 +164,7 @@ def fly_one_swarm(
         LOG.warning("%s", warning)
     if duration_s is not None and duration_s <= 0:
         raise ConfigError("--duration", f"must be > 0 seconds, got {duration_s}")
-    stop = threading.Event()
+    stop, stop_now = threading.Event(), threading.Event()
     view = LiveView()
 
     def on_status(status: FlightStatus) -> None:
@@ -167,12 +174,18 @@ def fly_one_swarm(
             view.update(status)
 
     flight = SwarmFlight(
-        mission, duration_s=duration_s, land_at_end=land_at_end, stop_event=stop, tlog_dir=tlog_dir, on_status=on_status
+        mission,
+        duration_s=duration_s,
+        land_at_end=land_at_end,
+        stop_event=stop,
+        stop_now_event=stop_now,
+        tlog_dir=tlog_dir,
+        on_status=on_status,
     )
     _watch_supervisor(stop)
     error: BaseException | None = None
     try:
-        with StopOnSignal(stop):
+        with StopOnSignal(stop, stop_now):
             if live:
                 with view:
                     flight.run()

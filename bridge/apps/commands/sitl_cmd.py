@@ -24,6 +24,7 @@ import typer
 
 from bridge.apps.commands.options import ArduPilotPathOption, AutopilotMixOption, Px4PathOption
 from bridge.errors import ConfigError
+from bridge.procs import STOP_BOUND_S
 
 if TYPE_CHECKING:
     from bridge.mission import MissionPlan
@@ -157,7 +158,6 @@ def _bind_host(text: str | None) -> str | None:
 #: Seconds the simulator has to stop after our SIGINT before it is killed. It stops in about a
 #: second: median 0.7 s, max 1.4 s from the signal to the command's exit over 50 runs with two
 #: busy loops on this 2-core machine (`python -m benchmarks.bench_sigint_stop --runs 50 --load 2`).
-STOP_BOUND_S = 5.0
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
 
