@@ -190,8 +190,11 @@ def test_free_waypoints_batched_common_case_equals_the_per_vehicle_test(seed, n)
     from planner.freepath import _nearest, _next_point, _part_near, _sees
 
     rng = np.random.default_rng(seed)
-    x = rng.uniform(0, 40, size=(4 * n, 2))
-    x = x[shapely.covers(ZONED.polygon, shapely.points(x))][:n]
+    x = np.empty((0, 2))
+    while len(x) < n:  # n positions in F (one draw of 4n could miss it: seed 50820, n 1)
+        draw = rng.uniform(0, 40, size=(4 * n, 2))
+        x = np.vstack([x, draw[shapely.covers(ZONED.polygon, shapely.points(draw))]])
+    x = x[:n]
     tess = tessellate_free(x, ZONED.hull_area, ZONED, UniformDensity())
     graph = roadmap(ZONED, R)
     targets, waypoints = free_waypoints(x, tess, graph)
