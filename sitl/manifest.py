@@ -212,7 +212,6 @@ def validate(manifest: Manifest) -> None:
     if not manifest.vehicles:
         raise ManifestError("vehicles", "must list at least one vehicle")
     seen_ids: set[int] = set()
-    seen_ports: set[tuple[str, int]] = set()
     for i, v in enumerate(manifest.vehicles):
         p = f"vehicles[{i}]"
         if not isinstance(v.system_id, int) or not (1 <= v.system_id <= MAX_SYSTEM_ID):
@@ -230,9 +229,6 @@ def validate(manifest: Manifest) -> None:
                 f"{v.host} is not a loopback address and the sockets bind {manifest.bind_host}, "
                 "which reaches loopback peers only: give bind_host 0.0.0.0 or this machine's interface address",
             )
-        if (v.host, v.port) in seen_ports:
-            raise ManifestError(f"{p}.port", f"duplicate port {v.host}:{v.port}")
-        seen_ports.add((v.host, v.port))
         _check_port(f"{p}.bind_port", v.bind_port, allow_none=True)
         _check_positive(f"{p}.max_speed_h_m_s", v.max_speed_h_m_s)
         _check_positive(f"{p}.max_speed_v_m_s", v.max_speed_v_m_s)

@@ -210,6 +210,14 @@ class Finishing(FlightParts):
             "bad_data": s.bad_data,
             "handler_errors": s.handler_errors,
             "sequence_lost": own.link.sequence_lost(),
+            "sequence_backwards": s.sequence_backwards,
+            "shared_endpoint": None
+            if own.link.shared is None
+            else {
+                "url": own.link.shared.url,
+                "unknown_by_system": {str(k): n for k, n in sorted(own.link.shared.unknown_by_system.items())},
+                "bad_bytes": own.link.shared.bad_bytes,
+            },
             "final_state": own.state.value,
             "events": own.events,
         }

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import Counter
 from functools import partial
 
 import numpy as np
@@ -28,10 +29,14 @@ from bridge.flight.state import (
 from bridge.mavlink import codecs
 from bridge.mavlink.codecs import MavLandedState, MessageId
 from bridge.mavlink.link import VehicleLink
+from bridge.mavlink.shared_port import shared_port
 from bridge.mavlink.streamer import SetpointStreamer
 from bridge.mission.geo import VehicleFrame
 from planner.algorithm import plan_step
 from planner.warmup import timing_scene, warm_up
+
+#: How long the links are watched after the heartbeats for a second sender of an own system id.
+SECOND_SENDER_WATCH_S = 0.5
 
 LOG = logging.getLogger(__name__)
 
@@ -42,8 +47,16 @@ class StartupSequence(FlightParts):
     # --- 1. connect ----------------------------------------------------------------------
     def _connect(self) -> None:
         self._phase = "connecting"
+        sharing = Counter(target.url.strip() for target in self.mission.own_vehicles)
+        for url, count in sharing.items():
+            if count > 1:
+                shared_port(url).expect(
+                    frozenset(t.system_id for t in self.mission.own_vehicles if t.url.strip() == url)
+                )
         for target in self.mission.own_vehicles:
             tlog = None if self.tlog_dir is None else self.tlog_dir / f"{target.name}.tlog"
+            # Vehicles on one endpoint (a radio, a router) share its socket, told apart by system id.
+            extra = {"shared": shared_port(target.url)} if sharing[target.url.strip()] > 1 else {}
             link = self._link_factory(
                 target.name,
                 target.url,
@@ -51,6 +64,7 @@ class StartupSequence(FlightParts):
                 clock=self.clock,
                 tlog_path=tlog,
                 signing=self.mission.signing,
+                **extra,
             )
             link.add_traffic_listener(self._on_traffic)
             link.prioritise_traffic(frozenset(self._names_by_icao))
@@ -114,6 +128,13 @@ class StartupSequence(FlightParts):
             )
         if missing:
             raise LinkTimeoutError("heartbeat of " + ", ".join(missing), self.settings.heartbeat_timeout_s)
+        # Two vehicles configured with one system id (a classic field mistake) before anything is
+        # asked of either: a command would go to whichever spoke first. Watched a moment, as the
+        # second shows within a few of its frames (checked again in preflight).
+        self._sleep(SECOND_SENDER_WATCH_S)
+        twins = [f"{own.target.name}: {why}" for own in self._own if (why := own.link.second_sender()) is not None]
+        if twins:
+            raise PreflightError("preflight failed, nothing armed:\n  " + "\n  ".join(twins))
         # The firmware is known from the first heartbeat: refuse others before asking anything.
         foreign = []
         for own in self._own:
@@ -216,6 +237,9 @@ class StartupSequence(FlightParts):
             except LinkTimeoutError as exc:
                 problems.append(f"{name}: {exc}")
                 continue
+            twice = own.link.second_sender()
+            if twice is not None:
+                problems.append(f"{name}: {twice}")
             if not gps.has_3d_fix:
                 problems.append(f"{name}: no 3-D GPS fix ({gps.fix_type.name})")
             required = int(codecs.PREFLIGHT_SENSORS)

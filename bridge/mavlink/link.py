@@ -36,7 +36,7 @@ import logging
 import struct
 import threading
 import time
-from collections import deque
+from collections import Counter, deque
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, BinaryIO
@@ -45,6 +45,7 @@ from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.reader import DATAGRAM_READER
+from bridge.mavlink.shared_port import SharedUdpPort
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.mavlink.stats import LinkStats as LinkStats
 from bridge.mavlink.stats import Stamped as Stamped
@@ -97,6 +98,13 @@ _VERDICT_COUNTERS = {
 ADSB_VEHICLE_MSG_ID = 246
 TRAFFIC_REPORTS_PER_S = 200.0
 TRAFFIC_BURST = 200.0
+#: Evidence of two senders of one system id before it is called so (`second_sender`): frames
+#: from a second address, or frames older than their predecessor (a share of all received too).
+SECOND_SENDER_FRAMES = 5
+SECOND_SENDER_SHARE = 0.05
+#: Second addresses remembered per link (a flood of addresses is counted, not remembered).
+OTHER_SENDERS_KEPT = 16
+
 #: Received but not needed by the controller: handled by doing nothing, off the "unknown" note.
 IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "AUTOPILOT_VERSION", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
 
@@ -116,6 +124,7 @@ class VehicleLink:
         source_system: int = SOURCE_SYSTEM_ID,
         source_component: int = SOURCE_COMPONENT_ID,
         signing: mav_signing.LinkSigning | None = None,
+        shared: SharedUdpPort | None = None,
     ) -> None:
         self.name = name
         self.url = url
@@ -126,6 +135,8 @@ class VehicleLink:
         self.source_system = source_system
         self.source_component = source_component
         self.signing = signing
+        self.shared = shared
+        """The endpoint this link shares with other vehicles (by system id), or None: its own."""
         self.stats = LinkStats()
         self.log = LOG.getChild(name)
         #: A read-only observe feed takes traffic from any system id; a vehicle link does not.
@@ -147,6 +158,8 @@ class VehicleLink:
         self._vehicle_addr: tuple[str, int] | None = None
         self._unknown_types: set[str] = set()
         self._last_seq: dict[int, int] = {}
+        self._other_senders: Counter[tuple[str, int]] = Counter()
+        """Addresses refused for sending as this vehicle while it was live at its own (bounded)."""
         self._traffic_listeners: list[Callable[[VehicleLink, Stamped[codecs.TrafficReport]], None]] = []
         self._stream = StreamSlot(self.log)
         self._params: dict[str, Stamped[codecs.ParamValue]] = {}
@@ -177,15 +190,18 @@ class VehicleLink:
         """Open the connection and start the reader thread; returns self."""
         from pymavlink import mavutil
 
-        check_udp_port_free(self.url)
-        self._conn = mavutil.mavlink_connection(
-            self.url,
-            source_system=self.source_system,
-            source_component=self.source_component,
-            dialect="common",
-            robust_parsing=True,
-            autoreconnect=False,
-        )
+        if self.shared is not None:
+            self._conn = self.shared.attach(self)  # its frames routed here by system id
+        else:
+            check_udp_port_free(self.url)
+            self._conn = mavutil.mavlink_connection(
+                self.url,
+                source_system=self.source_system,
+                source_component=self.source_component,
+                dialect="common",
+                robust_parsing=True,
+                autoreconnect=False,
+            )
         # MAVLink 2 from the start. pymavlink would switch on the first 0xFD byte it reads and
         # then replace `conn.mav`, losing any signing set up on it; do that switch now instead.
         self._conn.auto_mavlink_version(b"\xfd")
@@ -208,7 +224,9 @@ class VehicleLink:
         if self.tlog_path is not None:
             self.tlog_path.parent.mkdir(parents=True, exist_ok=True)
             self._tlog = self.tlog_path.open("wb")
-        if _is_udp_server(self._conn):
+        if self.shared is not None:
+            pass  # the endpoint's reader routes this vehicle's frames to `_on_datagram`
+        elif _is_udp_server(self._conn):
             # One thread and one selector for every udpin link of the process (bridge.mavlink.reader).
             self._server_sock = self._conn.port
             DATAGRAM_READER.add(self._server_sock, self._on_readable)
@@ -220,6 +238,8 @@ class VehicleLink:
     def close(self) -> None:
         """Stop the reader, close the socket and the tlog."""
         self._stop.set()
+        if self.shared is not None and self._conn is not None:
+            self.shared.detach(self)  # no frame reaches this link after it returns
         if self._server_sock is not None:
             DATAGRAM_READER.remove(self._server_sock)  # its callback has returned for good
             self._server_sock = None
@@ -241,6 +261,8 @@ class VehicleLink:
     def reading(self) -> bool:
         """Whether something is reading this link now: the process's reader serving its `udpin:`
         socket, or its own reader thread alive."""
+        if self.shared is not None:
+            return self._conn is not None and self.shared.serving()
         if self._server_sock is not None:
             return DATAGRAM_READER.serving(self._server_sock)
         return self._reader is not None and self._reader.is_alive()
@@ -414,6 +436,8 @@ class VehicleLink:
         if addr is not None and not self.accept_any_system and not self._from_vehicle_address(addr):
             # The vehicle's id from a second address while the vehicle is alive at its first.
             self.stats.foreign_address += 1
+            if addr in self._other_senders or len(self._other_senders) < OTHER_SENDERS_KEPT:
+                self._other_senders[addr] += 1
             return False
         now_s = self.clock()
         self._last_rx_s = now_s
@@ -475,6 +499,30 @@ class VehicleLink:
             gap = (seq - last - 1) & 0xFF
             if gap < 128:
                 self.stats.sequence_lost += gap
+            elif gap != 0xFF:  # older than its predecessor (0xFF: the same frame again)
+                self.stats.sequence_backwards += 1
+
+    def second_sender(self) -> str | None:
+        """Why this vehicle's system id looks like two vehicles' (two configured alike: a classic
+        field mistake), or None: the id heard from a second address while the vehicle is live at
+        its first, or its MAVLink sequence numbers interleaving (two senders behind one router
+        or radio, which share an address)."""
+        where = self.url if self.shared is None else f"{self.url} (shared)"
+        refused = sum(self._other_senders.values())
+        if refused >= SECOND_SENDER_FRAMES and self._vehicle_addr is not None:
+            others = ", ".join(f"{h}:{p} ({n} frames)" for (h, p), n in self._other_senders.most_common(3))
+            return (
+                f"system id {self.system_id} on {where} is sent from two places: {self._vehicle_addr[0]}:"
+                f"{self._vehicle_addr[1]} (taken) and {others}: two vehicles configured with system id "
+                f"{self.system_id}, or a spoofer"
+            )
+        back, got = self.stats.sequence_backwards, self.stats.received
+        if back >= SECOND_SENDER_FRAMES and back >= SECOND_SENDER_SHARE * got:
+            return (
+                f"system id {self.system_id} on {where}: its MAVLink sequence numbers interleave ({back} of {got} "
+                f"frames older than the one before): two vehicles configured with system id {self.system_id}"
+            )
+        return None
 
     def _store(self, key: str, decode: Callable[[Any], Any]) -> Callable[[Any, float], None]:
         def handler(msg: Any, now_s: float) -> None:

@@ -34,6 +34,9 @@ class LinkStats:
     """Unknown aircraft's ADSB_VEHICLE frames shed before decoding, over the link's budget
     (`link.TRAFFIC_REPORTS_PER_S`)."""
     foreign_address: int = 0
+    sequence_backwards: int = 0
+    """Frames older (by MAVLink sequence) than the one before from the same component: a
+    second sender with the same system id, or reordering."""
     """Messages with the vehicle's system id from a second UDP address while it was live."""
     signing_rejected: int = 0
     """Inbound messages rejected by MAVLink 2 signing (all of the reasons below)."""

@@ -1,6 +1,7 @@
 """Each vehicle's link as a mission resolves it: url, system id and port (PX4 SITL's defaults
 filled in), ICAO address, fault knobs; the observe feeds; the MAVLink 2 signing key. Checks
-syntax and every duplicate (url, port, host and port, system id, ICAO address).
+syntax and every duplicate (port, host and port, system id, ICAO address); several vehicles of
+one swarm may share a `udpin:` url (a radio or a router: told apart by their system ids).
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ def resolve_connections(mission: Mission, errs: Collector) -> list[list[tuple[st
     """Each vehicle's (url, system_id, port), defaults filled in; checks syntax and duplicates."""
     out: list[list[tuple[str, int, int | None]]] = []
     seen_url: dict[str, str] = {}
+    defaulted: set[str] = set()
     seen_listen: dict[int, str] = {}
     seen_connect: dict[tuple[str, int], str] = {}
     seen_sysid: dict[int, str] = {}
@@ -58,9 +60,28 @@ def resolve_connections(mission: Mission, errs: Collector) -> list[list[tuple[st
                 port = endpoint.port
                 norm = url.strip()
                 if norm in seen_url:
-                    errs.add(url_field, f"duplicate URL {short_repr(norm)} (also {seen_url[norm]})")
+                    # One endpoint, several vehicles (a radio, a router): told apart by system id,
+                    # within one swarm (one planner process binds it) and on udpin only.
+                    other = seen_url[norm]
+                    if vehicle.url is None or other in defaulted:
+                        which = "this vehicle's" if vehicle.url is None else f"{other}'s"
+                        errs.add(url_field, f"duplicate URL {short_repr(norm)} (also {other}; {which} by default)")
+                    elif endpoint.kind != "listen" or not norm.startswith("udpin:"):
+                        errs.add(
+                            url_field,
+                            f"{short_repr(norm)} is also {other}: only a udpin: endpoint can carry several "
+                            "vehicles (told apart by system id); give each vehicle its own url",
+                        )
+                    elif not other.startswith(f"swarms[{s}]."):
+                        errs.add(
+                            url_field,
+                            f"{short_repr(norm)} is also {other}, of another swarm: each swarm's planner is a process "
+                            "of its own and binds its own endpoint; route each swarm to an endpoint of its own",
+                        )
                 else:
                     seen_url[norm] = url_field
+                    if vehicle.url is None:
+                        defaulted.add(url_field)  # a PX4 SITL default is nobody's shared endpoint
                     if endpoint.kind == "listen" and port is not None:
                         if port in seen_listen:
                             errs.add(url_field, f"duplicate port {port} (also {seen_listen[port]})")

@@ -6,9 +6,9 @@ streamed velocity in fake time, scripted to go silent or to refuse a command. Wh
 did is read from its public surface: `status()` sampled every 0.1 s of fake time, the report
 (outcome, events, per-link final states, refusals), and what the fake vehicles received.
 
-The offboard takeoff puts every vehicle in OFFBOARD (ACTIVE) 1.3 s after the flight's start on
-the fake clock (PX4's 1 s of setpoints first, plus 3 periods); scripted times below count from
-the clock's start.
+The offboard takeoff puts every vehicle in OFFBOARD (ACTIVE) 1.8 s after the flight's start on
+the fake clock (0.5 s watching the links for a second sender of an own system id, PX4's 1 s of
+setpoints, plus 3 periods); scripted times below count from the clock's start.
 """
 
 from __future__ import annotations
@@ -24,6 +24,7 @@ from planner.errors import SwarmcoverError
 from bridge.autopilots.px4 import Px4Autopilot
 from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.flight.controller import FlightReport, FlightSettings, SwarmFlight, swarm_mission_from_plan
+from bridge.flight.startup import SECOND_SENDER_WATCH_S
 from bridge.flight.state import OwnVehicle
 from bridge.mavlink import codecs
 from bridge.mission import load_and_resolve
@@ -34,7 +35,7 @@ pytestmark = pytest.mark.timeout(120)
 SQUARE = [[0, 0], [60, 0], [60, 60], [0, 60]]
 THREE = {"S1-0": (10.0, 10.0), "S1-1": (30.0, 10.0), "S1-2": (50.0, 10.0)}
 #: Fake seconds from the clock's start until every vehicle is ACTIVE (see the module docstring).
-ACTIVE_AT_S = 1.3
+ACTIVE_AT_S = 1.3 + SECOND_SENDER_WATCH_S
 #: Past a scripted instant, one control period (and a physics tick) for the flight to see it.
 PERIOD_S = 0.1
 #: Safety net: a flight still going this long (fake s) is stopped, and the test fails on its outcome.

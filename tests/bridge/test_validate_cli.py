@@ -330,11 +330,30 @@ def test_duplicate_swarm_names(tmp_path: Path, capsys: pytest.CaptureFixture[str
     expect_error(write_yaml(tmp_path, m), capsys, "swarms[1].name", reason="duplicate swarm name")
 
 
-def test_duplicate_urls(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_a_url_shared_by_two_swarms_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     m = paper_mission()
     m["swarms"][0]["vehicles"][0]["url"] = "udpin:127.0.0.1:14600"
     m["swarms"][1]["vehicles"][1]["url"] = "udpin:127.0.0.1:14600"
-    expect_error(write_yaml(tmp_path, m), capsys, "swarms[1].vehicles[1].url", reason="duplicate URL")
+    expect_error(write_yaml(tmp_path, m), capsys, "swarms[1].vehicles[1].url", reason="of another swarm")
+
+
+def test_a_udpout_url_shared_by_two_vehicles_is_refused(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    m = paper_mission()
+    m["swarms"][0]["vehicles"][0]["url"] = "udpout:127.0.0.1:14600"
+    m["swarms"][0]["vehicles"][1]["url"] = "udpout:127.0.0.1:14600"
+    expect_error(write_yaml(tmp_path, m), capsys, "swarms[0].vehicles[1].url", reason="only a udpin: endpoint")
+
+
+def test_one_swarm_may_share_a_udpin_endpoint(tmp_path: Path) -> None:
+    from bridge.mission import load_and_resolve
+
+    m = paper_mission()
+    for vehicle in m["swarms"][0]["vehicles"]:
+        vehicle["url"] = "udpin:127.0.0.1:14600"
+    plan = load_and_resolve(write_yaml(tmp_path, m))
+    s1 = [v for v in plan.vehicles if v.swarm == "S1"]
+    assert {v.url for v in s1} == {"udpin:127.0.0.1:14600"}
+    assert len({v.system_id for v in s1}) == len(s1) == 4
 
 
 def test_duplicate_listening_ports_on_different_hosts(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -64,7 +64,6 @@ def test_minimal_manifest_gets_defaults() -> None:
         ({"vehicles": []}, "vehicles"),
         ({"vehicles": [_vehicle()], "physics_rate": 50}, "physics_rate"),
         ({"vehicles": [_vehicle(), _vehicle(1, 14541)]}, "vehicles[1].system_id"),
-        ({"vehicles": [_vehicle(), _vehicle(2, 14540)]}, "vehicles[1].port"),
         ({"vehicles": [_vehicle(port=70000)]}, "vehicles[0].port"),
         ({"vehicles": [_vehicle(faults={"loss_in": 1.5})]}, "vehicles[0].faults.loss_in"),
         ({"vehicles": [_vehicle(faults={"latency": 0.1})]}, "vehicles[0].faults.latency"),

@@ -35,12 +35,17 @@ def test_host_and_bind_host_round_trip_through_json() -> None:
     assert manifest_from_dict(manifest_to_dict(m)) == m
 
 
-def test_the_same_port_on_two_hosts_is_two_planners_not_a_duplicate() -> None:
+def test_the_same_port_on_two_hosts_is_two_planners_and_on_one_host_a_shared_endpoint() -> None:
     m = manifest_from_dict({"vehicles": [_vehicle(1, 14540, host="127.0.0.2"), _vehicle(2, 14540, host="127.0.0.3")]})
     assert len(m.vehicles) == 2
-    with pytest.raises(ManifestError, match="duplicate port 127.0.0.2:14540") as info:
-        manifest_from_dict({"vehicles": [_vehicle(1, 14540, host="127.0.0.2"), _vehicle(2, 14540, host="127.0.0.2")]})
-    assert info.value.field == "vehicles[1].port"
+    # Two vehicles sending to one planner endpoint (a radio, a router): told apart by system id.
+    shared = manifest_from_dict(
+        {"vehicles": [_vehicle(1, 14540, host="127.0.0.2"), _vehicle(2, 14540, host="127.0.0.2")]}
+    )
+    assert [(v.host, v.port) for v in shared.vehicles] == [("127.0.0.2", 14540)] * 2
+    with pytest.raises(ManifestError, match="duplicate system id 1") as info:
+        manifest_from_dict({"vehicles": [_vehicle(1, 14540, host="127.0.0.2"), _vehicle(1, 14540, host="127.0.0.2")]})
+    assert info.value.field == "vehicles[1].system_id"
 
 
 @pytest.mark.parametrize(

@@ -454,6 +454,7 @@ class FakeLink:
         self.clock = clock
         self.stats = LinkStats()
         self.accept_any_system = False
+        self.shared = None  # an endpoint of its own
         self.opened = False
         self.closed = False
         self.sent_commands: list[SentCommand] = []
@@ -520,6 +521,9 @@ class FakeLink:
 
     def sequence_lost(self) -> int:
         return 0
+
+    def second_sender(self) -> str | None:
+        return None  # one fake vehicle per link
 
     def statustexts(self, *, since_s: float | None = None) -> list[str]:
         with self._lock:
