@@ -93,6 +93,7 @@ from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
 
 from planner.fast_orca import pair_responsibility
 from planner.neighbours import neighbour_limits, neighbour_table
@@ -152,6 +153,25 @@ def lloyd_velocity(
     if deadband_m > 0.0:
         off = cms - pos
         u[off[:, 0] ** 2 + off[:, 1] ** 2 < deadband_m**2] = 0.0
+    return u
+
+
+def _lloyd_rows(
+    pos: NDArray[np.float64],
+    cms: NDArray[np.float64],
+    goals: NDArray[np.float64],
+    max_speed_of: NDArray[np.float64],
+    deadband_sq_of: NDArray[np.float64],
+    gain_of: NDArray[np.float64],
+) -> NDArray[np.float64]:
+    """`lloyd_velocity` of every row `(n, 2)` at once, with per-row gains, max speeds and squared
+    deadbands `(n,)` (the same operations, row by row: the same numbers)."""
+    u: NDArray[np.float64] = gain_of[:, None] * (goals - pos)
+    speed = np.linalg.norm(u, axis=1)
+    too_fast = speed > max_speed_of
+    u[too_fast] *= (max_speed_of[too_fast] / speed[too_fast])[:, None]
+    off = cms - pos
+    u[off[:, 0] ** 2 + off[:, 1] ** 2 < deadband_sq_of] = 0.0
     return u
 
 
@@ -230,18 +250,19 @@ def plan_step(
         goals = _free_goals(scene.positions, free_tessellations, free_space, swarms, params)
         obstacles = _obstacles_of(free_space)
 
+    # Lloyd's law for every vehicle at once, with each vehicle's swarm's gain, speed and
+    # deadband: row by row the numbers of `lloyd_velocity` swarm by swarm.
+    lloyd_rows = (
+        scene.pos_all,
+        np.concatenate(centroids),
+        np.concatenate(goals),
+        np.array([s.max_speed_m_s for s in swarms], dtype=float)[scene.swarm_of],
+        np.array([lloyd_deadband_m(params, s) ** 2 for s in swarms], dtype=float)[scene.swarm_of],
+    )
+
     def prefs(gains: Sequence[float]) -> list[NDArray[np.float64]]:
-        return [
-            lloyd_velocity(
-                scene.positions[s],
-                centroids[s],
-                goals_enu_m=goals[s],
-                gain=gains[s],
-                max_speed_m_s=swarms[s].max_speed_m_s,
-                deadband_m=lloyd_deadband_m(params, swarms[s]),
-            )
-            for s in range(n_swarms)
-        ]
+        flat = _lloyd_rows(*lloyd_rows, np.asarray(gains, dtype=float)[scene.swarm_of])
+        return [flat[scene.offsets[s] : scene.offsets[s + 1]] for s in range(n_swarms)]
 
     own_prefs = prefs([s.gain for s in swarms])
     none: list[NDArray[Any] | None] = [None] * n_swarms
@@ -288,9 +309,13 @@ def plan_step(
             contact_of = contact_of + nc_margin_all
             nc_speed = np.hypot(scene.vel_all[:, 0], scene.vel_all[:, 1])
             max_speed_of = np.where(nc_all, np.maximum(max_speed_of, nc_speed), max_speed_of)
-        if fast:
+        # The free-space LPs' neighbour tables, kept for the step by neighbour distance (views
+        # whose reference speeds bound the same distance share one: `_free_fast_lps`).
+        free_tables: dict[float, tuple[NDArray[np.int64], NDArray[np.float64]]] = {}
+        if fast and obstacles is None:
             # The neighbour table depends on positions, radii and speed bounds only, not on
-            # the gains of a view: one table and one share table for the whole step.
+            # the gains of a view: one table and one share table for the whole step (the
+            # free-space LPs find their own neighbours).
             if params.reference == "preferred":
                 ref_speed = None  # preferred velocities are limited to the max speeds
             else:
@@ -314,6 +339,8 @@ def plan_step(
                     foreign=params.foreign_responsibility,
                     full_toward=nc_all,
                 )
+        # The views' safety passes share the positions: one k-d tree for all of them.
+        pass_tree = cKDTree(scene.pos_all) if fast and _runs_pass(params) and len(scene.pos_all) > 1 else None
         # Group the planner swarms by the gains they assume: one computation per distinct view.
         views: dict[tuple[float, ...], list[int]] = {}
         for s in planners:
@@ -347,6 +374,7 @@ def plan_step(
                         swarms=swarms,
                         params=params,
                         obstacles=obstacles,
+                        tables=free_tables,
                     )
                 if obstacles is not None:
                     return _reference_lps(
@@ -424,6 +452,7 @@ def plan_step(
                     pairs="candidates" if fast else "all",
                     groups=groups,
                     uncontrolled=nc_all,
+                    tree=pass_tree,
                 )
                 final_v, limited, stopped = safe.velocities_enu_m_s, safe.limited, safe.stopped
                 fallback = fallback or safe.fallback

@@ -15,9 +15,11 @@ from numba import njit
 
 from planner.fast_orca import _OK
 from planner.neighbours import _counting_sort
-from planner.voronoi import NEGLIGIBLE_AREA_REL
+from planner.voronoi import NEGLIGIBLE_AREA_REL, Tessellation
 
 if TYPE_CHECKING:
+    from numpy.typing import NDArray
+
     from planner._types import BoolArray, FloatArray, IntArray
 
 # Kernel status codes beyond planner.fast_orca's (planner.fast_step returns them too).
@@ -268,3 +270,35 @@ def _cells(
                 centroids[a, 0] = pos[a, 0]
                 centroids[a, 1] = pos[a, 1]
     return _OK
+
+
+def tessellation_from_cells(
+    cell_buf: NDArray[np.float64],
+    cell_count: NDArray[np.int64],
+    masses: NDArray[np.float64],
+    centroids_enu_m: NDArray[np.float64],
+    positions_enu_m: NDArray[np.float64],
+    lo: int,
+    hi: int,
+) -> Tessellation:
+    """The `planner.voronoi.Tessellation` of vehicles `lo:hi` (one swarm) from the kernel's cell
+    buffers: `cell_buf (n, max_vertices, 2)` relative to each generator, `cell_count (n,)`, and
+    the step's masses, centroids and positions (read-only copies in the result)."""
+    counts = cell_count[lo:hi]
+    indptr = np.zeros(hi - lo + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    rows = np.repeat(np.arange(hi - lo), counts)
+    cols = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], counts)
+    vertices = cell_buf[lo:hi][rows, cols] + positions_enu_m[lo:hi][rows]
+    arrays = (
+        masses[lo:hi].copy(),
+        centroids_enu_m[lo:hi].copy(),
+        np.array(positions_enu_m[lo:hi], dtype=float),
+        np.arange(hi - lo),
+        np.ascontiguousarray(vertices),
+        indptr,
+        np.arange(hi - lo),
+    )
+    for array in arrays:
+        array.setflags(write=False)
+    return Tessellation(*arrays)

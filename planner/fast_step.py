@@ -101,6 +101,7 @@ from planner.fast_kernel import (
     _STOPPED,
     _step_kernel,
 )
+from planner.fast_cells import tessellation_from_cells
 from planner.fast_orca import _EMPTY_SHRUNK_AREA, _OK
 from planner.neighbours import DEFAULT_DIST_MARGIN_M
 from planner.orca import DEFAULT_RETURN_SPEED_FRACTION
@@ -123,38 +124,6 @@ __all__ = ["FastStep", "StepPlanner", "StepPlanners", "tessellation_from_cells"]
 
 
 # --------------------------------------------------------------------------- the Python side
-
-
-def tessellation_from_cells(
-    cell_buf: NDArray[np.float64],
-    cell_count: NDArray[np.int64],
-    masses: NDArray[np.float64],
-    centroids_enu_m: NDArray[np.float64],
-    positions_enu_m: NDArray[np.float64],
-    lo: int,
-    hi: int,
-) -> Tessellation:
-    """The `planner.voronoi.Tessellation` of vehicles `lo:hi` (one swarm) from the kernel's cell
-    buffers: `cell_buf (n, max_vertices, 2)` relative to each generator, `cell_count (n,)`, and
-    the step's masses, centroids and positions (read-only copies in the result)."""
-    counts = cell_count[lo:hi]
-    indptr = np.zeros(hi - lo + 1, dtype=np.int64)
-    np.cumsum(counts, out=indptr[1:])
-    rows = np.repeat(np.arange(hi - lo), counts)
-    cols = np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], counts)
-    vertices = cell_buf[lo:hi][rows, cols] + positions_enu_m[lo:hi][rows]
-    arrays = (
-        masses[lo:hi].copy(),
-        centroids_enu_m[lo:hi].copy(),
-        np.array(positions_enu_m[lo:hi], dtype=float),
-        np.arange(hi - lo),
-        np.ascontiguousarray(vertices),
-        indptr,
-        np.arange(hi - lo),
-    )
-    for array in arrays:
-        array.setflags(write=False)
-    return Tessellation(*arrays)
 
 
 @dataclass(frozen=True, eq=False)

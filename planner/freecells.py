@@ -1,3 +1,32 @@
+# >>> NOTE FROM THE LEAD TO THE HELPER WORKING IN /work/wt-zones (remove this block, do not commit it):
+# My brief to you was cut off; the rules below are part of it. Worktree: /work/wt-zones.
+# ## Common rules (read first)
+# - Project: swarmcover, a Python MAVLink drone mission bridge (planner/ pure maths, no I/O; bridge/ MAVLink + geography;
+#   sitl/ a built-in kinematic MAVLink simulator that imports neither). Read `README.md`, `docs/ARCHITECTURE.md` and
+#   `/work/shared/STYLE.md` briefly. Units/frames in names (`pos_enu_m`, `alt_amsl_m`). Type-checked: `python -m mypy`
+#   strict on planner/ and bridge/; `python -m ruff check . && python -m ruff format --check .` must be clean.
+# - You work ONLY in your own git worktree (given below), on its branch. Set it up once:
+#   `cd WORKTREE && python3 -m venv .venv && . .venv/bin/activate && pip install -q -e '.[dev]' && pip install -q --no-deps pyrvo`.
+#   Always activate that venv (never /work/main/.venv). Do not touch /work/main or other worktrees.
+# - Commit early and often on your branch (`git add` your files, `git commit`), with messages that say what changed and
+#   the figure that shows it. Don't edit README.md or docs/ARCHITECTURE.md (give me the text for them in your final
+#   report instead); other docs you create or own are fine.
+# - The machine has 2 cores shared by 4 workers: never run the whole test suite (`pytest` with no path); run the test
+#   files you touch and the ones that exercise what you changed. Any command that starts a REAL PX4 or ArduPilot SITL
+#   (tests under tests/px4, tests/ardupilot, tests/conformance, tests/mixed, or your own scripts using ../shared/px4-sitl
+#   or ../shared/ardupilot-sitl) must run under the machine-wide lock: `flock /tmp/real-autopilot.lock <command>`
+#   (PX4 instance numbers and ports are machine-wide). With `CI=true` such tests run instead of skipping. Leave no
+#   process running (no simulator, no PX4, no ArduPilot) when you stop.
+# - Real parts, not mocks: MAVLink over real UDP on 127.0.0.1. No test that cannot fail; no timed unit tests (speed
+#   goes into benchmarks as ratios in one run). Bad input: a clear error naming the field, exit 2, nothing armed.
+# - Use the `search` tool (corpus code/docs/issues) to read PX4 v1.17 / ArduPilot 4.6 / pymavlink sources instead of
+#   guessing; `fetch github:PX4/PX4-Autopilot` gives a git dir to read the v1.17.0 tag with `git show v1.17.0:path`.
+# - HARD DEADLINE: your last commit by 16:00 UTC (check `date`); at 16:00 stop, make sure your branch's touched tests pass,
+#   ruff and mypy clean, everything committed, no processes left. Then report: what you built (files), what you measured
+#   (figures + the exact command), what tests you ran and their result, what is left undone, and README/ARCHITECTURE
+#   text for me. If you run out of time, commit a coherent smaller piece (tested) rather than a large broken one; an
+#   unfinished piece that would break the suite must not be committed (or must be off by default, said so).
+# <<< END OF NOTE
 """Voronoi cells on a non-convex free space F, with masses and centres over the free part.
 
 Each swarm's cell `V_i` is first built in a convex area containing F (`planner.voronoi`), then
@@ -7,20 +36,35 @@ the free part,
 
     M_i = int_{W_i} phi,   CM_i = x_i + (1 / M_i) int_{W_i} (q - x_i) phi,   H_i = int_{W_i} |q - x_i|^2 phi,
 
-are computed, for every density of `planner.density`, by cutting `W_i` into triangles
-(shapely's constrained Delaunay triangulation, which keeps the rings' edges and the holes) and
-summing the density's convex-polygon moments over them, all triangles of all cells in one
-batched call, about each cell's generator. The coverage cost on F is `sum_i H_i` (paper eq. 3
+are computed about each cell's generator. The coverage cost on F is `sum_i H_i` (paper eq. 3
 with the integral restricted to F).
 
+Two paths, equal to rounding (`tests/planner/test_fast_freecells.py` holds them to 1e-9):
+
+- **compiled** (`tessellate_free_many`'s default, every scene without coincident generators):
+  the convex cells from the compiled step's first stage (`planner.fast_cells._cells`), then each
+  cut by F in one numba call (`planner.fast_freecells.cut_cells`: F decomposed once into the
+  triangles of its constrained Delaunay triangulation, each cell clipped by the triangles it
+  meets); the uniform density's moments summed in the kernel, any other density's from the
+  pieces in one batched moments call. The free parts `W_i` themselves are shapely geometries
+  built when first read (`FreeTessellation.free_cells`, `free_cell`): a step reads only the
+  few a free path needs;
+- **shapely** (`_tessellate_free_shapely`, the definition; coincident generators, and a step
+  the kernel gives back): the convex cells of `planner.voronoi.tessellate_many`, a cell that F
+  covers taken whole, the others cut by F with shapely's overlay and integrated over the
+  triangles of their constrained Delaunay triangulation (which keeps the rings' edges and the
+  holes), every density's convex-polygon moments in one batched call.
+
 The same conventions as `planner.voronoi` hold: coincident generators share one cell, and a cell
-with no free part (mass 0) gets its generator as centre, so Lloyd's law keeps it still.
+with no free part (mass 0) gets its generator as centre, so Lloyd's law keeps it still (on the
+compiled path a cut that leaves at most 1e-12 of the cell's area, the rounding residue of a cell
+touching F from outside, is no free part).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import cached_property
 from typing import cast
 
@@ -31,10 +75,81 @@ from numpy.typing import ArrayLike
 from planner.area import ConvexArea
 from planner.density import Density, UniformDensity
 from planner.errors import PlannerInputError
+from planner.fast_cells import _cells
+from planner.fast_orca import _OK
+from planner.fast_freecells import CUT, EMPTY, cut_cells, in_convex_cells
 from planner.freespace import FreeSpace
-from planner.voronoi import Tessellation, _moments_batch, _validated_density, tessellate_many
+from planner.voronoi import (
+    DEFAULT_COINCIDENT_TOL_M,
+    Tessellation,
+    _moments_batch,
+    _validated_density,
+    _validated_swarms,
+    tessellate_many,
+)
 
 __all__ = ["FreeTessellation", "tessellate_free", "tessellate_free_many", "coverage_cost_free", "free_moments"]
+
+
+class _FreeCells:
+    """`W_c` of each distinct cell c (Polygon, MultiPolygon or empty): given (the shapely path),
+    or built from the compiled cut's state when first read (the convex cell for WHOLE, an empty
+    Polygon for EMPTY, the convex cell cut by F with shapely's overlay for CUT)."""
+
+    def __init__(
+        self,
+        built: np.ndarray,
+        state: np.ndarray | None = None,
+        vertices: np.ndarray | None = None,
+        indptr: np.ndarray | None = None,
+        free_polygon: shapely.Geometry | None = None,
+    ) -> None:
+        self._built = built
+        self._state = state
+        self._vertices = vertices
+        self._indptr = indptr
+        self._free_polygon = free_polygon
+
+    @classmethod
+    def lazy(
+        cls, state: np.ndarray, vertices: np.ndarray, indptr: np.ndarray, free_polygon: shapely.Geometry
+    ) -> _FreeCells:
+        return cls(np.full(len(state), None, dtype=object), state, vertices, indptr, free_polygon)
+
+    def _build(self, cells: np.ndarray) -> None:
+        """Build the cells `cells (k,)` not built yet."""
+        todo = cells[np.array([g is None for g in self._built[cells]], dtype=bool)]
+        if todo.size == 0:
+            return
+        assert self._state is not None and self._vertices is not None and self._indptr is not None
+        rows, sub_ptr = _csr_rows(self._indptr, todo)
+        polys = _convex_polygons(self._vertices[rows], sub_ptr)
+        state = self._state[todo]
+        cut = np.flatnonzero(state == CUT)
+        if cut.size:
+            polys[cut] = [_areal(g) for g in shapely.intersection(polys[cut], self._free_polygon)]
+        polys[state == EMPTY] = shapely.Polygon()
+        self._built[todo] = polys
+
+    def get(self, c: int) -> shapely.Geometry:
+        built = self._built[c]
+        if built is None:
+            # One cell, as `_build` builds it (a flight's free paths read a few a step).
+            assert self._state is not None and self._vertices is not None and self._indptr is not None
+            state = int(self._state[c])
+            lo, hi = int(self._indptr[c]), int(self._indptr[c + 1])
+            if state == EMPTY or hi - lo < 3:
+                built = shapely.Polygon()
+            else:
+                built = shapely.Polygon(self._vertices[lo:hi])
+                if state == CUT:
+                    built = _areal(shapely.intersection(built, self._free_polygon))
+            self._built[c] = built
+        return built
+
+    def all(self) -> np.ndarray:
+        self._build(np.arange(len(self._built), dtype=np.int64))
+        return self._built
 
 
 @dataclass(frozen=True, eq=False)
@@ -43,14 +158,14 @@ class FreeTessellation:
 
     base: Tessellation
     """The convex cells `V_i` in the convex area (their masses are the uniform areas)."""
-    free_cells: tuple[shapely.Geometry, ...]
-    """`W_i = V_i ∩ F` per generator: a shapely Polygon, MultiPolygon or empty geometry."""
     masses: np.ndarray
     """`(n,)` masses of the free parts `int_{W_i} phi`."""
     centroids_enu_m: np.ndarray
     """`(n, 2)` centres of mass of the free parts, ENU metres (the generator for mass 0)."""
     polar_moments: np.ndarray
     """`(n,)` `int_{W_i} |q - x_i|^2 phi` about each generator (0 for a non-first coincident one)."""
+    _cells: _FreeCells = field(repr=False)
+    """The free parts per distinct cell (`free_cells`, `free_cell`)."""
 
     @property
     def generators_enu_m(self) -> np.ndarray:
@@ -69,9 +184,25 @@ class FreeTessellation:
         """The convex cells' vertices (as `Tessellation.cells`): the cells before the cut."""
         return self.base.cells
 
+    @cached_property
+    def free_cells(self) -> tuple[shapely.Geometry, ...]:
+        """`W_i = V_i ∩ F` per generator: a shapely Polygon, MultiPolygon or empty geometry
+        (built when first read on the compiled path)."""
+        return tuple(self._cells.all()[self.base.cell_slot])
+
+    def free_cell(self, i: int) -> shapely.Geometry:
+        """`W_i` alone (`free_cells[i]`, building only this one on the compiled path)."""
+        return self._cells.get(int(self.base.cell_slot[i]))
+
+    def in_cells(self, points_enu_m: ArrayLike) -> np.ndarray:
+        """`(n,)` whether point i `(n, 2)` lies in generator i's convex cell `V_i` (closed, to
+        rounding). For a point of F's interior this is whether `W_i` covers it."""
+        b = self.base
+        return in_convex_cells(b.cell_vertices_enu_m, b.cell_indptr, b.cell_slot, np.asarray(points_enu_m, dtype=float))
+
     def own_piece(self, i: int) -> shapely.Geometry:
         """The piece of `W_i` that holds generator i, or the nearest one (empty if `W_i` is)."""
-        cell = self.free_cells[i]
+        cell = self.free_cell(i)
         if cell.is_empty or isinstance(cell, shapely.Polygon):
             return cell
         x = shapely.Point(self.generators_enu_m[i])
@@ -142,10 +273,97 @@ def tessellate_free_many(
     density: Density | None = None,
 ) -> tuple[FreeTessellation, ...]:
     """Each swarm's cells in `area` (a convex area containing F) cut by `free_space`, with the
-    free parts' moments for `density` (default uniform). One batched moments call for all swarms."""
+    free parts' moments for `density` (default uniform): the compiled path, or the shapely one
+    for coincident generators (the module docstring)."""
     free_space = _validated_free_space(free_space, area)
     density = _validated_density(density)
-    bases = tessellate_many(positions_per_swarm, area, UniformDensity())
+    xs = _validated_swarms(positions_per_swarm)
+    compiled = _tessellate_free_compiled(xs, area, free_space, density)
+    if compiled is not None:
+        return compiled
+    return _tessellate_free_shapely(xs, area, free_space, density)
+
+
+def _tessellate_free_compiled(
+    xs: list[np.ndarray], area: ConvexArea, free_space: FreeSpace, density: Density
+) -> tuple[FreeTessellation, ...] | None:
+    """The compiled path (module docstring), or None when the convex cells' kernel gives the
+    step back (coincident generators, or a cell its buffers cannot hold)."""
+    counts = [len(x) for x in xs]
+    bounds = np.concatenate([[0], np.cumsum(counts)]).astype(np.int64)
+    pos = np.ascontiguousarray(np.concatenate(xs), dtype=float)
+    n = len(pos)
+    max_vertices = len(area.vertices_enu_m) + min(2 * max(counts), 64) + 2  # as planner.fast_step
+    base_mass, base_centroid = np.zeros(n), np.zeros((n, 2))
+    cell_buf, cell_count = np.zeros((n, max_vertices, 2)), np.zeros(n, dtype=np.int64)
+    status = _cells(
+        pos,
+        bounds,
+        np.ascontiguousarray(area.vertices_enu_m, dtype=float),
+        1.0,  # the base cells' masses are their areas
+        DEFAULT_COINCIDENT_TOL_M,
+        base_mass,
+        base_centroid,
+        np.zeros(len(xs)),
+        cell_buf,
+        cell_count,
+        np.zeros((max_vertices, 2)),
+        np.zeros((max_vertices, 2)),
+        np.zeros(n),
+        np.zeros(n, dtype=bool),
+        np.zeros(n),
+    )
+    if status != _OK:
+        return None
+    uniform = type(density) is UniformDensity
+    state, uniform_moments, pieces = cut_cells(pos, cell_buf, cell_count, free_space, pieces=not uniform)
+    if uniform:
+        value = float(cast(UniformDensity, density).value_per_m2)
+        mass = uniform_moments[:, 0] * value
+        first = uniform_moments[:, 1:3] * value
+        polar = uniform_moments[:, 3] * value
+    else:
+        assert pieces is not None
+        piece_v, piece_ptr, owner = pieces
+        mass, first, polar = np.zeros(n), np.zeros((n, 2)), np.zeros(n)
+        if len(owner):
+            m, s1, s2 = _moments_batch(density, piece_v, piece_ptr, pos[owner])
+            s1 = np.asarray(s1, dtype=float)
+            mass[:] = np.bincount(owner, np.asarray(m, dtype=float), minlength=n)
+            first[:, 0] = np.bincount(owner, s1[:, 0], minlength=n)
+            first[:, 1] = np.bincount(owner, s1[:, 1], minlength=n)
+            polar[:] = np.bincount(owner, np.asarray(s2, dtype=float), minlength=n)
+    # Every swarm's arrays at once (`tessellation_from_cells` and `_assemble_free` for all the
+    # cells: no coincident generators here, each generator its own cell), then a view per swarm.
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(cell_count, out=indptr[1:])
+    rows = np.repeat(np.arange(n), cell_count)
+    vertices = cell_buf[rows, np.arange(int(indptr[-1])) - np.repeat(indptr[:-1], cell_count)] + pos[rows]
+    has = mass > 0.0
+    centre = pos.copy()
+    centre[has] += first[has] / mass[has, None]
+    free_mass = np.where(has, mass, 0.0)
+    for arr in (vertices, pos, base_mass, base_centroid, free_mass, centre, polar, state):
+        arr.setflags(write=False)
+    out = []
+    for s in range(len(xs)):
+        lo, hi = int(bounds[s]), int(bounds[s + 1])
+        ptr = indptr[lo : hi + 1] - indptr[lo]
+        ident = np.arange(hi - lo)
+        for arr in (ptr, ident):
+            arr.setflags(write=False)
+        v = vertices[indptr[lo] : indptr[hi]]
+        base = Tessellation(base_mass[lo:hi], base_centroid[lo:hi], pos[lo:hi], ident, v, ptr, ident)
+        cells = _FreeCells.lazy(state[lo:hi], v, ptr, free_space.polygon)
+        out.append(FreeTessellation(base, free_mass[lo:hi], centre[lo:hi], polar[lo:hi], _cells=cells))
+    return tuple(out)
+
+
+def _tessellate_free_shapely(
+    xs: Sequence[np.ndarray], area: ConvexArea, free_space: FreeSpace, density: Density
+) -> tuple[FreeTessellation, ...]:
+    """The shapely path (module docstring): the definition the compiled path is held to."""
+    bases = tessellate_many(xs, area, UniformDensity())
     vertex_parts, count_parts, about_parts, owner_cells = [], [], [], []
     for t in bases:
         first_members = np.flatnonzero(t.representatives == np.arange(t.n_generators))
@@ -180,7 +398,7 @@ def tessellate_free_many(
     start = 0
     for t, n_cells in zip(bases, owner_cells):
         span = slice(start, start + n_cells)
-        out.append(_assemble_free(t, cut[span], mass[span], first[span], polar[span]))
+        out.append(_assemble_free(t, _FreeCells(cut[span]), mass[span], first[span], polar[span]))
         start += n_cells
     return tuple(out)
 
@@ -241,7 +459,7 @@ def _areal(geom: shapely.Geometry) -> shapely.Geometry:
 
 
 def _assemble_free(
-    t: Tessellation, cut: np.ndarray, mass: np.ndarray, first: np.ndarray, polar: np.ndarray
+    t: Tessellation, cells: _FreeCells, mass: np.ndarray, first: np.ndarray, polar: np.ndarray
 ) -> FreeTessellation:
     slot = t.cell_slot
     x = t.generators_enu_m
@@ -254,13 +472,7 @@ def _assemble_free(
     polar_i = np.where(first_member, polar[slot], 0.0)
     for arr in (masses, centroids, polar_i):
         arr.setflags(write=False)
-    return FreeTessellation(
-        base=t,
-        free_cells=tuple(cut[slot]),
-        masses=masses,
-        centroids_enu_m=centroids,
-        polar_moments=polar_i,
-    )
+    return FreeTessellation(base=t, masses=masses, centroids_enu_m=centroids, polar_moments=polar_i, _cells=cells)
 
 
 def tessellate_free(

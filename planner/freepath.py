@@ -36,8 +36,8 @@ would leave a vehicle without a path).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import shapely
@@ -45,6 +45,7 @@ from numpy.typing import ArrayLike
 from scipy.sparse.csgraph import shortest_path
 
 from planner.errors import PlannerInputError
+from planner.fast_region import RegionIndex, covers_points, covers_segments
 from planner.freecells import FreeTessellation
 from planner.freespace import FreeSpace
 
@@ -83,6 +84,16 @@ class Roadmap:
     """`(k, k)` shortest path lengths between nodes through the graph, metres (inf: none)."""
     predecessors: np.ndarray
     """`(k, k)` int: the node before j on the shortest path from i to j (-9999: none)."""
+
+    @cached_property
+    def sight_index(self) -> RegionIndex:
+        """`sight` indexed for the compiled predicates (`planner.fast_region`)."""
+        return RegionIndex.of(self.sight)
+
+    @cached_property
+    def targets_index(self) -> RegionIndex:
+        """`targets` indexed for the compiled predicates (`planner.fast_region`)."""
+        return RegionIndex.of(self.targets)
 
 
 def _reflex_vertices(geom: shapely.Geometry) -> np.ndarray:
@@ -149,9 +160,12 @@ def _sees(geom: shapely.Geometry, a: np.ndarray, b: np.ndarray) -> bool:
     return bool(shapely.covers(geom, shapely.LineString([a, b])))
 
 
-def _sees_many(geom: shapely.Geometry, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _sees_many(geom: shapely.Geometry, a: np.ndarray, b: np.ndarray, index: RegionIndex | None = None) -> np.ndarray:
     """`(k,)` bool: `_sees(geom, a[i], b[i])` for rows of a, b `(k, 2)` in one predicate call
-    (a point where the rows are equal, else the segment: the same geometries `_sees` tests)."""
+    (a point where the rows are equal, else the segment: the same geometries `_sees` tests).
+    With `index` (`geom` indexed, `planner.fast_region`): compiled, shapely for the close calls."""
+    if index is not None:
+        return covers_segments(index, a, b)
     same = (a == b).all(axis=1)
     out = np.zeros(len(a), dtype=bool)
     if same.any():
@@ -172,8 +186,8 @@ def free_path(graph: Roadmap, start_enu_m: ArrayLike, goal_enu_m: ArrayLike) -> 
     k = len(nodes)
     if k == 0:
         return None
-    from_s = shapely.covers(graph.sight, _segments(np.broadcast_to(s, (k, 2)), nodes))
-    to_g = shapely.covers(graph.sight, _segments(nodes, np.broadcast_to(g, (k, 2))))
+    from_s = _sees_many(graph.sight, np.broadcast_to(s, (k, 2)), nodes, graph.sight_index)
+    to_g = _sees_many(graph.sight, nodes, np.broadcast_to(g, (k, 2)), graph.sight_index)
     if not from_s.any() or not to_g.any():
         return None
     a_idx, b_idx = np.flatnonzero(from_s), np.flatnonzero(to_g)
@@ -247,13 +261,6 @@ def _next_point(path: np.ndarray) -> np.ndarray:
     return point
 
 
-def _geometry_array(geoms: Sequence[shapely.Geometry]) -> np.ndarray:
-    """`(k,)` object array of `geoms`, for shapely's element-wise predicates."""
-    out = np.empty(len(geoms), dtype=object)
-    out[:] = list(geoms)
-    return out
-
-
 def free_waypoints(
     positions_enu_m: ArrayLike,
     tessellation: FreeTessellation,
@@ -270,12 +277,12 @@ def free_waypoints(
     targets = np.empty_like(x)
     waypoints = np.empty_like(x)
     # Common case first, for every vehicle at once: the centroid is in the cell, clear of zones
-    # and in sight (Lloyd's law).
-    cm_points = shapely.points(cms)
+    # and in sight (Lloyd's law). `M` lies in F's interior, so for a centroid in `M`, "in the
+    # free cell W_i" is "in the convex cell V_i" (W_i = V_i ∩ F): no free cell is built for it.
     straight = (
-        _sees_many(graph.sight, x, cms)
-        & shapely.covers(graph.targets, cm_points)
-        & shapely.covers(_geometry_array(tessellation.free_cells), cm_points)
+        _sees_many(graph.sight, x, cms, graph.sight_index)
+        & covers_points(graph.targets_index, cms)
+        & tessellation.in_cells(cms)
     )
     targets[straight] = waypoints[straight] = cms[straight]
     for i in np.flatnonzero(~straight).tolist():
@@ -318,7 +325,9 @@ def zone_limit(
     clear = (ends == x).all(axis=1)
     for radius in np.unique(r).tolist():
         group = np.flatnonzero(r == radius)
-        clear[group] |= _sees_many(free_space.inflated(radius), x[group], ends[group])
+        clear[group] |= _sees_many(
+            free_space.inflated(radius), x[group], ends[group], _inflated_index(free_space, radius)
+        )
     for i in np.flatnonzero(~clear).tolist():
         region = free_space.inflated(float(r[i]))
         if not region.covers(shapely.Point(x[i])):
@@ -333,3 +342,9 @@ def zone_limit(
         v[i] *= lo
         limited[i] = True
     return v, limited
+
+
+def _inflated_index(free_space: FreeSpace, clearance_m: float) -> RegionIndex:
+    """`free_space.inflated(clearance_m)` indexed for the compiled predicates (cached on F)."""
+    r = float(clearance_m)
+    return free_space.cached(("inflated_index", r), lambda: RegionIndex.of(free_space.inflated(r)))

@@ -148,6 +148,7 @@ def _group_caps(
     floor_m: float,
     groups: NDArray[np.int64],
     all_pairs: bool,
+    tree: cKDTree | None = None,
 ) -> NDArray[np.float64]:
     """Each vehicle's largest scale in `[0, 1]` that keeps the half-gap rule (module docstring)
     toward every vehicle of another group, `(n,)`.
@@ -166,7 +167,7 @@ def _group_caps(
         speed = np.hypot(vel[:, 0], vel[:, 1])
         bound = 2.0 * float(radii.max()) + floor_m + 4.0 * float(speed.max()) * dt_s
         bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-        pairs = cKDTree(pos).query_pairs(bound, output_type="ndarray")
+        pairs = (cKDTree(pos) if tree is None else tree).query_pairs(bound, output_type="ndarray")
         if pairs.size == 0:
             return cap
         i, j = pairs[:, 0].astype(np.intp), pairs[:, 1].astype(np.intp)
@@ -215,6 +216,7 @@ def _candidates(
     radii: NDArray[np.float64],
     dt_s: float,
     floor_m: float,
+    tree: cKDTree | None = None,
 ) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     n = pos.shape[0]
     if n < 2:
@@ -223,7 +225,7 @@ def _candidates(
     reach = radii + np.hypot(vel[:, 0], vel[:, 1]) * dt_s
     bound = 2.0 * float(reach.max()) + floor_m
     bound += _CANDIDATE_SLACK_REL * (1.0 + bound)
-    pairs = cKDTree(pos).query_pairs(bound, output_type="ndarray")
+    pairs = (cKDTree(pos) if tree is None else tree).query_pairs(bound, output_type="ndarray")
     if pairs.size == 0:
         empty = np.zeros(0, dtype=np.intp)
         return empty, empty.copy()
@@ -289,6 +291,7 @@ def safety_pass(
     pairs: Literal["candidates", "all"] = "candidates",
     groups: ArrayLike | None = None,
     uncontrolled: ArrayLike | None = None,
+    tree: cKDTree | None = None,
 ) -> SafetyResult:
     """Scale velocities down until no pair's coming step breaks the rules of the module docstring.
 
@@ -305,11 +308,15 @@ def safety_pass(
     one side keeps coming, and stopping in front of it is worse), and toward each of them every
     other vehicle keeps the half-gap rule (each is a group of its own), so no vehicle we command
     closes on one faster than half their gap a step. None leaves every result bit for bit.
+    `tree`: a `scipy.spatial.cKDTree` of these positions, if the caller has one (a step's views
+    share the positions: one tree for all its passes); the pairs, and so the results, are the same.
     Returns the safe velocities and what was changed.
     """
     pos, vel, radii = _validated(positions_enu_m, velocities_enu_m_s, radii_m, dt_s)
     floor_m = _validated_floor(min_clearance_m)
     n = pos.shape[0]
+    if tree is not None and tree.n != n:
+        raise PlannerInputError(f"tree: built on {tree.n} positions, the pass has {n}")
     if pairs not in ("candidates", "all"):
         raise PlannerInputError(f"pairs must be 'candidates' or 'all', got {pairs!r}")
     free: NDArray[np.bool_] | None = None
@@ -328,11 +335,11 @@ def safety_pass(
         if free is not None:
             group_of = group_of.astype(np.int64)  # a copy: each uncontrolled vehicle its own group
             group_of[free] = int(group_of.max()) + 1 + np.arange(int(free.sum()))
-        scale = _group_caps(pos, vel, radii, dt_s, floor_m, group_of, pairs == "all")
+        scale = _group_caps(pos, vel, radii, dt_s, floor_m, group_of, pairs == "all", tree)
         if free is not None:
             scale[free] = 1.0
     if pairs == "candidates":
-        i, j = _candidates(pos, vel, radii, dt_s, floor_m)
+        i, j = _candidates(pos, vel, radii, dt_s, floor_m, tree)
     else:
         i, j = np.triu_indices(n, k=1)
     if free is not None:

@@ -305,6 +305,7 @@ def _free_fast_lps(
     swarms: Sequence[SwarmParams],
     params: AvoidanceParams,
     obstacles: Obstacles,
+    tables: dict[float, tuple[NDArray[np.int64], NDArray[np.float64]]] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.bool_], NDArray[np.float64]]:
     """`_reference_lps` with obstacles, every target's LP in one compiled call
     (`planner.fast_obstacles.free_lps_fast`: RVO2's obstacle lines, hard, then the vehicles' ORCA
@@ -313,7 +314,9 @@ def _free_fast_lps(
     The vehicles' lines come from a neighbour table at `neighbour_limits`' vacuous distance
     (every line it leaves out permits the whole max-speed disc, so the LP is the all-pairs one,
     `planner.neighbours`' module docstring), the bound taken over this call's reference
-    velocities; the same limiting as the convex fast path (`_fast_lps`)."""
+    velocities; the same limiting as the convex fast path (`_fast_lps`). `tables` (the step's,
+    for the same scene): the neighbour and share tables built so far, by neighbour distance; a
+    view whose distance is there reuses them (the same table it would build), a new one is added."""
     pos = scene.pos_all
     if pos.shape[0] == 0:
         return np.zeros((0, 2)), np.zeros(0, dtype=bool), np.zeros(0)
@@ -326,14 +329,21 @@ def _free_fast_lps(
         min_responsibility=min(OWN_SWARM_RESPONSIBILITY, params.foreign_responsibility),
         ref_speed_m_s=ref_speed,
     )
-    table = neighbour_table(pos, neighbour_dist_m=limits.neighbour_dist_m, max_neighbours=None).indices
-    share = pair_responsibility(
-        scene.swarm_of,
-        table,
-        own=OWN_SWARM_RESPONSIBILITY,
-        foreign=params.foreign_responsibility,
-        full_toward=scene.noncoop,
-    )
+    dist = float(limits.neighbour_dist_m)
+    kept = None if tables is None else tables.get(dist)
+    if kept is None:
+        table = neighbour_table(pos, neighbour_dist_m=dist, max_neighbours=None).indices
+        share = pair_responsibility(
+            scene.swarm_of,
+            table,
+            own=OWN_SWARM_RESPONSIBILITY,
+            foreign=params.foreign_responsibility,
+            full_toward=scene.noncoop,
+        )
+        if tables is not None:
+            tables[dist] = (table, share)
+    else:
+        table, share = kept
     return free_lps_fast(
         pos,
         vel_ref_all,

@@ -145,6 +145,20 @@ def _validated_positions(positions_enu_m: ArrayLike, name: str = "positions_enu_
     return x
 
 
+def _validated_swarms(positions_per_swarm: Sequence[ArrayLike] | np.ndarray) -> list[np.ndarray]:
+    """`tessellate_many`'s positions: one validated `(n_s, 2)` float copy per swarm."""
+    if isinstance(positions_per_swarm, np.ndarray) and positions_per_swarm.ndim == 2:
+        raise PlannerInputError(
+            "positions_per_swarm must be a sequence of (n, 2) arrays, one per swarm; for one swarm call tessellate"
+        )
+    if len(positions_per_swarm) == 0:
+        raise PlannerInputError("positions_per_swarm must hold at least one swarm, got none")
+    return [
+        _validated_positions(p, "positions_enu_m" if len(positions_per_swarm) == 1 else f"positions_per_swarm[{s}]")
+        for s, p in enumerate(positions_per_swarm)
+    ]
+
+
 def _validated_area(area: object) -> ConvexArea:
     if not isinstance(area, ConvexArea):
         raise PlannerInputError(
@@ -371,16 +385,7 @@ def tessellate_many(
     area = _validated_area(area)
     density = _validated_density(density)
     tol = _validated_tol(coincident_tol_m)
-    if isinstance(positions_per_swarm, np.ndarray) and positions_per_swarm.ndim == 2:
-        raise PlannerInputError(
-            "positions_per_swarm must be a sequence of (n, 2) arrays, one per swarm; for one swarm call tessellate"
-        )
-    if len(positions_per_swarm) == 0:
-        raise PlannerInputError("positions_per_swarm must hold at least one swarm, got none")
-    xs = [
-        _validated_positions(p, "positions_enu_m" if len(positions_per_swarm) == 1 else f"positions_per_swarm[{s}]")
-        for s, p in enumerate(positions_per_swarm)
-    ]
+    xs = _validated_swarms(positions_per_swarm)
     origin = area.centroid_enu_m
     edges = (area.edge_normals, area.edge_offsets - area.edge_normals @ origin)
     reps = [_representatives(x, tol) for x in xs]
