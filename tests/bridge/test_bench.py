@@ -120,6 +120,58 @@ def test_bench_markdown_has_one_line_per_row(quick_run) -> None:
     assert table[1].startswith(f"| {rows[0]['stage']} | {rows[0]['scene']} |")
 
 
+@pytest.fixture(scope="module")
+def zones_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("bench_zones") / "zones.json"
+    status = main(
+        ["bench", "--quick", "--stages", "zones", "--json", str(out), "--markdown", str(out.with_suffix(".md"))]
+    )
+    return status, out
+
+
+def test_bench_zones_row_times_the_step_with_zones_against_the_same_vehicles_without(zones_run) -> None:
+    status, out = zones_run
+    assert status == 0
+    (row,) = json.loads(out.read_text())
+    assert ROW_KEYS <= row.keys()
+    assert (row["stage"], row["scene"], row["swarms"], row["vehicles_per_swarm"], row["vehicles"]) == (
+        "zones",
+        "l_field",
+        10,
+        100,
+        1000,
+    )
+    assert row["baseline"] == "convex"
+    assert row["median_ms"] > 0 and row["baseline_median_ms"] > 0 and row["repeats"] >= 1
+    assert row["ratio"] == pytest.approx(row["median_ms"] / row["baseline_median_ms"])
+    assert row["target"] == "ratio<=2" and row["target_met"] == (row["ratio"] <= 2.0)
+    assert row["max_abs_diff"] < 1e-9  # m: the compiled cut's centroids against the shapely path's
+    table = [line for line in out.with_suffix(".md").read_text().splitlines() if line.startswith("| zones ")]
+    assert len(table) == 1 and "| convex |" in table[0]
+
+
+def test_quick_leaves_the_zones_row_out_and_the_full_run_has_it() -> None:
+    assert "zones" not in bench.BenchConfig.quick().stages
+    assert "zones" in bench.BenchConfig().stages
+
+
+def test_zones_scene_is_the_free_step_benchmarks_scene() -> None:
+    """The L field scaled to 10 x 100: every disc in F, centres more than 2.2 m apart, ten
+    swarms of 100 mixed over the field in three views of the gains."""
+    import shapely
+
+    scene = bench.make_zones_scene(seed=0)
+    pos = np.concatenate(scene.positions_enu_m)
+    assert [len(p) for p in scene.positions_enu_m] == [100] * 10
+    assert scene.free_space.area_m2 == pytest.approx(3594.57 * 1000 / 11, rel=1e-4)
+    radius = max(s.radius_m for s in scene.swarms)
+    # After one step of 0.1 s the discs are still in F (the step keeps them there).
+    assert shapely.covers(scene.free_space.inflated(radius - 1e-9), shapely.points(pos)).all()
+    dist, _ = cKDTree(pos).query(pos, k=2)
+    assert dist[:, 1].min() > 2.2 - 2 * 0.1 * max(s.max_speed_m_s for s in scene.swarms)
+    assert sorted({s.gain for s in scene.swarms}) == [0.5, 0.6, 0.7]
+
+
 def test_bench_rejects_bad_sizes_with_usage_status(tmp_path, capsys) -> None:
     status = main(["bench", "--quick", "--sizes", "10by100", "--json", str(tmp_path / "x.json")])
     assert status == 2

@@ -22,6 +22,12 @@ Times three planner stages, each side by side with a baseline on the *same* scen
   law in numpy, the preferred velocities handed to pyrvo, `do_step`, the new velocities read
   back), and against `plan_step`'s own uncompiled fast path on the same scene (`reference_median_ms`,
   `ratio_reference`: the step the flights ran before `planner.step_dispatch`);
+- `zones` (not per size): the step with a non-convex free space, `plan_step(..., free_space=)`
+  on the L field of `configs/plan_l_field_zones.yaml` (the L, a shed and a tree) scaled to
+  10 swarms x 100 vehicles (`make_zones_scene`, `benchmarks/bench_free_step.py`'s scene), against
+  the same vehicles' step on the same area without the zones (the compiled step), interleaved;
+  `ratio` with / without (issue 25's target: at most 2), `max_abs_diff` the step's free-cell
+  centroids against the shapely path's (`planner.freecells`);
 - `montecarlo` (not per size): the paper's Monte Carlo (`configs/paper_montecarlo.yaml`, 2 x 4,
   with its no-avoidance baseline flight per run) through `bridge.apps.campaign.run_rows`, `mc_runs`
   runs on 1 and 2 worker processes, in runs per minute, against the same campaign's first
@@ -95,8 +101,13 @@ from bridge.apps.bench.scenes import (
     SPARSE_SPACING_M,
     STAGES,
     TAU_S,
+    ZONES_MISSION,
+    ZONES_PER_SWARM,
+    ZONES_SWARMS,
     Scene,
+    ZonesScene,
     make_scene,
+    make_zones_scene,
     parse_sizes,
 )
 from bridge.apps.bench.scenes import _inside_margin as _inside_margin  # tests/bridge/test_bench.py
@@ -128,10 +139,15 @@ __all__ = [
     "ShapelyPyrvoStep",
     "TAU_S",
     "Timing",
+    "ZONES_MISSION",
+    "ZONES_PER_SWARM",
+    "ZONES_SWARMS",
+    "ZonesScene",
     "fit_exponents",
     "format_markdown",
     "machine_facts",
     "make_scene",
+    "make_zones_scene",
     "measure",
     "measure_interleaved",
     "our_centroids",

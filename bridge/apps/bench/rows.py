@@ -17,9 +17,9 @@ class BenchRow:
     """One line of the table and one object of the JSON list."""
 
     stage: str
-    """`tessellation`, `orca` or `step`."""
+    """`tessellation`, `orca`, `step`, `fast_step`, `zones` or `montecarlo`."""
     scene: str
-    """`dense` or `sparse`."""
+    """`dense` or `sparse`; `l_field` for `zones`, `paper` for `montecarlo`."""
     swarms: int
     vehicles_per_swarm: int
     vehicles: int
@@ -30,7 +30,8 @@ class BenchRow:
     per_vehicle_us: float | None
     """`median_ms` per vehicle handled, microseconds."""
     baseline: str | None = None
-    """`shapely` or `pyrvo`, where a baseline ran."""
+    """`shapely`, `pyrvo`, `shapely+pyrvo`, `plan_step`, or `convex` (the `zones` row: the same
+    vehicles' step without the zones), where a baseline ran."""
     baseline_median_ms: float | None = None
     """For pyrvo: `do_step` plus the preferred-velocity calls (what the speed target is set against)."""
     baseline_repeats: int | None = None
@@ -75,7 +76,8 @@ class BenchRow:
     """The speed target for this row: `ratio<=1` (orca, dense, 1,000 and 10,000 vehicles),
     `ratio<=0.5` (tessellation, 1,000 generators), `<10 ms` (step 10x100), `<150 ms` (10x1000),
     `<=0.1 ms, ratio<=1` (fast_step 2x4), `<=5 ms` (fast_step dense 10x100), `<=50 ms`
-    (fast_step dense 10x1000), `<=10 s, identical` (montecarlo, 100 runs, 2 workers)."""
+    (fast_step dense 10x1000), `ratio<=2` (zones: with zones / without), `<=10 s, identical`
+    (montecarlo, 100 runs, 2 workers)."""
     target_met: bool | None = None
     note: str | None = None
     """Why a row was skipped or is unavailable, or what is unusual about it."""
@@ -106,7 +108,7 @@ class BenchConfig:
 
     @classmethod
     def quick(cls, **changes: object) -> BenchConfig:
-        """Small sizes, few repeats, no Monte Carlo: the whole run in a few seconds."""
+        """Small sizes, few repeats, no zones row and no Monte Carlo: the whole run in a few seconds."""
         base = cls(
             sizes=QUICK_SIZES,
             stages=PER_SIZE_STAGES,
@@ -159,6 +161,8 @@ def _target(stage: str, scene: str, swarms: int, per_swarm: int, vehicles: int) 
         return "<=5 ms"
     if stage == "fast_step" and scene == "dense" and (swarms, per_swarm) == (10, 1000):
         return "<=50 ms"
+    if stage == "zones":
+        return "ratio<=2"  # the step with zones at most twice the same vehicles' convex step
     return None
 
 
@@ -176,6 +180,8 @@ def _target_met(row: BenchRow) -> bool | None:
         return row.median_ms <= 10_000.0 and bool(row.rows_identical)
     if row.ratio is None:
         return None
+    if row.stage == "zones":
+        return row.ratio <= 2.0
     return row.ratio <= (0.5 if row.stage == "tessellation" else 1.0)
 
 

@@ -1,5 +1,6 @@
 """`run_bench`: every stage, scene and size of a `BenchConfig`, in increasing size (a size
-predicted too slow skipped), one progress line per row; and the growth exponents' fit."""
+predicted too slow skipped), then the `zones` and `montecarlo` rows, one progress line per row;
+and the growth exponents' fit."""
 
 from __future__ import annotations
 
@@ -11,7 +12,14 @@ import numpy as np
 from bridge.apps.bench.machine import _load_average, machine_facts
 from bridge.apps.bench.rows import BenchConfig, BenchReport, BenchRow, ExponentFit, _finish, _skip_reason
 from bridge.apps.bench.scenes import GROWTH_RANGE, make_scene
-from bridge.apps.bench.stages import _bench_fast_step, _bench_montecarlo, _bench_orca, _bench_step, _bench_tessellation
+from bridge.apps.bench.stages import (
+    _bench_fast_step,
+    _bench_montecarlo,
+    _bench_orca,
+    _bench_step,
+    _bench_tessellation,
+    _bench_zones,
+)
 
 
 def run_bench(config: BenchConfig, *, progress: Callable[[str], None] | None = None) -> BenchReport:
@@ -38,7 +46,7 @@ def run_bench(config: BenchConfig, *, progress: Callable[[str], None] | None = N
                 elif stage == "fast_step":
                     row = _bench_fast_step(scene, config, n, _skip_reason(history, (stage, kind), n, config))
                 else:
-                    continue  # montecarlo: once, below
+                    continue  # zones and montecarlo: once, below
                 row = _finish(row)
                 if row.median_ms is not None:
                     # fast_step: the three sides' sum, so the skip sees the slowest one too.
@@ -50,6 +58,10 @@ def run_bench(config: BenchConfig, *, progress: Callable[[str], None] | None = N
                     history.setdefault((stage, kind), []).append((n, call_ms / 1e3))
                 rows.append(row)
                 say(_progress_line(row))
+    if "zones" in config.stages:
+        row = _finish(_bench_zones(config))
+        rows.append(row)
+        say(_progress_line(row))
     if "montecarlo" in config.stages:
         for row in _bench_montecarlo(config):
             row = _finish(row)

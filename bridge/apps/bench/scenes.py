@@ -1,14 +1,22 @@
-"""The benchmark scenes (`bridge.apps.bench`'s docstring): their parameters, the sizes, and
-`make_scene`, which lays out a `dense` or `sparse` scene of S swarms of N vehicles."""
+"""The benchmark scenes (`bridge.apps.bench`'s docstring): their parameters, the sizes,
+`make_scene`, which lays out a `dense` or `sparse` scene of S swarms of N vehicles, and
+`make_zones_scene`, the `zones` row's L field scaled to 10 x 100."""
 
 from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from planner.area import ConvexArea
+    from planner.density import Density
+    from planner.freespace import FreeSpace
+    from planner.params import AvoidanceParams, SwarmParams
 
 
 # --- scene parameters ---------------------------------------------------------------------
@@ -35,11 +43,17 @@ SPARSE_SPACING_M = REACH_M
 _JITTER = {"dense": 0.02, "sparse": 0.3}  # share of the spacing, uniform in +/- that
 _OCCUPANCY = 0.8  # share of the grid points inside the area that hold a vehicle
 SCENE_KINDS = ("dense", "sparse")
-STAGES = ("tessellation", "orca", "step", "fast_step", "montecarlo")
-"""Every stage; `BenchConfig.quick` leaves out `montecarlo` (tens of seconds)."""
+STAGES = ("tessellation", "orca", "step", "fast_step", "zones", "montecarlo")
+"""Every stage; `BenchConfig.quick` leaves out `zones` (a 10 x 100 scene) and `montecarlo` (tens of seconds)."""
 PER_SIZE_STAGES = ("tessellation", "orca", "step", "fast_step")
 MONTECARLO_MISSION = "paper_montecarlo.yaml"
 """The shipped mission of the `montecarlo` row (`bridge.apps.resources.shipped_config`)."""
+ZONES_MISSION = "plan_l_field_zones.yaml"
+"""The shipped mission of the `zones` row: the L field with its shed and tree (`make_zones_scene`)."""
+ZONES_SWARMS = 10
+ZONES_PER_SWARM = 100
+ZONES_SPACING_M = 2.2
+"""The `zones` scene's vehicles are placed at least this far apart (centres), discs in F."""
 
 # --- sizes --------------------------------------------------------------------------------
 
@@ -160,4 +174,95 @@ def make_scene(kind: str, swarms: int, vehicles_per_swarm: int, *, seed: int = 0
         velocities_enu_m_s=velocities,
         pref_velocities_enu_m_s=prefs,
         mean_neighbors=float(np.mean(counts) - 1.0),
+    )
+
+
+@dataclass(frozen=True, eq=False)
+class ZonesScene:
+    """The `zones` row's scene (`make_zones_scene`): per-swarm arrays, as `plan_step` takes them."""
+
+    free_space: FreeSpace
+    """F: the mission's L minus its zones, scaled."""
+    area: ConvexArea
+    """The mission's area (the L's hull), scaled: where the cells are cut, and the convex side's area."""
+    density: Density
+    params: AvoidanceParams
+    swarms: tuple[SwarmParams, ...]
+    positions_enu_m: tuple[NDArray[np.float64], ...]
+    velocities_enu_m_s: tuple[NDArray[np.float64], ...]
+
+    @property
+    def n_vehicles(self) -> int:
+        return sum(len(p) for p in self.positions_enu_m)
+
+
+def _spaced(candidates: NDArray[np.float64], n: int, spacing_m: float) -> NDArray[np.float64]:
+    """The first `n` candidates, in order, each more than `spacing_m` from every one kept before
+    (a greedy pass over a grid of `spacing_m` cells)."""
+    kept: list[NDArray[np.float64]] = []
+    cells: dict[tuple[int, int], list[int]] = {}
+    for p in candidates:
+        if len(kept) == n:
+            break
+        cx, cy = int(math.floor(p[0] / spacing_m)), int(math.floor(p[1] / spacing_m))
+        near = (k for dx in (-1, 0, 1) for dy in (-1, 0, 1) for k in cells.get((cx + dx, cy + dy), ()))
+        if all(math.hypot(*(p - kept[k])) > spacing_m for k in near):
+            cells.setdefault((cx, cy), []).append(len(kept))
+            kept.append(p)
+    if len(kept) < n:
+        raise ValueError(f"zones scene: room for {len(kept)} of {n} vehicles")
+    return np.array(kept)
+
+
+def make_zones_scene(*, seed: int = 0) -> ZonesScene:
+    """The L field of `ZONES_MISSION` (the L, the shed and the tree) scaled about the origin by
+    sqrt(1000 / 11), vertices and zones, so that `ZONES_SWARMS` x `ZONES_PER_SWARM` vehicles fly
+    at the mission's density: placed at random (`seed`) with their discs in F and more than
+    `ZONES_SPACING_M` apart, the swarms mixed over the field, the mission's swarm parameters
+    with its gains 0.5 / 0.6 / 0.7 in turn (three views), velocities and positions after one
+    step from rest. `benchmarks/bench_free_step.py`'s 10 x 100 scene (the same for seed 0)."""
+    import shapely
+
+    from bridge.apps.resources import shipped_config
+    from bridge.mission.resolve import load_and_resolve
+    from planner.algorithm import plan_step
+    from planner.area import ConvexArea
+    from planner.freespace import FreeSpace
+    from planner.params import SwarmParams
+
+    plan = load_and_resolve(shipped_config(ZONES_MISSION))
+    free = plan.free_space
+    assert free is not None, f"{ZONES_MISSION} has zones"
+    swarms = list(plan.swarm_params)
+    n = ZONES_SWARMS * ZONES_PER_SWARM
+    k = math.sqrt(n / sum(len(p) for p in plan.starts_enu_m))
+    big = FreeSpace.from_vertices(free.outer_enu_m * k, holes=[h * k for h in free.holes_enu_m])
+    area = ConvexArea.from_vertices(np.asarray(plan.area.vertices_enu_m) * k)
+    rng = np.random.default_rng(seed)
+    lo, hi = big.outer_enu_m.min(axis=0), big.outer_enu_m.max(axis=0)
+    candidates = rng.uniform(lo, hi, size=(20 * n, 2))
+    radius = max(s.radius_m for s in swarms)
+    candidates = candidates[shapely.covers(big.inflated(radius + 0.05), shapely.points(candidates))]
+    points = _spaced(candidates, n, ZONES_SPACING_M)
+    swarm_of = rng.permutation(np.arange(n) % ZONES_SWARMS)
+    pos = [points[swarm_of == s] for s in range(ZONES_SWARMS)]
+    base = swarms[0]
+    zone_swarms = tuple(
+        SwarmParams(f"s{s}", base.radius_m, base.max_speed_m_s, swarms[s % len(swarms)].gain)
+        for s in range(ZONES_SWARMS)
+    )
+    params = plan.avoidance
+    step = plan_step(
+        pos, [np.zeros_like(p) for p in pos], zone_swarms, area, density=plan.density, params=params, free_space=big
+    )
+    vel = [np.asarray(v, dtype=float) for v in step.velocities_enu_m_s]
+    pos = [p + params.dt_s * v for p, v in zip(pos, vel)]
+    return ZonesScene(
+        free_space=big,
+        area=area,
+        density=plan.density,
+        params=params,
+        swarms=zone_swarms,
+        positions_enu_m=tuple(pos),
+        velocities_enu_m_s=tuple(vel),
     )

@@ -1,6 +1,7 @@
 """One row of each stage: `tessellation`, `orca`, `step` and `fast_step` on a scene (ours and
-the baseline checked on the same problem, then timed interleaved), and the `montecarlo` rows
-(the paper's campaign on 1 and 2 worker processes against `plan_step`)."""
+the baseline checked on the same problem, then timed interleaved), the `zones` row (the step
+with zones against the same vehicles' step without them) and the `montecarlo` rows (the paper's
+campaign on 1 and 2 worker processes against `plan_step`)."""
 
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from bridge.apps.bench.ours import (
     standard_orca,
 )
 from bridge.apps.bench.rows import BenchConfig, BenchRow, _repeat_args
-from bridge.apps.bench.scenes import MONTECARLO_MISSION, Scene
+from bridge.apps.bench.scenes import MONTECARLO_MISSION, ZONES_PER_SWARM, ZONES_SWARMS, Scene, make_zones_scene
 from bridge.apps.bench.timing import _timed, measure_interleaved
 
 if TYPE_CHECKING:
@@ -213,6 +214,61 @@ def _bench_fast_step(scene: Scene, config: BenchConfig, n: int, skip: str | None
         ratio_reference=ours_t.median_s / ref_t.median_s,
         max_abs_diff=centroid_diff,
         max_abs_diff_reference=ref_diff,
+    )
+
+
+def _bench_zones(config: BenchConfig) -> BenchRow:
+    """The `zones` row: `plan_step` with the free space of `make_zones_scene` (the L field with
+    its zones, 10 x 100) against `plan_step` of the same vehicles on the same area without zones
+    (the compiled step, `planner.step_dispatch`), interleaved; `ratio` zones / convex (issue 25:
+    at most 2). `max_abs_diff`: the step's free-cell centroids (the compiled cut) against the
+    shapely path's, the definition (m)."""
+    from planner.algorithm import plan_step
+    from planner.freecells import _tessellate_free_shapely
+    from planner.voronoi import _validated_swarms
+
+    n = ZONES_SWARMS * ZONES_PER_SWARM
+    row = BenchRow(
+        stage="zones",
+        scene="l_field",
+        swarms=ZONES_SWARMS,
+        vehicles_per_swarm=ZONES_PER_SWARM,
+        vehicles=n,
+        median_ms=None,
+        repeats=0,
+        per_vehicle_us=None,
+        baseline="convex",
+    )
+    scene = make_zones_scene(seed=config.seed)
+    pos, vel, swarms, area = scene.positions_enu_m, scene.velocities_enu_m_s, scene.swarms, scene.area
+
+    def zoned() -> object:
+        return plan_step(
+            pos, vel, swarms, area, density=scene.density, params=scene.params, free_space=scene.free_space
+        )
+
+    def convex() -> object:
+        return plan_step(pos, vel, swarms, area, density=scene.density, params=scene.params)
+
+    step = plan_step(pos, vel, swarms, area, density=scene.density, params=scene.params, free_space=scene.free_space)
+    oracle = _tessellate_free_shapely(_validated_swarms(pos), area, scene.free_space, scene.density)
+    diff = max(float(np.max(np.abs(np.asarray(c) - t.centroids_enu_m))) for c, t in zip(step.centroids_enu_m, oracle))
+    ours_t, convex_t = measure_interleaved([_timed(zoned), _timed(convex)], **_repeat_args(config))
+    return replace(
+        row,
+        median_ms=ours_t.median_s * 1e3,
+        repeats=ours_t.repeats,
+        per_vehicle_us=ours_t.median_s * 1e6 / n,
+        baseline_median_ms=convex_t.median_s * 1e3,
+        baseline_repeats=convex_t.repeats,
+        baseline_per_vehicle_us=convex_t.median_s * 1e6 / n,
+        ratio=ours_t.median_s / convex_t.median_s,
+        max_abs_diff=diff,
+        note=(
+            f"{ZONES_SWARMS}x{ZONES_PER_SWARM} on the L field of configs/plan_l_field_zones.yaml scaled by "
+            "sqrt(1000/11) (the L, a shed and a tree), 3 views; baseline: the same step without the zones "
+            "(compiled); max |diff|: free-cell centroids against the shapely path's (m)"
+        ),
     )
 
 

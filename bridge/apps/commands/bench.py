@@ -1,7 +1,8 @@
 """`swarmcover bench`: time the planner stages against shapely and pyrvo.
 
-Prints a table of medians and ratios (the `fast_step` rows also against `plan_step`, the
-`montecarlo` rows in runs per minute) and, with `--json FILE`, writes the rows to FILE (a JSON
+Prints a table of medians and ratios (the `fast_step` rows also against `plan_step`, the `zones`
+row the step with zones against the same vehicles' step without them, the `montecarlo` rows in
+runs per minute) and, with `--json FILE`, writes the rows to FILE (a JSON
 list, one object per row; keys documented in `bridge.apps.bench.BenchRow` and
 `benchmarks/README.md`) and the machine facts, growth exponents and settings to the sidecar
 `FILE` with the suffix `.meta.json`; `--markdown FILE` writes the table for the README.
@@ -130,8 +131,8 @@ def register(app: typer.Typer) -> None:
         stages: str | None = typer.Option(
             None,
             "--stages",
-            help="Stages to run (default: all; --quick: all but montecarlo): "
-            "tessellation,orca,step,fast_step,montecarlo.",
+            help="Stages to run (default: all; --quick: all but zones and montecarlo): "
+            "tessellation,orca,step,fast_step,zones,montecarlo.",
         ),
         scenes: str = typer.Option("dense,sparse", "--scenes", help="Scenes to run."),
         seed: int = typer.Option(0, "--seed", help="Scene seed."),
