@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 import shapely
-from hypothesis import given, settings
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from planner.density import UniformDensity
@@ -192,6 +192,7 @@ def test_free_waypoints_batched_common_case_equals_the_per_vehicle_test(seed, n)
     rng = np.random.default_rng(seed)
     x = rng.uniform(0, 40, size=(4 * n, 2))
     x = x[shapely.covers(ZONED.polygon, shapely.points(x))][:n]
+    assume(len(x) > 0)  # a draw with no point in F has no swarm to tessellate
     tess = tessellate_free(x, ZONED.hull_area, ZONED, UniformDensity())
     graph = roadmap(ZONED, R)
     targets, waypoints = free_waypoints(x, tess, graph)
