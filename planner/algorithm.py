@@ -58,7 +58,8 @@ Two paths compute the same step (`tests/planner/test_algorithm.py`, to 1e-9):
 With a free space F (`free_space=`; None keeps every result above bit for bit):
 
 - the cells are each swarm's Voronoi cells in `area` cut by F, their masses and centroids over
-  the free part (`planner.freecells`);
+  the free part (`planner.freecells`: the fast path cuts them compiled, `planner.fast_freecells`;
+  the reference path by the definition, shapely's overlay);
 - Lloyd's law aims at the next point of the shortest free path to a reachable target
   (`planner.freepath`: the centroid, or its projection onto the cell's part in F eroded by the
   disc, Breitenmoser et al. 2010), `u = c (w - x)` limited to the max speed; the other swarms'
@@ -71,7 +72,8 @@ With a free space F (`free_space=`; None keeps every result above bit for bit):
   (`planner.step_lps._free_fast_lps` -> `planner.fast_obstacles`), the reference path as
   without a free space;
 - "safe" mode limits each velocity so the disc's straight step stays in F
-  (`planner.freepath.zone_limit`) before the safety pass.
+  (`planner.freepath.zone_limit`) before the safety pass; the fast path's views share one
+  neighbour table for the free-space LPs and one k-d tree for the safety passes.
 
 Planners of different views (`planner_groups`: swarms whose planners assume different gains)
 each run the safety pass on their own estimate of the others' velocities, and a swarm's command
@@ -244,7 +246,8 @@ def plan_step(
         centroids = tuple(np.asarray(t.centroids_enu_m, dtype=float) for t in tessellations)
         goals = centroids
     else:
-        free_tessellations = tessellate_free_many(scene.positions, area, free_space, density)
+        # The reference path cuts the cells by the definition (shapely), the fast one compiled.
+        free_tessellations = tessellate_free_many(scene.positions, area, free_space, density, compiled=fast)
         tessellations = free_tessellations
         centroids = tuple(np.asarray(t.centroids_enu_m, dtype=float) for t in tessellations)
         goals = _free_goals(scene.positions, free_tessellations, free_space, swarms, params)

@@ -271,16 +271,19 @@ def tessellate_free_many(
     area: ConvexArea,
     free_space: FreeSpace,
     density: Density | None = None,
+    *,
+    compiled: bool = True,
 ) -> tuple[FreeTessellation, ...]:
     """Each swarm's cells in `area` (a convex area containing F) cut by `free_space`, with the
     free parts' moments for `density` (default uniform): the compiled path, or the shapely one
-    for coincident generators (the module docstring)."""
+    (the definition) for coincident generators and with `compiled=False` (the module docstring)."""
     free_space = _validated_free_space(free_space, area)
     density = _validated_density(density)
     xs = _validated_swarms(positions_per_swarm)
-    compiled = _tessellate_free_compiled(xs, area, free_space, density)
-    if compiled is not None:
-        return compiled
+    if compiled:
+        fast = _tessellate_free_compiled(xs, area, free_space, density)
+        if fast is not None:
+            return fast
     return _tessellate_free_shapely(xs, area, free_space, density)
 
 
@@ -476,10 +479,15 @@ def _assemble_free(
 
 
 def tessellate_free(
-    positions_enu_m: ArrayLike, area: ConvexArea, free_space: FreeSpace, density: Density | None = None
+    positions_enu_m: ArrayLike,
+    area: ConvexArea,
+    free_space: FreeSpace,
+    density: Density | None = None,
+    *,
+    compiled: bool = True,
 ) -> FreeTessellation:
     """`tessellate_free_many` for one swarm."""
-    return tessellate_free_many([positions_enu_m], area, free_space, density)[0]
+    return tessellate_free_many([positions_enu_m], area, free_space, density, compiled=compiled)[0]
 
 
 def coverage_cost_free(tessellation: FreeTessellation) -> float:

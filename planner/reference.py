@@ -230,7 +230,7 @@ def plan_step_reference(
             tess = tessellate(x_swarm, area, density)
             cm = np.asarray(tess.centroids_enu_m)[i]
             return tess, cm, cm
-        free_tess = tessellate_free(x_swarm, area, free_space, density)
+        free_tess = tessellate_free(x_swarm, area, free_space, density, compiled=False)  # the definition
         goals = free_waypoints(x_swarm, free_tess, roadmap(free_space, path_clearance_m(path_radius[s])))[1]
         return free_tess, np.asarray(free_tess.centroids_enu_m)[i], goals[i]
 
