@@ -44,7 +44,7 @@ from typing import Any, BinaryIO
 from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
 from bridge.mavlink import signing as mav_signing
-from bridge.mavlink.reader import DATAGRAM_READER
+from bridge.mavlink.reader import DATAGRAM_READER, drain
 from bridge.mavlink.shared_port import SharedUdpPort
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.mavlink.stats import LinkStats as LinkStats
@@ -69,10 +69,6 @@ STATUSTEXT_KEPT = 32
 TEMPORARY_REJECTION_WAIT_S = 0.3
 #: A vehicle silent this long may speak again from another UDP address (reboot, new route).
 ADDRESS_HOLD_S = 2.0
-#: Largest UDP datagram read at once.
-UDP_MAX_DATAGRAM_BYTES = 65535
-#: Datagrams a `udpin:` link reads per wake of the process's reader before the others' turn.
-DATAGRAMS_PER_WAKE = 64
 #: What pymavlink's robust parser says of a message it rejected for its signature.
 _SIGNATURE_REJECT_REASON = "Invalid signature"
 #: MAVLink 2 incompat_flags bit of a signed frame.
@@ -344,21 +340,11 @@ class VehicleLink:
 
     def _on_readable(self) -> None:
         """`udpin:` links, from the process's reader thread: every datagram waiting on the socket,
-        one at a time (see the module docstring), at most `DATAGRAMS_PER_WAKE` before the other
+        one at a time (see the module docstring), at most `reader.DATAGRAMS_PER_WAKE` before the other
         links get their turn."""
         sock = self._server_sock
-        if sock is None:
-            return
-        for _ in range(DATAGRAMS_PER_WAKE):
-            try:
-                datagram, addr = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
-            except (BlockingIOError, InterruptedError):
-                return
-            except (OSError, ValueError) as exc:
-                # Linux reports an earlier ICMP port-unreachable here: not data.
-                self.log.debug("receive failed: %s", exc)
-                return
-            self._on_datagram(datagram, addr)
+        if sock is not None:
+            drain(sock, self._on_datagram, self.log)
 
     def _on_datagram(self, datagram: bytes, addr: tuple[str, int]) -> None:
         self.stats.datagrams_in += 1

@@ -25,6 +25,25 @@ LOG = logging.getLogger(__name__)
 
 #: How long one wait lasts before the thread looks at its registrations again (s).
 POLL_S = 0.05
+#: A UDP datagram's largest payload: one `recvfrom` takes any datagram whole.
+UDP_MAX_DATAGRAM_BYTES = 65535
+#: Datagrams one callback takes per wake before the other sockets get their turn.
+DATAGRAMS_PER_WAKE = 64
+
+
+def drain(sock: socket.socket, on_datagram: Callable[[bytes, tuple[str, int]], None], log: logging.Logger) -> None:
+    """Hand every datagram waiting on the non-blocking `sock` to `on_datagram`, one at a time,
+    at most `DATAGRAMS_PER_WAKE` (a callback's body: it never blocks)."""
+    for _ in range(DATAGRAMS_PER_WAKE):
+        try:
+            datagram, addr = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return
+        except (OSError, ValueError) as exc:
+            # Linux reports an earlier ICMP port-unreachable here: not data.
+            log.debug("receive failed: %s", exc)
+            return
+        on_datagram(datagram, addr)
 
 
 class DatagramReader:

@@ -25,7 +25,7 @@ import threading
 from collections import Counter
 from typing import TYPE_CHECKING, Any
 
-from bridge.mavlink.reader import DATAGRAM_READER
+from bridge.mavlink.reader import DATAGRAM_READER, drain
 from bridge.mavlink.udp import check_udp_port_free
 
 if TYPE_CHECKING:
@@ -35,10 +35,6 @@ __all__ = ["SharedUdpPort", "shared_port", "split_frames"]
 
 LOG = logging.getLogger(__name__)
 
-#: A UDP datagram's largest payload: one `recvfrom` takes any datagram whole.
-UDP_MAX_DATAGRAM_BYTES = 65535
-#: Datagrams read per wake before the other sockets get their turn (as `VehicleLink`).
-DATAGRAMS_PER_WAKE = 64
 MAVLINK1_MAGIC = 0xFE
 MAVLINK2_MAGIC = 0xFD
 MAVLINK2_SIGNED_FLAG = 0x01
@@ -183,17 +179,8 @@ class SharedUdpPort:
 
     def _on_readable(self) -> None:
         sock = self._sock
-        if sock is None:
-            return
-        for _ in range(DATAGRAMS_PER_WAKE):
-            try:
-                datagram, addr = sock.recvfrom(UDP_MAX_DATAGRAM_BYTES)
-            except (BlockingIOError, InterruptedError):
-                return
-            except OSError as exc:  # an earlier ICMP port-unreachable: not data
-                LOG.debug("%s: receive failed: %s", self.url, exc)
-                return
-            self._route(datagram, addr)
+        if sock is not None:
+            drain(sock, self._route, LOG)
 
     def _route(self, datagram: bytes, addr: tuple[str, int]) -> None:
         links = self._links
