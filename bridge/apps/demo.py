@@ -143,6 +143,9 @@ class Backend:
         self._relays: list[LinkCutRelay] = []
         self._recorder: TruthRecorder | None = None
         mixed = len(used) > 1
+        #: Whether the vehicles answer the mission protocol's fence and rally lists (the real
+        #: autopilots; the built-in simulator not yet): `fly`'s autopilot fence is on for them.
+        self.speaks_fence = "builtin" not in used
         own_truth = None if mixed else self.truth_csv  # a mix writes one CSV from both (TruthRecorder)
         descriptions = []
         if used == ["builtin"]:
@@ -450,6 +453,7 @@ def run_demo(
                 timeout_s=timeout_s,
                 child_console_level="WARNING",
                 on_statuses=None if web_view is None else web_view.update,
+                autopilot_fence=backend.speaks_fence,
             )
         except SwarmcoverError as exc:
             failure = exc

@@ -67,8 +67,12 @@ def supervise_swarms(
     timeout_s: float | None = None,
     child_console_level: str | None = None,
     on_statuses: Callable[[list[dict[str, Any]]], None] | None = None,
+    autopilot_fence: bool = True,
 ) -> dict[str, dict[str, Any]]:
     """Run one `fly --swarm` process per swarm until all exit; returns each swarm's report.
+
+    `autopilot_fence` False: the swarms fly without uploading the autopilot fence
+    (`fly --no-autopilot-fence`, for the built-in simulator).
 
     `on_statuses` is given the swarms' latest statuses every time they are read (4 times a
     second, and once more when all have exited): the web view's feed.
@@ -116,6 +120,8 @@ def supervise_swarms(
                 cmd += ["--duration", str(duration_s)]
             if land_at_end:
                 cmd.append("--land-at-end")
+            if not autopilot_fence:
+                cmd.append("--no-autopilot-fence")
             if log_dir is not None:
                 log_dir.mkdir(parents=True, exist_ok=True)
                 cmd += ["--log-file", str(log_dir / f"fly-{name}.log")]

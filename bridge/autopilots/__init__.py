@@ -83,6 +83,11 @@ class Autopilot(Protocol):
         """The command that lands in place."""
         ...
 
+    def fence_params(self, *, action: str, ceiling_above_home_m: float) -> tuple[ParamRequest, ...]:
+        """`ParamRequest`s that turn the uploaded fence on with the mission's breach action ("hold"
+        or "land") and the altitude ceiling, metres above the vehicle's home (docs/FENCE.md)."""
+        ...
+
 
 def autopilot_for(heartbeat: Heartbeat) -> Autopilot | None:
     """The strategy for the firmware that sent `heartbeat`, or None when none fits."""

@@ -29,7 +29,7 @@ in param2 (param1 = MAV_MODE_FLAG_CUSTOM_MODE_ENABLED). As measured on ArduCopte
 from __future__ import annotations
 
 import math
-from enum import IntEnum
+from enum import IntEnum, IntFlag
 
 from bridge.autopilots.px4 import FORCE_DISARM_MAGIC, ParamRequest
 from bridge.mavlink.codecs import CommandLong, Heartbeat, MavAutopilot, MavCmd, MavModeFlag, MavParamType
@@ -80,6 +80,37 @@ FS_GCS_LAND = 5
 #: FS_GCS_TIMEOUT's range, s.
 FS_GCS_TIMEOUT_MIN_S = 2.0
 FS_GCS_TIMEOUT_MAX_S = 120.0
+
+
+class FenceAction(IntEnum):
+    """FENCE_ACTION values of ArduCopter 4.6 (`AC_Fence.h`, AC_FENCE_ACTION_*)."""
+
+    REPORT_ONLY = 0
+    RTL_OR_LAND = 1
+    ALWAYS_LAND = 2
+    SMART_RTL_OR_RTL_OR_LAND = 3
+    BRAKE_OR_LAND = 4
+    SMART_RTL_OR_LAND = 5
+
+
+class FenceType(IntFlag):
+    """FENCE_TYPE bits (AC_FENCE_TYPE_*)."""
+
+    ALT_MAX = 1
+    CIRCLE = 2
+    POLYGON = 4
+    ALT_MIN = 8
+
+
+#: The mission's `fence.action` -> FENCE_ACTION: hold is BRAKE (our hold, as `set_hold`), which
+#: ArduCopter enters from GUIDED on a breach; land is LAND.
+FENCE_ACTIONS = {"hold": FenceAction.BRAKE_OR_LAND, "land": FenceAction.ALWAYS_LAND}
+#: The fence's types: the ceiling and the polygons (inclusion and exclusions, circles too: the
+#: POLYGON bit covers every uploaded item); not CIRCLE, the radius around home FENCE_RADIUS.
+FENCE_TYPES = FenceType.ALT_MAX | FenceType.POLYGON
+#: FENCE_MARGIN, m: how far inside the fence ArduPilot counts a margin breach (a warning); its
+#: smallest value (`AC_Fence.cpp`, "@Range: 1 10"): vehicles cover up to the area's edge.
+FENCE_MARGIN_M = 1.0
 
 
 def guid_timeout_s(control_period_s: float, *, jitter_s: float = SETPOINT_JITTER_S) -> float:
@@ -168,6 +199,18 @@ class ArduPilotAutopilot:
     def land(self) -> CommandLong:
         """DO_SET_MODE LAND (lands in place, then ArduCopter disarms)."""
         return set_mode_command(CopterMode.LAND)
+
+    def fence_params(self, *, action: str, ceiling_above_home_m: float) -> tuple[ParamRequest, ...]:
+        """FENCE_TYPE (ceiling + polygons), FENCE_ACTION (4 Brake-or-Land for hold, 2 Land),
+        FENCE_ALT_MAX (metres above home), FENCE_MARGIN, then FENCE_ENABLE 1 last (enabled once
+        everything it acts on is set); all REAL32, as `failsafe_params` says."""
+        return (
+            ParamRequest("FENCE_TYPE", float(FENCE_TYPES), MavParamType.REAL32),
+            ParamRequest("FENCE_ACTION", float(FENCE_ACTIONS[action]), MavParamType.REAL32),
+            ParamRequest("FENCE_ALT_MAX", float(ceiling_above_home_m), MavParamType.REAL32, tolerance=1e-3),
+            ParamRequest("FENCE_MARGIN", FENCE_MARGIN_M, MavParamType.REAL32, tolerance=1e-4),
+            ParamRequest("FENCE_ENABLE", 1.0, MavParamType.REAL32),
+        )
 
     def return_to_launch(self) -> CommandLong:
         """DO_SET_MODE RTL."""

@@ -121,6 +121,21 @@ OFFBOARD_LOSS_ACTIONS = {
 }
 
 
+class Px4GeofenceAction(IntEnum):
+    """GF_ACTION values (PX4's `geofence_params.c` / navigator `geofence.h`)."""
+
+    NONE = 0
+    WARNING = 1
+    HOLD = 2
+    RETURN = 3
+    TERMINATE = 4
+    LAND = 5
+
+
+#: The mission's `fence.action` -> GF_ACTION.
+GEOFENCE_ACTIONS = {"hold": Px4GeofenceAction.HOLD, "land": Px4GeofenceAction.LAND}
+
+
 @dataclass(frozen=True)
 class ParamRequest:
     """A parameter the bridge sets before arming and reads back."""
@@ -204,6 +219,19 @@ class Px4Autopilot:
         return (
             ParamRequest("COM_OBL_RC_ACT", float(OFFBOARD_LOSS_ACTIONS[offboard_loss_action]), MavParamType.INT32),
             ParamRequest("COM_OF_LOSS_T", float(offboard_loss_timeout_s), MavParamType.REAL32, tolerance=1e-4),
+        )
+
+    def fence_params(self, *, action: str, ceiling_above_home_m: float) -> tuple[ParamRequest, ...]:
+        """GF_ACTION (2 Hold, 5 Land: the commander's failsafe takes it in any mode, OFFBOARD too),
+        GF_MAX_VER_DIST (the ceiling, metres above home; 0 would turn it off), GF_PREDICT 1 (the
+        navigator checks the position the vehicle would stop at, from its velocity and braking
+        distance, so the hold begins before the line rather than at it) and GF_SOURCE 0 (the
+        global position estimate, as the planner's own telemetry, not raw GNSS)."""
+        return (
+            ParamRequest("GF_ACTION", float(GEOFENCE_ACTIONS[action]), MavParamType.INT32),
+            ParamRequest("GF_MAX_VER_DIST", float(ceiling_above_home_m), MavParamType.REAL32, tolerance=1e-3),
+            ParamRequest("GF_PREDICT", 1.0, MavParamType.INT32),
+            ParamRequest("GF_SOURCE", 0.0, MavParamType.INT32),
         )
 
     def land(self) -> CommandLong:

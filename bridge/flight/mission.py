@@ -7,7 +7,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING
 
+from bridge.flight.fence import FencePlan, fence_items, fence_plan_from_mission
 from bridge.flight.tracking import MarginModel
+from bridge.mavlink.mission_items import MissionItem
 from bridge.mission.geo import MissionFrame
 from planner.algorithm import AvoidanceParams, SwarmParams
 from planner.freespace import FreeSpace
@@ -95,6 +97,10 @@ class SwarmMission:
     free_space: FreeSpace | None = None
     """The free space F (`area` minus the no-fly zones, or a non-convex area; `area` is then its
     convex hull), or None: the planner flies in F and every setpoint keeps the discs in it."""
+    fence: FencePlan | None = None
+    """The autopilot fence of the mission (`fence:`), None when none was built (a hand-made mission)."""
+    fence_items: tuple[MissionItem, ...] = ()
+    """The fence list every own vehicle gets (`bridge.flight.fence.fence_items`)."""
 
     @property
     def own_vehicles(self) -> tuple[VehicleTarget, ...]:
@@ -177,6 +183,15 @@ class FlightSettings:
     takes `slow_step_s` longer (a machine loaded after takeoff). None: off."""
     slow_step_s: float = 0.0
     """Test hook: the extra time of each of those steps, s (see `slow_steps_from_s`)."""
+    mission_item_timeout_s: float = 1.5
+    """The mission protocol's wait for each answer (the spec's default), s."""
+    autopilot_fence: str = "off"
+    """Upload the mission's fence and rally point to every vehicle and turn the autopilot's fence
+    on before arming (`bridge.flight.fence`, docs/FENCE.md): "required" (a vehicle whose fence cannot
+    be uploaded and read back is refused), "if_answered" (a vehicle that does not answer the fence
+    protocol at all flies, with a loud warning: `fly`'s default while the built-in simulator does
+    not speak it) or "off" (the in-process flights on the built-in simulator; `fly
+    --no-autopilot-fence`)."""
     takeover_alt_m: float = 2.0
     """Where an autopilot's own takeoff (ArduCopter's, see `_autopilot_takeoffs`) is handed to the
     planner: this high above home (or the swarm altitude, if lower), m."""
@@ -198,6 +213,7 @@ def swarm_mission_from_plan(plan: MissionPlan, swarm: str) -> SwarmMission:
             "origin", "flying needs a geographic mission: give origin, or the area in latlon_deg or a file"
         )
     failsafe = plan.mission.failsafe
+    fence = fence_plan_from_mission(plan)
     vehicles = tuple(
         VehicleTarget(
             name=vehicle_name(v.swarm, v.index),
@@ -232,6 +248,8 @@ def swarm_mission_from_plan(plan: MissionPlan, swarm: str) -> SwarmMission:
         ),
         signing=link_signing_from_plan(plan),
         free_space=plan.free_space,
+        fence=fence,
+        fence_items=fence_items(fence, plan.frame) if fence.enabled else (),
     )
 
 

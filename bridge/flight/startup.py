@@ -27,13 +27,20 @@ from bridge.flight.state import (
 )
 from bridge.mavlink import codecs
 from bridge.mavlink.codecs import MavLandedState, MessageId
+from bridge.flight.fence import NO_FENCE_WARNING, describe_item, rally_items
 from bridge.mavlink.link import VehicleLink
+from bridge.mavlink.mission_items import MavMissionType, MissionItem
+from bridge.mavlink.mission_transfer import MissionClient, MissionTransferError, type_name
 from bridge.mavlink.streamer import SetpointStreamer
 from bridge.mission.geo import VehicleFrame
 from planner.algorithm import plan_step
 from planner.warmup import timing_scene, warm_up
 
 LOG = logging.getLogger(__name__)
+
+#: Resends of the MISSION_CLEAR_ALL that asks whether a vehicle speaks the fence protocol at all
+#: ("if_answered"): 2 tries of 1.5 s, the time added to a flight on an autopilot that does not.
+FENCE_PROBE_RETRIES = 1
 
 
 class StartupSequence(FlightParts):
@@ -248,6 +255,8 @@ class StartupSequence(FlightParts):
                 problems.append(f"{name}: already armed on the ground")
         if not problems:
             problems += self._set_failsafe_params()
+        if not problems:
+            problems += self._set_fence()
         if problems:
             raise PreflightError("preflight failed, nothing armed:\n  " + "\n  ".join(problems))
         for own in self._own:
@@ -302,6 +311,140 @@ class StartupSequence(FlightParts):
         if not problems:
             self._log("failsafe parameters set and read back: %s", ", ".join(sorted(set_names)))
         return problems
+
+    def _set_fence(self) -> list[str]:
+        """Upload the fence and the rally point to every vehicle, set the fence's parameters, and
+        read all of it back, item by item and parameter by parameter (`bridge.flight.fence`);
+        a problem per mismatch, naming the vehicle, the item and the field.
+
+        `FlightSettings.autopilot_fence`: "required" refuses a vehicle whose fence cannot be
+        uploaded and read back; "if_answered" first asks whether the vehicle speaks the fence
+        protocol at all (`_answers_fence_protocol`) and flies one that does not with a loud warning
+        in the log and the report (the built-in simulator, until it speaks it); "off" uploads
+        nothing, said as loudly."""
+        fence = self.mission.fence
+        mode = self.settings.autopilot_fence
+        if mode == "off" or fence is None or not fence.enabled:
+            why = (
+                "fence.enabled is false"
+                if fence is not None and not fence.enabled
+                else "the autopilot fence is off for this flight (--no-autopilot-fence)"
+            )
+            self.report.fence = {"enabled": False, "warning": f"{NO_FENCE_WARNING} ({why})"}
+            self._event("warning", f"{NO_FENCE_WARNING} ({why})")
+            LOG.warning("%s (%s)", NO_FENCE_WARNING, why)
+            return []
+        problems: list[str] = []
+        records: dict[str, dict[str, object]] = {}
+        items = self.mission.fence_items
+
+        undeclared: list[str] = []
+
+        def configure(own: OwnVehicle) -> None:
+            name = own.target.name
+            if mode == "if_answered" and not self._answers_fence_protocol(own):
+                undeclared.append(name)
+                return
+            home_stamped = own.link.latest("home")
+            if home_stamped is None:
+                problems.append(f"{name}: no HOME_POSITION, so no fence ceiling or rally point")
+                return
+            home: codecs.HomePosition = home_stamped.value
+            ceiling_above_home_m = self.mission.frame.origin.alt_amsl_m + fence.ceiling_m - home.alt_amsl_m
+            alt_above_home_m = self.mission.target_alt_amsl_m - home.alt_amsl_m
+            if ceiling_above_home_m <= alt_above_home_m:
+                problems.append(
+                    f"{name}: the fence ceiling is {ceiling_above_home_m:.1f} m above its home, not above the swarm's "
+                    f"altitude there ({alt_above_home_m:.1f} m)"
+                )
+                return
+            rally = rally_items(home_lat_deg=home.lat_deg, home_lon_deg=home.lon_deg, alt_above_home_m=alt_above_home_m)
+            client = MissionClient(own.link, timeout_s=self.settings.mission_item_timeout_s)
+            try:
+                for mission_type, wanted in ((MavMissionType.FENCE, items), (MavMissionType.RALLY, rally)):
+                    client.clear(mission_type)
+                    client.upload(wanted, mission_type)
+            except (MissionTransferError, LinkTimeoutError) as exc:
+                problems.append(f"{name}: fence upload failed: {exc}")
+                return
+            requests = own.autopilot.fence_params(action=fence.action, ceiling_above_home_m=ceiling_above_home_m)
+            params: dict[str, float] = {}
+            for req in requests:
+                try:
+                    own.link.param_set(
+                        req.name,
+                        req.value,
+                        param_type=req.param_type,
+                        timeout_s=self.settings.command_timeout_s,
+                        retries=self.settings.command_retries,
+                    )
+                except LinkTimeoutError as exc:
+                    problems.append(f"{name}: fence parameter {req.name} could not be set ({exc})")
+                    return
+            # Read back only once everything is set: a later parameter may change an earlier one.
+            for req in requests:
+                try:
+                    got = own.link.param_get(
+                        req.name, timeout_s=self.settings.command_timeout_s, retries=self.settings.command_retries
+                    )
+                except LinkTimeoutError as exc:
+                    problems.append(f"{name}: fence parameter {req.name} could not be read back ({exc})")
+                    continue
+                if abs(got - req.value) > req.tolerance:
+                    problems.append(f"{name}: fence parameter {req.name} reads back {got:g}, set {req.value:g}")
+                params[req.name] = got
+            try:
+                for mission_type, wanted in ((MavMissionType.FENCE, items), (MavMissionType.RALLY, rally)):
+                    got_items = client.download(mission_type, max_items=len(wanted))
+                    problems.extend(_item_mismatches(name, type_name(mission_type), wanted, got_items))
+            except (MissionTransferError, LinkTimeoutError) as exc:
+                problems.append(f"{name}: fence read-back failed: {exc}")
+                return
+            records[name] = {
+                "items": len(items),
+                "rally": [rally[0].lat_e7, rally[0].lon_e7, rally[0].alt_m],
+                "ceiling_above_home_m": round(ceiling_above_home_m, 3),
+                "params": params,
+                "ignored_messages": client.stats.ignored,
+                "retries": client.stats.retries,
+            }
+            own.events.append(
+                f"fence: {len(items)} items, rally 1, " + ", ".join(f"{k}={v:g}" for k, v in params.items())
+            )
+
+        self._for_each(configure)
+        if undeclared:
+            warning = (
+                f"{NO_FENCE_WARNING} on {', '.join(sorted(undeclared))}: the autopilot does not answer the mission "
+                "protocol's fence list (MISSION_CLEAR_ALL unanswered)"
+            )
+            self._event("warning", warning)
+            LOG.warning("%s", warning)
+        self.report.fence = {
+            "enabled": bool(records) or not undeclared,
+            "unfenced": sorted(undeclared),
+            "warning": warning if undeclared else None,
+            "action": fence.action,
+            "ceiling_m": fence.ceiling_m,
+            "items": len(items),
+            "summary": fence.summary(),
+            "vehicles": records,
+        }
+        if not problems:
+            self._log("autopilot fence uploaded and read back on %d vehicles: %s", len(records), fence.summary())
+        return problems
+
+    def _answers_fence_protocol(self, own: OwnVehicle) -> bool:
+        """Whether the vehicle answers MISSION_CLEAR_ALL of its fence list (which clears it: the
+        upload's first step anyway), with FENCE_PROBE_RETRIES resends. PX4 v1.17 does not declare
+        MAV_PROTOCOL_CAPABILITY_MISSION_FENCE in AUTOPILOT_VERSION (measured: 0xe8ff) although it
+        serves the fence list, so the answer itself is the test."""
+        client = MissionClient(own.link, timeout_s=self.settings.mission_item_timeout_s, retries=FENCE_PROBE_RETRIES)
+        try:
+            client.clear(MavMissionType.FENCE)
+        except LinkTimeoutError:
+            return False
+        return True
 
     def _warm_up_planner(self) -> None:
         """Compile (or load) the planner's kernels, then time steps of this mission's size;
@@ -537,6 +680,18 @@ class StartupSequence(FlightParts):
                 own.last_fresh_s = self.clock()
         self._flight_start_s = self.clock()
         self._event("info", "all vehicles in OFFBOARD")
+
+
+def _item_mismatches(name: str, what: str, wanted: tuple[MissionItem, ...], got: list[MissionItem]) -> list[str]:
+    """Every difference between the list sent and the list read back, naming the item and field."""
+    out: list[str] = []
+    if len(got) != len(wanted):
+        out.append(f"{name}: the {what} list reads back {len(got)} items, {len(wanted)} uploaded")
+    for seq, (mine, theirs) in enumerate(zip(wanted, got)):
+        diffs = mine.differences(theirs)
+        if diffs:
+            out.append(f"{name}: {what} {describe_item(seq, mine)} reads back {'; '.join(diffs)}")
+    return out
 
 
 def _arming_reasons(texts: list[str]) -> list[str]:

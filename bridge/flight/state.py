@@ -307,6 +307,10 @@ class FlightReport:
     """The own vehicles' velocity response time the speed margin last used (fitted, or the prior), s."""
     tracking_error_m_s: dict[str, float] = field(default_factory=dict)
     """|achieved - commanded| horizontal velocity of the own vehicles in OFFBOARD: median, p95, max."""
+    fence: dict[str, Any] = field(default_factory=dict)
+    """The autopilot fence as uploaded and read back before arming: ``{"enabled", "action",
+    "ceiling_m", "vehicles": {name: {"items", "rally", "params"}}}``, or ``{"enabled": False,
+    "warning": ...}`` when none protects the flight."""
     refused: list[str] = field(default_factory=list)
     """Vehicles left out after a refused command (``on_command_refused: continue``)."""
     position_noise_m: dict[str, float] = field(default_factory=dict)

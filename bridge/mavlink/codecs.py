@@ -544,6 +544,32 @@ def decode_extended_sys_state(msg: Any) -> ExtendedSysState:
     return ExtendedSysState(landed_state=landed)
 
 
+class MavProtocolCapability(IntFlag):
+    """MAV_PROTOCOL_CAPABILITY bits of AUTOPILOT_VERSION the bridge looks at."""
+
+    MISSION_INT = 4
+    MISSION_FENCE = 1 << 16
+    MISSION_RALLY = 1 << 17
+
+
+@dataclass(frozen=True)
+class AutopilotVersion:
+    """AUTOPILOT_VERSION: what the autopilot says it can do."""
+
+    capabilities: int
+    """MAV_PROTOCOL_CAPABILITY bits (`MavProtocolCapability`)."""
+    flight_sw_version: int
+
+    def declares(self, capability: MavProtocolCapability) -> bool:
+        """Whether every bit of `capability` is set."""
+        return (self.capabilities & int(capability)) == int(capability)
+
+
+def decode_autopilot_version(msg: Any) -> AutopilotVersion:
+    """AUTOPILOT_VERSION -> AutopilotVersion."""
+    return AutopilotVersion(capabilities=int(msg.capabilities), flight_sw_version=int(msg.flight_sw_version))
+
+
 def decode_command_ack(msg: Any) -> CommandAck:
     """COMMAND_ACK -> CommandAck."""
     return CommandAck(command=int(msg.command), result=int(msg.result))

@@ -43,6 +43,7 @@ from typing import Any, BinaryIO
 
 from bridge.errors import CommandRejectedError, LinkTimeoutError
 from bridge.mavlink import codecs
+from bridge.mavlink import mission_items
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.reader import DATAGRAM_READER
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
@@ -97,8 +98,11 @@ _VERDICT_COUNTERS = {
 ADSB_VEHICLE_MSG_ID = 246
 TRAFFIC_REPORTS_PER_S = 200.0
 TRAFFIC_BURST = 200.0
+#: Mission-protocol messages (fence and rally transfers) a link keeps until a transfer takes them: a
+#: transfer waits for one at a time, so a few suffice; a flood beyond it drops the oldest.
+MISSION_INBOX = 64
 #: Received but not needed by the controller: handled by doing nothing, off the "unknown" note.
-IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "AUTOPILOT_VERSION", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
+IGNORED_TYPES = ("ATTITUDE", "BATTERY_STATUS", "ALTITUDE", "VFR_HUD", "PING", "SYSTEM_TIME")
 
 
 class VehicleLink:
@@ -152,6 +156,9 @@ class VehicleLink:
         self._params: dict[str, Stamped[codecs.ParamValue]] = {}
         self._statustexts: deque[Stamped[str]] = deque(maxlen=STATUSTEXT_KEPT)
         self._round_trips = RoundTrips()
+        self._mission_inbox: deque[Stamped[mission_items.MissionMessage]] = deque(maxlen=MISSION_INBOX)
+        self._mission_lock = threading.Lock()
+        """Held by the one mission transfer running on this link (`mission_transfer`)."""
         self._verifier: mav_signing.SignatureVerifier | None = None
         self._traffic_known: frozenset[int] = frozenset()
         self._traffic_budget = TokenBucket(TRAFFIC_REPORTS_PER_S, TRAFFIC_BURST)
@@ -164,11 +171,17 @@ class VehicleLink:
             "GPS_RAW_INT": self._store("gps", codecs.decode_gps_raw),
             "SYS_STATUS": self._store("sys_status", codecs.decode_sys_status),
             "EXTENDED_SYS_STATE": self._store("ext_state", codecs.decode_extended_sys_state),
+            "AUTOPILOT_VERSION": self._store("version", codecs.decode_autopilot_version),
             "COMMAND_ACK": self._on_command_ack,
             "ADSB_VEHICLE": self._on_adsb,
             "PARAM_VALUE": self._on_param_value,
             "STATUSTEXT": self._on_statustext,
             "TIMESYNC": self._on_timesync,
+            "MISSION_REQUEST_INT": self._mission(mission_items.decode_mission_request),
+            "MISSION_REQUEST": self._mission(mission_items.decode_mission_request),
+            "MISSION_COUNT": self._mission(mission_items.decode_mission_count),
+            "MISSION_ITEM_INT": self._mission(mission_items.decode_mission_item_int),
+            "MISSION_ACK": self._mission(mission_items.decode_mission_ack),
             **dict.fromkeys(IGNORED_TYPES, _ignore),
         }
 
@@ -527,6 +540,79 @@ class VehicleLink:
             if self._round_trips.answer(int(msg.ts1), now_s):  # else not ours, or answered twice
                 self.stats.timesync_answered += 1
 
+    # --- the mission protocol (fence and rally; `bridge.mavlink.mission_transfer` runs it) ----------
+    def _mission(self, decode: Callable[[Any], mission_items.MissionMessage]) -> Callable[[Any, float], None]:
+        def handler(msg: Any, now_s: float) -> None:
+            value = decode(msg)
+            with self._cond:
+                self._mission_inbox.append(Stamped(value, now_s))
+                self._cond.notify_all()
+
+        return handler
+
+    @property
+    def mission_lock(self) -> threading.Lock:
+        """Held by a mission transfer for its whole exchange: one at a time per link."""
+        return self._mission_lock
+
+    def clear_mission_inbox(self) -> None:
+        """Forget mission-protocol messages received so far (a transfer starts afresh)."""
+        with self._cond:
+            self._mission_inbox.clear()
+
+    def next_mission_message(self, *, deadline_s: float) -> mission_items.MissionMessage | None:
+        """The oldest mission-protocol message not yet taken, waiting until `deadline_s` (this
+        link's clock); None when none came by then."""
+        with self._cond:
+            while not self._mission_inbox:
+                remaining = deadline_s - self.clock()
+                if remaining <= 0:
+                    return None
+                self._cond.wait(min(remaining, READ_POLL_S * 2))
+            return self._mission_inbox.popleft().value
+
+    def send_mission_count(self, count: int, mission_type: int) -> None:
+        """MISSION_COUNT: the start of an upload of `count` items."""
+        self._send(lambda mav: mav.mission_count_encode(self.system_id, self.component_id, count, mission_type))
+
+    def send_mission_item(self, seq: int, item: mission_items.MissionItem, mission_type: int) -> None:
+        """MISSION_ITEM_INT number `seq` of an upload."""
+        self._send(
+            lambda mav: mav.mission_item_int_encode(
+                self.system_id,
+                self.component_id,
+                seq,
+                item.frame,
+                item.command,
+                0,  # current
+                0,  # autocontinue
+                item.param1,
+                item.param2,
+                item.param3,
+                item.param4,
+                item.lat_e7,
+                item.lon_e7,
+                item.alt_m,
+                mission_type,
+            )
+        )
+
+    def send_mission_request_list(self, mission_type: int) -> None:
+        """MISSION_REQUEST_LIST: the start of a download."""
+        self._send(lambda mav: mav.mission_request_list_encode(self.system_id, self.component_id, mission_type))
+
+    def send_mission_request(self, seq: int, mission_type: int) -> None:
+        """MISSION_REQUEST_INT for item `seq` of a download."""
+        self._send(lambda mav: mav.mission_request_int_encode(self.system_id, self.component_id, seq, mission_type))
+
+    def send_mission_ack(self, result: int, mission_type: int) -> None:
+        """MISSION_ACK: a download's end (or its refusal)."""
+        self._send(lambda mav: mav.mission_ack_encode(self.system_id, self.component_id, result, mission_type))
+
+    def send_mission_clear_all(self, mission_type: int) -> None:
+        """MISSION_CLEAR_ALL of one list."""
+        self._send(lambda mav: mav.mission_clear_all_encode(self.system_id, self.component_id, mission_type))
+
     def send_timesync(self) -> None:
         """Ask for one TIMESYNC round trip (PX4 and the built-in simulator answer it)."""
         now_s = self.clock()
@@ -600,7 +686,7 @@ class VehicleLink:
                 self._cond.wait(min(remaining, READ_POLL_S * 2))
 
     def latest(self, key: str) -> Stamped[Any] | None:
-        """The latest value of `key` ("heartbeat", "global", "local", "home", "gps", "sys_status", "ext_state")."""
+        """The latest value of `key` ("heartbeat", "global", "local", "home", "gps", "sys_status", "ext_state", "version")."""
         with self._cond:
             return self._latest.get(key)
 

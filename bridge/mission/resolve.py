@@ -320,6 +320,35 @@ def _clearance_floor_m(mission: Mission) -> float:
     return DEFAULT_CLEARANCE_FLOOR_FRACTION * min(spec.radius_m for spec in mission.swarms)
 
 
+#: The default fence ceiling's height above the highest swarm altitude, m (`fence.ceiling_m`).
+FENCE_CEILING_MARGIN_M = 10.0
+#: The least room between a swarm's altitude and the ceiling, m: the altitude hold's overshoot and
+#: GNSS noise in height (tenths of a metre) must not touch it.
+FENCE_CEILING_MIN_ROOM_M = 2.0
+
+
+def fence_ceiling_m(mission: Mission) -> float:
+    """The fence's altitude ceiling above the origin, m: `fence.ceiling_m`, or the highest swarm
+    altitude plus FENCE_CEILING_MARGIN_M."""
+    if mission.fence.ceiling_m is not None:
+        return float(mission.fence.ceiling_m)
+    return max(spec.altitude_m for spec in mission.swarms) + FENCE_CEILING_MARGIN_M
+
+
+def _check_fence(mission: Mission, errs: Collector) -> None:
+    """A ceiling at least FENCE_CEILING_MIN_ROOM_M above every swarm's altitude."""
+    ceiling = mission.fence.ceiling_m
+    if ceiling is None:
+        return
+    for s, spec in enumerate(mission.swarms):
+        if ceiling < spec.altitude_m + FENCE_CEILING_MIN_ROOM_M:
+            errs.add(
+                "fence.ceiling_m",
+                f"{ceiling:g} m is not at least {FENCE_CEILING_MIN_ROOM_M:g} m above swarms[{s}].altitude_m "
+                f"({spec.altitude_m:g} m): the autopilot's fence would stop the swarm at its own altitude",
+            )
+
+
 def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionPlan:
     """Check a mission and resolve it into a `MissionPlan` (ENU metres, planner parameters).
 
@@ -370,6 +399,7 @@ def resolve_mission(mission: Mission, *, base_dir: str | Path = ".") -> MissionP
     _check_start_regions(mission, area.vertices_enu_m if area is not None else None, errs)
     density = _build_density(mission, area, errs)
     signing_key = read_signing_key(mission, base, errs)
+    _check_fence(mission, errs)
     if errs or area is None or density is None:
         raise MissionErrors(errs.errors or [ConfigError("area", "unusable")])
 

@@ -43,6 +43,7 @@ __all__ = [
     "SitlSpec",
     "SigningSpec",
     "FailsafeSpec",
+    "FenceSpec",
     "UNION_TAGS",
 ]
 
@@ -424,6 +425,21 @@ class FailsafeSpec(_Spec):
     """Seconds without setpoints before that action (PX4: COM_OF_LOSS_T)."""
 
 
+class FenceSpec(_Spec):
+    """The autopilot's own fence, uploaded to every vehicle and read back before arming: the area
+    as an inclusion polygon, every no-fly zone as an exclusion, an altitude ceiling, the rally
+    point (each vehicle's home), and the action on a breach (docs/FENCE.md)."""
+
+    enabled: StrictBool = True
+    """False: no autopilot fence protects the flight (the log and the report say so)."""
+    action: Literal["hold", "land"] = "hold"
+    """What the autopilot does on a breach (PX4 GF_ACTION Hold / Land; ArduCopter FENCE_ACTION
+    Brake-or-Land / Land)."""
+    ceiling_m: Annotated[float, Strict(), Field(allow_inf_nan=False, gt=0.0, le=5000.0)] | None = None
+    """The altitude ceiling, metres above the origin (as `swarms[*].altitude_m`); default the highest
+    swarm altitude plus 10 m. Refused at or below a swarm's altitude."""
+
+
 class Mission(_Spec):
     """A whole mission file."""
 
@@ -436,3 +452,4 @@ class Mission(_Spec):
     sitl: SitlSpec | None = None
     signing: SigningSpec | None = None
     failsafe: FailsafeSpec = FailsafeSpec()
+    fence: FenceSpec = FenceSpec()

@@ -142,11 +142,13 @@ def fly_one_swarm(
     report_path: Path | None = None,
     status_path: Path | None = None,
     live: bool = True,
+    autopilot_fence: bool = True,
 ) -> dict[str, Any]:
-    """Fly one swarm of a mission in this process; returns its report (also written to `report_path`)."""
+    """Fly one swarm of a mission in this process; returns its report (also written to `report_path`).
+    `autopilot_fence` False: no fence is uploaded (the built-in simulator; the report says so)."""
     from bridge.apps.liveview import LiveView, write_status_file
     from bridge.flight.controller import SwarmFlight
-    from bridge.flight.mission import swarm_mission_from_plan
+    from bridge.flight.mission import FlightSettings, swarm_mission_from_plan
     from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(mission_path)
@@ -167,7 +169,15 @@ def fly_one_swarm(
             view.update(status)
 
     flight = SwarmFlight(
-        mission, duration_s=duration_s, land_at_end=land_at_end, stop_event=stop, tlog_dir=tlog_dir, on_status=on_status
+        mission,
+        duration_s=duration_s,
+        land_at_end=land_at_end,
+        stop_event=stop,
+        tlog_dir=tlog_dir,
+        on_status=on_status,
+        # "if_answered": a vehicle that does not answer the fence protocol (the built-in simulator,
+        # until it speaks it) flies with a loud warning in the log and the report.
+        settings=FlightSettings(autopilot_fence="if_answered" if autopilot_fence else "off"),
     )
     _watch_supervisor(stop)
     error: BaseException | None = None
@@ -270,6 +280,12 @@ def register(app: typer.Typer) -> None:
         status_file: Optional[Path] = typer.Option(None, "--status-file", hidden=True),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
         web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
+        no_autopilot_fence: bool = typer.Option(
+            False,
+            "--no-autopilot-fence",
+            hidden=True,
+            help="Upload no fence (the built-in simulator does not speak the fence protocol yet).",
+        ),
     ) -> None:
         """Fly a mission's swarms: one planner process per swarm, over MAVLink."""
         from bridge.apps.webview import web_address_option
@@ -286,6 +302,7 @@ def register(app: typer.Typer) -> None:
                 report_path=report,
                 status_path=status_file,
                 live=not no_live,
+                autopilot_fence=not no_autopilot_fence,
             )
             return
         from bridge.apps.supervise import supervise_swarms
@@ -304,6 +321,7 @@ def register(app: typer.Typer) -> None:
                 report_dir=None if report is None else report.parent,
                 live=not no_live,
                 on_statuses=None if web_view is None else web_view.update,
+                autopilot_fence=not no_autopilot_fence,
             )
 
     @app.command("demo")

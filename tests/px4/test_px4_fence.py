@@ -1,0 +1,35 @@
+"""The autopilot fence on real PX4 v1.17: the preflight uploads the area as an inclusion polygon,
+a polygon and a circle no-fly zone as exclusions and the vehicle's home as its rally point, sets
+GF_ACTION / GF_MAX_VER_DIST / GF_PREDICT / GF_SOURCE, and reads all of it back equal."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from bridge.apps.demo import Backend
+from tests.integration.fence_support import check_fence_on_vehicle, load, preflight_only, write_fence_mission
+
+
+@pytest.mark.parametrize(("action", "gf_action"), [("hold", 2.0), ("land", 5.0)])
+def test_px4_fence_uploaded_and_read_back_equal(tmp_path: Path, action: str, gf_action: float) -> None:
+    plan = load(write_fence_mission(tmp_path, tag="px4", action=action))
+    backend = Backend(plan, "px4", tmp_path).start()
+    try:
+        flight, mission = preflight_only(plan)
+        try:
+            fence = flight.report.fence
+            record = fence["vehicles"]["S1-0"]
+            # 4 inclusion vertices, 4 exclusion vertices, 1 circle.
+            assert fence["enabled"] and fence["items"] == 9 and record["items"] == 9, fence
+            assert record["params"]["GF_ACTION"] == gf_action
+            assert record["params"]["GF_PREDICT"] == 1.0 and record["params"]["GF_SOURCE"] == 0.0
+            # The ceiling, 25 m above the origin, counted from this vehicle's home.
+            assert record["params"]["GF_MAX_VER_DIST"] == pytest.approx(record["ceiling_above_home_m"], abs=1e-3)
+            assert 20.0 < record["ceiling_above_home_m"] < 30.0
+            assert check_fence_on_vehicle(flight, mission) == []
+        finally:
+            flight._close()
+    finally:
+        backend.stop()
