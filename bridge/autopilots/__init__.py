@@ -83,9 +83,12 @@ class Autopilot(Protocol):
         """The command that lands in place."""
         ...
 
-    def fence_params(self, *, action: str, ceiling_above_home_m: float) -> tuple[ParamRequest, ...]:
+    def fence_params(
+        self, *, action: str, ceiling_above_home_m: float, radius_m: float = ...
+    ) -> tuple[ParamRequest, ...]:
         """`ParamRequest`s that turn the uploaded fence on with the mission's breach action ("hold"
-        or "land") and the altitude ceiling, metres above the vehicle's home (docs/FENCE.md)."""
+        or "land"), the altitude ceiling (metres above the vehicle's home) and the vehicle's disc
+        radius where the firmware keeps a margin from the fence (docs/FENCE.md)."""
         ...
 
 

@@ -108,9 +108,15 @@ FENCE_ACTIONS = {"hold": FenceAction.BRAKE_OR_LAND, "land": FenceAction.ALWAYS_L
 #: The fence's types: the ceiling and the polygons (inclusion and exclusions, circles too: the
 #: POLYGON bit covers every uploaded item); not CIRCLE, the radius around home FENCE_RADIUS.
 FENCE_TYPES = FenceType.ALT_MAX | FenceType.POLYGON
-#: FENCE_MARGIN, m: how far inside the fence ArduPilot counts a margin breach (a warning); its
-#: smallest value (`AC_Fence.cpp`, "@Range: 1 10"): vehicles cover up to the area's edge.
-FENCE_MARGIN_M = 1.0
+#: FENCE_MARGIN's range, m (`AC_Fence.cpp`, "@Range: 1 10"). ArduCopter's avoidance (AC_Avoid,
+#: AVOID_ENABLE's fence bit, on by default) slows GUIDED's velocity setpoints so the vehicle stops
+#: this far from the fence: `fly` sets it to the vehicle's disc radius plus FENCE_MARGIN_ALLOWANCE_M,
+#: so the disc stops outside the zone. Measured on ArduCopter 4.6 SITL, a vehicle flown straight at
+#: a zone at 3 m/s in GUIDED stops short of the margin by 0.13-0.18 m (margin 1 m: centre 0.82 m from
+#: the zone; 2 m: 1.87 m), never breaching; the allowance covers that and GNSS noise.
+FENCE_MARGIN_ALLOWANCE_M = 0.5
+FENCE_MARGIN_MIN_M = 1.0
+FENCE_MARGIN_MAX_M = 10.0
 
 
 def guid_timeout_s(control_period_s: float, *, jitter_s: float = SETPOINT_JITTER_S) -> float:
@@ -200,15 +206,19 @@ class ArduPilotAutopilot:
         """DO_SET_MODE LAND (lands in place, then ArduCopter disarms)."""
         return set_mode_command(CopterMode.LAND)
 
-    def fence_params(self, *, action: str, ceiling_above_home_m: float) -> tuple[ParamRequest, ...]:
+    def fence_params(
+        self, *, action: str, ceiling_above_home_m: float, radius_m: float = FENCE_MARGIN_MIN_M
+    ) -> tuple[ParamRequest, ...]:
         """FENCE_TYPE (ceiling + polygons), FENCE_ACTION (4 Brake-or-Land for hold, 2 Land),
-        FENCE_ALT_MAX (metres above home), FENCE_MARGIN, then FENCE_ENABLE 1 last (enabled once
-        everything it acts on is set); all REAL32, as `failsafe_params` says."""
+        FENCE_ALT_MAX (metres above home), FENCE_MARGIN (the disc radius plus FENCE_MARGIN_ALLOWANCE_M, in its range), then
+        FENCE_ENABLE 1 last (enabled once everything it acts on is set); all REAL32, as
+        `failsafe_params` says."""
+        margin_m = min(FENCE_MARGIN_MAX_M, max(FENCE_MARGIN_MIN_M, float(radius_m) + FENCE_MARGIN_ALLOWANCE_M))
         return (
             ParamRequest("FENCE_TYPE", float(FENCE_TYPES), MavParamType.REAL32),
             ParamRequest("FENCE_ACTION", float(FENCE_ACTIONS[action]), MavParamType.REAL32),
             ParamRequest("FENCE_ALT_MAX", float(ceiling_above_home_m), MavParamType.REAL32, tolerance=1e-3),
-            ParamRequest("FENCE_MARGIN", FENCE_MARGIN_M, MavParamType.REAL32, tolerance=1e-4),
+            ParamRequest("FENCE_MARGIN", margin_m, MavParamType.REAL32, tolerance=1e-4),
             ParamRequest("FENCE_ENABLE", 1.0, MavParamType.REAL32),
         )
 

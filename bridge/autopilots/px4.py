@@ -221,12 +221,15 @@ class Px4Autopilot:
             ParamRequest("COM_OF_LOSS_T", float(offboard_loss_timeout_s), MavParamType.REAL32, tolerance=1e-4),
         )
 
-    def fence_params(self, *, action: str, ceiling_above_home_m: float) -> tuple[ParamRequest, ...]:
+    def fence_params(
+        self, *, action: str, ceiling_above_home_m: float, radius_m: float = 0.0
+    ) -> tuple[ParamRequest, ...]:
         """GF_ACTION (2 Hold, 5 Land: the commander's failsafe takes it in any mode, OFFBOARD too),
         GF_MAX_VER_DIST (the ceiling, metres above home; 0 would turn it off), GF_PREDICT 1 (the
         navigator checks the position the vehicle would stop at, from its velocity and braking
         distance, so the hold begins before the line rather than at it) and GF_SOURCE 0 (the
-        global position estimate, as the planner's own telemetry, not raw GNSS)."""
+        global position estimate, as the planner's own telemetry, not raw GNSS). PX4 has no margin
+        parameter: `radius_m` is not used (docs/FENCE.md: its hold stops the centre at the line)."""
         return (
             ParamRequest("GF_ACTION", float(GEOFENCE_ACTIONS[action]), MavParamType.INT32),
             ParamRequest("GF_MAX_VER_DIST", float(ceiling_above_home_m), MavParamType.REAL32, tolerance=1e-3),

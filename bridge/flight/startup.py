@@ -367,7 +367,11 @@ class StartupSequence(FlightParts):
             except (MissionTransferError, LinkTimeoutError) as exc:
                 problems.append(f"{name}: fence upload failed: {exc}")
                 return
-            requests = own.autopilot.fence_params(action=fence.action, ceiling_above_home_m=ceiling_above_home_m)
+            requests = own.autopilot.fence_params(
+                action=fence.action,
+                ceiling_above_home_m=ceiling_above_home_m,
+                radius_m=self.mission.own_params.radius_m,
+            )
             params: dict[str, float] = {}
             for req in requests:
                 try:

@@ -149,14 +149,14 @@ def test_px4_fence_params_hold_and_land() -> None:
 
 
 def test_ardupilot_fence_params_brake_or_land_and_land_enable_last() -> None:
-    hold = ArduPilotAutopilot().fence_params(action="hold", ceiling_above_home_m=22.5)
+    hold = ArduPilotAutopilot().fence_params(action="hold", ceiling_above_home_m=22.5, radius_m=2.0)
     assert [r.name for r in hold][-1] == "FENCE_ENABLE"
     values = {r.name: r.value for r in hold}
     assert values == {
         "FENCE_TYPE": 5.0,
         "FENCE_ACTION": 4.0,
         "FENCE_ALT_MAX": 22.5,
-        "FENCE_MARGIN": 1.0,
+        "FENCE_MARGIN": 2.5,  # the radius and the allowance for AC_Avoid's overshoot
         "FENCE_ENABLE": 1.0,
     }
     land = {r.name: r.value for r in ArduPilotAutopilot().fence_params(action="land", ceiling_above_home_m=22.5)}

@@ -3,17 +3,21 @@ mission with both kinds of no-fly zone, and the preflight run up to (not includi
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from bridge.flight.controller import SwarmFlight
 from bridge.flight.fence import fence_items
 from bridge.flight.mission import FlightSettings, SwarmMission, swarm_mission_from_plan
+from bridge.mavlink.codecs import altitude_hold_vz_ned_m_s, velocity_setpoint
 from bridge.mavlink.mission_items import E7_PER_DEG, MavMissionType, MissionCmd
 from bridge.mavlink.mission_transfer import MissionClient
 from bridge.mission import load_and_resolve
-from bridge.mission.plan import MissionPlan
+from bridge.mission.plan import MissionPlan, ZonePlan
 
 FENCE_MISSION = """\
 name: fence-{tag}
@@ -84,3 +88,96 @@ def check_fence_on_vehicle(flight: SwarmFlight, mission: SwarmMission) -> list[s
 
 def load(path: Path) -> MissionPlan:
     return load_and_resolve(path)
+
+
+def _wait(predicate: Any, timeout_s: float, what: str, step_s: float = 0.05) -> None:
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        if predicate():
+            return
+        time.sleep(step_s)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for {what}")
+
+
+def fly_straight_at_zone(
+    flight: SwarmFlight, mission: SwarmMission, *, target_enu_m: tuple[float, float], speed_m_s: float = 3.0
+) -> dict[str, Any]:
+    """The fault hook: with the planner bypassed, arm the one vehicle, climb to the swarm altitude
+    and stream a constant velocity straight at `target_enu_m` (inside a no-fly zone), until the
+    autopilot leaves the setpoint-following mode (its fence acting) or 40 s pass; then stop
+    streaming, let it stop, land it and wait for the disarm. Returns the mode it was put in and
+    the time it left OFFBOARD / GUIDED (monotonic)."""
+    own = flight._own[0]
+    link, ap, frame = own.link, own.autopilot, own.frame
+    assert frame is not None
+    home_alt_m = float(link.latest("home").value.alt_amsl_m)
+    target_alt_m = mission.target_alt_amsl_m
+
+    def setpoint(vel_enu_xy: np.ndarray) -> Any:
+        alt_m = float(link.latest("global").value.alt_amsl_m)
+        vz = altitude_hold_vz_ned_m_s(alt_m, target_alt_m, gain_per_s=1.0, max_speed_m_s=1.5)
+        v_ned = frame.mission_enu_vel_to_local_ned(np.array([vel_enu_xy[0], vel_enu_xy[1], 0.0]))
+        return velocity_setpoint(np.array([v_ned[0], v_ned[1], vz]), target_system=link.system_id)
+
+    def stream(vel_enu_xy: np.ndarray) -> None:
+        link.set_stream_setpoint(setpoint(vel_enu_xy), expires_s=link.clock() + 0.5)
+
+    def following() -> bool:
+        return ap.is_offboard(link.latest("heartbeat").value)
+
+    still = np.zeros(2)
+    if ap.takeoff_after_arming:  # ArduCopter: GUIDED, arm, its own takeoff, no setpoints meanwhile
+        link.command_checked(ap.set_offboard(), what="GUIDED")
+        link.command_checked(ap.arm(), what="arm")
+        link.command_checked(ap.takeoff(alt_amsl_m=target_alt_m, home_alt_amsl_m=home_alt_m), what="takeoff")
+        _wait(lambda: link.latest("global").value.alt_amsl_m >= target_alt_m - 1.0, 60.0, "the takeoff")
+    else:  # PX4: setpoints first, OFFBOARD, arm, climb on setpoints
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            stream(still)
+            time.sleep(0.1)
+        link.command_checked(ap.set_offboard(), what="OFFBOARD")
+        link.command_checked(ap.arm(), what="arm")
+        end = time.monotonic() + 60.0
+        while link.latest("global").value.alt_amsl_m < target_alt_m - 0.5:
+            assert time.monotonic() < end, "the climb took over 60 s"
+            stream(still)
+            time.sleep(0.1)
+    start = own.last_pos_enu_m if own.last_pos_enu_m is not None else np.zeros(2)
+    heading = np.asarray(target_enu_m, dtype=float) - np.asarray(start, dtype=float)
+    vel = speed_m_s * heading / float(np.linalg.norm(heading))
+    left_s: float | None = None
+    end = time.monotonic() + 40.0
+    while time.monotonic() < end:
+        if not following():
+            left_s = time.monotonic()
+            break
+        stream(vel)
+        time.sleep(0.1)
+    link.set_stream_setpoint(None)
+    mode = ap.mode_name(link.latest("heartbeat").value)
+    time.sleep(6.0)  # its stop, in whatever mode the fence put it
+    mode_after = ap.mode_name(link.latest("heartbeat").value)
+    link.command_checked(ap.land(), what="land")
+
+    def down() -> bool:
+        hb, gp = link.latest("heartbeat").value, link.latest("global").value
+        return not hb.armed or gp.alt_amsl_m < home_alt_m + 0.3
+
+    _wait(down, 90.0, "the landing", step_s=0.2)
+    # PX4's geofence puts a vehicle that lands inside an exclusion back into Hold at touchdown
+    # (measured: AUTO.LAND -> AUTO.LOITER 0.2 m up, armed for good): disarmed by force on the ground.
+    landed_mode = ap.mode_name(link.latest("heartbeat").value)
+    time.sleep(3.0)
+    if link.latest("heartbeat").value.armed:
+        link.command_checked(ap.disarm(force=True), what="disarm")
+    _wait(lambda: not link.latest("heartbeat").value.armed, 20.0, "the disarm", step_s=0.2)
+    return {"mode": mode, "mode_after_6_s": mode_after, "left_following_s": left_s, "landed_mode": landed_mode}
+
+
+def zone_distances_m(truth: dict[str, Any], zone: ZonePlan, *, after_alt_m: float) -> NDArray[np.float64]:
+    """Ground truth: the vehicle centre's distance to `zone` at every instant it was above
+    `after_alt_m` over the origin (k,), metres (0 inside)."""
+    pos = truth["pos_enu_m"][:, 0, :]
+    up = pos[:, 2] > after_alt_m
+    return np.array([zone.distance_m(p[:2]) for p in pos[up]])

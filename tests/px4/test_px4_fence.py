@@ -9,7 +9,15 @@ from pathlib import Path
 import pytest
 
 from bridge.apps.demo import Backend
-from tests.integration.fence_support import check_fence_on_vehicle, load, preflight_only, write_fence_mission
+from bridge.apps.flown import read_ground_truth
+from tests.integration.fence_support import (
+    check_fence_on_vehicle,
+    fly_straight_at_zone,
+    load,
+    preflight_only,
+    write_fence_mission,
+    zone_distances_m,
+)
 
 
 @pytest.mark.parametrize(("action", "gf_action"), [("hold", 2.0), ("land", 5.0)])
@@ -33,3 +41,25 @@ def test_px4_fence_uploaded_and_read_back_equal(tmp_path: Path, action: str, gf_
             flight._close()
     finally:
         backend.stop()
+
+
+@pytest.mark.long
+def test_px4_fence_holds_a_vehicle_flown_straight_at_a_no_fly_zone(tmp_path: Path) -> None:
+    """The planner bypassed: one vehicle is flown at 3 m/s at the middle of the polygon zone. PX4's
+    geofence (GF_ACTION Hold, GF_PREDICT) must put it in AUTO.LOITER and stop it before its disc
+    (radius 2 m) reaches the zone, from ground truth."""
+    plan = load(write_fence_mission(tmp_path, tag="px4-breach"))
+    backend = Backend(plan, "px4", tmp_path).start()
+    try:
+        flight, mission = preflight_only(plan)
+        try:
+            result = fly_straight_at_zone(flight, mission, target_enu_m=(40.5, 34.0))
+        finally:
+            flight._close()
+    finally:
+        backend.stop()
+    truth = read_ground_truth(backend.truth_csv, plan)
+    gaps = zone_distances_m(truth, plan.zones[0], after_alt_m=5.0)
+    print(f"PX4 fence: {result}; closest approach of the centre to the zone {gaps.min():.2f} m")
+    assert result["mode"] == "AUTO.LOITER", result
+    assert gaps.min() > plan.swarms[0].params.radius_m, gaps.min()
