@@ -30,6 +30,7 @@ from sitl.geodesy import GeodeticPoint, LocalFrame
 from sitl.kinematics import Behaviour, Command, KinematicParams, Vec3, VehicleState, step
 from sitl.link import Address, Message
 from sitl.manifest import VehicleConfig
+from sitl.mission_store import MissionServer
 from sitl.px4 import MavResult, Px4Mode
 from sitl.vehicle_inbound import VehicleInbound
 from sitl.vehicle_parts import (
@@ -159,6 +160,13 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         self._next_due_s = {mid: start_s + phase_s for mid in self.intervals_s}
         self._pending: list[Message] = []
         self._reboot_pending = False
+        # The stored lists live in PX4's dataman (a file): they survive a reboot, a transfer does not.
+        self.missions = MissionServer(
+            self.system_id,
+            mavlink2.MAV_COMP_ID_AUTOPILOT1,
+            send=lambda m: self._pending.append(m),
+            text=self._statustext,
+        )
         self._handlers: dict[str, Callable[[Message, Address, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command,
@@ -171,10 +179,16 @@ class SimVehicle(VehicleInbound, VehicleStreams):
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_COUNT": self._on_mission,
+            "MISSION_ITEM_INT": self._on_mission,
+            "MISSION_ITEM": self._on_mission,
+            "MISSION_REQUEST_INT": self._on_mission,
+            "MISSION_REQUEST": self._on_mission,
+            "MISSION_REQUEST_LIST": self._on_mission,
+            "MISSION_ACK": self._on_mission,
+            "MISSION_CLEAR_ALL": self._on_mission,
             "REQUEST_DATA_STREAM": self._on_ignore,
             "SYSTEM_TIME": self._on_ignore,
-            "MISSION_ACK": self._on_ignore,
             "RADIO_STATUS": self._on_ignore,
             "MANUAL_CONTROL": self._on_ignore,
             "RC_CHANNELS_OVERRIDE": self._on_ignore,
@@ -315,6 +329,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         """One fixed-rate physics tick: faults, failsafes, mode progress, kinematics."""
         self.time_s = now_s
         self._apply_timed_faults(now_s)
+        self.missions.tick(now_s)
         self._check_offboard_loss(now_s)
         if self.config.faults.vel_estimate_error_m_s > 0.0:
             self.state = self._step_on_estimate(dt_s)
@@ -362,6 +377,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
     def _reboot(self, now_s: float) -> None:
         self.events.reboots += 1
         self._boot(now_s)
+        self.missions.reset_transfer()
         self.rebooting_until_s = now_s + REBOOT_DURATION_S
         LOG.info("vehicle %d: rebooting", self.system_id)
 

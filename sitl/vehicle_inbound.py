@@ -447,14 +447,9 @@ class VehicleInbound(VehicleParts):
                 mavlink2.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(), msg.get_srcComponent())
             )
 
-    def _on_mission_request_list(self, msg: Message, addr: Address, now_s: float) -> None:
-        if self._for_me(msg):
-            # No missions in this simulator: an honest empty list.
-            self._pending.append(
-                mavlink2.MAVLink_mission_count_message(
-                    msg.get_srcSystem(), msg.get_srcComponent(), 0, getattr(msg, "mission_type", 0)
-                )
-            )
+    def _on_mission(self, msg: Message, addr: Address, now_s: float) -> None:
+        """The mission protocol (FENCE, RALLY and MISSION lists): `sitl.mission_store`."""
+        self.missions.handle(msg, now_s)
 
 
 def _iparam(value: float, default: int = 0) -> int:

@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from sitl.kinematics import Command, KinematicParams, Vec3, VehicleState
     from sitl.link import Address, Message
     from sitl.manifest import VehicleConfig
+    from sitl.mission_store import MissionServer
     from sitl.px4 import MavResult, Px4Mode
     from sitl.vehicle import VehicleEvents
 
@@ -83,6 +84,7 @@ class VehicleParts:
     _reboot_pending: bool
     _handlers: dict[str, Callable[[Message, Address, float], None]]
     _commands: dict[int, Callable[[Message, float], MavResult]]
+    missions: MissionServer
 
     # --- what a reboot resets (SimVehicle._boot) -------------------------------------------
     boot_s: float
