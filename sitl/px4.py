@@ -198,6 +198,18 @@ DEFAULT_PARAMS: Mapping[str, tuple[ParamType, float]] = MappingProxyType(
         "SENS_BOARD_ROT": (ParamType.INT32, 0),
         "BAT1_N_CELLS": (ParamType.INT32, 4),
         "BAT1_CAPACITY": (ParamType.REAL32, 5000.0),
+        # The geofence (PX4 v1.17 defaults, read back from its SITL): GF_ACTION 0 none, 1 warning,
+        # 2 Hold, 3 Return, 4 terminate, 5 Land; GF_PREDICT tests the braking point; GF_SOURCE
+        # 0 the position estimate, 1 GPS (the same position here); 0 m disables the distances.
+        "GF_ACTION": (ParamType.INT32, 2),
+        "GF_MAX_HOR_DIST": (ParamType.REAL32, 0.0),
+        "GF_MAX_VER_DIST": (ParamType.REAL32, 0.0),
+        "GF_PREDICT": (ParamType.INT32, 0),
+        "GF_SOURCE": (ParamType.INT32, 0),
+        # What GF_PREDICT's braking distance uses (PX4 v1.17 defaults).
+        "MPC_ACC_HOR": (ParamType.REAL32, 3.0),
+        "MPC_ACC_HOR_MAX": (ParamType.REAL32, 5.0),
+        "MPC_JERK_AUTO": (ParamType.REAL32, 4.0),
     }
 )
 

@@ -30,6 +30,7 @@ from sitl.geodesy import GeodeticPoint, LocalFrame
 from sitl.kinematics import Behaviour, Command, KinematicParams, Vec3, VehicleState, step
 from sitl.link import Address, Message
 from sitl.manifest import VehicleConfig
+from sitl.geofence import Geofence
 from sitl.mission_store import MissionServer
 from sitl.px4 import MavResult, Px4Mode
 from sitl.vehicle_inbound import VehicleInbound
@@ -42,6 +43,7 @@ from sitl.vehicle_parts import (
     TAKEOFF_DONE_TOL_M,
     TAKEOFF_HOLD_SHORT_M,
 )
+from sitl.vehicle_fence import VehicleFence
 from sitl.vehicle_streams import VehicleStreams
 
 LOG = logging.getLogger(__name__)
@@ -80,9 +82,10 @@ class VehicleEvents:
     setpoints_ignored: int = 0
     handler_errors: int = 0
     reboots: int = 0
+    geofence_breaches: int = 0
 
 
-class SimVehicle(VehicleInbound, VehicleStreams):
+class SimVehicle(VehicleInbound, VehicleStreams, VehicleFence):
     """A PX4 stand-in. Single-threaded: only the simulator's loop calls it."""
 
     def __init__(
@@ -117,6 +120,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
             self._apply_param(name)
         self.events = VehicleEvents()
         self._warned: set[str] = set()
+        self.geofence = Geofence()
         self._boot(start_s)
         self.state = VehicleState()
         self.time_s = start_s
@@ -231,6 +235,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         self.landed_since_s: float | None = now_s
         self.rebooting_until_s: float | None = None
         self.takeoff_cmd_s: float | None = None
+        self._reset_fence_state()
 
     @property
     def time_boot_ms(self) -> int:
@@ -336,6 +341,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         else:
             self.state = step(self.state, self._command(), dt_s, self.kin)
         self._advance_mode(now_s)
+        self._check_geofence(now_s)
         self._drain_battery(dt_s)
 
     def _step_on_estimate(self, dt_s: float) -> VehicleState:

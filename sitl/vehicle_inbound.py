@@ -1,7 +1,8 @@
 """`SimVehicle`'s inbound part: the dispatch of every inbound message (a table from message type
 to handler; an unknown type warns once; a handler that raises is logged and the loop goes on),
 the commands and their ACKs, mode requests under PX4's rules, setpoints, parameters, and the
-other messages a client sends (TIMESYNC, PING, ADSB_VEHICLE, the mission list)."""
+other messages a client sends (TIMESYNC, PING, ADSB_VEHICLE, the mission protocol's to
+`sitl.mission_store`)."""
 
 from __future__ import annotations
 
@@ -108,6 +109,9 @@ class VehicleInbound(VehicleParts):
             self._statustext(mavlink2.MAV_SEVERITY_CRITICAL, "Arming denied: no offboard signal")
             return MavResult.TEMPORARILY_REJECTED  # as PX4 v1.17 answers
         if self.mode in (px4.LAND, px4.RTL):
+            self.events.arm_denied += 1
+            return MavResult.DENIED
+        if self._fence_refuses_arming():
             self.events.arm_denied += 1
             return MavResult.DENIED
         self.armed = True

@@ -4,7 +4,8 @@ the methods one part calls on another, declared with their types.
 `SimVehicle` (`sitl.vehicle`: its state, physics and mode rules) is made of parts, each a class
 of one job that works on the vehicle's state: `VehicleInbound` (`sitl.vehicle_inbound`: the
 dispatch of inbound messages, commands, mode requests, setpoints, parameters) and
-`VehicleStreams` (`sitl.vehicle_streams`: the telemetry streams and what they report). Every part
+`VehicleStreams` (`sitl.vehicle_streams`: the telemetry streams and what they report) and
+`VehicleFence` (`sitl.vehicle_fence`: the geofence check and GF_ACTION). Every part
 inherits `VehicleParts`, which declares that state once. Declarations only: `SimVehicle.__init__`
 and `_boot` set every attribute, and the methods are defined by the class named beside each stub.
 Nothing of the class exists at run time but the annotations.
@@ -20,6 +21,7 @@ if TYPE_CHECKING:
     import numpy as np
 
     from sitl.geodesy import GeodeticPoint, LocalFrame
+    from sitl.geofence import Breach, Geofence
     from sitl.kinematics import Command, KinematicParams, Vec3, VehicleState
     from sitl.link import Address, Message
     from sitl.manifest import VehicleConfig
@@ -85,6 +87,8 @@ class VehicleParts:
     _handlers: dict[str, Callable[[Message, Address, float], None]]
     _commands: dict[int, Callable[[Message, float], MavResult]]
     missions: MissionServer
+    geofence: Geofence
+    fence_breach: Breach
 
     # --- what a reboot resets (SimVehicle._boot) -------------------------------------------
     boot_s: float
@@ -118,6 +122,9 @@ class VehicleParts:
         def _reboot(self, now_s: float) -> None: ...
         def _user_mode(self, mode: Px4Mode) -> None: ...
         def _disarm(self, now_s: float) -> None: ...
+
+        # VehicleFence
+        def _fence_refuses_arming(self) -> bool: ...
 
         # VehicleStreams
         def _autopilot_version(self) -> Message: ...
