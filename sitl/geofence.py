@@ -7,8 +7,9 @@ What PX4 does and this does too:
   first vertex (the first vertex's count is the one used; the others' are not checked), a circle
   is one item. An area that does not contain home (an exclusion that does) is discarded ("Geofence
   invalid, doesn't contain Home position"), and so is one that would not contain the vehicle when
-  it is flying and GF_ACTION is not 0. Once a circle has been read, PX4's loader takes every later
-  area for a circle too (its `is_circle_area` flag is never reset): so does this one;
+  it is flying and GF_ACTION is not 0. Once a circle has been read, PX4's loader steps through
+  every later polygon one item at a time, as for a circle (its `is_circle_area` flag is never
+  reset), so each later vertex starts a polygon of its own: so does this one (upload circles last);
 - a position passes when it is inside every inclusion area and outside every exclusion area
   (all inclusions at once, not any one of them); the polygon test is PNPOLY on latitude and
   longitude in degrees, the circle test a local projection about the first position checked;
@@ -172,7 +173,7 @@ class Geofence:
         """PX4's `_updateFence`: `position_deg` is the vehicle's when it is flying and
         GF_ACTION is not 0 (an area must contain it too), else None."""
         areas: list[Area] = []
-        is_circle_area = False  # never reset, as PX4's loader (see the module docstring)
+        is_circle_area = False  # never reset, as in PX4's loader (see the module docstring)
         seq = 0
         while seq < len(items):
             item = items[seq]
@@ -184,8 +185,14 @@ class Geofence:
             if not is_circle_area and item.vertex_count == 0:
                 seq += 1
                 continue
-            if is_circle_area:
+            if item.command in CIRCLE_CMDS:
                 area = Area(item.command, ((item.lat_e7 / 1e7, item.lon_e7 / 1e7),), item.radius_m)
+                seq += 1
+            elif is_circle_area:
+                # PX4 steps one item, as for a circle, but the union keeps the vertex count: each
+                # vertex starts a polygon of that many items (as far as the list goes).
+                vertices = items[seq : seq + item.vertex_count]
+                area = Area(item.command, tuple((v.lat_e7 / 1e7, v.lon_e7 / 1e7) for v in vertices))
                 seq += 1
             else:
                 vertices = items[seq : seq + item.vertex_count]
