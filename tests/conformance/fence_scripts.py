@@ -143,11 +143,12 @@ def relative(readback: dict, uploaded: list[tuple]) -> dict:
     items = []
     for got, sent in zip(readback["items"], uploaded):
         kind, command, frame, p1, x, y, z, mission_type = got
-        if kind == "MISSION_ITEM":  # degrees as float32
+        # MISSION_ITEM carries degrees as float32: 3.8e-6 deg (0.4 m) of resolution at 47 deg.
+        grain = 100 if kind == "MISSION_ITEM" else 10
+        if kind == "MISSION_ITEM":
             x, y = round(x * 1e7), round(y * 1e7)
-        items.append(
-            (kind, command, frame, p1, round((x - sent[3]) / 10) * 10, round((y - sent[4]) / 10) * 10, z, mission_type)
-        )
+        dlat, dlon = round((x - sent[3]) / grain) * grain, round((y - sent[4]) / grain) * grain
+        items.append((kind, command, frame, p1, dlat, dlon, z, mission_type))
     return {**readback, "items": items}
 
 

@@ -11,6 +11,7 @@ exclusion zone's edge at 1.7-1.8 m/s, and the vehicle settled 0.75-1.05 m past t
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 
@@ -55,6 +56,10 @@ def fence_results() -> dict[str, dict]:
         thread.join()
     assert all(p.poll() is not None for p in px4.fleet.processes), "PX4 instances left running"
     assert not px4.sockets_left(), f"PX4 daemon sockets left behind: {px4.sockets_left()}"
+    dump = os.environ.get("SWARMCOVER_CONFORMANCE_JSON")
+    if dump:  # the figures docs/SITL.md quotes
+        with open(dump, "w", encoding="utf-8") as f:
+            json.dump(out, f, indent=1, default=str)
     return out
 
 
