@@ -79,8 +79,9 @@ POLYGON_CMDS = frozenset({Cmd.POLYGON_INCLUSION, Cmd.POLYGON_EXCLUSION})
 CIRCLE_CMDS = frozenset({Cmd.CIRCLE_INCLUSION, Cmd.CIRCLE_EXCLUSION})
 FENCE_AND_RALLY_CMDS = POLYGON_CMDS | CIRCLE_CMDS | {Cmd.RALLY_POINT}
 
-#: The items each type can hold (PX4 v1.17 dataman on POSIX: DM_KEY_WAYPOINTS_OFFBOARD_0_MAX,
-#: DM_KEY_FENCE_POINTS_MAX, DM_KEY_SAFE_POINTS_MAX); a larger MISSION_COUNT is MAV_MISSION_NO_SPACE.
+#: The items each type can hold (PX4 v1.17 SITL measured: 64 fence items, 32 rally points; the
+#: mission figure is not measured). PX4: DM_KEY_WAYPOINTS_OFFBOARD_0_MAX,
+#: DM_KEY_FENCE_POINTS_MAX, DM_KEY_SAFE_POINTS_MAX. A larger MISSION_COUNT is MAV_MISSION_NO_SPACE.
 MAX_COUNT: dict[int, int] = {MissionType.MISSION: 500, MissionType.FENCE: 64, MissionType.RALLY: 32}
 #: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT: an item not received this long (s) is requested again
 #: (PX4 v1.17 SITL measured: 19 re-requests in the 4.8 s before it gave up, 0.27 s apart).

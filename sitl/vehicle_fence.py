@@ -27,9 +27,10 @@ from sitl.mission_store import MissionType
 from sitl.vehicle_parts import VehicleParts
 
 #: From the check that finds a breach to the mode change (s): PX4's commander acts on the next
-#: geofence_result it reads. Fitted: PX4 v1.17 SIH switched to AUTO.LOITER 0.46-0.xx s after
-#: crossing the edge at 2 m/s (the check's 0.2 s period included) in the conformance runs.
-REACTION_S = 0.2
+#: geofence_result it reads. Fitted: PX4 v1.17 SIH switched to AUTO.LOITER 0.09-0.46 s (five
+#: runs) after its true position crossed the edge at 1.7-1.9 m/s, the check's 0.2 s period and
+#: its estimate's offset from the truth included; this gives 0.2-0.35 s.
+REACTION_S = 0.15
 
 
 class GfAction(IntEnum):

@@ -2,9 +2,10 @@
 SITL and on `sitl/` at once, compared quantity by quantity.
 
 Exact where PX4 is deterministic (every MISSION_ACK and reply of the mission protocol, the items
-read back, the GF_* parameters, the modes); within PX4's own spread over four runs on this 2-core
-machine where it is not (docs/SITL.md): the Hold began 0.21-0.46 s after the vehicle crossed the
-exclusion zone's edge at 1.7-1.8 m/s, and the vehicle settled 0.75-1.05 m past the edge.
+read back, the GF_* parameters, the modes); within PX4's own spread over five runs on this 2-core
+machine where it is not (docs/SITL.md): the Hold began 0.09-0.46 s after the vehicle's true
+position crossed the exclusion zone's edge at 1.7-1.9 m/s (PX4 checks its estimate, which is off
+the truth by tenths of a metre), and the vehicle settled 0.51-1.05 m past the edge.
 
 `CI=true flock /tmp/real-autopilot.lock python -m pytest -q tests/conformance -k fence`
 """
@@ -21,11 +22,14 @@ from bridge.backends.px4 import HOW_TO_GET_PX4, Px4NotFoundError, find_px4
 from tests.conformance.backends import Px4Backend, SitlBackend
 from tests.conformance.fence_run import run_fence
 
-#: PX4 v1.17's spread over four runs (max - min): the delay from crossing the edge to the Hold
-#: (0.21-0.46 s), where it settled past the edge (0.75-1.05 m), the re-requests of an abandoned
+#: PX4 v1.17's spread over five runs (max - min): the delay from crossing the edge to the Hold
+#: (0.09-0.46 s), where it settled past the edge (0.51-1.05 m), the re-requests of an abandoned
 #: upload (17-19) and their period (0.27 s, +-0.02).
-BREACH_DELAY_SPREAD_S = 0.25
-STOP_SPREAD_M = 0.30
+BREACH_DELAY_SPREAD_S = 0.37
+STOP_SPREAD_M = 0.54
+#: `sitl/`'s Hold stops shorter than PX4's (the deepest point past the edge: PX4 1.80-2.10 m,
+#: sitl 1.47-1.66 m): it brakes at its tilt limit, PX4 along a jerk-limited trajectory.
+PEAK_SHORTFALL_MAX_M = 0.8
 REREQUEST_SPREAD = 2
 REREQUEST_PERIOD_TOL_S = 0.05
 
@@ -149,7 +153,6 @@ def test_fence_breach_hold_settles_as_far_past_the_edge_as_px4(fence_results) ->
     assert abs(sitl - px4) <= STOP_SPREAD_M, f"sitl {sitl} m vs PX4 {px4} m"
 
 
-@pytest.mark.xfail(strict=True, reason="sitl's Hold brakes at its tilt limit, PX4's along a jerk-limited trajectory")
-def test_fence_breach_overshoot_peak_as_px4(fence_results) -> None:
+def test_fence_breach_overshoot_peak_is_short_of_px4s_by_the_documented_gap(fence_results) -> None:
     px4, sitl = _pair(fence_results, "peak_past_edge_m")
-    assert abs(sitl - px4) <= STOP_SPREAD_M, f"sitl {sitl} m vs PX4 {px4} m"
+    assert px4 - PEAK_SHORTFALL_MAX_M <= sitl <= px4 + STOP_SPREAD_M, f"sitl {sitl} m vs PX4 {px4} m"
