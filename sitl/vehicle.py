@@ -30,6 +30,8 @@ from sitl.geodesy import GeodeticPoint, LocalFrame
 from sitl.kinematics import Behaviour, Command, KinematicParams, Vec3, VehicleState, step
 from sitl.link import Address, Message
 from sitl.manifest import VehicleConfig
+from sitl.geofence import Geofence
+from sitl.mission_store import MissionServer
 from sitl.px4 import MavResult, Px4Mode
 from sitl.vehicle_inbound import VehicleInbound
 from sitl.vehicle_parts import (
@@ -41,6 +43,7 @@ from sitl.vehicle_parts import (
     TAKEOFF_DONE_TOL_M,
     TAKEOFF_HOLD_SHORT_M,
 )
+from sitl.vehicle_fence import VehicleFence
 from sitl.vehicle_streams import VehicleStreams
 
 LOG = logging.getLogger(__name__)
@@ -79,9 +82,10 @@ class VehicleEvents:
     setpoints_ignored: int = 0
     handler_errors: int = 0
     reboots: int = 0
+    geofence_breaches: int = 0
 
 
-class SimVehicle(VehicleInbound, VehicleStreams):
+class SimVehicle(VehicleInbound, VehicleStreams, VehicleFence):
     """A PX4 stand-in. Single-threaded: only the simulator's loop calls it."""
 
     def __init__(
@@ -116,6 +120,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
             self._apply_param(name)
         self.events = VehicleEvents()
         self._warned: set[str] = set()
+        self.geofence = Geofence()
         self._boot(start_s)
         self.state = VehicleState()
         self.time_s = start_s
@@ -159,6 +164,13 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         self._next_due_s = {mid: start_s + phase_s for mid in self.intervals_s}
         self._pending: list[Message] = []
         self._reboot_pending = False
+        # The stored lists live in PX4's dataman (a file): they survive a reboot, a transfer does not.
+        self.missions = MissionServer(
+            self.system_id,
+            mavlink2.MAV_COMP_ID_AUTOPILOT1,
+            send=lambda m: self._pending.append(m),
+            text=self._statustext,
+        )
         self._handlers: dict[str, Callable[[Message, Address, float], None]] = {
             "HEARTBEAT": self._on_heartbeat,
             "COMMAND_LONG": self._on_command,
@@ -171,10 +183,16 @@ class SimVehicle(VehicleInbound, VehicleStreams):
             "PARAM_SET": self._on_param_set,
             "TIMESYNC": self._on_timesync,
             "PING": self._on_ping,
-            "MISSION_REQUEST_LIST": self._on_mission_request_list,
+            "MISSION_COUNT": self._on_mission,
+            "MISSION_ITEM_INT": self._on_mission,
+            "MISSION_ITEM": self._on_mission,
+            "MISSION_REQUEST_INT": self._on_mission,
+            "MISSION_REQUEST": self._on_mission,
+            "MISSION_REQUEST_LIST": self._on_mission,
+            "MISSION_ACK": self._on_mission,
+            "MISSION_CLEAR_ALL": self._on_mission,
             "REQUEST_DATA_STREAM": self._on_ignore,
             "SYSTEM_TIME": self._on_ignore,
-            "MISSION_ACK": self._on_ignore,
             "RADIO_STATUS": self._on_ignore,
             "MANUAL_CONTROL": self._on_ignore,
             "RC_CHANNELS_OVERRIDE": self._on_ignore,
@@ -217,6 +235,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         self.landed_since_s: float | None = now_s
         self.rebooting_until_s: float | None = None
         self.takeoff_cmd_s: float | None = None
+        self._reset_fence_state()
 
     @property
     def time_boot_ms(self) -> int:
@@ -315,12 +334,14 @@ class SimVehicle(VehicleInbound, VehicleStreams):
         """One fixed-rate physics tick: faults, failsafes, mode progress, kinematics."""
         self.time_s = now_s
         self._apply_timed_faults(now_s)
+        self.missions.tick(now_s)
         self._check_offboard_loss(now_s)
         if self.config.faults.vel_estimate_error_m_s > 0.0:
             self.state = self._step_on_estimate(dt_s)
         else:
             self.state = step(self.state, self._command(), dt_s, self.kin)
         self._advance_mode(now_s)
+        self._check_geofence(now_s)
         self._drain_battery(dt_s)
 
     def _step_on_estimate(self, dt_s: float) -> VehicleState:
@@ -362,6 +383,7 @@ class SimVehicle(VehicleInbound, VehicleStreams):
     def _reboot(self, now_s: float) -> None:
         self.events.reboots += 1
         self._boot(now_s)
+        self.missions.reset_transfer()
         self.rebooting_until_s = now_s + REBOOT_DURATION_S
         LOG.info("vehicle %d: rebooting", self.system_id)
 
