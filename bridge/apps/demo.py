@@ -143,9 +143,6 @@ class Backend:
         self._relays: list[LinkCutRelay] = []
         self._recorder: TruthRecorder | None = None
         mixed = len(used) > 1
-        #: Whether the vehicles answer the mission protocol's fence and rally lists (the real
-        #: autopilots; the built-in simulator not yet): `fly`'s autopilot fence is on for them.
-        self.speaks_fence = "builtin" not in used
         own_truth = None if mixed else self.truth_csv  # a mix writes one CSV from both (TruthRecorder)
         descriptions = []
         if used == ["builtin"]:
@@ -453,7 +450,6 @@ def run_demo(
                 timeout_s=timeout_s,
                 child_console_level="WARNING",
                 on_statuses=None if web_view is None else web_view.update,
-                autopilot_fence=backend.speaks_fence,
             )
         except SwarmcoverError as exc:
             failure = exc
@@ -606,6 +602,14 @@ def _print_report(summary: dict[str, Any], out: Path) -> None:
                 f"{(rep.get('link_latency_s') or 0) * 1000:.0f} ms; samples gated: "
                 f"{rep.get('telemetry_gated', 0)} telemetry, {rep.get('traffic_gated', 0)} traffic"
             )
+        fence = rep.get("fence") or {}
+        if fence.get("vehicles"):
+            lines.append(
+                f"  autopilot fence: {fence['items']} items on {len(fence['vehicles'])} vehicles, read back equal; "
+                f"action {fence['action']}, ceiling {fence['ceiling_m']:g} m above the origin"
+            )
+        elif fence:
+            lines.append(f"  {fence.get('warning') or 'no autopilot fence'}")
         rejected = rep.get("traffic_rejected") or {}
         noncoop = rep.get("noncooperative_tracks") or {}
         if rejected or noncoop:

@@ -225,15 +225,19 @@ class Px4Autopilot:
         self, *, action: str, ceiling_above_home_m: float, radius_m: float = 0.0
     ) -> tuple[ParamRequest, ...]:
         """GF_ACTION (2 Hold, 5 Land: the commander's failsafe takes it in any mode, OFFBOARD too),
-        GF_MAX_VER_DIST (the ceiling, metres above home; 0 would turn it off), GF_PREDICT 1 (the
-        navigator checks the position the vehicle would stop at, from its velocity and braking
-        distance, so the hold begins before the line rather than at it) and GF_SOURCE 0 (the
-        global position estimate, as the planner's own telemetry, not raw GNSS). PX4 has no margin
+        GF_MAX_VER_DIST (the ceiling, metres above home; 0 would turn it off), GF_PREDICT 0 and
+        GF_SOURCE 0 (the global position estimate, as the planner's own telemetry, not raw GNSS).
+
+        GF_PREDICT 0, a breach when the position crosses the line: with 1, PX4 checks the point
+        the vehicle would stop at (velocity and braking distance), which the planner's own
+        approach to an edge crosses in normal flight (Example 2 on the built-in simulator, which
+        emulates it: two vehicles put in Hold seconds after takeoff), and its Hold then flies on
+        to that point anyway (real PX4 v1.17: Hold 12 m before a zone, stopped 0.69 m inside it). PX4 has no margin
         parameter: `radius_m` is not used (docs/FENCE.md: its hold stops the centre at the line)."""
         return (
             ParamRequest("GF_ACTION", float(GEOFENCE_ACTIONS[action]), MavParamType.INT32),
             ParamRequest("GF_MAX_VER_DIST", float(ceiling_above_home_m), MavParamType.REAL32, tolerance=1e-3),
-            ParamRequest("GF_PREDICT", 1.0, MavParamType.INT32),
+            ParamRequest("GF_PREDICT", 0.0, MavParamType.INT32),
             ParamRequest("GF_SOURCE", 0.0, MavParamType.INT32),
         )
 

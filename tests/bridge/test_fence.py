@@ -144,7 +144,7 @@ def test_rally_point_is_the_home_at_whole_metres() -> None:
 def test_px4_fence_params_hold_and_land() -> None:
     hold = {r.name: r.value for r in Px4Autopilot().fence_params(action="hold", ceiling_above_home_m=22.5)}
     land = {r.name: r.value for r in Px4Autopilot().fence_params(action="land", ceiling_above_home_m=22.5)}
-    assert hold == {"GF_ACTION": 2.0, "GF_MAX_VER_DIST": 22.5, "GF_PREDICT": 1.0, "GF_SOURCE": 0.0}
+    assert hold == {"GF_ACTION": 2.0, "GF_MAX_VER_DIST": 22.5, "GF_PREDICT": 0.0, "GF_SOURCE": 0.0}
     assert land["GF_ACTION"] == 5.0
 
 

@@ -33,7 +33,7 @@ def test_px4_fence_uploaded_and_read_back_equal(tmp_path: Path, action: str, gf_
             # 4 inclusion vertices, 4 exclusion vertices, 1 circle.
             assert fence["enabled"] and fence["items"] == 9 and record["items"] == 9, fence
             assert record["params"]["GF_ACTION"] == gf_action
-            assert record["params"]["GF_PREDICT"] == 1.0 and record["params"]["GF_SOURCE"] == 0.0
+            assert record["params"]["GF_PREDICT"] == 0.0 and record["params"]["GF_SOURCE"] == 0.0
             # The ceiling, 25 m above the origin, counted from this vehicle's home.
             assert record["params"]["GF_MAX_VER_DIST"] == pytest.approx(record["ceiling_above_home_m"], abs=1e-3)
             assert 20.0 < record["ceiling_above_home_m"] < 30.0
@@ -47,10 +47,9 @@ def test_px4_fence_uploaded_and_read_back_equal(tmp_path: Path, action: str, gf_
 @pytest.mark.long
 def test_px4_fence_holds_a_vehicle_flown_straight_at_a_no_fly_zone(tmp_path: Path) -> None:
     """The planner bypassed: one vehicle is flown at 3 m/s at the middle of the polygon zone. PX4's
-    geofence (GF_ACTION Hold, GF_PREDICT) puts it in AUTO.LOITER before the zone, but its hold flies
-    on to the predicted breach point and stops the centre at the zone's edge (measured: hold 12 m
-    before the zone, then 0.4-0.6 m inside): PX4 fences the centre, not the disc (docs/FENCE.md).
-    Checked from ground truth: hold entered outside the zone, the centre at most 1.5 m inside."""
+    geofence (GF_ACTION Hold, GF_PREDICT 0) puts it in AUTO.LOITER once its position crosses the
+    zone's edge and it stops just past it: PX4 fences the centre, not the disc (docs/FENCE.md).
+    Checked from ground truth: Hold, the centre at most 1.5 m inside."""
     plan = load(write_fence_mission(tmp_path, tag="px4-breach"))
     backend = Backend(plan, "px4", tmp_path).start()
     try:

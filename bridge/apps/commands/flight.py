@@ -175,9 +175,9 @@ def fly_one_swarm(
         stop_event=stop,
         tlog_dir=tlog_dir,
         on_status=on_status,
-        # "if_answered": a vehicle that does not answer the fence protocol (the built-in simulator,
-        # until it speaks it) flies with a loud warning in the log and the report.
-        settings=FlightSettings(autopilot_fence="if_answered" if autopilot_fence else "off"),
+        # "required": a vehicle whose fence cannot be uploaded and read back is not armed (PX4,
+        # ArduPilot and the built-in simulator all serve the fence protocol).
+        settings=FlightSettings(autopilot_fence="required" if autopilot_fence else "off"),
     )
     _watch_supervisor(stop)
     error: BaseException | None = None
@@ -284,7 +284,7 @@ def register(app: typer.Typer) -> None:
             False,
             "--no-autopilot-fence",
             hidden=True,
-            help="Upload no fence (the built-in simulator does not speak the fence protocol yet).",
+            help="Upload no autopilot fence (the report and the log say that none protects the flight).",
         ),
     ) -> None:
         """Fly a mission's swarms: one planner process per swarm, over MAVLink."""
