@@ -365,7 +365,13 @@ class StartupSequence(FlightParts):
                     client.clear(mission_type)
                     client.upload(wanted, mission_type)
             except (MissionTransferError, LinkTimeoutError) as exc:
-                problems.append(f"{name}: fence upload failed: {exc}")
+                hint = (
+                    f" ({len(items)} fence items: PX4 keeps at most 64; fewer vertices in the area and its zones, or "
+                    "fence.enabled: false)"
+                    if "NO_SPACE" in str(exc)
+                    else ""
+                )
+                problems.append(f"{name}: fence upload failed: {exc}{hint}")
                 return
             requests = own.autopilot.fence_params(
                 action=fence.action,
