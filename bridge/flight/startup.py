@@ -320,15 +320,16 @@ class StartupSequence(FlightParts):
         `FlightSettings.autopilot_fence`: "required" refuses a vehicle whose fence cannot be
         uploaded and read back; "if_answered" first asks whether the vehicle speaks the fence
         protocol at all (`_answers_fence_protocol`) and flies one that does not with a loud warning
-        in the log and the report (the built-in simulator, until it speaks it); "off" uploads
-        nothing, said as loudly."""
+        in the log and the report (an autopilot without the protocol); "off" uploads nothing, said
+        as loudly."""
         fence = self.mission.fence
         mode = self.settings.autopilot_fence
         if mode == "off" or fence is None or not fence.enabled:
             why = (
                 "fence.enabled is false"
                 if fence is not None and not fence.enabled
-                else "the autopilot fence is off for this flight (--no-autopilot-fence)"
+                else "the autopilot fence is off for this flight: fly --no-autopilot-fence, or an in-process flight's "
+                "FlightSettings.autopilot_fence"
             )
             self.report.fence = {"enabled": False, "warning": f"{NO_FENCE_WARNING} ({why})"}
             self._event("warning", f"{NO_FENCE_WARNING} ({why})")
