@@ -602,6 +602,14 @@ def _print_report(summary: dict[str, Any], out: Path) -> None:
                 f"{(rep.get('link_latency_s') or 0) * 1000:.0f} ms; samples gated: "
                 f"{rep.get('telemetry_gated', 0)} telemetry, {rep.get('traffic_gated', 0)} traffic"
             )
+        fence = rep.get("fence") or {}
+        if fence.get("vehicles"):
+            lines.append(
+                f"  autopilot fence: {fence['items']} items on {len(fence['vehicles'])} vehicles, read back equal; "
+                f"action {fence['action']}, ceiling {fence['ceiling_m']:g} m above the origin"
+            )
+        elif fence:
+            lines.append(f"  {fence.get('warning') or 'no autopilot fence'}")
         rejected = rep.get("traffic_rejected") or {}
         noncoop = rep.get("noncooperative_tracks") or {}
         if rejected or noncoop:

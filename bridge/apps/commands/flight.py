@@ -149,11 +149,13 @@ def fly_one_swarm(
     report_path: Path | None = None,
     status_path: Path | None = None,
     live: bool = True,
+    autopilot_fence: bool = True,
 ) -> dict[str, Any]:
-    """Fly one swarm of a mission in this process; returns its report (also written to `report_path`)."""
+    """Fly one swarm of a mission in this process; returns its report (also written to `report_path`).
+    `autopilot_fence` False: no fence is uploaded (the built-in simulator; the report says so)."""
     from bridge.apps.liveview import LiveView, write_status_file
     from bridge.flight.controller import SwarmFlight
-    from bridge.flight.mission import swarm_mission_from_plan
+    from bridge.flight.mission import FlightSettings, swarm_mission_from_plan
     from bridge.mission import load_and_resolve
 
     plan = load_and_resolve(mission_path)
@@ -181,6 +183,9 @@ def fly_one_swarm(
         stop_now_event=stop_now,
         tlog_dir=tlog_dir,
         on_status=on_status,
+        # "required": a vehicle whose fence cannot be uploaded and read back is not armed (PX4,
+        # ArduPilot and the built-in simulator all serve the fence protocol).
+        settings=FlightSettings(autopilot_fence="required" if autopilot_fence else "off"),
     )
     _watch_supervisor(stop)
     error: BaseException | None = None
@@ -283,6 +288,12 @@ def register(app: typer.Typer) -> None:
         status_file: Optional[Path] = typer.Option(None, "--status-file", hidden=True),
         no_live: bool = typer.Option(False, "--no-live", help="No live terminal view."),
         web: Optional[str] = typer.Option(None, "--web", help=WEB_HELP, show_default=False),
+        no_autopilot_fence: bool = typer.Option(
+            False,
+            "--no-autopilot-fence",
+            hidden=True,
+            help="Upload no autopilot fence (the report and the log say that none protects the flight).",
+        ),
     ) -> None:
         """Fly a mission's swarms: one planner process per swarm, over MAVLink."""
         from bridge.apps.webview import web_address_option
@@ -299,6 +310,7 @@ def register(app: typer.Typer) -> None:
                 report_path=report,
                 status_path=status_file,
                 live=not no_live,
+                autopilot_fence=not no_autopilot_fence,
             )
             return
         from bridge.apps.supervise import supervise_swarms
@@ -317,6 +329,7 @@ def register(app: typer.Typer) -> None:
                 report_dir=None if report is None else report.parent,
                 live=not no_live,
                 on_statuses=None if web_view is None else web_view.update,
+                autopilot_fence=not no_autopilot_fence,
             )
 
     @app.command("demo")
