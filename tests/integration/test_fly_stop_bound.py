@@ -18,6 +18,8 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
+
 from bridge.procs import STOP_BOUND_S
 from tests.integration.test_fly_mission_files import mission_variant
 
@@ -107,6 +109,7 @@ def _gone_within(pids: set[int], bound_s: float) -> float:
     return time.monotonic() - t0
 
 
+@pytest.mark.long  # a whole demo flight
 def test_demo_stops_now_on_a_second_sigint_while_landing(tmp_path: Path, free_udp_base_port) -> None:
     mission = mission_variant(tmp_path, free_udp_base_port(8))
     proc, out = _start("demo", str(mission), "--out", str(tmp_path / "out"), "--no-live", "--timeout", "240")

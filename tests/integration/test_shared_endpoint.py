@@ -18,6 +18,7 @@ import threading
 import time
 from pathlib import Path
 
+import pytest
 import yaml
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -36,6 +37,7 @@ def _shared_mission(tmp_path: Path, base_port: int) -> tuple[Path, dict[str, int
     return path, ports
 
 
+@pytest.mark.long  # a whole demo flight
 def test_demo_flies_each_swarm_on_one_endpoint_to_convergence(tmp_path: Path, free_udp_base_port) -> None:
     mission, ports = _shared_mission(tmp_path, free_udp_base_port(8))
     out = tmp_path / "out"
