@@ -105,6 +105,7 @@ def test_each_vehicle_gets_its_own_frames_and_is_answered_alone(endpoint, caplog
                     v.heartbeat()
                 vehicles[1].send(mavlink2.MAVLink_statustext_message(6, b"only for v2"))
             assert _wait(lambda: all(link.stats.received_by_type["HEARTBEAT"] == 3 for link in links))
+            assert _wait(lambda: links[1].stats.received_by_type["STATUSTEXT"] == 3)
             assert _wait(lambda: port.unknown_by_system[9] == 3)
         assert [link.stats.received_by_type["STATUSTEXT"] for link in links] == [0, 3]
         assert all(link.stats.foreign_system == 0 for link in links)  # routed, never offered

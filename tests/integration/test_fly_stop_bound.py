@@ -111,7 +111,9 @@ def _gone_within(pids: set[int], bound_s: float) -> float:
 
 @pytest.mark.long  # a whole demo flight
 def test_demo_stops_now_on_a_second_sigint_while_landing(tmp_path: Path, free_udp_base_port) -> None:
-    mission = mission_variant(tmp_path, free_udp_base_port(8))
+    # At the mission's 20 m the landing lasts about 20 s: the second SIGINT lands in it (from 5 m
+    # a loaded run's landing had ended before it, the flights over).
+    mission = mission_variant(tmp_path, free_udp_base_port(8), altitude_m=None)
     proc, out = _start("demo", str(mission), "--out", str(tmp_path / "out"), "--no-live", "--timeout", "240")
     try:
         out.wait_for("flying", timeout_s=150)
