@@ -11,6 +11,7 @@ supervisor is caught too.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -23,6 +24,8 @@ import pytest
 from bridge.procs import STOP_BOUND_S
 from tests.integration.test_fly_mission_files import mission_variant
 
+#: A swarm's progress line in flight: `[S1] flying     t=   12 s steps= ...`.
+FLYING_T = re.compile(r"flying\s+t=\s*(\d+) s")
 #: Scheduling slack on top of the bound (a loaded 2-core machine; a poll period of 0.25 s).
 SLACK_S = 2.0
 
@@ -82,6 +85,15 @@ class _Output:
                 assert remaining > 0, f"{text!r} not printed within {timeout_s} s:\n{''.join(self.lines[-30:])}"
                 self._cond.wait(remaining)
 
+    def wait_for_flight_s(self, seconds: float, *, timeout_s: float) -> None:
+        """Until a progress line says a swarm has flown `seconds` (`flying t= N s`)."""
+        deadline_s = time.monotonic() + timeout_s
+        with self._cond:
+            while not any(float(m.group(1)) >= seconds for m in map(FLYING_T.search, self.lines) if m):
+                remaining = deadline_s - time.monotonic()
+                assert remaining > 0, f"not flying {seconds} s within {timeout_s} s:\n{''.join(self.lines[-30:])}"
+                self._cond.wait(remaining)
+
     def text(self) -> str:
         with self._cond:
             return "".join(self.lines)
@@ -111,17 +123,18 @@ def _gone_within(pids: set[int], bound_s: float) -> float:
 
 @pytest.mark.long  # a whole demo flight
 def test_demo_stops_now_on_a_second_sigint_while_landing(tmp_path: Path, free_udp_base_port) -> None:
-    # At the mission's 20 m the landing lasts about 20 s: the second SIGINT lands in it (from 5 m
-    # a loaded run's landing had ended before it, the flights over).
+    # At the mission's 20 m and 15 s into the flight the landing lasts 10 s or more: the second
+    # SIGINT lands in it (from 5 m, just after the climb began, a loaded run's landing had ended
+    # before it, the flights over).
     mission = mission_variant(tmp_path, free_udp_base_port(8), altitude_m=None)
     proc, out = _start("demo", str(mission), "--out", str(tmp_path / "out"), "--no-live", "--timeout", "240")
     try:
-        out.wait_for("flying", timeout_s=150)
+        out.wait_for_flight_s(15.0, timeout_s=180)  # high enough for a landing of 10 s or more
         children = _descendants(proc.pid)
         assert len(children) >= 3, children  # the simulator and one planner per swarm
         proc.send_signal(signal.SIGINT)
         out.wait_for("again to stop now", timeout_s=10)
-        out.wait_for("landing", timeout_s=20)
+        time.sleep(2.0)  # held, and LAND sent (each within a command's round trip)
         proc.send_signal(signal.SIGINT)
         _gone_within(children, STOP_BOUND_S + SLACK_S)
         proc.wait(timeout=120)  # then the report is written
