@@ -90,7 +90,7 @@ def supervise_swarms(
     stop = threading.Event()
     children: list[_Child] = []
 
-    signalled: list[int] = []  # the handler only records (see `_stop_requests`)
+    signalled: list[int] = []  # the handler only records; the loop acts (`_stop_request`)
 
     def forward(signum: int, frame: Any) -> None:
         signalled.append(signum)

@@ -61,6 +61,7 @@ class Finishing(FlightParts):
 
     def _land_all(self) -> None:
         self._phase = "landing"
+        left_landing: list[str] = []  # vehicles a second stop request left to their autopilot's LAND
 
         def land(own: OwnVehicle) -> None:
             if own.state != VehicleState.HOLD or self.stop_now_event.is_set():
@@ -82,6 +83,7 @@ class Finishing(FlightParts):
             )
             if not landed():  # a second stop request: the autopilot lands it on its own
                 self._event("warning", f"{own.target.name}: left landing in its autopilot's LAND mode")
+                left_landing.append(own.target.name)
                 return
             own.state = VehicleState.LANDED
             hb = own.link.latest("heartbeat")
@@ -97,7 +99,7 @@ class Finishing(FlightParts):
                     pass  # PX4 auto-disarms after landing; a refusal here is harmless
 
         self._for_each(land, raise_errors=False)
-        if all(own.state in (VehicleState.LANDED, VehicleState.FAILED) for own in self._own):
+        if not left_landing:
             self._event("info", "swarm landed")
 
     def _emergency_hold(self) -> None:
