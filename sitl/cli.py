@@ -240,6 +240,8 @@ def main(argv: list[str] | None = None) -> int:
 
     signal.signal(signal.SIGINT, _on_signal)
     signal.signal(signal.SIGTERM, _on_signal)
+    # A mask inherited from whoever started us (kept across exec) must not keep the stop out.
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT, signal.SIGTERM])
     for vehicle, link in zip(sim.vehicles, sim.links):
         h = vehicle.home
         print(

@@ -38,7 +38,17 @@ pytestmark = pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarn
 
 #: Largest growth of the test process's peak resident memory over this file, MiB.
 MEMORY_BUDGET_MB = 512
-_BASELINE_KB = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+#: The process's peak when this file's first test starts (not at collection: in the whole suite
+#: the tests before it, and the kernels the session compiles, raise the peak first; a clean-clone
+#: run read 521 MiB of such growth, none of it this file's).
+_baseline_kb: list[int] = []
+
+
+@pytest.fixture(scope="module", autouse=True)
+def _memory_baseline() -> Any:
+    _baseline_kb.append(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    yield
+    _baseline_kb.clear()
 
 
 def fuzz(n: int) -> Any:
@@ -56,7 +66,7 @@ def validate_file(folder: Path, mission: Path, capsys: pytest.CaptureFixture[str
     assert code in (0, 2), (code, err[-1000:])
     if code == 2:
         assert err.startswith("error: "), err[-1000:]
-    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - _BASELINE_KB) / 1024
+    grown_mb = (resource.getrusage(resource.RUSAGE_SELF).ru_maxrss - _baseline_kb[0]) / 1024
     assert grown_mb < MEMORY_BUDGET_MB, f"peak memory grew by {grown_mb:.0f} MiB"
     return code
 

@@ -27,9 +27,10 @@ from tests.conformance.fence_run import run_fence
 #: upload (17-19) and their period (0.27 s, +-0.02).
 BREACH_DELAY_SPREAD_S = 0.37
 STOP_SPREAD_M = 0.54
-#: `sitl/`'s Hold stops shorter than PX4's (the deepest point past the edge: PX4 1.80-2.10 m,
-#: sitl 1.47-1.66 m): it brakes at its tilt limit, PX4 along a jerk-limited trajectory.
-PEAK_SHORTFALL_MAX_M = 0.8
+#: `sitl/`'s Hold stops shorter than PX4's (the deepest point past the edge: PX4 1.80-2.50 m,
+#: 2.50 in a loaded clean-clone run; sitl 1.47-1.66 m): it brakes at its tilt limit, PX4 along a
+#: jerk-limited trajectory. The bound is PX4's deepest less sitl's shallowest (1.03 m), rounded up.
+PEAK_SHORTFALL_MAX_M = 1.1
 REREQUEST_SPREAD = 2
 REREQUEST_PERIOD_TOL_S = 0.05
 

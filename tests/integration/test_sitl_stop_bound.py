@@ -25,7 +25,19 @@ STUBBORN = (
     "print('ready', flush=True)\n"
     "time.sleep(120)\n"
 )
-CLEAN = "import time\nprint('ready', flush=True)\ntry:\n    time.sleep(120)\nexcept KeyboardInterrupt:\n    pass\n"
+# Its SIGINT made the default KeyboardInterrupt and unblocked, whatever it inherited: a child
+# started while SIGINT is ignored or blocked in the parent keeps that across exec (a clean-clone
+# run's child ignored SIGINT for 5 s and was killed; the simulator installs its own handlers).
+CLEAN = (
+    "import signal, time\n"
+    "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+    "signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])\n"
+    "print('ready', flush=True)\n"
+    "try:\n"
+    "    time.sleep(120)\n"
+    "except KeyboardInterrupt:\n"
+    "    pass\n"
+)
 
 
 def _start(code: str) -> subprocess.Popen[bytes]:
