@@ -360,6 +360,8 @@ class VehicleLink:
             drain(sock, self._on_datagram, self.log)
 
     def _on_datagram(self, datagram: bytes, addr: tuple[str, int]) -> None:
+        if self._conn is None:
+            return  # a shared endpoint's frame for a link not yet open, or closing
         self.stats.datagrams_in += 1
         if datagram[:1] == b"\xfd" and len(datagram) > 2 and not datagram[2] & MAVLINK2_SIGNED_FLAG:
             self.stats.unsigned_in += 1  # an autopilot that cannot sign shows here (PX4 v1.17)
