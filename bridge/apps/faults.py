@@ -145,6 +145,10 @@ def _fly_command(mission: Path, swarm: str, out: Path) -> list[str]:
         str(out / f"fly-{swarm}.log"),
         "--report",
         str(out / f"report-{swarm}.json"),
+        # Open (issue 26): the inclusion fence is the area itself, and this campaign's pentagon
+        # puts vehicles at its edges, where the simulator's PX4 fence held three of S1's in a
+        # link-cut run. The campaign tests the other faults; the fence is the fence tests'.
+        "--no-autopilot-fence",
     ]
 
 
