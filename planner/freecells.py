@@ -1,32 +1,3 @@
-# >>> NOTE FROM THE LEAD TO THE HELPER WORKING IN /work/wt-zones (remove this block, do not commit it):
-# My brief to you was cut off; the rules below are part of it. Worktree: /work/wt-zones.
-# ## Common rules (read first)
-# - Project: swarmcover, a Python MAVLink drone mission bridge (planner/ pure maths, no I/O; bridge/ MAVLink + geography;
-#   sitl/ a built-in kinematic MAVLink simulator that imports neither). Read `README.md`, `docs/ARCHITECTURE.md` and
-#   `/work/shared/STYLE.md` briefly. Units/frames in names (`pos_enu_m`, `alt_amsl_m`). Type-checked: `python -m mypy`
-#   strict on planner/ and bridge/; `python -m ruff check . && python -m ruff format --check .` must be clean.
-# - You work ONLY in your own git worktree (given below), on its branch. Set it up once:
-#   `cd WORKTREE && python3 -m venv .venv && . .venv/bin/activate && pip install -q -e '.[dev]' && pip install -q --no-deps pyrvo`.
-#   Always activate that venv (never /work/main/.venv). Do not touch /work/main or other worktrees.
-# - Commit early and often on your branch (`git add` your files, `git commit`), with messages that say what changed and
-#   the figure that shows it. Don't edit README.md or docs/ARCHITECTURE.md (give me the text for them in your final
-#   report instead); other docs you create or own are fine.
-# - The machine has 2 cores shared by 4 workers: never run the whole test suite (`pytest` with no path); run the test
-#   files you touch and the ones that exercise what you changed. Any command that starts a REAL PX4 or ArduPilot SITL
-#   (tests under tests/px4, tests/ardupilot, tests/conformance, tests/mixed, or your own scripts using ../shared/px4-sitl
-#   or ../shared/ardupilot-sitl) must run under the machine-wide lock: `flock /tmp/real-autopilot.lock <command>`
-#   (PX4 instance numbers and ports are machine-wide). With `CI=true` such tests run instead of skipping. Leave no
-#   process running (no simulator, no PX4, no ArduPilot) when you stop.
-# - Real parts, not mocks: MAVLink over real UDP on 127.0.0.1. No test that cannot fail; no timed unit tests (speed
-#   goes into benchmarks as ratios in one run). Bad input: a clear error naming the field, exit 2, nothing armed.
-# - Use the `search` tool (corpus code/docs/issues) to read PX4 v1.17 / ArduPilot 4.6 / pymavlink sources instead of
-#   guessing; `fetch github:PX4/PX4-Autopilot` gives a git dir to read the v1.17.0 tag with `git show v1.17.0:path`.
-# - HARD DEADLINE: your last commit by 16:00 UTC (check `date`); at 16:00 stop, make sure your branch's touched tests pass,
-#   ruff and mypy clean, everything committed, no processes left. Then report: what you built (files), what you measured
-#   (figures + the exact command), what tests you ran and their result, what is left undone, and README/ARCHITECTURE
-#   text for me. If you run out of time, commit a coherent smaller piece (tested) rather than a large broken one; an
-#   unfinished piece that would break the suite must not be committed (or must be off by default, said so).
-# <<< END OF NOTE
 """Voronoi cells on a non-convex free space F, with masses and centres over the free part.
 
 Each swarm's cell `V_i` is first built in a convex area containing F (`planner.voronoi`), then
