@@ -46,7 +46,7 @@ from bridge.mavlink import codecs
 from bridge.mavlink import mission_items
 from bridge.mavlink import signing as mav_signing
 from bridge.mavlink.reader import DATAGRAM_READER, drain
-from bridge.mavlink.shared_port import SharedUdpPort
+from bridge.mavlink.shared_port import MAVLINK2_SIGNED_FLAG, SharedUdpPort
 from bridge.mavlink.codecs import CommandAck, CommandLong, MavAutopilot, MavResult, MavType, PositionTargetLocalNed
 from bridge.mavlink.stats import LinkStats as LinkStats
 from bridge.mavlink.stats import Stamped as Stamped
@@ -72,8 +72,6 @@ TEMPORARY_REJECTION_WAIT_S = 0.3
 ADDRESS_HOLD_S = 2.0
 #: What pymavlink's robust parser says of a message it rejected for its signature.
 _SIGNATURE_REJECT_REASON = "Invalid signature"
-#: MAVLink 2 incompat_flags bit of a signed frame.
-MAVLINK2_SIGNED_FLAG = 0x01
 #: A repeated handler or parser failure is logged at most once per this long, with its count.
 FAILURE_LOG_INTERVAL_S = 10.0
 #: How much of an exception's text a log line quotes (it may echo what a frame carried).
