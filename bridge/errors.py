@@ -11,6 +11,7 @@ __all__ = [
     "LinkTimeoutError",
     "CommandRejectedError",
     "PreflightError",
+    "LandingError",
 ]
 
 #: Exit status for usage and configuration errors (nothing was armed or commanded).
@@ -56,3 +57,14 @@ class CommandRejectedError(SwarmcoverError):
 
 class PreflightError(SwarmcoverError):
     """A preflight check failed; nothing was armed."""
+
+
+class LandingError(SwarmcoverError):
+    """Landing at the end was asked for and some vehicles did not land: `vehicles` maps each
+    one's name to why (a refused or unanswered HOLD or LAND, or no touchdown in time). Each is
+    left in its autopilot's HOLD or LAND mode; nothing more is commanded."""
+
+    def __init__(self, vehicles: dict[str, str]) -> None:
+        self.vehicles = dict(vehicles)
+        listed = "; ".join(f"{name}: {why}" for name, why in sorted(self.vehicles.items()))
+        super().__init__(f"{len(self.vehicles)} vehicle(s) did not land: {listed}")

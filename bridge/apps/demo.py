@@ -250,7 +250,7 @@ class Backend:
     def _monitors(self) -> list[TruthMonitor | ArduPilotMonitor]:
         return [f.monitor for f in self._fleets.values() if f.monitor is not None]
 
-    def wait_disarmed(self, *, timeout_s: float = 5.0) -> bool:
+    def wait_disarmed(self, *, timeout_s: float = 10.0) -> bool:
         """Keep recording until every vehicle's heartbeat (1 Hz) shows it disarmed, at most
         `timeout_s` (ArduCopter disarms a moment after its landing is detected; PX4's disarm shows
         in the ground truth only with its next heartbeat); True when all are."""
@@ -504,6 +504,7 @@ def run_demo(
         **zones,
         "all_disarmed_at_end": bool(not truth["armed"][-1].any()),
         "final_modes": {f"{v.swarm}-{v.index}": str(truth["mode"][-1][i]) for i, v in enumerate(plan.vehicles)},
+        "final_armed": {f"{v.swarm}-{v.index}": bool(truth["armed"][-1][i]) for i, v in enumerate(plan.vehicles)},
         **contacts_3d(truth["pos_enu_m"], radii),
     }
     links = {}

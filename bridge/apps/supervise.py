@@ -153,6 +153,7 @@ def supervise_swarms(
         last_progress_s = start_s
         failed: list[_Child] = []
         stopping = False
+        timed_out_at_s: float | None = None  # the timeout ends the mission as a failure
         requests_seen = 0
         kill_at_s: float | None = None
         with view if use_live else _Null():
@@ -183,6 +184,7 @@ def supervise_swarms(
                 if (stop.is_set() or newly_failed or timed_out) and not stopping:
                     stopping = True
                     if timed_out:
+                        timed_out_at_s = now_s - start_s
                         LOG.error("timeout of %.0f s reached: stopping every swarm", timeout_s)
                     if newly_failed:
                         LOG.error(
@@ -223,6 +225,14 @@ def supervise_swarms(
     if bad:
         reasons = "; ".join(f"{c.swarm} (exit {c.process.returncode}): {_last_error(c)}" for c in bad)
         raise SwarmProcessError(f"swarm process failed: {reasons}", reports)
+    if timed_out_at_s is not None:
+        # Every swarm held (and landed, with --land-at-end) and exited 0, but the mission did not
+        # end by itself: a failure, not a success.
+        raise SwarmProcessError(
+            f"timeout of {timeout_s:g} s reached after {timed_out_at_s:.0f} s: every swarm was stopped "
+            "(held, and landed with --land-at-end) before its mission ended",
+            reports,
+        )
     return reports
 
 

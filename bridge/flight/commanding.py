@@ -134,18 +134,20 @@ class Commanding(FlightParts):
         own.link.send_command_long(own.autopilot.set_hold())
         own.hold_sent_s = now_s
 
-    def _for_each(self, job: Callable[[OwnVehicle], None], *, raise_errors: bool = True) -> None:
-        """Run `job` for every own vehicle in parallel (commands wait for acks)."""
+    def _for_each(self, job: Callable[[OwnVehicle], None], *, raise_errors: bool = True) -> dict[str, SwarmcoverError]:
+        """Run `job` for every own vehicle in parallel (commands wait for acks); raises the first
+        vehicle's error, or with `raise_errors` False returns every failed vehicle's, by name."""
         with ThreadPoolExecutor(max_workers=max(1, len(self._own)), thread_name_prefix="cmd") as pool:
-            futures = [pool.submit(job, own) for own in self._own]
-            errors = []
-            for fut in futures:
+            futures = [(own, pool.submit(job, own)) for own in self._own]
+            errors: dict[str, SwarmcoverError] = {}
+            for own, fut in futures:
                 try:
                     fut.result()
                 except SwarmcoverError as exc:
-                    errors.append(exc)
+                    errors[own.target.name] = exc
         if errors and raise_errors:
-            raise errors[0]
+            raise next(iter(errors.values()))
+        return errors
 
     def _submit(self, own: OwnVehicle, job: Callable[[OwnVehicle], None]) -> None:
         """Run `job` for `own` on a thread of its own, unless its previous job still runs."""

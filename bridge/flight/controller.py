@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 from bridge.autopilots import Autopilot
-from bridge.errors import CommandRejectedError, LinkTimeoutError, PreflightError, SwarmcoverError
+from bridge.errors import CommandRejectedError, LandingError, LinkTimeoutError, PreflightError, SwarmcoverError
 from bridge.flight.commanding import Commanding
 from bridge.flight.constants import (
     AUTOPILOT_MODE_GRACE_S,
@@ -246,6 +246,10 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
             raise
         except PreflightError as exc:
             self.report.outcome = f"preflight failed: {exc}"
+            raise
+        except LandingError as exc:
+            # Not an emergency hold: each of them is in its autopilot's HOLD or LAND already.
+            self.report.outcome = f"landing failed: {exc}"
             raise
         except BaseException:
             self._emergency_hold()

@@ -7,13 +7,19 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from bridge.errors import CommandRejectedError, LinkTimeoutError
+from bridge.errors import CommandRejectedError, LandingError, LinkTimeoutError
 from bridge.flight.base import FlightParts
 from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
 )
 from bridge.mavlink.codecs import MavLandedState
+
+#: States of a vehicle that is not in the air (or was never ours to fly): nothing to land.
+_ON_THE_GROUND = (VehicleState.LANDED, VehicleState.FAILED, VehicleState.CONNECTING, VehicleState.READY)
+
+#: Seconds a landed vehicle's heartbeat (1 Hz) has to show the disarm the autopilot accepted.
+DISARM_WAIT_S = 5.0
 
 #: HOLD attempts per vehicle when the operator stops the flight (each `command_timeout_s`).
 STOP_HOLD_RETRIES = 2
@@ -41,7 +47,7 @@ class Finishing(FlightParts):
             retries = min(retries, STOP_HOLD_RETRIES)
 
         def hold(own: OwnVehicle) -> None:
-            if own.state in (VehicleState.LANDED, VehicleState.FAILED, VehicleState.CONNECTING, VehicleState.READY):
+            if own.state in _ON_THE_GROUND:
                 return
             try:
                 own.link.command_checked(
@@ -60,8 +66,22 @@ class Finishing(FlightParts):
         self._event("info", "swarm holding")
 
     def _land_all(self) -> None:
+        """LAND every held vehicle and wait for its touchdown (then disarm it). Raises
+        LandingError naming every airborne vehicle that did not land (its HOLD or LAND refused
+        or unanswered, or no touchdown within `land_timeout_s`), after the others have landed:
+        the swarm's exit status says so. A second stop request leaves the landings to the
+        autopilots (not an error: the operator asked)."""
         self._phase = "landing"
         left_landing: list[str] = []  # vehicles a second stop request left to their autopilot's LAND
+        for own in self._own:
+            if own.state in (VehicleState.STALE, VehicleState.REJOINING):
+                # Already reported lost: its autopilot's offboard-loss failsafe flies it.
+                self._event("warning", f"{own.target.name}: not landed: its link is lost, left to its autopilot")
+        not_held = {
+            own.target.name: f"HOLD not confirmed, left in {own.state.value}"
+            for own in self._own
+            if own.state not in (VehicleState.HOLD, VehicleState.STALE, VehicleState.REJOINING, *_ON_THE_GROUND)
+        }
 
         def land(own: OwnVehicle) -> None:
             if own.state != VehicleState.HOLD or self.stop_now_event.is_set():
@@ -86,21 +106,46 @@ class Finishing(FlightParts):
                 left_landing.append(own.target.name)
                 return
             own.state = VehicleState.LANDED
-            hb = own.link.latest("heartbeat")
-            if hb is not None and hb.value.armed:
-                try:
-                    own.link.command_checked(
-                        own.autopilot.disarm(),
-                        timeout_s=self.settings.command_timeout_s,
-                        retries=self.settings.command_retries,
-                        what="disarm",
-                    )
-                except CommandRejectedError:
-                    pass  # PX4 auto-disarms after landing; a refusal here is harmless
+            self._disarm_landed(own)
 
-        self._for_each(land, raise_errors=False)
+        failed = {name: str(exc) for name, exc in self._for_each(land, raise_errors=False).items()}
+        failed.update(not_held)
+        for name, why in sorted(failed.items()):
+            self._event("error", f"{name}: did not land: {why}")
+        if failed and not self.stop_now_event.is_set():
+            raise LandingError(failed)
         if not left_landing:
             self._event("info", "swarm landed")
+
+    def _disarm_landed(self, own: OwnVehicle) -> None:
+        """Disarm a vehicle that touched down and wait until its heartbeat shows it disarmed (at
+        most DISARM_WAIT_S): the swarm's end is reported once its vehicles are safe on the
+        ground, not a heartbeat before. Not disarmed in time is a warning, not a failure: both
+        autopilots disarm on their own after landing (PX4's COM_DISARM_LAND, ArduCopter's
+        DISARM_DELAY)."""
+
+        def armed() -> bool:
+            hb = own.link.latest("heartbeat")
+            return hb is None or bool(hb.value.armed)
+
+        if not armed():
+            return
+        try:
+            own.link.command_checked(
+                own.autopilot.disarm(),
+                timeout_s=self.settings.command_timeout_s,
+                retries=self.settings.command_retries,
+                what="disarm",
+            )
+        except (CommandRejectedError, LinkTimeoutError) as exc:
+            self._event("warning", f"{own.target.name}: landed; disarm not confirmed ({exc}), left to its autopilot")
+            return
+        try:
+            own.link.wait_until(
+                lambda: not armed() or self.stop_now_event.is_set(), what="disarmed", timeout_s=DISARM_WAIT_S
+            )
+        except LinkTimeoutError:
+            self._event("warning", f"{own.target.name}: landed, disarm accepted, still armed after {DISARM_WAIT_S:g} s")
 
     def _emergency_hold(self) -> None:
         """After an error: airborne vehicles HOLD, armed vehicles on the ground disarm."""
@@ -136,7 +181,8 @@ class Finishing(FlightParts):
                 own.link.set_stream_setpoint(None)
 
         if self._own:
-            self._for_each(secure, raise_errors=False)
+            for name, exc in self._for_each(secure, raise_errors=False).items():
+                self._event("error", f"{name}: could not be secured: {exc}")
 
     def _close(self) -> None:
         if self._streamer is not None:

@@ -53,7 +53,9 @@ def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
     assert summary["boundary_violations"] == 0
     whole = summary["whole_recording"]
     assert whole["min_clearance_m"] > 0.0, whole
-    assert whole["all_disarmed_at_end"], whole["final_modes"]
+    # Which vehicle, and what its swarm said at its end, when one is still armed.
+    ends = {n: [e["text"] for e in r.get("events", [])][-6:] for n, r in summary["swarm_reports"].items()}
+    assert whole["all_disarmed_at_end"], (whole["final_modes"], whole.get("final_armed"), ends)
     for name, rep in summary["swarm_reports"].items():
         assert min(rep["setpoint_rate_hz"].values()) > 9.0, (name, rep["setpoint_rate_hz"])
     # Every PX4 instance and both planners were measured, and the PNG and tlogs exist.
