@@ -21,6 +21,7 @@ from tests.integration.fence_support import (
 )
 
 
+@pytest.mark.long  # an ArduCopter boot for each (about 45 s)
 @pytest.mark.parametrize(("action", "fence_action"), [("hold", 4.0), ("land", 2.0)])
 def test_ardupilot_fence_uploaded_and_read_back_equal(tmp_path: Path, action: str, fence_action: float) -> None:
     plan = load(write_fence_mission(tmp_path, tag="ardupilot", action=action))

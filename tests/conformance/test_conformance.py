@@ -12,6 +12,10 @@ import math
 
 import pytest
 
+#: Several minutes of real PX4 beside the simulator (one module-wide recording): CI runs it after
+#: the default suite (`python -m pytest -q -m long`).
+pytestmark = pytest.mark.long
+
 GROUND = "ground_rules_takeoff_steps_loss"
 TELEMETRY = "telemetry_params_adsb_rtl"
 

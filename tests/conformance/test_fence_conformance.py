@@ -22,15 +22,22 @@ from bridge.backends.px4 import HOW_TO_GET_PX4, Px4NotFoundError, find_px4
 from tests.conformance.backends import Px4Backend, SitlBackend
 from tests.conformance.fence_run import run_fence
 
+#: A minute of real PX4 beside the simulator (one module-wide recording): CI runs it after
+#: the default suite (`python -m pytest -q -m long`).
+pytestmark = pytest.mark.long
+
 #: PX4 v1.17's spread over five runs (max - min): the delay from crossing the edge to the Hold
 #: (0.09-0.46 s), where it settled past the edge (0.51-1.05 m), the re-requests of an abandoned
 #: upload (17-19) and their period (0.27 s, +-0.02).
 BREACH_DELAY_SPREAD_S = 0.37
 STOP_SPREAD_M = 0.54
-#: `sitl/`'s Hold stops shorter than PX4's (the deepest point past the edge: PX4 1.80-2.50 m,
-#: 2.50 in a loaded clean-clone run; sitl 1.47-1.66 m): it brakes at its tilt limit, PX4 along a
-#: jerk-limited trajectory. The bound is PX4's deepest less sitl's shallowest (1.03 m), rounded up.
-PEAK_SHORTFALL_MAX_M = 1.1
+#: `sitl/`'s Hold brakes shorter than PX4's: at its tilt limit, PX4 along a jerk-limited
+#: trajectory (open, docs/SITL.md). Measured from where the vehicle was when its heartbeat showed
+#: the Hold to the deepest point past the edge, so that the detection delay (tested on its own
+#: above) is not counted twice: PX4 1.69-1.76 m over 4 runs (`python -m tests.conformance.fence_run
+#: px4 --runs 4`, 2.0 m/s at the edge), sitl 0.80 m. The deepest point itself moved with PX4's
+#: delay, 2.50 m in one loaded run and 2.84 m in another, past a bound drawn from the first.
+BRAKE_SHORTFALL_MAX_M = 1.1
 REREQUEST_SPREAD = 2
 REREQUEST_PERIOD_TOL_S = 0.05
 
@@ -154,6 +161,8 @@ def test_fence_breach_hold_settles_as_far_past_the_edge_as_px4(fence_results) ->
     assert abs(sitl - px4) <= STOP_SPREAD_M, f"sitl {sitl} m vs PX4 {px4} m"
 
 
-def test_fence_breach_overshoot_peak_is_short_of_px4s_by_the_documented_gap(fence_results) -> None:
-    px4, sitl = _pair(fence_results, "peak_past_edge_m")
-    assert px4 - PEAK_SHORTFALL_MAX_M <= sitl <= px4 + STOP_SPREAD_M, f"sitl {sitl} m vs PX4 {px4} m"
+def test_fence_breach_hold_brakes_short_of_px4s_by_the_documented_gap(fence_results) -> None:
+    px4_peak, sitl_peak = _pair(fence_results, "peak_past_edge_m")
+    px4_hold, sitl_hold = _pair(fence_results, "breach_past_edge_m")
+    px4, sitl = px4_peak - px4_hold, sitl_peak - sitl_hold
+    assert px4 - BRAKE_SHORTFALL_MAX_M <= sitl <= px4 + STOP_SPREAD_M, f"braked sitl {sitl:.2f} m vs PX4 {px4:.2f} m"

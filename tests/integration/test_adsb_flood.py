@@ -395,6 +395,7 @@ def fly_through_flood(tmp_path: Path, base_port: int, *, per_swarm: int | None, 
     return {**figures, "_summary": summary, "_report": report}
 
 
+@pytest.mark.long  # a whole flight (about 45 s)
 def test_a_flood_of_spoofed_addresses_during_a_flight_keeps_the_control_period(
     tmp_path: Path, free_udp_base_port
 ) -> None:

@@ -156,7 +156,8 @@ def test_fly_holds_and_stops_within_the_bound_of_one_sigterm(tmp_path: Path, fre
     try:
         sim_out.wait_for("sitl: ready", timeout_s=60)
         fly, out = _start("fly", str(mission), "--no-live")
-        out.wait_for("flying", timeout_s=150)
+        for swarm in ("S1", "S2"):  # both flying (a stop before one armed has nothing of it to hold)
+            out.wait_for(f"[{swarm}] all vehicles in OFFBOARD", timeout_s=150)
         children = _descendants(fly.pid)
         assert len(children) >= 2, children  # one planner per swarm
         fly.send_signal(signal.SIGTERM)

@@ -27,6 +27,7 @@ SWARMCOVER = [sys.executable, "-m", "bridge.apps.cli"]
 PLANNER_TOO_SLOW = "the planner cannot keep up on this machine"
 
 
+@pytest.mark.long  # a whole demo flight on eight PX4 instances (about 90 s)
 def test_demo_example2_on_eight_real_px4_instances(tmp_path: Path) -> None:
     out = tmp_path / "demo"
 
@@ -76,6 +77,7 @@ def test_cut_link_px4_holds_on_its_own_and_the_others_avoid_it(tmp_path: Path) -
     assert result.contacts == 0 and result.min_clearance_m is not None and result.min_clearance_m > 0.0
 
 
+@pytest.mark.long  # a fault case with its flights (about 30 s)
 def test_a_real_px4_prearm_failure_stops_its_swarm_before_arming(tmp_path: Path) -> None:
     from bridge.apps.autopilot_faults import run_case
 
@@ -167,6 +169,7 @@ PX4_BRAKE_S = 1.5
 PX4_HOVER_WANDER_M_S = 0.6
 
 
+@pytest.mark.long  # a flight on real PX4 (about 25 s)
 def test_stalled_planner_step_holds_real_px4_vehicles(tmp_path: Path) -> None:
     """The setpoint expiry on real PX4: a planner step hung for 3 s mid-flight. The streamed setpoints
     expire into holds, so PX4 brakes to a hover instead of flying on at the last velocity."""
