@@ -224,7 +224,8 @@ def supervise_swarms(
     bad = [c for c in children if c.process.returncode != 0]
     if bad:
         reasons = "; ".join(f"{c.swarm} (exit {c.process.returncode}): {_last_error(c)}" for c in bad)
-        raise SwarmProcessError(f"swarm process failed: {reasons}", reports)
+        after = "" if timed_out_at_s is None else f"timeout of {timeout_s:g} s reached after {timed_out_at_s:.0f} s; "
+        raise SwarmProcessError(f"{after}swarm process failed: {reasons}", reports)
     if timed_out_at_s is not None:
         # Every swarm held (and landed, with --land-at-end) and exited 0, but the mission did not
         # end by itself: a failure, not a success.

@@ -176,3 +176,21 @@ def test_fly_holds_and_stops_within_the_bound_of_one_sigterm(tmp_path: Path, fre
                 except subprocess.TimeoutExpired:
                     p.kill()
                     p.wait()
+
+
+def test_a_demo_that_reaches_its_timeout_fails_and_says_so(tmp_path: Path, free_udp_base_port) -> None:
+    # `--timeout` is a failure: every swarm is stopped (held, and landed if it flew; 8 s: the
+    # planners are up, their signal handlers set) and the
+    # command exits 1 saying so. It used to exit 0, as if the mission had ended by itself.
+    mission = mission_variant(tmp_path, free_udp_base_port(8))
+    proc, out = _start("demo", str(mission), "--out", str(tmp_path / "out"), "--no-live", "--timeout", "8")
+    try:
+        assert proc.wait(timeout=150) == 1, out.text()[-3000:]
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    text = out.text()
+    assert "timeout of 8 s reached: stopping every swarm" in text, text[-3000:]
+    assert "error: timeout of 8 s reached after" in text, text[-3000:]
+    assert "killed (SIGKILL)" not in text, text[-3000:]
