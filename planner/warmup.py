@@ -32,6 +32,7 @@ from planner.algorithm import plan_step
 from planner.area import ConvexArea
 from planner.density import Density
 from planner.errors import PlannerInputError
+from planner.freespace import FreeSpace
 from planner.params import OWN_SWARM_RESPONSIBILITY, AvoidanceParams, SwarmParams
 
 _TIMING_SEED = 20261216
@@ -62,19 +63,43 @@ def _tiny_scenes(area: ConvexArea, swarms: Sequence[SwarmParams]) -> list[list[N
     return [[*spread[:-1], spread[-1][:1]], [*crowd[:-1], crowd[-1][:1]]]
 
 
+def _free_scene(free_space: FreeSpace, swarms: Sequence[SwarmParams], *, seed: int) -> list[NDArray[np.float64]]:
+    """Two vehicles per swarm (one for the last, the stand-in) inside F, each disc clear of its
+    edges and zones, drawn from F's bounding box with a fixed seed (the same scene every time)."""
+    rng = np.random.default_rng(seed)
+    radius_m = max(s.radius_m for s in swarms)
+    counts = [2] * (len(swarms) - 1) + [1]
+    lo, hi = np.array(free_space.bounds[:2]), np.array(free_space.bounds[2:])
+    found = np.zeros((0, 2))
+    for _ in range(64):
+        batch = rng.uniform(lo, hi, size=(64, 2))
+        inside = np.asarray(free_space.boundary_distance_m(batch)) > radius_m
+        inside &= np.asarray(free_space.contains(batch, tol_m=0.0), dtype=bool)
+        found = np.concatenate([found, batch[inside]])
+        if found.shape[0] >= sum(counts):
+            break
+    else:
+        raise PlannerInputError("warm_up: no room for a vehicle's disc in the free space")
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    return [found[offsets[k] : offsets[k + 1]].copy() for k in range(len(counts))]
+
+
 def warm_up(
     area: ConvexArea,
     *,
     density: Density,
     swarms: Sequence[SwarmParams],
     params: AvoidanceParams,
+    free_space: FreeSpace | None = None,
 ) -> int:
     """Run `plan_step` through every compiled path a flight uses (module docstring); returns the
     number of steps run.
 
     `swarms` and `params` are the flight's (the result does not depend on them beyond which
     paths run; a mission's own are best). A stand-in one-vehicle swarm is added as the flight
-    adds its obstacles. Raises `PlannerInputError` when `swarms` is empty.
+    adds its obstacles. `free_space`: the mission's F (no-fly zones, a non-convex area), whose
+    steps run kernels of their own (the cells cut by F, the zones' constraints): a scene inside
+    it is stepped too. Raises `PlannerInputError` when `swarms` is empty.
     """
     if not swarms:
         raise PlannerInputError("warm_up: at least one swarm is needed")
@@ -91,6 +116,15 @@ def warm_up(
         velocities[0][0] = (swarms[0].max_speed_m_s, 0.0)  # the "current" reference sees motion
         for variant in variants:
             plan_step(scene, velocities, every, area, density=density, params=variant, plan_for=[0])
+            steps += 1
+    if free_space is not None:
+        scene = _free_scene(free_space, every, seed=_TIMING_SEED)
+        velocities = [np.zeros_like(p) for p in scene]
+        velocities[0][0] = (swarms[0].max_speed_m_s, 0.0)
+        for variant in variants:
+            plan_step(
+                scene, velocities, every, area, density=density, params=variant, plan_for=[0], free_space=free_space
+            )
             steps += 1
     return steps
 

@@ -493,7 +493,13 @@ class StartupSequence(FlightParts):
         self._phase = "planner warm-up"
         mission = self.mission
         t0 = time.perf_counter()
-        warm_up(mission.area, density=mission.density, swarms=mission.swarms, params=self.params)
+        warm_up(
+            mission.area,
+            density=mission.density,
+            swarms=mission.swarms,
+            params=self.params,
+            free_space=mission.free_space,
+        )
         self.report.warmup_s = time.perf_counter() - t0
         # Every planner runs every vehicle's LP ("safe" mode): the size is the whole mission's.
         counts = [sum(1 for v in mission.vehicles if v.swarm == s.name) for s in mission.swarms]

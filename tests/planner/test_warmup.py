@@ -74,6 +74,51 @@ def test_warm_up_compiles_every_kernel_and_flight_steps_compile_nothing_more() -
     assert counts["flight"] == counts["warm"], "a flight step compiled a new signature after warm_up"
 
 
+_ZONED_PROBE = r"""
+import json
+import numpy as np
+from numba.core.registry import CPUDispatcher
+import planner.fast_cells, planner.fast_freecells, planner.fast_kernel, planner.fast_obstacles
+import planner.fast_orca, planner.fast_region, planner.fast_safety, planner.neighbours
+from planner.algorithm import AvoidanceParams, SwarmParams, plan_step
+from planner.density import UniformDensity
+from planner.freespace import FreeSpace
+from planner.warmup import timing_scene, warm_up
+
+MODULES = (planner.fast_cells, planner.fast_freecells, planner.fast_kernel, planner.fast_obstacles,
+           planner.fast_orca, planner.fast_region, planner.fast_safety, planner.neighbours)
+
+def kernels():
+    return {f"{m.__name__}.{name}": len(obj.signatures) for m in MODULES for name, obj in vars(m).items()
+            if isinstance(obj, CPUDispatcher)}
+
+# configs/plan_l_field_zones.yaml's L: a non-convex area, a square zone and a circle.
+free = FreeSpace.from_vertices([(0, 0), (80, 0), (80, 30), (30, 30), (30, 80), (0, 80)],
+                               holes=[[(50.0, 9.0), (66.0, 9.0), (66.0, 21.0), (50.0, 21.0)]],
+                               circles=[((15.0, 55.0), 6.0)])
+area = free.hull_area
+swarms = (SwarmParams("S1", 2.0, 3.0, 1.0, safety_margin_m=0.5), SwarmParams("S2", 2.0, 3.0, 1.0))
+params = AvoidanceParams(tau_s=1.0, dt_s=0.1)
+warm_up(area, density=UniformDensity(), swarms=swarms, params=params, free_space=free)
+after_warm_up = kernels()
+scene = timing_scene(area, [4, 4])
+obstacle = SwarmParams("track", 2.0, 1e-4, 1.0, safety_margin_m=1.3)
+for positions in (scene, [*scene, np.array([[20.0, 20.0]])]):
+    k = len(positions)
+    plan_step(positions, [np.zeros_like(p) for p in positions], (*swarms, obstacle)[:k], area,
+              density=UniformDensity(), params=params, plan_for=[0], free_space=free)
+print(json.dumps({"warm": after_warm_up, "flight": kernels()}))
+"""
+
+
+def test_warm_up_with_a_free_space_leaves_a_zoned_flight_step_nothing_to_compile() -> None:
+    done = subprocess.run([sys.executable, "-c", _ZONED_PROBE], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-3000:]
+    counts = json.loads(done.stdout.strip().splitlines()[-1])
+    new = sorted(name for name, n in counts["flight"].items() if n != counts["warm"][name])
+    assert not new, f"kernels a zoned flight step compiled after warm_up: {new}"
+
+
 def test_every_kernel_keeps_its_machine_code_on_disk() -> None:
     from numba.core.registry import CPUDispatcher
 
