@@ -114,7 +114,7 @@ class Finishing(FlightParts):
             self._event("error", f"{name}: did not land: {why}")
         if failed and not self.stop_now_event.is_set():
             raise LandingError(failed)
-        if not left_landing:
+        if not left_landing and not failed:
             self._event("info", "swarm landed")
 
     def _disarm_landed(self, own: OwnVehicle) -> None:
