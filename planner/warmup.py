@@ -22,7 +22,7 @@ times them and refuses to arm when they do not fit in the control period).
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import replace
 
 import numpy as np
@@ -63,25 +63,55 @@ def _tiny_scenes(area: ConvexArea, swarms: Sequence[SwarmParams]) -> list[list[N
     return [[*spread[:-1], spread[-1][:1]], [*crowd[:-1], crowd[-1][:1]]]
 
 
+def _draw_inside(
+    rng: np.random.Generator,
+    lo: NDArray[np.float64],
+    hi: NDArray[np.float64],
+    counts: Sequence[int],
+    accept: Callable[[NDArray[np.float64]], NDArray[np.bool_]],
+    *,
+    batch: int,
+    max_batches: int | None = None,
+) -> list[NDArray[np.float64]] | None:
+    """Points uniform in the box `lo`-`hi` that `accept` keeps (rejection sampling, `batch` at a
+    time), split into one `(counts[s], 2)` array per swarm; None when `max_batches` batches did
+    not hold enough."""
+    total = sum(counts)
+    found = np.zeros((0, 2))
+    drawn = 0
+    while found.shape[0] < total:
+        if max_batches is not None and drawn >= max_batches:
+            return None
+        points = rng.uniform(lo, hi, size=(batch, 2))
+        drawn += 1
+        found = np.concatenate([found, points[accept(points)]])
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    return [found[offsets[k] : offsets[k + 1]].copy() for k in range(len(counts))]
+
+
 def _free_scene(free_space: FreeSpace, swarms: Sequence[SwarmParams], *, seed: int) -> list[NDArray[np.float64]]:
     """Two vehicles per swarm (one for the last, the stand-in) inside F, each disc clear of its
     edges and zones, drawn from F's bounding box with a fixed seed (the same scene every time)."""
-    rng = np.random.default_rng(seed)
     radius_m = max(s.radius_m for s in swarms)
-    counts = [2] * (len(swarms) - 1) + [1]
-    lo, hi = np.array(free_space.bounds[:2]), np.array(free_space.bounds[2:])
-    found = np.zeros((0, 2))
-    for _ in range(64):
-        batch = rng.uniform(lo, hi, size=(64, 2))
-        inside = np.asarray(free_space.boundary_distance_m(batch)) > radius_m
-        inside &= np.asarray(free_space.contains(batch, tol_m=0.0), dtype=bool)
-        found = np.concatenate([found, batch[inside]])
-        if found.shape[0] >= sum(counts):
-            break
-    else:
+
+    def clear(points: NDArray[np.float64]) -> NDArray[np.bool_]:
+        inside: NDArray[np.bool_] = np.asarray(free_space.boundary_distance_m(points)) > radius_m
+        inside &= np.asarray(free_space.contains(points, tol_m=0.0), dtype=bool)
+        return inside
+
+    bounds = free_space.bounds
+    scene = _draw_inside(
+        np.random.default_rng(seed),
+        np.array(bounds[:2]),
+        np.array(bounds[2:]),
+        [2] * (len(swarms) - 1) + [1],
+        clear,
+        batch=64,
+        max_batches=64,
+    )
+    if scene is None:
         raise PlannerInputError("warm_up: no room for a vehicle's disc in the free space")
-    offsets = np.concatenate([[0], np.cumsum(counts)])
-    return [found[offsets[k] : offsets[k + 1]].copy() for k in range(len(counts))]
+    return scene
 
 
 def warm_up(
@@ -140,14 +170,13 @@ def timing_scene(
     counts = [int(c) for c in vehicle_counts]
     if not counts or min(counts) < 1:
         raise PlannerInputError(f"timing_scene: every swarm needs at least one vehicle, got {counts}")
-    rng = np.random.default_rng(seed)
-    lo = area.vertices_enu_m.min(axis=0)
-    hi = area.vertices_enu_m.max(axis=0)
-    total = sum(counts)
-    found = np.zeros((0, 2))
-    while found.shape[0] < total:
-        batch = rng.uniform(lo, hi, size=(4 * total, 2))
-        found = np.concatenate([found, batch[np.asarray(area.contains(batch, tol_m=0.0))]])
-    found = found[:total]
-    offsets = np.concatenate([[0], np.cumsum(counts)])
-    return [found[offsets[s] : offsets[s + 1]].copy() for s in range(len(counts))]
+    scene = _draw_inside(
+        np.random.default_rng(seed),
+        area.vertices_enu_m.min(axis=0),
+        area.vertices_enu_m.max(axis=0),
+        counts,
+        lambda points: np.asarray(area.contains(points, tol_m=0.0), dtype=bool),
+        batch=4 * sum(counts),
+    )
+    assert scene is not None  # no batch limit: drawn until enough
+    return scene

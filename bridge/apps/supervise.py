@@ -221,17 +221,16 @@ def supervise_swarms(
         except (OSError, ValueError):
             reports[c.swarm] = {"swarm": c.swarm, "outcome": "no report", "error": "\n".join(c.last_lines[-3:])}
         reports[c.swarm]["exit_status"] = c.process.returncode
+    timeout = None if timed_out_at_s is None else f"timeout of {timeout_s:g} s reached after {timed_out_at_s:.0f} s"
     bad = [c for c in children if c.process.returncode != 0]
     if bad:
         reasons = "; ".join(f"{c.swarm} (exit {c.process.returncode}): {_last_error(c)}" for c in bad)
-        after = "" if timed_out_at_s is None else f"timeout of {timeout_s:g} s reached after {timed_out_at_s:.0f} s; "
-        raise SwarmProcessError(f"{after}swarm process failed: {reasons}", reports)
-    if timed_out_at_s is not None:
+        raise SwarmProcessError(f"{'' if timeout is None else timeout + '; '}swarm process failed: {reasons}", reports)
+    if timeout is not None:
         # Every swarm held (and landed, with --land-at-end) and exited 0, but the mission did not
         # end by itself: a failure, not a success.
         raise SwarmProcessError(
-            f"timeout of {timeout_s:g} s reached after {timed_out_at_s:.0f} s: every swarm was stopped "
-            "(held, and landed with --land-at-end) before its mission ended",
+            f"{timeout}: every swarm was stopped (held, and landed with --land-at-end) before its mission ended",
             reports,
         )
     return reports

@@ -18,6 +18,9 @@ from bridge.mavlink.codecs import MavLandedState
 #: States of a vehicle that is not in the air (or was never ours to fly): nothing to land.
 _ON_THE_GROUND = (VehicleState.LANDED, VehicleState.FAILED, VehicleState.CONNECTING, VehicleState.READY)
 
+#: States of a vehicle whose link is lost: its autopilot's offboard-loss failsafe flies it.
+_LINK_LOST = (VehicleState.STALE, VehicleState.REJOINING)
+
 #: Seconds a landed vehicle's heartbeat (1 Hz) has to show the disarm the autopilot accepted.
 DISARM_WAIT_S = 5.0
 
@@ -74,13 +77,12 @@ class Finishing(FlightParts):
         self._phase = "landing"
         left_landing: list[str] = []  # vehicles a second stop request left to their autopilot's LAND
         for own in self._own:
-            if own.state in (VehicleState.STALE, VehicleState.REJOINING):
-                # Already reported lost: its autopilot's offboard-loss failsafe flies it.
+            if own.state in _LINK_LOST:  # already reported lost
                 self._event("warning", f"{own.target.name}: not landed: its link is lost, left to its autopilot")
         not_held = {
             own.target.name: f"HOLD not confirmed, left in {own.state.value}"
             for own in self._own
-            if own.state not in (VehicleState.HOLD, VehicleState.STALE, VehicleState.REJOINING, *_ON_THE_GROUND)
+            if own.state not in (VehicleState.HOLD, *_LINK_LOST, *_ON_THE_GROUND)
         }
 
         def land(own: OwnVehicle) -> None:

@@ -11,7 +11,6 @@ claims the swarm landed. (Before, the refusal was logged and the swarm exited 0.
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 from pathlib import Path
@@ -25,6 +24,7 @@ from bridge.mission import load_and_resolve
 from sitl.manifest import manifest_from_dict
 from sitl.simulator import SimulatorHandle
 from tests.integration.test_fly_mission_files import mission_variant, vehicle_count
+from tests.sitl.test_refuse_modes import _refuse_modes_from
 
 
 def _refuse_modes_once_flying(sim: SimulatorHandle, system_id: int, stop: threading.Event) -> None:
@@ -32,9 +32,7 @@ def _refuse_modes_once_flying(sim: SimulatorHandle, system_id: int, stop: thread
     while not stop.wait(0.05):
         truth = sim.truth(system_id)
         if truth.mode == "OFFBOARD" and not truth.landed:
-            vehicle = sim.vehicle(system_id)
-            faults = dataclasses.replace(vehicle.config.faults, refuse_modes_after_s=truth.time_s)
-            vehicle.config = dataclasses.replace(vehicle.config, faults=faults)
+            _refuse_modes_from(sim, truth.time_s, system_id=system_id)
             return
 
 
