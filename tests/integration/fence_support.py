@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from bridge.flight.controller import SwarmFlight
 from bridge.flight.fence import fence_items
 from bridge.flight.mission import FlightSettings, SwarmMission, swarm_mission_from_plan
-from bridge.mavlink.codecs import altitude_hold_vz_ned_m_s, velocity_setpoint
+from bridge.mavlink.codecs import MavLandedState, altitude_hold_vz_ned_m_s, velocity_setpoint
 from bridge.mavlink.mission_items import E7_PER_DEG, MavMissionType, MissionCmd
 from bridge.mavlink.mission_transfer import MissionClient
 from bridge.mission import load_and_resolve
@@ -159,12 +159,7 @@ def fly_straight_at_zone(
     time.sleep(6.0)  # its stop, in whatever mode the fence put it
     mode_after = ap.mode_name(link.latest("heartbeat").value)
     link.command_checked(ap.land(), what="land")
-
-    def down() -> bool:
-        hb, gp = link.latest("heartbeat").value, link.latest("global").value
-        return not hb.armed or gp.alt_amsl_m < home_alt_m + 0.3
-
-    _wait(down, 90.0, "the landing", step_s=0.2)
+    landing = _land_through_a_fence(link, ap, home_alt_m=home_alt_m, timeout_s=90.0)
     # PX4's geofence puts a vehicle that lands inside an exclusion back into Hold at touchdown
     # (measured: AUTO.LAND -> AUTO.LOITER 0.2 m up, armed for good): disarmed by force on the ground.
     landed_mode = ap.mode_name(link.latest("heartbeat").value)
@@ -172,7 +167,39 @@ def fly_straight_at_zone(
     if link.latest("heartbeat").value.armed:
         link.command_checked(ap.disarm(force=True), what="disarm")
     _wait(lambda: not link.latest("heartbeat").value.armed, 20.0, "the disarm", step_s=0.2)
-    return {"mode": mode, "mode_after_6_s": mode_after, "left_following_s": left_s, "landed_mode": landed_mode}
+    return {
+        "mode": mode,
+        "mode_after_6_s": mode_after,
+        "left_following_s": left_s,
+        "landed_mode": landed_mode,
+        "landing": landing,
+    }
+
+
+def _land_through_a_fence(link: Any, ap: Any, *, home_alt_m: float, timeout_s: float) -> list[str]:
+    """Wait for a vehicle sent to LAND inside an exclusion to be down: disarmed, on the ground by
+    its EXTENDED_SYS_STATE, or within 0.3 m of its home's altitude. PX4's geofence may put it back
+    in Hold on the way down (measured at touchdown, 0.2 m up; on a loaded CI machine a landing did
+    not end in 90 s): a vehicle held in the air is sent to LAND again, at most every 5 s. Returns the
+    modes and heights it passed through; a timeout raises with them."""
+    trace: list[str] = []
+    resent_s = time.monotonic()
+    end = time.monotonic() + timeout_s
+    while time.monotonic() < end:
+        hb, gp, ext = link.latest("heartbeat").value, link.latest("global").value, link.latest("ext_state")
+        height_m = gp.alt_amsl_m - home_alt_m
+        mode = ap.mode_name(hb)
+        if not trace or not trace[-1].startswith(f"{mode} "):
+            trace.append(f"{mode} at {height_m:.1f} m")
+        on_ground = ext is not None and ext.value.landed_state == MavLandedState.ON_GROUND
+        if not hb.armed or on_ground or height_m < 0.3:
+            return trace
+        if ap.is_hold(hb) and height_m > 1.0 and time.monotonic() - resent_s > 5.0:
+            link.command_checked(ap.land(), what="land again")
+            trace.append(f"LAND sent again at {height_m:.1f} m")
+            resent_s = time.monotonic()
+        time.sleep(0.2)
+    raise AssertionError(f"timed out after {timeout_s:.0f} s waiting for the landing: {' -> '.join(trace)}")
 
 
 def zone_distances_m(truth: dict[str, Any], zone: ZonePlan, *, after_alt_m: float) -> NDArray[np.float64]:
