@@ -14,6 +14,11 @@ VEL_BIAS_TAU_S = 3.0
 #: Planner stand-in parameters of an obstacle (a stale vehicle or an unidentified track): its
 #: own Lloyd motion is capped at this speed, i.e. the planner assumes it stays put.
 OBSTACLE_SPEED_M_S = 1e-4
+#: An own vehicle whose setpoints stopped is taken to have stopped this many response times of its
+#: velocity loop after its autopilot's setpoint-loss failsafe engaged (a first-order follower
+#: covers one time constant times its speed while it slows; PX4's Hold brakes within its
+#: acceleration limit): the bound of `TrafficIntake._lost_flight_bound_s`.
+LOST_STOP_RESPONSES = 3.0
 #: The speed margin follows the largest observed speed over this window, s.
 SPEED_MARGIN_WINDOW_S = 1.0
 #: ORCA's horizon toward a non-cooperative vehicle in response times of the own vehicles'

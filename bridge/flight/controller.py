@@ -38,7 +38,7 @@ only to the own swarm's URLs, and `observe` links never send.
 
 Runtime safety: an own vehicle whose telemetry is older than `stale_after_s` is
 sent HOLD and no more setpoints, and becomes an obstacle inflated by max speed x age for the
-others; an own vehicle outside the area is flown back toward the area's centroid; when the
+others; an own vehicle outside the area is flown back by the step (its LP's area edges); when the
 own swarm and every fresh foreign track are calm for `converge_hold_s`, the swarm holds.
 On the duration, Ctrl-C or SIGTERM (through `stop_event`) every own vehicle goes to HOLD
 while its setpoints still stream, and with `land_at_end` lands. A refused command stops the
@@ -590,36 +590,28 @@ class SwarmFlight(StartupSequence, TrafficIntake, Margins, Commanding, Finishing
         if step.safety_limited[0] is not None:
             self.report.safety_limited_steps += int(np.count_nonzero(step.safety_limited[0]))
 
-        area = self.mission.area
-        free_space = self.mission.free_space
-        inside = np.asarray(area.contains(positions[0], tol_m=self.settings.area_tol_m)).reshape(-1)
-        if free_space is not None:
-            # In F: outside the (possibly non-convex) outer ring or in a zone is outside. The
-            # planner's own velocity then leaves by the nearest way (F's boundary is an ORCA
-            # obstacle, never relaxed), where a straight line to the centroid could cross a zone.
-            in_free = np.asarray(free_space.contains(positions[0], tol_m=self.settings.area_tol_m)).reshape(-1)
-            for k, own in enumerate(active):
-                if not in_free[k] and own.target.name not in self._outside_warned:
-                    self._outside_warned.add(own.target.name)
-                    self._event(
-                        "warning",
-                        f"{own.target.name} in a no-fly zone or outside the area: flying it out by the nearest way",
-                    )
-            inside = np.ones_like(inside)
+        # Outside the area (a gust, a bad estimate, a way given to an aircraft avoided in full)
+        # or in a no-fly zone: the step's own velocity flies it back. Without a free space the
+        # area's edges are hard constraints of its LP that turn into a return velocity for a
+        # vehicle already out (`planner.orca.boundary_halfplanes`); with one, F's boundary is
+        # an ORCA obstacle, left by the nearest way. Either way the LP's other constraints and
+        # the safety pass still hold, where a straight line to the centroid, flown in place of
+        # the step's velocity, ignored them (the silent-vehicle fault case: two S2 vehicles
+        # flown back into each other).
+        region = self.mission.area if self.mission.free_space is None else self.mission.free_space
+        inside = np.asarray(region.contains(positions[0], tol_m=self.settings.area_tol_m)).reshape(-1)
+        for k, own in enumerate(active):
+            if not inside[k] and own.target.name not in self._outside_warned:
+                self._outside_warned.add(own.target.name)
+                where = (
+                    "outside the area" if self.mission.free_space is None else "in a no-fly zone or outside the area"
+                )
+                self._event("warning", f"{own.target.name} {where}: the planner flies it back")
         # Good from the step's telemetry snapshot (`now_s`, not each report's receive time, which is
         # up to a telemetry period older and would expire healthy steps) for `setpoint_life_s`.
         expires_s = now_s + self.setpoint_life_s
         for k, own in enumerate(active):
             vel = vel_cmd[k]
-            if not inside[k]:
-                # Outside the area (a gust, a bad estimate): fly straight back toward the centroid.
-                back = np.asarray(area.centroid_enu_m, dtype=float) - positions[0][k]
-                dist = float(np.linalg.norm(back))
-                speed = own_params.max_speed_m_s * self.settings.return_speed_fraction
-                vel = back / dist * speed if dist > 0 else np.zeros(2)
-                if own.target.name not in self._outside_warned:
-                    self._outside_warned.add(own.target.name)
-                    self._event("warning", f"{own.target.name} outside the area: flying it back")
             own.last_cmd_enu_m_s = np.array(vel, dtype=float)
             own.link.set_stream_setpoint(
                 self._velocity_setpoint(own, vel),

@@ -141,8 +141,7 @@ class FlightSettings:
     alt_gain_per_s: float = 1.0
     max_climb_m_s: float = 1.5
     area_tol_m: float = 0.5
-    """A vehicle this far outside the area is flown back."""
-    return_speed_fraction: float = 0.5
+    """A vehicle this far outside the area (or inside a no-fly zone) is warned about, once."""
     converge_hold_s: float = 5.0
     """Converged: every vehicle stayed within `converge_radius_fraction` x the smallest radius of
     its mean position for this long."""

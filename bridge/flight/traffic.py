@@ -12,7 +12,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from bridge.flight.base import FlightParts
-from bridge.flight.constants import LANDED_TRACK_ALT_M, OBSTACLE_SPEED_M_S
+from bridge.flight.constants import LANDED_TRACK_ALT_M, LOST_STOP_RESPONSES, OBSTACLE_SPEED_M_S
 from bridge.flight.state import (
     OwnVehicle,
     VehicleState,
@@ -21,7 +21,10 @@ from bridge.flight.tracking import TrackReport, TrackView
 from bridge.flight.trust import MAX_TRACKS, MAX_TRACKS_PLANNED, own_claim_conflicts, urgency_s
 from bridge.mavlink import codecs
 from bridge.mavlink.link import Stamped, VehicleLink
-from planner.algorithm import StepResult, SwarmParams
+from planner.algorithm import StepResult, SwarmParams, lloyd_velocity
+from planner.freecells import tessellate_free_many
+from planner.params import lloyd_deadband_m
+from planner.voronoi import tessellate_many
 
 if TYPE_CHECKING:
     from bridge.flight.mission import VehicleTarget
@@ -45,6 +48,10 @@ class PlannerOthers:
     keys: list[list[int | None]] = field(default_factory=list)
     noncooperative: list[np.ndarray] = field(default_factory=list)
     margin_m: list[np.ndarray] = field(default_factory=list)
+    members_enu_m: dict[str, np.ndarray] = field(default_factory=dict)
+    """Each known foreign swarm with non-cooperative members: every member's position `(n, 2)`,
+    the cooperative ones first, then the non-cooperative ones in their group's order (their
+    swarm's law for them is Lloyd's in the tessellation of all of them)."""
 
     def add(
         self,
@@ -225,11 +232,12 @@ class TrafficIntake(FlightParts):
         for name in [s.name for s in self.mission.swarms if s.name in by_swarm]:
             group = by_swarm[name]
             declared = params_by_name[name]
-            flags = np.array([self._reciprocity.is_noncooperative(v.key) for v in group], dtype=bool)
+            cooperative = [v for v in group if not self._reciprocity.is_noncooperative(v.key)]
+            suspect = [v for v in group if self._reciprocity.is_noncooperative(v.key)]
             # Their margin from the oldest report of the group (positions are dead-reckoned);
             # the speed margin from the cooperative members only, bounded by the swarm's own max
             # speed: no single report sets it (a faster member is non-cooperative, margined alone).
-            speeds = [min(math.hypot(*v.vel_enu_m_s), declared.max_speed_m_s) for v, f in zip(group, flags) if not f]
+            speeds = [min(math.hypot(*v.vel_enu_m_s), declared.max_speed_m_s) for v in cooperative]
             margin = self._margin_m(
                 name,
                 now_s,
@@ -237,14 +245,27 @@ class TrafficIntake(FlightParts):
                 speed_m_s=max(speeds, default=0.0),
                 sigma_m=max(v.pos_sigma_m for v in group),
             )
-            out.add(
-                replace(declared, safety_margin_m=margin),
-                np.array([v.pos_enu_m for v in group]),
-                np.array([v.vel_enu_m_s for v in group]),
-                keys=[v.key for v in group],
-                flags=flags,
-                margin_m=np.array([nc_margin(v) if f else 0.0 for v, f in zip(group, flags)]),
-            )
+            params = replace(declared, safety_margin_m=margin)
+            # A member that does not follow its swarm's law is one its own planner no longer
+            # commands, as far as we can tell (a lost link, an autopilot failsafe, a pilot's
+            # takeover), and a planner like ours leaves such a vehicle out of its tessellation
+            # and avoids it. So do we: the swarm's law is estimated for its cooperative members
+            # among themselves, and the others are a group of their own, avoided in full. Kept
+            # in, a hovering member moved every estimated cell of its swarm, its live members
+            # failed our test in turn, we avoided them in full, and their planner found us
+            # failing its test (the silent-vehicle fault case: contact inside S2).
+            for members, flagged in ((cooperative, False), (suspect, True)):
+                if members:
+                    out.add(
+                        params,
+                        np.array([v.pos_enu_m for v in members]),
+                        np.array([v.vel_enu_m_s for v in members]),
+                        keys=[v.key for v in members],
+                        flags=np.full(len(members), flagged),
+                        margin_m=np.array([nc_margin(v) if flagged else 0.0 for v in members]),
+                    )
+            if suspect:
+                out.members_enu_m[name] = np.array([v.pos_enu_m for v in cooperative + suspect])
         foreign_radius = max(
             (s.radius_m for s in self.mission.swarms if s.name != self.mission.own),
             default=self.mission.own_params.radius_m,
@@ -302,7 +323,10 @@ class TrafficIntake(FlightParts):
                 # inflated by how far it could have flown since (it should be holding, but nobody
                 # has confirmed that). Traffic reports never place it (they may be spoofed).
                 age_s = now_s - (own.last_fresh_s or now_s)
-                inflation = min(self.mission.own_params.max_speed_m_s * age_s, self.tracks.params.max_inflation_m)
+                inflation = min(
+                    self.mission.own_params.max_speed_m_s * min(age_s, self._lost_flight_bound_s()),
+                    self.tracks.params.max_inflation_m,
+                )
                 sigma = own.kf.position_sigma_m(own.kf.t_s) if own.kf.t_s is not None else 0.0  # = kf.started
                 inflation += self.mission.margin_model(self.mission.own).noise_m(sigma)
                 out.add(
@@ -319,11 +343,21 @@ class TrafficIntake(FlightParts):
         step flies it at its observed velocity). Index 0 of the step is the own swarm."""
         response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
         known = {s.name for s in self.mission.swarms}
+        swarm_keys: dict[str, list[int]] = {}
+        for params, keys in zip(others.params, others.keys):
+            swarm_keys.setdefault(params.name, []).extend(k for k in keys if k is not None)
         for g, params in enumerate(others.params):
             if params.name not in known:
                 continue
             estimate = step.velocities_enu_m_s[g + 1]
-            preferred = step.preferred_enu_m_s[g + 1]
+            if others.noncooperative[g].any():
+                # Its non-cooperative members, planned as a group of their own: the law that
+                # trusts them again is Lloyd's in their whole swarm's tessellation.
+                members = others.members_enu_m[params.name]
+                n = others.positions[g].shape[0]
+                preferred = self._lloyd_of_members(params, members)[-n:]
+            else:
+                preferred = step.preferred_enu_m_s[g + 1]
             for k, key in enumerate(others.keys[g]):
                 if key is None:
                     continue
@@ -341,6 +375,9 @@ class TrafficIntake(FlightParts):
                     target = self._names_by_icao.get(key)
                     who = target.name if target is not None else f"{key:06X}"
                     if changed:
+                        # The swarm's law for the others was estimated with this one in: the
+                        # evidence against them so far was gathered under a wrong model.
+                        self._reciprocity.void_suspicion(swarm_keys[params.name])
                         self.report.noncooperative_tracks[who] = self.report.noncooperative_tracks.get(who, 0) + 1
                         self._event(
                             "warning",
@@ -348,6 +385,38 @@ class TrafficIntake(FlightParts):
                         )
                     else:
                         self._event("info", f"{who} follows swarm {params.name}'s law again: cooperative")
+
+    def _lost_flight_bound_s(self) -> float:
+        """How long an own vehicle may go on flying after its last fresh telemetry, s: we stream
+        its setpoints until it is stale (`stale_after_s`), its autopilot follows the last one
+        until its own setpoint-loss failsafe (the mission's `offboard_loss_timeout_s`, uploaded
+        and read back by the preflight: PX4's COM_OF_LOSS_T; ArduCopter's GUID_TIMEOUT is
+        shorter), and it then stops within `LOST_STOP_RESPONSES` response times. With the
+        "return" action its autopilot flies it home, anywhere: no bound (inf). Without this
+        bound the obstacle grew at max speed for as long as the vehicle was silent (a 72 m disc
+        after 36 s), and the swarm fled it out of the area into a squeeze (the silent-vehicle
+        fault case: contact inside S2)."""
+        if self.mission.offboard_loss_action == "return":
+            return math.inf
+        response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
+        return self.settings.stale_after_s + self.mission.offboard_loss_timeout_s + LOST_STOP_RESPONSES * response_s
+
+    def _lloyd_of_members(self, params: SwarmParams, members_enu_m: np.ndarray) -> np.ndarray:
+        """Lloyd's velocity `(n, 2)` of every member of a foreign swarm in the tessellation of all
+        of them (cut by the free space, if any: toward each cell's centroid, not along a free
+        path, which the reciprocity test's margin covers)."""
+        area, free_space = self.mission.area, self.mission.free_space
+        if free_space is None:
+            centroids = tessellate_many([members_enu_m], area, self.mission.density)[0].centroids_enu_m
+        else:
+            centroids = tessellate_free_many([members_enu_m], area, free_space, self.mission.density)[0].centroids_enu_m
+        return lloyd_velocity(
+            members_enu_m,
+            centroids,
+            gain=params.gain,
+            max_speed_m_s=params.max_speed_m_s,
+            deadband_m=lloyd_deadband_m(self._step_params(), params),
+        )
 
 
 def _off_m(pos_enu_m: tuple[float, float], centre_enu_m: tuple[float, float]) -> float:

@@ -323,3 +323,117 @@ def test_a_herding_track_cannot_push_a_vehicle_out_of_the_area_or_into_another(t
     assert np.all(s10[:, 1] >= -flown.flight.settings.area_tol_m) and np.all(s10[:, 1] <= 100.5)
     gap = np.hypot(*(s10[:n] - s11[:n]).T) - 2 * RADIUS_M
     assert gap.min() >= 0.0, gap.min()
+
+
+def test_a_vehicle_blown_out_of_the_area_goes_back_around_an_aircraft_not_through_it(tmp_path: Path) -> None:
+    """A gust puts S1-0 8 m west of the area, with an aircraft hovering 7 m away on the straight
+    line back to the area's centroid. Before: a vehicle outside the area was flown straight at
+    the centroid in place of the step's velocity (no LP, no safety pass), into the aircraft. Now
+    the step flies it back (its LP's area edges) and keeps the aircraft avoided."""
+    blown_at_s, blown_to = 4.0, np.array([-8.0, 30.0])
+    centroid = np.array([50.0, 50.0])
+    heading = (centroid - blown_to) / np.linalg.norm(centroid - blown_to)
+    aircraft = blown_to + 7.0 * heading
+
+    def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
+        if abs(t_s - blown_at_s) < 0.05:
+            vehicle = flown.fleet.links["S1-0"].vehicle
+            assert vehicle is not None
+            down_m = float(vehicle.pos_ned_m[2])
+            vehicle.pos_ned_m = vehicle.frame.mission_enu_to_local_ned([blown_to[0], blown_to[1], 0.0])
+            vehicle.pos_ned_m[2] = down_m
+            vehicle.vel_ned_m_s = np.zeros(3)
+        out = hovering_s2(mission, t_s)
+        if t_s >= blown_at_s - 1.0 and round(t_s * 10) % 5 == 0:
+            out.append(traffic_report(mission, 0xABC777, (float(aircraft[0]), float(aircraft[1])), (0.0, 0.0)))
+        return out
+
+    flown = fly(tmp_path, duration_s=25.0, traffic=traffic)
+    assert flown.error is None, flown.error
+    clearance = min_clearance_to(flown, lambda t_s: aircraft if t_s >= blown_at_s else None)
+    assert clearance >= 0.0, f"S1-0 met the aircraft: {clearance:.3f} m"
+    track = np.array([p for t_s, p in flown.own_track_m["S1-0"] if t_s > blown_at_s + 0.1])
+    assert track[0, 0] < -7.0, track[0]  # it was blown out
+    assert track[-1, 0] >= 0.0, f"S1-0 still outside the area at the end: {track[-1]}"
+    assert any("S1-0 outside the area" in e["text"] for e in flown.flight.report.events)
+
+
+def test_a_silent_own_vehicle_is_avoided_within_what_it_can_fly_before_its_failsafe(tmp_path: Path) -> None:
+    """S1-1 stops talking at 5 s (still hears; its setpoints stop, PX4's offboard-loss failsafe
+    holds it). Its obstacle is grown by what it may fly before it stops: until stale (1 s), its
+    autopilot's setpoint-loss timeout (1 s) and a few response times, at 3 m/s. Before: by max
+    speed x its age, without end (105 m after 35 s, the whole area fled; the silent-vehicle
+    fault case ended in a squeeze and a contact)."""
+
+    def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
+        if abs(t_s - 5.0) < 0.05:
+            vehicle = flown.fleet.links["S1-1"].vehicle
+            assert vehicle is not None
+            vehicle.silence(flown.clock(), math.inf)
+        return hovering_s2(mission, t_s)
+
+    flown = fly_recording(tmp_path, duration_s=40.0, traffic=traffic)
+    assert flown.error is None, flown.error
+    margins = [p.safety_margin_m for others in flown.others for p in others.params if p.name == "own-S1-1"]
+    assert len(margins) > 100, len(margins)  # avoided from ~6 s to the end
+    assert max(margins) <= 15.0, max(margins)
+    s10 = np.array([p for _, p in flown.own_track_m["S1-0"]])
+    assert s10.min() >= -0.5 and s10.max() <= 100.5, (s10.min(), s10.max())
+
+
+def test_a_member_that_breaks_its_swarms_law_is_planned_apart_from_its_swarm(tmp_path: Path) -> None:
+    """S2-0 flies at 4 m/s (over S2's top speed: non-cooperative at once). Its swarm's law is then
+    estimated for S2-1 alone (a planner like ours has left S2-0 out), and S2-0 is a group of its
+    own, avoided in full. Before: both stayed one group, so S2-1's estimated cell was cut by a
+    vehicle its own planner no longer counts (the silent-vehicle fault case: every live member of
+    S2 failed the test in turn)."""
+
+    def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
+        if round(t_s * 10) % 5:
+            return []
+        s20 = (80.0, 20.0 + min(40.0, 4.0 * t_s))
+        return [
+            traffic_report(mission, icao_of(mission, "S2-0"), s20, (0.0, 4.0 if t_s < 10.0 else 0.0)),
+            traffic_report(mission, icao_of(mission, "S2-1"), S2_SPOTS["S2-1"], (0.0, 0.0)),
+        ]
+
+    flown = fly_recording(tmp_path, duration_s=8.0, traffic=traffic)
+    assert flown.error is None, flown.error
+    assert flown.flight.report.noncooperative_tracks.get("S2-0", 0) == 1, flown.flight.report.noncooperative_tracks
+    s20, s21 = icao_of(flown.flight.mission, "S2-0"), icao_of(flown.flight.mission, "S2-1")
+
+    def s2_groups(others: Any) -> list[tuple[list[int | None], list[bool]]]:
+        return sorted(
+            (keys, [bool(f) for f in flags])
+            for p, keys, flags in zip(others.params, others.keys, others.noncooperative)
+            if p.name == "S2"
+        )
+
+    # Until S2-1, hovering off its estimated centroid, fails the test in its turn (after 3 s).
+    split = [o for o in flown.others if s2_groups(o) == sorted([([s21], [False]), ([s20], [True])])]
+    assert len(split) >= 10, [s2_groups(o) for o in flown.others[::10]]
+    assert all(o.members_enu_m["S2"].shape == (2, 2) for o in split)
+
+
+@dataclass
+class FlownRecording(Flown):
+    others: list[Any] = field(default_factory=list)
+    """Every step's `PlannerOthers`."""
+
+
+def fly_recording(tmp_path: Path, *, duration_s: float, traffic: Any) -> FlownRecording:
+    """`fly`, keeping every step's planner inputs besides the own swarm."""
+    kept: list[Any] = []
+    original = SwarmFlight._obstacles
+
+    def recording(self: SwarmFlight, now_s: float, active: Any) -> Any:
+        out = original(self, now_s, active)
+        kept.append(out)
+        return out
+
+    SwarmFlight._obstacles = recording  # type: ignore[method-assign]
+    try:
+        flown = fly(tmp_path, duration_s=duration_s, traffic=traffic)
+    finally:
+        SwarmFlight._obstacles = original  # type: ignore[method-assign]
+    return FlownRecording(**flown.__dict__, others=kept)
