@@ -37,7 +37,8 @@ link has gone quiet. A foreign vehicle is never commanded: links are opened
 only to the own swarm's URLs, and `observe` links never send.
 
 Runtime safety: an own vehicle whose telemetry is older than `stale_after_s` is
-sent HOLD and no more setpoints, and becomes an obstacle inflated by max speed x age for the
+sent HOLD and no more setpoints, and becomes an obstacle inflated by what it may fly before its
+setpoint-loss failsafe stops it (`TrafficIntake._lost_flight_bound_s`) for the
 others; an own vehicle outside the area is flown back by the step (its LP's area edges); when the
 own swarm and every fresh foreign track are calm for `converge_hold_s`, the swarm holds.
 On the duration, Ctrl-C or SIGTERM (through `stop_event`) every own vehicle goes to HOLD

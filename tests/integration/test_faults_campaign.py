@@ -8,8 +8,9 @@ OFFBOARD at the end, a planner error or traceback, the faulty
 vehicle not stale within `STALE_BOUND_S`, a vehicle no longer commanded not in HOLD, a killed
 swarm not in HOLD within COM_OF_LOSS_T + `HOLD_MARGIN_S` or re-armed by its restarted planner,
 a dropped-out vehicle not taken back, an unexpected exit status, a refused mode command not
-reported or not answered as the failsafe policy says. The link cut runs in the
-default suite (about a minute); the other cases are slow (`-m slow`, about a minute each).
+reported or not answered as the failsafe policy says. The link cut and the silent vehicle run
+in the long suite (`-m long`, about a minute and a half each); the other cases are slow
+(`-m slow`, about a minute each).
 """
 
 from __future__ import annotations
@@ -47,8 +48,21 @@ def test_link_cut_vehicle_is_stale_held_and_avoided(tmp_path: Path, free_udp_bas
     assert "| link_cut:" in table and "| S1-0 |" in table
 
 
+@pytest.mark.long
+def test_a_silent_vehicle_is_avoided_without_a_squeeze(tmp_path: Path, free_udp_base_port) -> None:
+    """S2-1 stops sending mid-mission. Before: its obstacle grew at max speed for as long as it
+    was silent (72 m after 36 s), S2 fled it out of the area, S1 took S2's live vehicles for
+    non-cooperative (its model of S2 still counted S2-1), and S2-2 / S2-3 touched: -0.32 and
+    -0.41 m on cf2f041 and 70607ff, -0.17 m with only the reciprocity test changed."""
+    result = _fly("silent", tmp_path, free_udp_base_port)
+    assert result.ok, result.problems
+    assert result.contacts == 0 and result.min_clearance_m is not None and result.min_clearance_m >= 0.0
+    assert result.stale_detect_s is not None and result.stale_detect_s <= STALE_BOUND_S
+    assert result.lost == ("S2-1",) and result.planner_errors == 0
+
+
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [n for n in CASES if n != "link_cut"])
+@pytest.mark.parametrize("name", [n for n in CASES if n not in ("link_cut", "silent")])
 def test_fault_case_within_every_bound(name: str, tmp_path: Path, free_udp_base_port) -> None:
     result = _fly(name, tmp_path, free_udp_base_port)
     assert result.ok, result.problems
@@ -60,7 +74,7 @@ def test_fault_case_within_every_bound(name: str, tmp_path: Path, free_udp_base_
         assert result.offboard_failsafes == 4
     elif name == "dropout_rejoin":
         assert result.rejoined == ("S1-2",) and result.lost == ()
-    elif name in ("silent", "reboot"):
+    elif name == "reboot":
         assert result.stale_detect_s is not None and result.stale_detect_s <= STALE_BOUND_S
     elif name == "refuse_continue":
         assert result.lost == ("S1-1",) and result.exit_statuses == {"S1": 0, "S2": 0}
