@@ -22,6 +22,7 @@ from bridge.flight.trust import MAX_TRACKS, MAX_TRACKS_PLANNED, own_claim_confli
 from bridge.mavlink import codecs
 from bridge.mavlink.link import Stamped, VehicleLink
 from planner.algorithm import StepResult, SwarmParams, lloyd_velocity
+from planner.errors import PlannerInputError
 from planner.freecells import tessellate_free_many
 from planner.params import lloyd_deadband_m
 from planner.voronoi import tessellate_many
@@ -352,10 +353,15 @@ class TrafficIntake(FlightParts):
             estimate = step.velocities_enu_m_s[g + 1]
             if others.noncooperative[g].any():
                 # Its non-cooperative members, planned as a group of their own: the law that
-                # trusts them again is Lloyd's in their whole swarm's tessellation.
+                # trusts them again is Lloyd's in their whole swarm's tessellation. Where the
+                # reported positions have none (PlannerInputError), they stay as they are.
                 members = others.members_enu_m[params.name]
                 n = others.positions[g].shape[0]
-                preferred = self._lloyd_of_members(params, members)[-n:]
+                try:
+                    preferred = self._lloyd_of_members(params, members)[-n:]
+                except PlannerInputError as exc:
+                    LOG.warning("[%s] swarm %s's law not estimated this step: %s", self.mission.own, params.name, exc)
+                    continue
             else:
                 preferred = step.preferred_enu_m_s[g + 1]
             for k, key in enumerate(others.keys[g]):
