@@ -21,11 +21,7 @@ from bridge.flight.tracking import TrackReport, TrackView
 from bridge.flight.trust import MAX_TRACKS, MAX_TRACKS_PLANNED, own_claim_conflicts, urgency_s
 from bridge.mavlink import codecs
 from bridge.mavlink.link import Stamped, VehicleLink
-from planner.algorithm import StepResult, SwarmParams, lloyd_velocity
-from planner.errors import PlannerInputError
-from planner.freecells import tessellate_free_many
-from planner.params import lloyd_deadband_m
-from planner.voronoi import tessellate_many
+from planner.algorithm import StepResult, SwarmParams
 
 if TYPE_CHECKING:
     from bridge.flight.mission import VehicleTarget
@@ -49,10 +45,6 @@ class PlannerOthers:
     keys: list[list[int | None]] = field(default_factory=list)
     noncooperative: list[np.ndarray] = field(default_factory=list)
     margin_m: list[np.ndarray] = field(default_factory=list)
-    members_enu_m: dict[str, np.ndarray] = field(default_factory=dict)
-    """Each known foreign swarm with non-cooperative members: every member's position `(n, 2)`,
-    the cooperative ones first, then the non-cooperative ones in their group's order (their
-    swarm's law for them is Lloyd's in the tessellation of all of them)."""
 
     def add(
         self,
@@ -233,12 +225,11 @@ class TrafficIntake(FlightParts):
         for name in [s.name for s in self.mission.swarms if s.name in by_swarm]:
             group = by_swarm[name]
             declared = params_by_name[name]
-            cooperative = [v for v in group if not self._reciprocity.is_noncooperative(v.key)]
-            suspect = [v for v in group if self._reciprocity.is_noncooperative(v.key)]
+            flags = np.array([self._reciprocity.is_noncooperative(v.key) for v in group], dtype=bool)
             # Their margin from the oldest report of the group (positions are dead-reckoned);
             # the speed margin from the cooperative members only, bounded by the swarm's own max
             # speed: no single report sets it (a faster member is non-cooperative, margined alone).
-            speeds = [min(math.hypot(*v.vel_enu_m_s), declared.max_speed_m_s) for v in cooperative]
+            speeds = [min(math.hypot(*v.vel_enu_m_s), declared.max_speed_m_s) for v, f in zip(group, flags) if not f]
             margin = self._margin_m(
                 name,
                 now_s,
@@ -246,27 +237,14 @@ class TrafficIntake(FlightParts):
                 speed_m_s=max(speeds, default=0.0),
                 sigma_m=max(v.pos_sigma_m for v in group),
             )
-            params = replace(declared, safety_margin_m=margin)
-            # A member that does not follow its swarm's law is one its own planner no longer
-            # commands, as far as we can tell (a lost link, an autopilot failsafe, a pilot's
-            # takeover), and a planner like ours leaves such a vehicle out of its tessellation
-            # and avoids it. So do we: the swarm's law is estimated for its cooperative members
-            # among themselves, and the others are a group of their own, avoided in full. Kept
-            # in, a hovering member moved every estimated cell of its swarm, its live members
-            # failed our test in turn, we avoided them in full, and their planner found us
-            # failing its test (the silent-vehicle fault case: contact inside S2).
-            for members, flagged in ((cooperative, False), (suspect, True)):
-                if members:
-                    out.add(
-                        params,
-                        np.array([v.pos_enu_m for v in members]),
-                        np.array([v.vel_enu_m_s for v in members]),
-                        keys=[v.key for v in members],
-                        flags=np.full(len(members), flagged),
-                        margin_m=np.array([nc_margin(v) if flagged else 0.0 for v in members]),
-                    )
-            if suspect:
-                out.members_enu_m[name] = np.array([v.pos_enu_m for v in cooperative + suspect])
+            out.add(
+                replace(declared, safety_margin_m=margin),
+                np.array([v.pos_enu_m for v in group]),
+                np.array([v.vel_enu_m_s for v in group]),
+                keys=[v.key for v in group],
+                flags=flags,
+                margin_m=np.array([nc_margin(v) if f else 0.0 for v, f in zip(group, flags)]),
+            )
         foreign_radius = max(
             (s.radius_m for s in self.mission.swarms if s.name != self.mission.own),
             default=self.mission.own_params.radius_m,
@@ -344,26 +322,11 @@ class TrafficIntake(FlightParts):
         step flies it at its observed velocity). Index 0 of the step is the own swarm."""
         response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
         known = {s.name for s in self.mission.swarms}
-        swarm_keys: dict[str, list[int]] = {}
-        for params, keys in zip(others.params, others.keys):
-            swarm_keys.setdefault(params.name, []).extend(k for k in keys if k is not None)
         for g, params in enumerate(others.params):
             if params.name not in known:
                 continue
             estimate = step.velocities_enu_m_s[g + 1]
-            if others.noncooperative[g].any():
-                # Its non-cooperative members, planned as a group of their own: the law that
-                # trusts them again is Lloyd's in their whole swarm's tessellation. Where the
-                # reported positions have none (PlannerInputError), they stay as they are.
-                members = others.members_enu_m[params.name]
-                n = others.positions[g].shape[0]
-                try:
-                    preferred = self._lloyd_of_members(params, members)[-n:]
-                except PlannerInputError as exc:
-                    LOG.warning("[%s] swarm %s's law not estimated this step: %s", self.mission.own, params.name, exc)
-                    continue
-            else:
-                preferred = step.preferred_enu_m_s[g + 1]
+            preferred = step.preferred_enu_m_s[g + 1]
             for k, key in enumerate(others.keys[g]):
                 if key is None:
                     continue
@@ -381,9 +344,6 @@ class TrafficIntake(FlightParts):
                     target = self._names_by_icao.get(key)
                     who = target.name if target is not None else f"{key:06X}"
                     if changed:
-                        # The swarm's law for the others was estimated with this one in: the
-                        # evidence against them so far was gathered under a wrong model.
-                        self._reciprocity.void_suspicion(swarm_keys[params.name])
                         self.report.noncooperative_tracks[who] = self.report.noncooperative_tracks.get(who, 0) + 1
                         self._event(
                             "warning",
@@ -406,23 +366,6 @@ class TrafficIntake(FlightParts):
             return math.inf
         response_s = self._lag.time_constant_s(prior_s=self.mission.tracking_time_s)
         return self.settings.stale_after_s + self.mission.offboard_loss_timeout_s + LOST_STOP_RESPONSES * response_s
-
-    def _lloyd_of_members(self, params: SwarmParams, members_enu_m: np.ndarray) -> np.ndarray:
-        """Lloyd's velocity `(n, 2)` of every member of a foreign swarm in the tessellation of all
-        of them (cut by the free space, if any: toward each cell's centroid, not along a free
-        path, which the reciprocity test's margin covers)."""
-        area, free_space = self.mission.area, self.mission.free_space
-        if free_space is None:
-            centroids = tessellate_many([members_enu_m], area, self.mission.density)[0].centroids_enu_m
-        else:
-            centroids = tessellate_free_many([members_enu_m], area, free_space, self.mission.density)[0].centroids_enu_m
-        return lloyd_velocity(
-            members_enu_m,
-            centroids,
-            gain=params.gain,
-            max_speed_m_s=params.max_speed_m_s,
-            deadband_m=lloyd_deadband_m(self._step_params(), params),
-        )
 
 
 def _off_m(pos_enu_m: tuple[float, float], centre_enu_m: tuple[float, float]) -> float:

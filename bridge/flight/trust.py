@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter, OrderedDict
-from collections.abc import Hashable, Iterable
+from collections.abc import Hashable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -305,14 +305,6 @@ class ReciprocityTest:
             state.suspicion_s = 0.0
             return False
         return None
-
-    def void_suspicion(self, keys: Iterable[int]) -> None:
-        """Drop the evidence gathered so far against each of `keys` not already non-cooperative
-        (it was weighed against a law since found wrong for them)."""
-        for key in keys:
-            state = self._state.get(key)
-            if state is not None and not state.noncooperative:
-                state.suspicion_s = 0.0
 
     def forget(self, key: int) -> None:
         self._state.pop(key, None)

@@ -381,40 +381,6 @@ def test_a_silent_own_vehicle_is_avoided_within_what_it_can_fly_before_its_fails
     assert s10.min() >= -0.5 and s10.max() <= 100.5, (s10.min(), s10.max())
 
 
-def test_a_member_that_breaks_its_swarms_law_is_planned_apart_from_its_swarm(tmp_path: Path) -> None:
-    """S2-0 flies at 4 m/s (over S2's top speed: non-cooperative at once). Its swarm's law is then
-    estimated for S2-1 alone (a planner like ours has left S2-0 out), and S2-0 is a group of its
-    own, avoided in full. Before: both stayed one group, so S2-1's estimated cell was cut by a
-    vehicle its own planner no longer counts (the silent-vehicle fault case: every live member of
-    S2 failed the test in turn)."""
-
-    def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
-        if round(t_s * 10) % 5:
-            return []
-        s20 = (80.0, 20.0 + min(40.0, 4.0 * t_s))
-        return [
-            traffic_report(mission, icao_of(mission, "S2-0"), s20, (0.0, 4.0 if t_s < 10.0 else 0.0)),
-            traffic_report(mission, icao_of(mission, "S2-1"), S2_SPOTS["S2-1"], (0.0, 0.0)),
-        ]
-
-    flown = fly_recording(tmp_path, duration_s=8.0, traffic=traffic)
-    assert flown.error is None, flown.error
-    assert flown.flight.report.noncooperative_tracks.get("S2-0", 0) == 1, flown.flight.report.noncooperative_tracks
-    s20, s21 = icao_of(flown.flight.mission, "S2-0"), icao_of(flown.flight.mission, "S2-1")
-
-    def s2_groups(others: Any) -> list[tuple[list[int | None], list[bool]]]:
-        return sorted(
-            (keys, [bool(f) for f in flags])
-            for p, keys, flags in zip(others.params, others.keys, others.noncooperative)
-            if p.name == "S2"
-        )
-
-    # Until S2-1, hovering off its estimated centroid, fails the test in its turn (after 3 s).
-    split = [o for o in flown.others if s2_groups(o) == sorted([([s21], [False]), ([s20], [True])])]
-    assert len(split) >= 10, [s2_groups(o) for o in flown.others[::10]]
-    assert all(o.members_enu_m["S2"].shape == (2, 2) for o in split)
-
-
 @dataclass
 class FlownRecording(Flown):
     others: list[Any] = field(default_factory=list)

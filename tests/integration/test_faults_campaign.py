@@ -51,9 +51,9 @@ def test_link_cut_vehicle_is_stale_held_and_avoided(tmp_path: Path, free_udp_bas
 @pytest.mark.long
 def test_a_silent_vehicle_is_avoided_without_a_squeeze(tmp_path: Path, free_udp_base_port) -> None:
     """S2-1 stops sending mid-mission. Before: its obstacle grew at max speed for as long as it
-    was silent (72 m after 36 s), S2 fled it out of the area, S1 took S2's live vehicles for
-    non-cooperative (its model of S2 still counted S2-1), and S2-2 / S2-3 touched: -0.32 and
-    -0.41 m on cf2f041 and 70607ff, -0.17 m with only the reciprocity test changed."""
+    was silent (72 m after 36 s), S2 fled it out of the area, and a vehicle outside the area was
+    flown straight back past the LP and the safety pass: S2-2 / S2-3 touched, -0.32 and -0.41 m on
+    cf2f041 and 70607ff."""
     result = _fly("silent", tmp_path, free_udp_base_port)
     assert result.ok, result.problems
     assert result.contacts == 0 and result.min_clearance_m is not None and result.min_clearance_m >= 0.0
