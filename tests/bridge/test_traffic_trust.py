@@ -362,7 +362,7 @@ def test_a_silent_own_vehicle_is_avoided_within_what_it_can_fly_before_its_fails
     """S1-1 stops talking at 5 s (still hears; its setpoints stop, PX4's offboard-loss failsafe
     holds it). Its obstacle is grown by what it may fly before it stops: until stale (1 s), its
     autopilot's setpoint-loss timeout (1 s) and a few response times, at 3 m/s. Before: by max
-    speed x its age, without end (105 m after 35 s, the whole area fled; the silent-vehicle
+    speed x its age, without end (110 m after 35 s, the whole area fled; the silent-vehicle
     fault case ended in a squeeze and a contact)."""
 
     def traffic(flight: Any, mission: Any, t_s: float, flown: Flown) -> list[codecs.TrafficReport]:
